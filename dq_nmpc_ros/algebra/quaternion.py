@@ -1,0 +1,220 @@
+"""Quaternion algebra, scalar-first and Hamilton, for numpy and CasADi alike.
+
+Convention (stated once, used everywhere in the core):
+
+- a quaternion is ``(w, x, y, z)``, shape (4,); the product is Hamilton's,
+  ``i*j = k``;
+- a unit quaternion ``r`` maps body vectors to world vectors:
+  ``v_world = r ⊗ v_body ⊗ r*`` (an active rotation, the same as the rotation
+  matrix whose columns are the body axes in the world frame);
+- a 3-vector ``v`` is the pure quaternion ``(0, v)``.
+
+Every function accepts numpy arrays (returns float64 arrays) or CasADi column
+vectors (returns CasADi expressions of the same type); see
+:mod:`dq_nmpc_ros.algebra.backend`. ROS's ``(x, y, z, w)`` order is converted
+only at the ROS edge (:mod:`dq_nmpc_ros.ros.conversions`).
+"""
+
+import numpy as np
+
+from dq_nmpc_ros.algebra.backend import ops_for
+
+# Below this squared sine of the half angle, atan2(s, w) / s uses its series.
+_SMALL_SQ = 1e-12
+
+
+def quat_multiply(a, b):
+    """Hamilton product ``a ⊗ b`` of two quaternions, shapes (4,), (4,) -> (4,)."""
+    ops = ops_for(a, b)
+    a, b = ops.asvec(a), ops.asvec(b)
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return ops.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def quat_conjugate(q):
+    """Conjugate ``q* = (w, -x, -y, -z)``, shape (4,) -> (4,)."""
+    ops = ops_for(q)
+    q = ops.asvec(q)
+    return ops.stack([q[0], -q[1], -q[2], -q[3]])
+
+
+def quat_norm_squared(q):
+    """Squared Euclidean norm ``w² + x² + y² + z²`` of a quaternion (scalar)."""
+    ops = ops_for(q)
+    q = ops.asvec(q)
+    return q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+
+
+def quat_norm(q):
+    """Euclidean norm of a quaternion (scalar)."""
+    return ops_for(q).sqrt(quat_norm_squared(q))
+
+
+def pure(v):
+    """Pure quaternion ``(0, v)`` of a 3-vector, shape (3,) -> (4,)."""
+    ops = ops_for(v)
+    v = ops.asvec(v)
+    return ops.stack([0.0 * v[0], v[0], v[1], v[2]])
+
+
+def vector_part(q):
+    """Imaginary part ``(x, y, z)`` of a quaternion, shape (4,) -> (3,)."""
+    ops = ops_for(q)
+    q = ops.asvec(q)
+    return ops.stack([q[1], q[2], q[3]])
+
+
+def cross(a, b):
+    """Cross product of two 3-vectors, shapes (3,), (3,) -> (3,)."""
+    ops = ops_for(a, b)
+    a, b = ops.asvec(a), ops.asvec(b)
+    return ops.stack([
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ])
+
+
+def rotate(r, v):
+    """Rotate a body vector into the world frame: ``r ⊗ v ⊗ r*`` -> shape (3,)."""
+    return vector_part(quat_multiply(quat_multiply(r, pure(v)), quat_conjugate(r)))
+
+
+def rotate_inverse(r, v):
+    """Rotate a world vector into the body frame: ``r* ⊗ v ⊗ r`` -> shape (3,)."""
+    return vector_part(quat_multiply(quat_multiply(quat_conjugate(r), pure(v)), r))
+
+
+def short_way_sign(w):
+    """Return +1 where the scalar part ``w >= 0`` and -1 elsewhere.
+
+    Multiplying a quaternion by this sign picks, of ``q`` and ``-q`` (the same
+    rotation), the one whose angle is at most π. The rule is smooth everywhere
+    except on ``w = 0`` (a rotation of exactly π), where both ways are equally
+    long and the choice jumps; Gauss-Newton steps never start there in practice.
+    """
+    ops = ops_for(w)
+    return ops.if_else(w >= 0, 1.0, -1.0)
+
+
+def _atan2_over_sine(sine_sq, w):
+    """Return ``atan2(s, w) / s`` with ``s = sqrt(sine_sq)``, smooth at s = 0.
+
+    The series ``(1 - s²/(3w²)) / w`` replaces the quotient for tiny ``s`` so
+    that values and derivatives stay finite at the identity (where a
+    Gauss-Newton Jacobian is evaluated most often).
+    """
+    ops = ops_for(sine_sq, w)
+    s_safe = ops.sqrt(ops.fmax(sine_sq, _SMALL_SQ))
+    series = (1.0 - sine_sq / (3.0 * w * w)) / w
+    return ops.if_else(sine_sq < _SMALL_SQ, series, ops.atan2(s_safe, w) / s_safe)
+
+
+def quat_log(q, short_way=True):
+    """Rotation vector ``φ = θ n`` of a unit quaternion, shape (4,) -> (3,), rad.
+
+    ``q = (cos(θ/2), sin(θ/2) n)``, so ``φ = 2 atan2(|v|, w) v / |v|``.
+    With ``short_way`` the sign of ``q`` is chosen first so that ``|φ| <= π``
+    (see :func:`short_way_sign`); without it ``|φ|`` lies in ``[0, 2π]``.
+    The scalar part must not be 0 together with a zero vector part.
+    """
+    ops = ops_for(q)
+    q = ops.asvec(q)
+    w = q[0]
+    if short_way:
+        sign = short_way_sign(w)
+        q = ops.stack([sign * q[0], sign * q[1], sign * q[2], sign * q[3]])
+        w = q[0]
+    sine_sq = q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+    factor = 2.0 * _atan2_over_sine(sine_sq, w)
+    return ops.stack([factor * q[1], factor * q[2], factor * q[3]])
+
+
+def quat_exp(phi):
+    """Unit quaternion of a rotation vector ``φ = θ n`` (rad), shape (3,) -> (4,).
+
+    ``exp(φ) = (cos(θ/2), sin(θ/2) n)``; the inverse of :func:`quat_log` for
+    ``θ < π``.
+    """
+    ops = ops_for(phi)
+    phi = ops.asvec(phi)
+    half_sq = 0.25 * (phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
+    half_safe = ops.sqrt(ops.fmax(half_sq, _SMALL_SQ))
+    # sin(h)/h, with its series where h is tiny.
+    sinc = ops.if_else(half_sq < _SMALL_SQ, 1.0 - half_sq / 6.0,
+                       ops.sin(half_safe) / half_safe)
+    cos_half = ops.if_else(half_sq < _SMALL_SQ, 1.0 - 0.5 * half_sq, ops.cos(half_safe))
+    k = 0.5 * sinc
+    return ops.stack([cos_half, k * phi[0], k * phi[1], k * phi[2]])
+
+
+def quat_from_axis_angle(axis, angle):
+    """Unit quaternion rotating by ``angle`` (rad) about unit ``axis``, (3,) -> (4,).
+
+    Numeric only.
+    """
+    axis = np.asarray(axis, dtype=float).reshape(3)
+    half = 0.5 * float(angle)
+    return np.concatenate([[np.cos(half)], np.sin(half) * axis])
+
+
+def quat_to_matrix(r):
+    """Rotation matrix (3, 3) of a unit quaternion; columns are the body axes.
+
+    Numeric only: ``quat_to_matrix(r) @ v == rotate(r, v)``.
+    """
+    w, x, y, z = np.asarray(r, dtype=float).reshape(4)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def quat_from_matrix(matrix):
+    """Unit quaternion (4,) with ``w >= 0`` of a rotation matrix (3, 3).
+
+    Numeric only; Shepperd's method, stable for every rotation.
+    """
+    m = np.asarray(matrix, dtype=float).reshape(3, 3)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    candidates = np.array([trace, m[0, 0], m[1, 1], m[2, 2]])
+    best = int(np.argmax(candidates))
+    if best == 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
+             (m[1, 0] - m[0, 1]) / s]
+    elif best == 1:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s,
+             (m[0, 2] + m[2, 0]) / s]
+    elif best == 2:
+        s = 2.0 * np.sqrt(1.0 - m[0, 0] + m[1, 1] - m[2, 2])
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s,
+             (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 - m[0, 0] - m[1, 1] + m[2, 2])
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s,
+             (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def quat_slerp(a, b, fraction):
+    """Spherical interpolation from unit ``a`` to unit ``b`` (short way), (4,).
+
+    Numeric only; ``fraction`` in [0, 1].
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if np.dot(a, b) < 0.0:
+        b = -b
+    delta = quat_log(quat_multiply(quat_conjugate(a), b), short_way=False)
+    return quat_multiply(a, quat_exp(float(fraction) * delta))

@@ -1,0 +1,31 @@
+"""Where the package's shipped files (config/, launch/) are, in every install layout."""
+
+import os
+import sys
+from pathlib import Path
+
+PACKAGE = 'dq_nmpc_ros'
+_SOURCE_ROOT = Path(__file__).resolve().parent.parent
+
+
+def share_dirs():
+    """Candidate share/dq_nmpc_ros folders: source checkout, ament prefixes, sys.prefix."""
+    candidates = [_SOURCE_ROOT]
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        if prefix:
+            candidates.append(Path(prefix) / 'share' / PACKAGE)
+    candidates.append(Path(sys.prefix) / 'share' / PACKAGE)
+    return candidates
+
+
+def config_dir():
+    """The folder holding the shipped YAML files (controller.yaml, vehicles/, ...)."""
+    for base in share_dirs():
+        if (base / 'config' / 'controller.yaml').is_file():
+            return base / 'config'
+    raise FileNotFoundError(f'{PACKAGE}: no config/ folder found in {share_dirs()}')
+
+
+def config_file(name):
+    """Path of a shipped config file, e.g. ``config_file('controller.yaml')``."""
+    return config_dir() / name
