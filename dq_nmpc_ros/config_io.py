@@ -16,6 +16,7 @@ Unknown keys are errors, so a typo in a YAML file never passes silently.
 
 import dataclasses
 import math
+import types
 import typing
 from pathlib import Path
 
@@ -45,7 +46,7 @@ def _coerce(value, tp, name):
         args = typing.get_args(tp)
         item_type = args[0] if args else float
         return tuple(_coerce(v, item_type, f'{name}[{i}]') for i, v in enumerate(value))
-    if origin is typing.Union:
+    if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return None
@@ -200,8 +201,11 @@ def unflatten(flat):
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise ValueError(f'parameter {key!r} conflicts with a value at {part!r}')
-        if isinstance(value, dict) and isinstance(node.get(parts[-1]), dict):
-            node[parts[-1]].update(value)
+        existing = node.get(parts[-1])
+        if isinstance(value, dict) and isinstance(existing, dict):
+            existing.update(value)
+        elif isinstance(existing, dict) or (parts[-1] in node and isinstance(value, dict)):
+            raise ValueError(f'parameter {key!r} conflicts with nested parameters under it')
         else:
             node[parts[-1]] = value
     return nested

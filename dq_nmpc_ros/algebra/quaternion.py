@@ -106,14 +106,17 @@ def short_way_sign(w):
 def _atan2_over_sine(sine_sq, w):
     """Return ``atan2(s, w) / s`` with ``s = sqrt(sine_sq)``, smooth at s = 0.
 
-    The series ``(1 - s²/(3w²)) / w`` replaces the quotient for tiny ``s`` so
-    that values and derivatives stay finite at the identity (where a
-    Gauss-Newton Jacobian is evaluated most often).
+    For tiny ``s`` and ``w > 0`` the series ``(1 - s²/(3w²)) / w`` replaces the
+    quotient, so values and derivatives stay finite at the identity (where a
+    Gauss-Newton Jacobian is evaluated most often). Both branches are finite
+    everywhere, as numpy and CasADi evaluate both.
     """
     ops = ops_for(sine_sq, w)
-    s_safe = ops.sqrt(ops.fmax(sine_sq, _SMALL_SQ))
-    series = (1.0 - sine_sq / (3.0 * w * w)) / w
-    return ops.if_else(sine_sq < _SMALL_SQ, series, ops.atan2(s_safe, w) / s_safe)
+    s_safe = ops.sqrt(ops.fmax(sine_sq, 1e-300))
+    w_series = ops.fmax(w, 0.5)
+    series = (1.0 - sine_sq / (3.0 * w_series * w_series)) / w_series
+    use_series = (sine_sq < _SMALL_SQ) * (w > 0)
+    return ops.if_else(use_series, series, ops.atan2(s_safe, w) / s_safe)
 
 
 def quat_log(q, short_way=True):

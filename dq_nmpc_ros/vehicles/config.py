@@ -74,6 +74,10 @@ class VehicleConfig(ConfigBase):
         require_finite('motor_time_constant_s', self.motor_time_constant_s)
         require(self.motor_time_constant_s >= 0.0,
                 f'motor_time_constant_s must be >= 0, got {self.motor_time_constant_s}')
+        for name in ('arm_length_m', 'rotor_thrust_constant', 'rotor_torque_constant'):
+            value = getattr(self, name)
+            require_finite(name, value)
+            require(value > 0.0, f'{name} must be positive, got {value}')
         require(self.thrust_max_n > self.mass_kg * self.gravity_m_s2,
                 f'thrust_max_n = {self.thrust_max_n} N cannot hold mass_kg = {self.mass_kg} '
                 f'against gravity')

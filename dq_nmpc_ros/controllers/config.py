@@ -1,0 +1,156 @@
+"""Controller configuration: formulation, horizon, weights, constraints and solver options."""
+
+import dataclasses
+
+from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+
+CONTROLLER_TYPES = ('dq', 'baseline')
+QP_SOLVERS = ('hpipm', 'daqp', 'qrqp', 'osqp')
+UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
+
+
+def _require_positive_weights(name, values, size):
+    require(len(values) == size, f'{name} needs {size} numbers, got {list(values)}')
+    require_finite(name, *values)
+    require(all(v > 0.0 for v in values),
+            f'{name} must be positive definite (every diagonal entry > 0), got {list(values)}')
+
+
+@dataclasses.dataclass(frozen=True)
+class DqWeights(ConfigBase):
+    """Diagonal weights of the DQ-NMPC cost (paper eq. 11-12).
+
+    ``pose`` weighs ``Ln(q̂_d* ⊠ q̂) = (½φ, ½t)``: 3 rotation entries (1/rad²),
+    then 3 translation entries (1/m²). ``twist`` weighs ``(ω_d - ω, v_b,d - v_b)``.
+    ``input`` weighs ``(f_d - f, τ_d - τ)`` in 1/N² and 1/(N·m)².
+    """
+
+    pose: tuple[float, ...] = (40.0, 40.0, 40.0, 800.0, 800.0, 800.0)
+    twist: tuple[float, ...] = (0.5, 0.5, 0.5, 1.0, 1.0, 1.0)
+    input: tuple[float, ...] = (0.02, 400.0, 400.0, 400.0)
+    terminal_pose: tuple[float, ...] = (40.0, 40.0, 40.0, 800.0, 800.0, 800.0)
+    terminal_twist: tuple[float, ...] = (0.5, 0.5, 0.5, 1.0, 1.0, 1.0)
+
+    def validate(self):
+        """Every weight is a positive diagonal of the right size."""
+        for name, size in (('pose', 6), ('twist', 6), ('input', 4), ('terminal_pose', 6),
+                           ('terminal_twist', 6)):
+            _require_positive_weights(f'dq.{name}', getattr(self, name), size)
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineWeights(ConfigBase):
+    """Diagonal weights of the baseline NMPC (Sun et al., T-RO 2022).
+
+    ``attitude`` weighs the vector part of ``r_d* ⊗ r`` (short way).
+    """
+
+    position: tuple[float, ...] = (200.0, 200.0, 500.0)
+    velocity: tuple[float, ...] = (1.0, 1.0, 1.0)
+    attitude: tuple[float, ...] = (5.0, 5.0, 200.0)
+    rates: tuple[float, ...] = (1.0, 1.0, 1.0)
+    input: tuple[float, ...] = (0.02, 400.0, 400.0, 400.0)
+    terminal_position: tuple[float, ...] = (200.0, 200.0, 500.0)
+    terminal_velocity: tuple[float, ...] = (1.0, 1.0, 1.0)
+    terminal_attitude: tuple[float, ...] = (5.0, 5.0, 200.0)
+    terminal_rates: tuple[float, ...] = (1.0, 1.0, 1.0)
+
+    def validate(self):
+        """Every weight is a positive diagonal of the right size."""
+        for field in dataclasses.fields(self):
+            size = 4 if field.name == 'input' else 3
+            _require_positive_weights(f'baseline.{field.name}', getattr(self, field.name), size)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig(ConfigBase):
+    """Everything the NMPC needs besides the vehicle, loaded from config/controller.yaml."""
+
+    #: Formulation: 'dq' (DQ-NMPC) or 'baseline' (Sun et al.).
+    controller_type: str = 'dq'
+    #: Horizon: N shooting intervals over horizon_s seconds (RK4 on each).
+    horizon_steps: int = 20
+    horizon_s: float = 1.5
+    #: RK4 substeps inside one shooting interval.
+    integrator_substeps: int = 1
+    #: QP back end: 'hpipm' (structured, default), 'daqp' (condensed), 'qrqp', 'osqp'.
+    qp_solver: str = 'hpipm'
+    #: HPIPM: mode ('speed_abs', 'speed', 'balance', 'robust'), iteration cap, and the value
+    #: that replaces infinite bounds (HPIPM stalls with huge ones).
+    hpipm_mode: str = 'speed'
+    qp_max_iter: int = 50
+    qp_inf: float = 1.0e4
+    #: 'rti': one Gauss-Newton QP per control step. 'sqp': iterate to the tolerance.
+    sqp_mode: str = 'rti'
+    sqp_max_iter: int = 100
+    sqp_tol: float = 1.0e-6
+    #: Full SQP: Levenberg-Marquardt damping added to the Gauss-Newton Hessian.
+    sqp_levenberg_marquardt: float = 0.0
+    #: Unit norm of the primary part (eq. 17): 'soft' (a least-squares penalty with weight
+    #: unit_norm_weight), 'equality', 'inequality' (|P|² within 1 ± unit_norm_band), 'none'.
+    unit_norm: str = 'soft'
+    unit_norm_weight: float = 10.0
+    unit_norm_band: float = 1.0e-3
+    #: Bound the predicted body rates by the vehicle's body_rate_max_rad_s.
+    bound_body_rates: bool = True
+    #: Full SQP from the current guess whenever the position error exceeds this (m) or the
+    #: attitude error exceeds start_sqp_angle_rad; RTI alone diverges from large errors.
+    start_sqp_position_m: float = 1.0
+    start_sqp_angle_rad: float = 1.0
+    #: SQP iterations run at start-up and on a large error before RTI takes over.
+    recovery_sqp_iterations: int = 10
+    #: Consecutive solver failures before the safe hover/level command.
+    max_consecutive_failures: int = 3
+    #: Compile the linearization to C with the system compiler (cached on disk).
+    compile: bool = True
+    #: Weights of each formulation.
+    dq: DqWeights = dataclasses.field(default_factory=DqWeights)
+    baseline: BaselineWeights = dataclasses.field(default_factory=BaselineWeights)
+
+    def validate(self):
+        """Raise ValueError for an invalid option, naming it."""
+        require(self.controller_type in CONTROLLER_TYPES,
+                f'controller_type must be one of {CONTROLLER_TYPES}, got {self.controller_type!r}')
+        require(self.qp_solver in QP_SOLVERS,
+                f'qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}')
+        require(self.hpipm_mode in ('speed_abs', 'speed', 'balance', 'robust'),
+                f'hpipm_mode must be speed_abs, speed, balance or robust, got {self.hpipm_mode!r}')
+        require(self.sqp_mode in ('rti', 'sqp'),
+                f'sqp_mode must be rti or sqp, got {self.sqp_mode!r}')
+        require(self.unit_norm in UNIT_NORM_MODES,
+                f'unit_norm must be one of {UNIT_NORM_MODES}, got {self.unit_norm!r}')
+        require(2 <= self.horizon_steps <= 200,
+                f'horizon_steps must be in [2, 200], got {self.horizon_steps}')
+        require_finite('horizon_s', self.horizon_s)
+        require(0.0 < self.horizon_s <= 10.0, f'horizon_s must be in (0, 10], got {self.horizon_s}')
+        require(1 <= self.integrator_substeps <= 20,
+                f'integrator_substeps must be in [1, 20], got {self.integrator_substeps}')
+        require(1 <= self.qp_max_iter <= 1000,
+                f'qp_max_iter must be in [1, 1000], got {self.qp_max_iter}')
+        require(self.qp_inf >= 1.0, f'qp_inf must be >= 1, got {self.qp_inf}')
+        require(1 <= self.sqp_max_iter <= 10000,
+                f'sqp_max_iter must be in [1, 10000], got {self.sqp_max_iter}')
+        require(self.sqp_tol > 0.0, f'sqp_tol must be positive, got {self.sqp_tol}')
+        require(self.sqp_levenberg_marquardt >= 0.0,
+                f'sqp_levenberg_marquardt must be >= 0, got {self.sqp_levenberg_marquardt}')
+        require(self.unit_norm_weight >= 0.0,
+                f'unit_norm_weight must be >= 0, got {self.unit_norm_weight}')
+        require(0.0 < self.unit_norm_band < 0.5,
+                f'unit_norm_band must be in (0, 0.5), got {self.unit_norm_band}')
+        require(self.start_sqp_position_m > 0.0 and self.start_sqp_angle_rad > 0.0,
+                f'start_sqp thresholds must be positive, got {self.start_sqp_position_m}, '
+                f'{self.start_sqp_angle_rad}')
+        require(1 <= self.recovery_sqp_iterations <= 1000,
+                f'recovery_sqp_iterations must be in [1, 1000], got '
+                f'{self.recovery_sqp_iterations}')
+        require(self.max_consecutive_failures >= 1,
+                f'max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}')
+
+    @property
+    def step_s(self):
+        """Shooting interval T/N (s)."""
+        return self.horizon_s / self.horizon_steps
+
+    def weights_for(self, controller_type=None):
+        """The weight set of ``controller_type`` (default: this config's)."""
+        return getattr(self, controller_type or self.controller_type)

@@ -1,0 +1,68 @@
+"""DQ-NMPC (paper, section III): pose error in the Lie algebra of unit dual quaternions.
+
+State (14,): unit dual quaternion q̂ (8) and dual twist (ω, v_b) (6); input
+``(f, τ)``. Stage residual, weighted by the roots of the diagonal weights:
+``Ln(q̂_d* ⊠ q̂)`` (6, short way), ``ω̂_d - ω̂`` (6), ``û_d - û`` (4).
+"""
+
+import numpy as np
+
+from dq_nmpc_ros.algebra.backend import ops_for
+from dq_nmpc_ros.algebra.dual_quaternion import dq_error, dq_from_pose, dq_log
+from dq_nmpc_ros.controllers.ocp import OcpDefinition, split_reference
+from dq_nmpc_ros.vehicles.dynamics import dq_dynamics, dq_to_ne_state, ne_to_dq_state
+
+
+class DqOcp(OcpDefinition):
+    """The DQ-NMPC optimal control problem."""
+
+    name = 'dq'
+    nx = 14
+    body_rates_slice = slice(8, 11)
+    unit_quaternion_slice = slice(0, 4)
+    sign_slice = slice(0, 8)
+
+    def continuous_dynamics(self, x, u):
+        """Eq. 7, (14,), (4,) -> (14,)."""
+        v = self.vehicle
+        return dq_dynamics(x, u, v.mass_kg, self.inertia, v.gravity_m_s2)
+
+    def from_ne_state(self, x_ne):
+        """(p, v, r, ω) -> (q̂, ω, v_b)."""
+        return ne_to_dq_state(x_ne)
+
+    def to_ne_state(self, x):
+        """(q̂, ω, v_b) -> (p, v, r, ω)."""
+        return dq_to_ne_state(x)
+
+    def _reference_state(self, ref):
+        position, velocity, rotation, rates, _, _ = split_reference(ref)
+        return ne_to_dq_state(ops_for(ref).concat([position, velocity, rotation, rates]))
+
+    def _pose_and_twist_error(self, x, ref):
+        x_d = self._reference_state(ref)
+        pose_error = dq_log(dq_error(x_d[0:8], x[0:8]), short_way=True)
+        return ops_for(x).concat([pose_error, x_d[8:14] - x[8:14]])
+
+    def stage_error(self, x, u, ref):
+        """(Ln(q̂_d* ⊠ q̂), ω̂_d - ω̂, û_d - û), (16,)."""
+        return ops_for(x).concat([self._pose_and_twist_error(x, ref), self.input_error(u, ref)])
+
+    def terminal_error(self, x, ref):
+        """(Ln(q̂_d* ⊠ q̂), ω̂_d - ω̂), (12,)."""
+        return self._pose_and_twist_error(x, ref)
+
+    def stage_weights(self):
+        """(pose (6), twist (6), input (4))."""
+        w = self.config.dq
+        return np.concatenate([w.pose, w.twist, w.input])
+
+    def terminal_weights(self):
+        """(terminal_pose (6), terminal_twist (6))."""
+        w = self.config.dq
+        return np.concatenate([w.terminal_pose, w.terminal_twist])
+
+    @staticmethod
+    def pose_of(position, rotation):
+        """Unit dual quaternion of a pose (helper for tests and tools)."""
+        return dq_from_pose(position, rotation)

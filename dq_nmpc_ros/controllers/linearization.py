@@ -1,0 +1,177 @@
+"""The Gauss-Newton linearization of a whole horizon, built once, evaluated in one call.
+
+Decision variables ``w = (x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N)``.
+One call of :attr:`Linearization.function` evaluates, for every stage at once
+(a CasADi ``map`` over a per-stage SX function, compiled to C):
+
+- the gaps ``F(x_k, u_k) - x_{k+1}`` and their Jacobians ``A_k``, ``B_k``;
+- the weighted least-squares residual ``r_k`` and its Jacobian ``J_k``, giving
+  the Gauss-Newton Hessian ``J_kᵀ J_k`` and the gradient ``J_kᵀ r_k``;
+- the unit-norm constraint ``h(x_k) = |P|² - 1`` and its Jacobian ``C_k``;
+
+and assembles them into the sparse QP in the step ``Δw`` that HPIPM's
+structure expects: rows ``[gap_0, C_0, gap_1, C_1, ..., C_N]`` with the gap rows
+``A_k Δx_k + B_k Δu_k - Δx_{k+1} = -gap_k``.
+
+Weights enter as inputs (square roots of the diagonals), so retuning them never
+rebuilds or recompiles anything.
+"""
+
+import casadi as ca
+import numpy as np
+
+from dq_nmpc_ros.controllers.codegen import compile_function
+from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE
+
+#: Outputs of the linearization function, in order.
+OUTPUTS = ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx', 'cost', 'stage_grad', 'terminal_grad',
+           'gaps', 'jac_x', 'jac_u', 'norm_value', 'norm_jac')
+
+
+class Linearization:
+    """Builds the QP data of one SQP iteration for an OCP definition."""
+
+    def __init__(self, ocp, compile_code=True):
+        self.ocp = ocp
+        config = ocp.config
+        self.N = N = config.horizon_steps
+        self.nx = nx = ocp.nx
+        self.nu = nu = ocp.nu
+        self.nz = nx + nu
+        self.nw = N * self.nz + nx
+        self.unit_norm = config.unit_norm
+        self.nh = 1 if self.unit_norm in ('equality', 'inequality') else 0
+        self.stage_weight_size = len(ocp.stage_weights()) + 1
+        self.terminal_weight_size = len(ocp.terminal_weights()) + 1
+        stage, terminal = self._stage_functions()
+        self.function = self._horizon_function(stage, terminal)
+        self.compiled = False
+        if compile_code:
+            compiled = compile_function(self.function)
+            self.compiled = compiled is not self.function
+            self.function = compiled
+        lbu, ubu = ocp.input_bounds()
+        lbs, ubs = ocp.state_bounds()
+        self.lbu, self.ubu, self.lbs, self.ubs = lbu, ubu, lbs, ubs
+        self.sparsity_h = self.function.sparsity_out(0)
+        self.sparsity_a = self.function.sparsity_out(2)
+
+    # --- symbolic construction ------------------------------------------------------
+    def _residual(self, error, sqrt_weights, x):
+        """Weighted residual, with the soft unit-norm penalty as its last entry."""
+        n = error.shape[0]
+        penalty = self.ocp.unit_norm_residual(x) - 1.0 if self.unit_norm == 'soft' else 0.0
+        return ca.vertcat(sqrt_weights[0:n] * error, sqrt_weights[n] * penalty)
+
+    def _stage_functions(self):
+        ocp = self.ocp
+        x = ca.SX.sym('x', self.nx)
+        u = ca.SX.sym('u', self.nu)
+        x_next = ca.SX.sym('x_next', self.nx)
+        ref = ca.SX.sym('ref', REFERENCE_SIZE)
+        sqrt_w = ca.SX.sym('sqrt_w', self.stage_weight_size)
+        sqrt_wn = ca.SX.sym('sqrt_wn', self.terminal_weight_size)
+        z = ca.vertcat(x, u)
+        x_plus = ocp.discrete_dynamics(x, u)
+        residual = self._residual(ocp.stage_error(x, u, ref), sqrt_w, x)
+        jac = ca.jacobian(residual, z)
+        norm_value = ocp.unit_norm_residual(x) - 1.0
+        stage = ca.Function('stage', [x, u, x_next, ref, sqrt_w], [
+            x_plus - x_next, ca.jacobian(x_plus, x), ca.jacobian(x_plus, u),
+            ca.mtimes(jac.T, jac), ca.mtimes(jac.T, residual), norm_value,
+            ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual)])
+        residual_n = self._residual(ocp.terminal_error(x, ref), sqrt_wn, x)
+        jac_n = ca.jacobian(residual_n, x)
+        terminal = ca.Function('terminal', [x, ref, sqrt_wn], [
+            ca.mtimes(jac_n.T, jac_n), ca.mtimes(jac_n.T, residual_n), norm_value,
+            ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual_n)])
+        return stage, terminal
+
+    def _horizon_function(self, stage, terminal):
+        N, nx, nu, nz, nh = self.N, self.nx, self.nu, self.nz, self.nh
+        w = ca.MX.sym('w', self.nw)
+        x0 = ca.MX.sym('x0', nx)
+        refs = ca.MX.sym('refs', REFERENCE_SIZE, N + 1)
+        sqrt_w = ca.MX.sym('sqrt_w', self.stage_weight_size)
+        sqrt_wn = ca.MX.sym('sqrt_wn', self.terminal_weight_size)
+        bounds = ca.MX.sym('bounds', 4, max(nx, nu))  # rows: lbu, ubu, lbs, ubs (padded)
+        norm_bounds = ca.MX.sym('norm_bounds', 2)
+
+        z = ca.reshape(w[0:N * nz], nz, N)
+        xs, us = z[0:nx, :], z[nx:nz, :]
+        x_last = w[N * nz:]
+        x_next = ca.horzcat(xs[:, 1:], x_last)
+        gaps, jac_x, jac_u, hess, grad, h, jac_h, costs = stage.map(N)(
+            xs, us, x_next, refs[:, 0:N], sqrt_w)
+        hess_n, grad_n, h_n, jac_h_n, cost_n = terminal(x_last, refs[:, N], sqrt_wn)
+
+        hessian = ca.diagcat(*[hess[:, k * nz:(k + 1) * nz] for k in range(N)], hess_n)
+        gradient = ca.vertcat(ca.vec(grad), grad_n)
+
+        minus_eye = -ca.MX.eye(nx)
+        rows, lower, upper = [], [], []
+        for k in range(N):
+            left = ca.MX(nx, k * nz)
+            right = ca.MX(nx, self.nw - (k + 1) * nz - nx)
+            block = ca.horzcat(jac_x[:, k * nx:(k + 1) * nx], jac_u[:, k * nu:(k + 1) * nu])
+            rows.append(ca.horzcat(left, block, minus_eye, right))
+            lower.append(-gaps[:, k])
+            upper.append(-gaps[:, k])
+            if nh and k > 0:
+                c_row = ca.horzcat(ca.MX(nh, k * nz), jac_h[:, k * nx:(k + 1) * nx],
+                                   ca.MX(nh, self.nw - k * nz - nx))
+                rows.append(c_row)
+                lower.append(norm_bounds[0] - h[:, k])
+                upper.append(norm_bounds[1] - h[:, k])
+        if nh:
+            rows.append(ca.horzcat(ca.MX(nh, N * nz), jac_h_n))
+            lower.append(norm_bounds[0] - h_n)
+            upper.append(norm_bounds[1] - h_n)
+        a_matrix = ca.vertcat(*rows)
+
+        lbu, ubu = bounds[0, 0:nu].T, bounds[1, 0:nu].T
+        lbs, ubs = bounds[2, 0:nx].T, bounds[3, 0:nx].T
+        lower_w = ca.vertcat(ca.repmat(ca.vertcat(lbs, lbu), N, 1), lbs) - w
+        upper_w = ca.vertcat(ca.repmat(ca.vertcat(ubs, ubu), N, 1), ubs) - w
+        step_x0 = x0 - w[0:nx]
+        lower_w = ca.vertcat(step_x0, lower_w[nx:])
+        upper_w = ca.vertcat(step_x0, upper_w[nx:])
+        cost = ca.sum2(costs) + cost_n
+        return ca.Function(
+            f'lin_{self.ocp.name}_n{N}', [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds],
+            [hessian, gradient, a_matrix, ca.vertcat(*lower), ca.vertcat(*upper), lower_w,
+             upper_w, cost, grad, grad_n, gaps, jac_x, jac_u, ca.horzcat(h, h_n),
+             ca.horzcat(jac_h, jac_h_n)],
+            ['w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds'], list(OUTPUTS))
+
+    # --- numeric helpers --------------------------------------------------------------
+    def bounds_matrix(self):
+        """The (4, max(nx, nu)) bounds input: rows lbu, ubu, lbs, ubs (inf-padded)."""
+        width = max(self.nx, self.nu)
+        matrix = np.zeros((4, width))
+        matrix[0, :self.nu] = self.lbu
+        matrix[1, :self.nu] = self.ubu
+        matrix[2, :self.nx] = self.lbs
+        matrix[3, :self.nx] = self.ubs
+        return matrix
+
+    def norm_bounds(self):
+        """Bounds on ``|P|² - 1``: 0 for equality, ±band for inequality."""
+        band = self.ocp.config.unit_norm_band if self.unit_norm == 'inequality' else 0.0
+        return np.array([-band, band])
+
+    def structure(self):
+        """HPIPM's block sizes ``N, nx, nu, ng``."""
+        ng = [0] + [self.nh] * self.N
+        return {'N': self.N, 'nx': [self.nx] * (self.N + 1), 'nu': [self.nu] * self.N + [0],
+                'ng': ng}
+
+    def split(self, w):
+        """Split ``w`` (nw,) into states (N+1, nx) and inputs (N, nu)."""
+        z = w[:self.N * self.nz].reshape(self.N, self.nz)
+        xs = np.vstack([z[:, :self.nx], w[self.N * self.nz:][None, :]])
+        return xs, z[:, self.nx:]
+
+    def join(self, xs, us):
+        """Inverse of :meth:`split`."""
+        return np.concatenate([np.hstack([xs[:-1], us]).reshape(-1), xs[-1]])

@@ -1,0 +1,218 @@
+"""The NMPC controller: measured state and reference in, a bounded command out.
+
+``NmpcController.step`` never raises on bad numbers. Its policy, per call:
+
+1. An invalid state (wrong shape, NaN/inf, quaternion norm off by more than
+   ``QUATERNION_TOLERANCE``) is not solved: status ``invalid_state`` and the
+   fallback command below.
+2. Otherwise the iterate is warm-started (shifted by the elapsed time), the
+   measured state becomes the initial-state constraint, and one RTI step runs,
+   or up to ``recovery_sqp_iterations`` SQP iterations at start-up and when the
+   pose error is large.
+3. A failed QP or non-finite step keeps the previous solution, shifted, and
+   commands from it (status ``qp_failed`` / ``nonfinite``). After
+   ``max_consecutive_failures`` in a row the command becomes the safe
+   hover/level command (``safe=True``) until a solve succeeds again.
+
+Commands: thrust (N) and torque (N·m) at node 0; body rates (rad/s, FLU) of the
+prediction at node 1, as rate-MPC stacks send PX4; all clipped to the bounds.
+"""
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+
+from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
+from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE, make_ocp
+from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
+from dq_nmpc_ros.vehicles.dynamics import NE_STATE_SIZE
+
+QUATERNION_TOLERANCE = 0.1
+STATUS_INVALID_STATE = 'invalid_state'
+STATUS_INVALID_REFERENCE = 'invalid_reference'
+#: Gains of the safe level command: rates = -gain * tilt vector, torque PD on the tilt.
+LEVEL_RATE_GAIN = 4.0
+
+
+@dataclasses.dataclass
+class ControlCommand:
+    """One control output."""
+
+    status: str
+    thrust_n: float
+    torque_n_m: np.ndarray
+    body_rates_rad_s: np.ndarray
+    collective_acceleration_m_s2: float
+    #: True when this is the safe hover/level command rather than an NMPC solution.
+    safe: bool
+    stats: SolveStats
+    #: Predicted Newton-Euler states (N+1, 13) of the solution the command came from.
+    predicted_states: np.ndarray = None
+
+
+class NmpcController:
+    """DQ-NMPC or the baseline, by ``config.controller_type``, on an SQP-RTI solver."""
+
+    def __init__(self, config, vehicle, compile_code=None):
+        self.config = config
+        self.vehicle = vehicle
+        self.ocp = make_ocp(config, vehicle)
+        self.solver = SqpSolver(self.ocp, compile_code=compile_code)
+        self.N = config.horizon_steps
+        self.stage_times_s = np.arange(self.N + 1) * config.step_s
+        x_ne = ca.SX.sym('x_ne', NE_STATE_SIZE)
+        x = ca.SX.sym('x', self.ocp.nx)
+        self._from_ne = ca.Function('from_ne', [x_ne], [self.ocp.from_ne_state(x_ne)])
+        self._to_ne = ca.Function('to_ne', [x], [self.ocp.to_ne_state(x)]).map(self.N + 1)
+        self.lbu, self.ubu = self.ocp.input_bounds()
+        self.rate_limit = np.asarray(vehicle.body_rate_max_rad_s)
+        self.reset()
+
+    def reset(self):
+        """Forget the warm start and the failure count (the next step starts with SQP)."""
+        self.solver.w = None
+        self.failures = 0
+        self.last_time_s = None
+        self.last_command = None
+
+    def update_config(self, config):
+        """Take new weights/bounds-free settings live; ValueError if a rebuild is needed."""
+        rebuild_fields = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
+                          'qp_solver', 'hpipm_mode', 'qp_max_iter', 'qp_inf', 'unit_norm',
+                          'unit_norm_band', 'bound_body_rates', 'compile')
+        for name in rebuild_fields:
+            if getattr(config, name) != getattr(self.config, name):
+                raise ValueError(f'{name} cannot change at run time (it needs a rebuild): '
+                                 f'{getattr(self.config, name)!r} -> {getattr(config, name)!r}')
+        self.solver.set_weights(config)
+        self.solver.config = config
+        self.config = config
+
+    # --- the control step -----------------------------------------------------------------
+    def step(self, x_ne, refs, time_s=None):
+        """Solve for the command.
+
+        ``x_ne`` (13,): measured ``(p, v, r, ω)``, world ENU / body FLU.
+        ``refs`` (N+1, 17): stage references at ``time_s + stage_times_s``
+        (see :func:`~.ocp.pack_reference`). ``time_s``: the state's time, used to
+        shift the warm start; None means no shift.
+        """
+        x_ne = self._valid_state(x_ne)
+        refs = self._valid_reference(refs)
+        if x_ne is None or refs is None:
+            status = STATUS_INVALID_STATE if x_ne is None else STATUS_INVALID_REFERENCE
+            return self._fallback(SolveStats(status=status), x_ne)
+        x0 = np.asarray(self._from_ne(x_ne)).reshape(-1)
+        solver = self.solver
+        iterations = 1
+        if solver.w is None:
+            solver.initialize(x0)
+            iterations = self.config.recovery_sqp_iterations
+        else:
+            self._shift(time_s)
+            x0 = self.ocp.align_sign(x0, solver.trajectory[0][0])
+            if self._large_error(x_ne, refs[0]):
+                iterations = self.config.recovery_sqp_iterations
+        self.last_time_s = time_s
+        stats = solver.solve(x0, refs.T, max_iterations=iterations)
+        if stats.status != STATUS_OK:
+            return self._fallback(stats, x_ne)
+        self.failures = 0
+        return self._command(stats)
+
+    def _valid_state(self, x_ne):
+        try:
+            x = np.asarray(x_ne, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            return None
+        if x.shape != (NE_STATE_SIZE,) or not np.all(np.isfinite(x)):
+            return None
+        norm = np.linalg.norm(x[6:10])
+        if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+            return None
+        x = x.copy()
+        x[6:10] /= norm
+        return x
+
+    def _valid_reference(self, refs):
+        try:
+            refs = np.asarray(refs, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if refs.shape != (self.N + 1, REFERENCE_SIZE) or not np.all(np.isfinite(refs)):
+            return None
+        norms = np.linalg.norm(refs[:, 6:10], axis=1)
+        if np.any(np.abs(norms - 1.0) > QUATERNION_TOLERANCE):
+            return None
+        refs = refs.copy()
+        refs[:, 6:10] /= norms[:, None]
+        return refs
+
+    def _shift(self, time_s):
+        """Move the warm start forward by the time since the last step."""
+        if time_s is None or self.last_time_s is None:
+            return
+        elapsed = time_s - self.last_time_s
+        if not elapsed > 0.0:
+            return
+        xs, us = self.solver.trajectory
+        h = self.config.step_s
+        grid = self.stage_times_s
+        query = np.minimum(grid + elapsed, grid[-1])
+        xs = np.column_stack([np.interp(query, grid, xs[:, i]) for i in range(xs.shape[1])])
+        u_grid = grid[:-1]
+        u_query = np.minimum(u_grid + elapsed, u_grid[-1])
+        us = np.column_stack([np.interp(u_query, u_grid, us[:, i]) for i in range(us.shape[1])])
+        del h
+        self.solver.w = self.solver.lin.join(xs, us)
+
+    def _large_error(self, x_ne, ref):
+        position_error = np.linalg.norm(x_ne[0:3] - ref[0:3])
+        angle = np.linalg.norm(quat_log(quat_multiply(quat_conjugate(ref[6:10]), x_ne[6:10])))
+        return (position_error > self.config.start_sqp_position_m
+                or angle > self.config.start_sqp_angle_rad)
+
+    # --- commands -------------------------------------------------------------------------
+    def predicted_states(self):
+        """Predicted Newton-Euler states (N+1, 13) of the current iterate."""
+        xs, _ = self.solver.trajectory
+        return np.asarray(self._to_ne(xs.T)).T
+
+    def _command(self, stats, safe=False):
+        xs, us = self.solver.trajectory
+        u0 = np.clip(us[0], self.lbu, self.ubu)
+        rates = np.clip(xs[1][self.ocp.body_rates_slice], -self.rate_limit, self.rate_limit)
+        command = ControlCommand(
+            status=stats.status, thrust_n=float(u0[0]), torque_n_m=u0[1:4].copy(),
+            body_rates_rad_s=rates.copy(),
+            collective_acceleration_m_s2=float(u0[0]) / self.vehicle.mass_kg, safe=safe,
+            stats=stats, predicted_states=self.predicted_states())
+        self.last_command = command
+        return command
+
+    def _fallback(self, stats, x_ne):
+        self.failures += 1
+        if self.failures < self.config.max_consecutive_failures and self.solver.w is not None:
+            return self._command(stats)
+        return self.safe_command(stats, x_ne)
+
+    def safe_command(self, stats, x_ne=None):
+        """Hover thrust and rates/torques that level the vehicle (zero if the state is unknown)."""
+        v = self.vehicle
+        thrust = float(np.clip(v.hover_thrust_n, self.lbu[0], self.ubu[0]))
+        rates = np.zeros(3)
+        torque = np.zeros(3)
+        if x_ne is not None:
+            r = x_ne[6:10]
+            # Tilt: the rotation from level (same yaw) to r, as a body-frame vector.
+            tilt = np.array([r[0] * r[1] - r[2] * r[3], r[0] * r[2] + r[1] * r[3], 0.0]) * 2.0
+            rates = np.clip(-LEVEL_RATE_GAIN * tilt, -self.rate_limit, self.rate_limit)
+            torque = v.inertia_matrix @ (LEVEL_RATE_GAIN * (rates - x_ne[10:13]) * 5.0)
+            torque = np.clip(torque, self.lbu[1:4], self.ubu[1:4])
+        command = ControlCommand(
+            status=stats.status, thrust_n=thrust, torque_n_m=torque, body_rates_rad_s=rates,
+            collective_acceleration_m_s2=thrust / v.mass_kg, safe=True, stats=stats,
+            predicted_states=None)
+        self.last_command = command
+        return command

@@ -1,0 +1,192 @@
+"""QP back ends for the Gauss-Newton step, chosen by name.
+
+All of them solve the same QP in ``Δw`` (see :mod:`.linearization`) and return
+the step with multipliers in CasADi's convention, ``H Δw + g + Aᵀ λ_a + λ_x = 0``:
+
+- ``hpipm``: the sparse OCP-structured QP, HPIPM's Riccati interior point;
+- ``daqp``: DAQP (dense active set) on the QP condensed onto the inputs, whose
+  Hessian is positive definite; the sparse one is singular for the 8-number
+  dual-quaternion state (a 6-number residual) and DAQP diverges on it;
+- ``qrqp`` and ``osqp``: CasADi's other sparse plugins, for comparison.
+"""
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+
+
+@dataclasses.dataclass
+class QpSolution:
+    """Result of one QP solve: step (nw,), multipliers, status, iterations."""
+
+    step: np.ndarray
+    lam_a: np.ndarray
+    lam_x: np.ndarray
+    success: bool
+    iterations: int
+    message: str
+
+
+def _array(value):
+    return np.asarray(value, dtype=float).reshape(-1)
+
+
+class SparseQp:
+    """A CasADi conic plugin on the sparse QP (HPIPM with the OCP structure)."""
+
+    def __init__(self, linearization, plugin, config):
+        options = {'error_on_fail': False}
+        if plugin == 'hpipm':
+            options.update(linearization.structure())
+            options['inf'] = config.qp_inf
+            options['hpipm'] = {'mode': config.hpipm_mode, 'iter_max': config.qp_max_iter}
+        elif plugin == 'osqp':
+            options['osqp'] = {'verbose': False, 'max_iter': 50 * config.qp_max_iter,
+                               'eps_abs': 1e-8, 'eps_rel': 1e-8, 'polish': True}
+        elif plugin == 'qrqp':
+            options.update({'print_iter': False, 'print_header': False,
+                            'max_iter': config.qp_max_iter * 20})
+        self.plugin = plugin
+        self.solver = ca.conic(f'qp_{plugin}', plugin, {'h': linearization.sparsity_h,
+                                                       'a': linearization.sparsity_a}, options)
+
+    def solve(self, out):
+        """Solve the QP from the linearization's outputs (dict of DMs) -> QpSolution."""
+        sol = self.solver(h=out['H'], g=out['g'], a=out['A'], lba=out['lba'], uba=out['uba'],
+                          lbx=out['lbx'], ubx=out['ubx'])
+        stats = self.solver.stats()
+        step = _array(sol['x'])
+        success = bool(stats.get('success', False)) and bool(np.all(np.isfinite(step)))
+        return QpSolution(step, _array(sol['lam_a']), _array(sol['lam_x']), success,
+                          int(stats.get('iter_count', -1) or 0),
+                          str(stats.get('return_status', stats.get('unified_return_status', ''))))
+
+
+class CondensedDaqp:
+    """DAQP on the QP condensed onto the input steps (Δu_0 ... Δu_{N-1})."""
+
+    def __init__(self, linearization, config):
+        self.lin = linearization
+        lin = linearization
+        self.N, self.nx, self.nu, self.nz, self.nh = lin.N, lin.nx, lin.nu, lin.nz, lin.nh
+        self.n_inputs = self.N * self.nu
+        self.input_index = np.concatenate(
+            [k * self.nz + self.nx + np.arange(self.nu) for k in range(self.N)])
+        bounded = np.isfinite(lin.lbs) | np.isfinite(lin.ubs)
+        self.state_index = np.concatenate(
+            [k * self.nz + np.flatnonzero(bounded) for k in range(1, self.N)]
+            + [self.N * self.nz + np.flatnonzero(bounded)]).astype(int)
+        n_general = len(self.state_index) + self.N * self.nh
+        self.solver = ca.conic('qp_daqp', 'daqp', {
+            'h': ca.Sparsity.dense(self.n_inputs, self.n_inputs),
+            'a': ca.Sparsity.dense(n_general, self.n_inputs)}, {'error_on_fail': False})
+
+    def _affine_map(self, jac_x, jac_u, gaps, step_x0):
+        """``Δw = M Δu + m`` from the linearized dynamics, shapes (nw, N nu), (nw,)."""
+        nx, nu, nz, N = self.nx, self.nu, self.nz, self.N
+        matrix = np.zeros((self.lin.nw, self.n_inputs))
+        offset = np.zeros(self.lin.nw)
+        x_matrix = np.zeros((nx, self.n_inputs))
+        x_offset = step_x0.copy()
+        for k in range(N):
+            rows = slice(k * nz, k * nz + nx)
+            matrix[rows] = x_matrix
+            offset[rows] = x_offset
+            matrix[k * nz + nx + np.arange(nu), k * nu + np.arange(nu)] = 1.0
+            a_k = jac_x[:, k * nx:(k + 1) * nx]
+            b_k = jac_u[:, k * nu:(k + 1) * nu]
+            x_matrix = a_k @ x_matrix
+            x_matrix[:, k * nu:(k + 1) * nu] += b_k
+            x_offset = a_k @ x_offset + gaps[:, k]
+        matrix[N * nz:] = x_matrix
+        offset[N * nz:] = x_offset
+        return matrix, offset
+
+    def solve(self, out):
+        """Solve from the linearization's outputs (dict of DMs) -> QpSolution."""
+        lin = self.lin
+        hessian = ca.DM(out['H']).full()
+        gradient = _array(out['g'])
+        lbx, ubx = _array(out['lbx']), _array(out['ubx'])
+        jac_x, jac_u, gaps = out['jac_x'].full(), out['jac_u'].full(), out['gaps'].full()
+        matrix, offset = self._affine_map(jac_x, jac_u, gaps, lbx[:lin.nx])
+        h_c = matrix.T @ hessian @ matrix
+        g_c = matrix.T @ (hessian @ offset + gradient)
+        rows_a, lower_a, upper_a = [], [], []
+        if len(self.state_index):
+            rows_a.append(matrix[self.state_index])
+            lower_a.append(lbx[self.state_index] - offset[self.state_index])
+            upper_a.append(ubx[self.state_index] - offset[self.state_index])
+        a_full = ca.DM(out['A']).full()
+        lba, uba = _array(out['lba']), _array(out['uba'])
+        norm_rows = self._norm_rows()
+        if len(norm_rows):
+            rows_a.append(a_full[norm_rows] @ matrix)
+            shift = a_full[norm_rows] @ offset
+            lower_a.append(lba[norm_rows] - shift)
+            upper_a.append(uba[norm_rows] - shift)
+        a_c = np.vstack(rows_a) if rows_a else np.zeros((0, self.n_inputs))
+        lower_c = np.concatenate(lower_a) if lower_a else np.zeros(0)
+        upper_c = np.concatenate(upper_a) if upper_a else np.zeros(0)
+        sol = self.solver(h=0.5 * (h_c + h_c.T), g=g_c, a=a_c, lba=lower_c, uba=upper_c,
+                          lbx=lbx[self.input_index], ubx=ubx[self.input_index])
+        stats = self.solver.stats()
+        du = _array(sol['x'])
+        step = matrix @ du + offset
+        lam_x, lam_a = self._multipliers(hessian, gradient, a_full, step, _array(sol['lam_x']),
+                                         _array(sol['lam_a']), norm_rows)
+        success = bool(stats.get('success', False)) and bool(np.all(np.isfinite(step)))
+        return QpSolution(step, lam_a, lam_x, success, int(stats.get('iter_count', -1) or 0),
+                          str(stats.get('return_status', '')))
+
+    def _norm_rows(self):
+        """Row indices of the unit-norm constraints in the sparse A."""
+        if not self.nh:
+            return np.zeros(0, dtype=int)
+        rows, row = [], 0
+        for k in range(self.N):
+            row += self.nx
+            if k > 0:
+                rows.append(row)
+                row += self.nh
+        rows.append(row)
+        return np.asarray(rows, dtype=int)
+
+    def _multipliers(self, hessian, gradient, a_full, step, lam_inputs, lam_general, norm_rows):
+        """Recover the sparse QP's multipliers from the condensed ones (backward sweep)."""
+        lin, nx, nz, N = self.lin, self.nx, self.nz, self.N
+        lam_x = np.zeros(lin.nw)
+        lam_x[self.input_index] = lam_inputs
+        n_state = len(self.state_index)
+        lam_x[self.state_index] = lam_general[:n_state]
+        lam_a = np.zeros(a_full.shape[0])
+        lam_a[norm_rows] = lam_general[n_state:]
+        residual = hessian @ step + gradient + lam_x + a_full.T @ lam_a
+        gap_rows = self._gap_rows()
+        # Column of x_{k+1} holds -I from gap k and A_{k+1}ᵀ from gap k+1.
+        lam_next = np.zeros(nx)
+        for k in range(N - 1, -1, -1):
+            cols = slice((k + 1) * nz, (k + 1) * nz + nx)
+            lam_k = residual[cols] + (a_full[gap_rows[k + 1]][:, cols].T @ lam_next
+                                      if k + 1 < N else 0.0)
+            lam_a[gap_rows[k]] = lam_k
+            lam_next = lam_k
+        # x_0 is fixed by its bounds: its multiplier closes stationarity.
+        full = hessian @ step + gradient + a_full.T @ lam_a + lam_x
+        lam_x[:nx] -= full[:nx]
+        return lam_x, lam_a
+
+    def _gap_rows(self):
+        rows, row = [], 0
+        for k in range(self.N):
+            rows.append(np.arange(row, row + self.nx))
+            row += self.nx + (self.nh if k > 0 else 0)
+        return rows
+
+
+def make_qp(linearization, config):
+    """The QP back end named by ``config.qp_solver``."""
+    if config.qp_solver == 'daqp':
+        return CondensedDaqp(linearization, config)
+    return SparseQp(linearization, config.qp_solver, config)

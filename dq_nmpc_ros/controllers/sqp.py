@@ -1,0 +1,215 @@
+"""SQP with a Gauss-Newton Hessian: real-time iterations (RTI) and a full-SQP mode.
+
+One RTI step = one linearization (compiled, all stages in one call) + one QP.
+The iterate is warm-started from the previous solution shifted by one stage;
+the measured state enters as the initial-state constraint ``Δx_0 = x_0 - w_x0``.
+The full-SQP mode repeats the step with a backtracking line search on an l1
+merit function until the KKT residuals fall below ``sqp_tol``.
+
+Nothing here raises in the control path: a failed or non-finite QP keeps the
+previous iterate and reports the status.
+"""
+
+import dataclasses
+import time
+
+import casadi as ca
+import numpy as np
+
+from dq_nmpc_ros.controllers.linearization import OUTPUTS, Linearization
+from dq_nmpc_ros.controllers.qp import make_qp
+
+STATUS_OK = 'ok'
+STATUS_QP_FAILED = 'qp_failed'
+STATUS_NONFINITE = 'nonfinite'
+STATUS_MAX_ITER = 'max_iter'
+
+
+@dataclasses.dataclass
+class SolveStats:
+    """Statistics of one solve (one RTI step, or a whole full-SQP run)."""
+
+    status: str = STATUS_OK
+    sqp_iterations: int = 0
+    qp_iterations: int = 0
+    #: KKT residuals (inf-norms) at the last linearization point, with the multipliers of the
+    #: QP before it: stationarity, equality, inequality, complementarity.
+    kkt: dict = dataclasses.field(default_factory=dict)
+    cost: float = float('nan')
+    linearization_ms: float = 0.0
+    qp_ms: float = 0.0
+    step_ms: float = 0.0
+    qp_message: str = ''
+
+    @property
+    def kkt_max(self):
+        """The largest of the KKT residuals."""
+        return max(self.kkt.values()) if self.kkt else float('nan')
+
+
+class SqpSolver:
+    """Gauss-Newton SQP on an :class:`~.ocp.OcpDefinition`."""
+
+    def __init__(self, ocp, compile_code=None):
+        config = ocp.config
+        self.ocp = ocp
+        self.config = config
+        compile_code = config.compile if compile_code is None else compile_code
+        self.lin = Linearization(ocp, compile_code=compile_code)
+        self.qp = make_qp(self.lin, config)
+        self.bounds = self.lin.bounds_matrix()
+        self.norm_bounds = self.lin.norm_bounds()
+        self.set_weights(config)
+        self.w = None
+        self.lam_a = None
+        self.lam_x = None
+
+    # --- set-up ---------------------------------------------------------------------------
+    def set_weights(self, config):
+        """Take the weights of ``config`` (same formulation); no rebuild, no recompile."""
+        ocp_weights = type(self.ocp)(config, self.ocp.vehicle)
+        norm_weight = config.unit_norm_weight
+        self.sqrt_w = np.sqrt(np.append(ocp_weights.stage_weights(), norm_weight))
+        self.sqrt_wn = np.sqrt(np.append(ocp_weights.terminal_weights(), norm_weight))
+
+    def initialize(self, x0, inputs=None):
+        """Guess: ``x0`` at every node, the given inputs (N, 4) or hover."""
+        N = self.lin.N
+        xs = np.tile(np.asarray(x0, dtype=float), (N + 1, 1))
+        us = np.tile(self.ocp.hover_input(), (N, 1)) if inputs is None else np.asarray(inputs)
+        self.w = self.lin.join(xs, us)
+        self.lam_a = np.zeros(self.lin.sparsity_a.size1())
+        self.lam_x = np.zeros(self.lin.nw)
+
+    def shift(self):
+        """Warm start: move the iterate one stage forward, repeating the last node."""
+        xs, us = self.lin.split(self.w)
+        xs = np.vstack([xs[1:], xs[-1:]])
+        us = np.vstack([us[1:], us[-1:]])
+        self.w = self.lin.join(xs, us)
+
+    @property
+    def trajectory(self):
+        """Predicted states (N+1, nx) and inputs (N, 4) of the current iterate."""
+        return self.lin.split(self.w)
+
+    # --- one iteration ------------------------------------------------------------------
+    def _linearize(self, w, x0, refs):
+        values = self.lin.function(w, x0, refs, self.sqrt_w, self.sqrt_wn, self.bounds,
+                                   self.norm_bounds)
+        return dict(zip(OUTPUTS, values))
+
+    def kkt_residuals(self, out):
+        """KKT residuals at the linearization point ``out`` with the current multipliers."""
+        gradient = np.asarray(out['g']).reshape(-1)
+        a_lam = np.asarray(ca.mtimes(out['A'].T, ca.DM(self.lam_a))).reshape(-1)
+        stationarity = gradient + a_lam + self.lam_x
+        lba = np.asarray(out['lba']).reshape(-1)
+        uba = np.asarray(out['uba']).reshape(-1)
+        lbx = np.asarray(out['lbx']).reshape(-1)
+        ubx = np.asarray(out['ubx']).reshape(-1)
+        nx = self.lin.nx
+        equal = lba == uba
+        equality = max(np.max(np.abs(lba[equal]), initial=0.0), np.max(np.abs(lbx[:nx])))
+        # At Δw = 0 the constraints read lba <= 0 <= uba and lbx <= 0 <= ubx.
+        inequality = max(np.max(np.maximum(lba[~equal], 0.0), initial=0.0),
+                         np.max(np.maximum(-uba[~equal], 0.0), initial=0.0),
+                         np.max(np.maximum(lbx[nx:], 0.0), initial=0.0),
+                         np.max(np.maximum(-ubx[nx:], 0.0), initial=0.0))
+        lam_up_x = np.maximum(self.lam_x[nx:], 0.0)
+        lam_low_x = np.maximum(-self.lam_x[nx:], 0.0)
+        slack_up = np.where(np.isfinite(ubx[nx:]), ubx[nx:], 0.0)
+        slack_low = np.where(np.isfinite(lbx[nx:]), -lbx[nx:], 0.0)
+        lam_a_in = self.lam_a[~equal]
+        complementarity = max(
+            np.max(np.abs(lam_up_x * slack_up), initial=0.0),
+            np.max(np.abs(lam_low_x * slack_low), initial=0.0),
+            np.max(np.abs(np.maximum(lam_a_in, 0.0) * uba[~equal]), initial=0.0),
+            np.max(np.abs(np.maximum(-lam_a_in, 0.0) * lba[~equal]), initial=0.0))
+        return {'stationarity': float(np.max(np.abs(stationarity))),
+                'equality': float(equality), 'inequality': float(inequality),
+                'complementarity': float(complementarity)}
+
+    def _merit(self, out):
+        """l1 merit: cost + 100 * (gap and constraint violations)."""
+        lba = np.asarray(out['lba']).reshape(-1)
+        uba = np.asarray(out['uba']).reshape(-1)
+        violation = np.sum(np.maximum(lba, 0.0)) + np.sum(np.maximum(-uba, 0.0))
+        return float(out['cost']) + 100.0 * violation
+
+    def iterate(self, x0, refs, stats, damping=0.0, line_search=False):
+        """One Gauss-Newton SQP iteration from the current iterate; updates ``stats``.
+
+        Returns the QP solution and the linearization, or None for the QP if it failed.
+        """
+        t0 = time.perf_counter()
+        out = self._linearize(self.w, x0, refs)
+        t1 = time.perf_counter()
+        stats.linearization_ms += (t1 - t0) * 1e3
+        stats.kkt = self.kkt_residuals(out)
+        stats.cost = float(out['cost'])
+        if damping > 0.0:
+            out = dict(out)
+            out['H'] = out['H'] + damping * ca.DM.eye(self.lin.nw)
+        solution = self.qp.solve(out)
+        stats.qp_ms += (time.perf_counter() - t1) * 1e3
+        stats.qp_iterations += max(solution.iterations, 0)
+        stats.sqp_iterations += 1
+        stats.qp_message = solution.message
+        if not solution.success:
+            stats.status = (STATUS_NONFINITE if not np.all(np.isfinite(solution.step))
+                            else STATUS_QP_FAILED)
+            return None, out
+        alpha = 1.0
+        if line_search:
+            merit0 = self._merit(out)
+            while alpha > 1e-3:
+                trial = self._linearize(self.w + alpha * solution.step, x0, refs)
+                if self._merit(trial) <= merit0 or not np.isfinite(merit0):
+                    break
+                alpha *= 0.5
+        self.w = self.w + alpha * solution.step
+        self.lam_a = (1.0 - alpha) * self.lam_a + alpha * solution.lam_a
+        self.lam_x = (1.0 - alpha) * self.lam_x + alpha * solution.lam_x
+        stats.status = STATUS_OK
+        return solution, out
+
+    # --- solves ---------------------------------------------------------------------------
+    def solve(self, x0, refs, max_iterations=1, tolerance=None, line_search=None):
+        """Run up to ``max_iterations`` SQP iterations (1 = RTI) and return SolveStats.
+
+        ``x0`` (nx,) is the measured state in this OCP's form; ``refs`` (17, N+1)
+        the stage references. With ``tolerance``, stop once the KKT residuals at
+        the current iterate are all below it (checked before each QP).
+        """
+        start = time.perf_counter()
+        stats = SolveStats()
+        x0 = np.asarray(x0, dtype=float)
+        if self.w is None:
+            self.initialize(x0)
+        full_sqp = max_iterations > 1
+        line_search = False if line_search is None else line_search
+        damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
+        saved = (self.w.copy(), self.lam_a.copy(), self.lam_x.copy())
+        for _ in range(max_iterations):
+            solution, out = self.iterate(x0, refs, stats, damping, line_search)
+            if solution is None:
+                break
+            if tolerance is not None and self._converged(x0, refs, stats, tolerance):
+                break
+        else:
+            if tolerance is not None and full_sqp:
+                stats.status = STATUS_MAX_ITER
+        if stats.status in (STATUS_QP_FAILED, STATUS_NONFINITE) or not np.all(
+                np.isfinite(self.w)):
+            if stats.status == STATUS_OK:
+                stats.status = STATUS_NONFINITE
+            self.w, self.lam_a, self.lam_x = saved
+        stats.step_ms = (time.perf_counter() - start) * 1e3
+        return stats
+
+    def _converged(self, x0, refs, stats, tolerance):
+        out = self._linearize(self.w, x0, refs)
+        stats.kkt = self.kkt_residuals(out)
+        stats.cost = float(out['cost'])
+        return stats.kkt_max < tolerance
