@@ -122,7 +122,8 @@ class ControllerConfig(ConfigBase):
         require(2 <= self.horizon_steps <= 200,
                 f'horizon_steps must be in [2, 200], got {self.horizon_steps}')
         require_finite('horizon_s', self.horizon_s)
-        require(0.0 < self.horizon_s <= 10.0, f'horizon_s must be in (0, 10], got {self.horizon_s}')
+        require(0.0 < self.horizon_s <= 10.0,
+                f'horizon_s must be in (0, 10], got {self.horizon_s}')
         require(1 <= self.integrator_substeps <= 20,
                 f'integrator_substeps must be in [1, 20], got {self.integrator_substeps}')
         require(1 <= self.qp_max_iter <= 1000,

@@ -37,6 +37,12 @@ def pack_reference(position, velocity, rotation, body_rates, thrust_n, torque_n_
                       np.atleast_2d(torque_n_m)])
 
 
+def references_from_samples(samples):
+    """(K, 17) stage references from a :class:`~dq_nmpc_ros.trajectories.ReferenceSamples`."""
+    return pack_reference(samples.position, samples.velocity, samples.rotation,
+                          samples.body_rates, samples.thrust_n, samples.torque_n_m)
+
+
 def hover_reference(position, yaw_rotation=(1.0, 0.0, 0.0, 0.0), mass_kg=1.0, gravity=9.81,
                     count=1):
     """(count, 17) references that hold ``position`` at rest with the given rotation."""
@@ -129,8 +135,10 @@ class OcpDefinition:
         return np.array([self.vehicle.hover_thrust_n, 0.0, 0.0, 0.0])
 
     def align_sign(self, x, x_reference):
-        """Return ``x`` with its quaternion's sign flipped if it points away from
-        ``x_reference``'s (q and -q are the same attitude); numeric."""
+        """Return ``x`` with its quaternion's sign flipped if it points away from the reference's.
+
+        ``q`` and ``-q`` are the same attitude; numeric arrays (nx,).
+        """
         q = x[self.unit_quaternion_slice]
         q_ref = x_reference[self.unit_quaternion_slice]
         if float(np.dot(q, q_ref)) < 0.0:

@@ -1,0 +1,26 @@
+# Simulator node parameters (a ROS 2 parameter file; the plant block is also read by
+# PlantConfig.from_yaml('config/sim.yaml', node='sim', section='plant')).
+sim:
+  ros__parameters:
+    vehicle: paper_quad
+    plant:
+      rate_hz: 1000.0
+      input_mode: rates_thrust
+      rate_loop:
+        kp: [25.0, 25.0, 12.0]
+        ki: [5.0, 5.0, 2.0]
+        kd: [0.0, 0.0, 0.0]
+        integrator_limit: [0.3, 0.3, 0.3]
+      mass_factor: 1.0
+      inertia_factor: 1.0
+      drag_factor: 1.0
+      extra_drag_n_s_m: [0.0, 0.0, 0.0]
+      motor_time_constant_s: -1.0
+      external_force_n: [0.0, 0.0, 0.0]
+      external_moment_n_m: [0.0, 0.0, 0.0]
+      position_noise_m: 0.0
+      velocity_noise_m_s: 0.0
+      attitude_noise_rad: 0.0
+      rate_noise_rad_s: 0.0
+      latency_s: 0.0
+      seed: 0

@@ -1,0 +1,1 @@
+"""Controllers: OCP definitions (dq, baseline), the SQP-RTI solver, QP back ends."""

@@ -1,0 +1,1 @@
+"""Experiments that reproduce the paper: ``python -m dq_nmpc_ros.experiments``."""
