@@ -1,0 +1,503 @@
+"""rosbag2 files without rosbag2_py: record, play and inspect with ``rosbags`` and rclpy.
+
+Command line (``python -m dq_nmpc_ros.bag ...``; exit code 2 for bad arguments or bag paths)::
+
+    record OUT_DIR --topics odom reference/trajectory [--duration S] [--storage mcap|sqlite3]
+           [--types topic=pkg/msg/Type ...]
+    play BAG_DIR [--rate FACTOR] [--remap old:=new ...] [--topics ...] [--start-delay S]
+         [--wait-for-subscribers N] [--wait-timeout S]
+    info BAG_DIR
+
+Library: :func:`write_bag` and :func:`read_bag` (rclpy message objects, serialized with
+``rclpy.serialization``), :func:`bag_info`. Topic names are stored in full (leading ``/``);
+timestamps are integer nanoseconds (receive time, wall clock, when recording). Bags are
+rosbag2 version 9, MCAP by default, readable by ``ros2 bag`` and ``rosbags``.
+"""
+
+import argparse
+import importlib
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+STORAGES = ('mcap', 'sqlite3')
+RECORD_DEPTH = 100
+
+
+class BagError(Exception):
+    """A bag that cannot be read or written (bad path, unknown type); the CLI exits 2."""
+
+
+def full_topic(name):
+    """Topic name with a leading ``/`` (``'odom'`` -> ``'/odom'``)."""
+    if not isinstance(name, str) or not name.strip('/'):
+        raise ValueError(f'bad topic name {name!r}')
+    return name if name.startswith('/') else '/' + name
+
+
+def message_class(typename):
+    """The rclpy message class for ``'pkg/msg/Type'`` (also ``'pkg/Type'``).
+
+    Raises BagError naming the type if its package cannot be imported.
+    """
+    parts = typename.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise BagError(f'bad message type name {typename!r} (expected pkg/msg/Type)')
+    try:
+        from rosidl_runtime_py.utilities import get_message
+    except ImportError:
+        get_message = None
+    if get_message is not None:
+        try:
+            return get_message('/'.join(parts))
+        except (AttributeError, ModuleNotFoundError, ValueError) as error:
+            raise BagError(f'unknown message type {typename!r}: {error}') from error
+    try:
+        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError) as error:
+        raise BagError(f'unknown message type {typename!r}: {error}') from error
+
+
+def type_name(message):
+    """``'pkg/msg/Type'`` of an rclpy message object (from its module path)."""
+    cls = type(message)
+    package, kind = cls.__module__.split('.')[:2]
+    return f'{package}/{kind}/{cls.__name__}'
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _storage_plugin(storage):
+    from rosbags.rosbag2 import StoragePlugin
+    if storage not in STORAGES:
+        raise ValueError(f'storage must be one of {STORAGES}, got {storage!r}')
+    return StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+
+
+class BagWriter:
+    """An open rosbag2 writer taking raw CDR bytes; topics are added on first use.
+
+    ``path``: the bag folder, which must not exist. ``storage``: ``'mcap'`` or ``'sqlite3'``.
+    Use as a context manager, or call :meth:`close` (which writes metadata.yaml).
+    """
+
+    def __init__(self, path, storage='mcap'):
+        from rosbags.rosbag2 import Writer, WriterError
+        self.path = Path(path)
+        self._typestore = _typestore()
+        try:
+            self._writer = Writer(self.path, version=9, storage_plugin=_storage_plugin(storage))
+            self._writer.open()
+        except WriterError as error:
+            raise BagError(f'cannot create bag {self.path}: {error}') from error
+        self._connections = {}
+        self.counts = {}
+
+    def add_topic(self, topic, typename):
+        """Register ``topic`` (full name) with ``typename``; raises BagError on a type clash."""
+        topic = full_topic(topic)
+        known = self._connections.get(topic)
+        if known is not None:
+            if known.msgtype != typename:
+                raise BagError(f'topic {topic} has type {known.msgtype}, not {typename}')
+            return known
+        if typename not in self._typestore.fielddefs:
+            raise BagError(f'message type {typename!r} of {topic} is not in the Jazzy typestore')
+        connection = self._writer.add_connection(topic, typename, typestore=self._typestore)
+        self._connections[topic] = connection
+        self.counts[topic] = 0
+        return connection
+
+    def write(self, topic, typename, timestamp_ns, data):
+        """Append raw CDR ``data`` (bytes) on ``topic`` at ``timestamp_ns`` (int, ns)."""
+        connection = self.add_topic(topic, typename)
+        self._writer.write(connection, int(timestamp_ns), bytes(data))
+        self.counts[connection.topic] += 1
+
+    def close(self):
+        """Flush and close the bag (idempotent)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def write_bag(path, messages, storage='mcap'):
+    """Write rclpy messages to a new bag; returns ``{topic: count}``.
+
+    ``messages``: iterable of ``(topic, typename, timestamp_ns, message)``; ``typename`` may
+    be None (taken from the message class); ``timestamp_ns`` an int in ns. Messages are
+    serialized with ``rclpy.serialization.serialize_message``.
+    """
+    from rclpy.serialization import serialize_message
+    with BagWriter(path, storage) as writer:
+        for topic, typename, timestamp_ns, message in messages:
+            writer.write(topic, typename or type_name(message), timestamp_ns,
+                         serialize_message(message))
+        return dict(writer.counts)
+
+
+def _open_reader(path):
+    from rosbags.rosbag2 import Reader, ReaderError
+    path = Path(path)
+    if not (path / 'metadata.yaml').is_file():
+        raise BagError(f'not a rosbag2 folder (no metadata.yaml): {path}')
+    try:
+        reader = Reader(path)
+        reader.open()
+    except (ReaderError, FileNotFoundError, OSError) as error:
+        raise BagError(f'cannot open bag {path}: {error}') from error
+    return reader
+
+
+def read_raw(path, topics=None):
+    """Yield ``(topic, typename, timestamp_ns, raw_bytes)`` in time order.
+
+    ``topics``: optional names (with or without ``/``) to keep. Raises BagError for a path
+    that is not a bag.
+    """
+    reader = _open_reader(path)
+    try:
+        wanted = None if topics is None else {full_topic(t) for t in topics}
+        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        if not connections:
+            return
+        for connection, timestamp, data in reader.messages(connections=connections):
+            yield connection.topic, connection.msgtype, timestamp, bytes(data)
+    finally:
+        reader.close()
+
+
+def read_bag(path, topics=None):
+    """Yield ``(topic, typename, timestamp_ns, message)`` with rclpy message objects.
+
+    Deserialized with ``rclpy.serialization.deserialize_message``; see :func:`read_raw`.
+    """
+    from rclpy.serialization import deserialize_message
+    classes = {}
+    for topic, typename, timestamp, data in read_raw(path, topics):
+        if typename not in classes:
+            classes[typename] = message_class(typename)
+        yield topic, typename, timestamp, deserialize_message(data, classes[typename])
+
+
+def bag_info(path):
+    """Summary of the bag at ``path`` (a dict); raises BagError if it is not a bag.
+
+    Keys: ``path``, ``storage`` (``'mcap'``/``'sqlite3'``), ``duration_s``, ``start_ns``,
+    ``end_ns``, ``message_count`` and ``topics`` (``{topic: {'type': ..., 'count': ...}}``).
+    """
+    reader = _open_reader(path)
+    try:
+        topics = {topic: {'type': info.msgtype, 'count': info.msgcount}
+                  for topic, info in sorted(reader.topics.items())}
+        count = reader.message_count
+        storage = 'mcap' if any(Path(path).glob('*.mcap')) else 'sqlite3'
+        return {'path': str(path), 'storage': storage,
+                'duration_s': reader.duration / 1e9 if count else 0.0,
+                'start_ns': reader.start_time if count else None,
+                'end_ns': reader.end_time if count else None,
+                'message_count': count, 'topics': topics}
+    finally:
+        reader.close()
+
+
+def format_info(info):
+    """Human-readable text of :func:`bag_info`'s result."""
+    lines = [f'bag:      {info["path"]} ({info["storage"]})',
+             f'duration: {info["duration_s"]:.3f} s',
+             f'messages: {info["message_count"]}',
+             'topics:']
+    width = max([len(t) for t in info['topics']] + [5])
+    for topic, entry in info['topics'].items():
+        lines.append(f'  {topic:<{width}}  {entry["count"]:>7}  {entry["type"]}')
+    return '\n'.join(lines)
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM set a flag instead of raising (installed only in the main thread)."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        self.signal = None
+        self._previous = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.signal = signum
+        self.event.set()
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        return False
+
+
+def _ros_context():
+    """A fresh rclpy context initialised without rclpy's own signal handlers."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
+    return context
+
+
+def _parse_types(items):
+    types = {}
+    for item in items or ():
+        topic, sep, typename = item.partition('=')
+        if not sep or not topic or typename.count('/') != 2:
+            raise ValueError(f'--types entries are topic=pkg/msg/Type, got {item!r}')
+        types[full_topic(topic)] = typename
+    return types
+
+
+def record(out_dir, topics, duration=None, storage='mcap', types=None, out=sys.stdout,
+           stop_event=None):
+    """Record ``topics`` from the live ROS graph into a new bag ``out_dir``.
+
+    Raw-bytes subscriptions (best effort, keep last 100: they match reliable and best-effort
+    publishers) are created when a topic's type is known: from ``types`` (``{topic:
+    'pkg/msg/Type'}``) or from the graph once discovered. Each message is written with its
+    receive time (``time.time_ns()``). Stops after ``duration`` seconds (None: no limit), on
+    SIGINT/SIGTERM, or when ``stop_event`` is set; the bag is always closed. Returns
+    ``{topic: count}``.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    wanted = [full_topic(t) for t in topics]
+    if not wanted:
+        raise ValueError('record needs at least one topic')
+    if duration is not None and not duration > 0:
+        raise ValueError(f'duration must be > 0 s, got {duration!r}')
+    known_types = dict(types or {})
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH,
+                     reliability=ReliabilityPolicy.BEST_EFFORT)
+    writer = BagWriter(out_dir, storage)
+    for topic, typename in known_types.items():
+        if topic in wanted:
+            writer.add_topic(topic, typename)
+    context = _ros_context()
+    node = executor = None
+    subscriptions = {}
+    try:
+        node = rclpy.create_node('dq_nmpc_bag_record', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+
+        def subscribe(topic, typename):
+            writer.add_topic(topic, typename)
+
+            def callback(data, topic=topic, typename=typename):
+                writer.write(topic, typename, time.time_ns(), data)
+            subscriptions[topic] = node.create_subscription(
+                message_class(typename), topic, callback, qos, raw=True)
+            print(f'recording {topic} [{typename}]', file=out, flush=True)
+
+        for topic in wanted:
+            if topic in known_types:
+                subscribe(topic, known_types[topic])
+        print(f'recording to {out_dir}', file=out, flush=True)
+        start = time.monotonic()
+        next_graph_check = start
+        with _StopFlag() as flag:
+            stop = stop_event or flag.event
+            while not (stop.is_set() or flag.event.is_set()):
+                now = time.monotonic()
+                if duration is not None and now - start >= duration:
+                    break
+                if len(subscriptions) < len(wanted) and now >= next_graph_check:
+                    graph = dict(node.get_topic_names_and_types())
+                    for topic in wanted:
+                        if topic not in subscriptions and graph.get(topic):
+                            subscribe(topic, graph[topic][0])
+                    next_graph_check = now + 0.1
+                executor.spin_once(timeout_sec=0.05)
+            # Take what is already queued before closing.
+            for _ in range(RECORD_DEPTH * max(1, len(subscriptions))):
+                before = sum(writer.counts.values())
+                executor.spin_once(timeout_sec=0.0)
+                if sum(writer.counts.values()) == before:
+                    break
+    finally:
+        writer.close()
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
+    missing = [t for t in wanted if t not in subscriptions]
+    for topic in wanted:
+        print(f'  {topic}: {writer.counts.get(topic, 0)} messages', file=out, flush=True)
+    if missing:
+        print(f'never seen (type unknown): {missing}', file=out, flush=True)
+    return {topic: writer.counts.get(topic, 0) for topic in wanted}
+
+
+def _parse_remaps(items):
+    remaps = {}
+    for item in items or ():
+        old, sep, new = item.partition(':=')
+        if not sep or not old or not new:
+            raise ValueError(f'--remap entries are old:=new, got {item!r}')
+        remaps[full_topic(old)] = full_topic(new)
+    return remaps
+
+
+def play(bag_dir, rate=1.0, remaps=None, topics=None, start_delay=0.0,
+         wait_for_subscribers=0, wait_timeout=10.0, out=sys.stdout, stop_event=None):
+    """Publish a bag's raw messages with their recorded relative timing divided by ``rate``.
+
+    ``remaps``: ``{old: new}`` topic names; ``topics``: bag topics to play (default all).
+    Publishers are reliable, keep last 100. Waits ``start_delay`` s, and until the
+    publishers together have ``wait_for_subscribers`` matched subscriptions (RuntimeError
+    after ``wait_timeout`` s). Stops early on SIGINT/SIGTERM or ``stop_event``. Returns
+    ``{topic: published count}`` (output topic names).
+    """
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    if not rate > 0:
+        raise ValueError(f'rate must be > 0, got {rate!r}')
+    if not start_delay >= 0:
+        raise ValueError(f'start_delay must be >= 0 s, got {start_delay!r}')
+    if wait_for_subscribers < 0:
+        raise ValueError(f'wait_for_subscribers must be >= 0, got {wait_for_subscribers!r}')
+    remaps = dict(remaps or {})
+    info = bag_info(bag_dir)
+    selected = info['topics']
+    if topics is not None:
+        names = [full_topic(t) for t in topics]
+        unknown = [t for t in names if t not in selected]
+        if unknown:
+            raise BagError(f'topics {unknown} are not in {bag_dir} (has {list(selected)})')
+        selected = {t: selected[t] for t in names}
+    classes = {t: message_class(entry['type']) for t, entry in selected.items()}
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    context = _ros_context()
+    node = None
+    counts = {remaps.get(t, t): 0 for t in selected}
+    try:
+        node = rclpy.create_node('dq_nmpc_bag_play', context=context)
+        publishers = {t: node.create_publisher(classes[t], remaps.get(t, t), qos)
+                      for t in selected}
+        with _StopFlag() as flag:
+            stop = stop_event or flag.event
+
+            def stopped():
+                return stop.is_set() or flag.event.is_set()
+
+            deadline = time.monotonic() + start_delay
+            while not stopped() and time.monotonic() < deadline:
+                time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+            deadline = time.monotonic() + wait_timeout
+            while not stopped() and wait_for_subscribers > 0:
+                matched = sum(p.get_subscription_count() for p in publishers.values())
+                if matched >= wait_for_subscribers:
+                    break
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f'only {matched} of {wait_for_subscribers} subscribers '
+                                   f'matched within {wait_timeout} s')
+                time.sleep(0.02)
+            print(f'playing {bag_dir} at rate {rate}', file=out, flush=True)
+            start_wall = None
+            for topic, _typename, stamp, data in read_raw(bag_dir, list(selected)):
+                if stopped():
+                    break
+                if start_wall is None:
+                    start_wall, start_stamp = time.monotonic(), stamp
+                target = start_wall + (stamp - start_stamp) / 1e9 / rate
+                while not stopped():
+                    remaining = target - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    time.sleep(min(remaining, 0.05))
+                if stopped():
+                    break
+                publishers[topic].publish(data)
+                counts[remaps.get(topic, topic)] += 1
+            for publisher in publishers.values():
+                publisher.wait_for_all_acked(Duration(seconds=2.0))
+    finally:
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
+    for topic, count in counts.items():
+        print(f'  {topic}: {count} messages', file=out, flush=True)
+    return counts
+
+
+def _parser():
+    parser = argparse.ArgumentParser(prog='python -m dq_nmpc_ros.bag', description=__doc__
+                                     .split('\n')[0])
+    sub = parser.add_subparsers(dest='command', required=True)
+    rec = sub.add_parser('record', help='record live topics into a new bag')
+    rec.add_argument('out_dir', type=Path)
+    rec.add_argument('--topics', nargs='+', required=True)
+    rec.add_argument('--duration', type=float, default=None, help='seconds (default: no limit)')
+    rec.add_argument('--storage', choices=STORAGES, default='mcap')
+    rec.add_argument('--types', nargs='+', default=[], metavar='TOPIC=PKG/msg/TYPE')
+    ply = sub.add_parser('play', help='publish a bag')
+    ply.add_argument('bag_dir', type=Path)
+    ply.add_argument('--rate', type=float, default=1.0)
+    ply.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW')
+    ply.add_argument('--topics', nargs='+', default=None)
+    ply.add_argument('--start-delay', type=float, default=0.0, help='seconds before playing')
+    ply.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N')
+    ply.add_argument('--wait-timeout', type=float, default=10.0, help='seconds')
+    inf = sub.add_parser('info', help='topics, types, counts and duration of a bag')
+    inf.add_argument('bag_dir', type=Path)
+    return parser
+
+
+def main(argv=None):
+    """Entry point; returns the exit code (0 ok, 1 runtime failure, 2 bad arguments/bag)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == 'info':
+            print(format_info(bag_info(args.bag_dir)))
+        elif args.command == 'record':
+            if args.out_dir.exists():
+                raise BagError(f'{args.out_dir} exists already, not overwriting')
+            record(args.out_dir, args.topics, duration=args.duration, storage=args.storage,
+                   types=_parse_types(args.types))
+        else:
+            play(args.bag_dir, rate=args.rate, remaps=_parse_remaps(args.remap),
+                 topics=args.topics, start_delay=args.start_delay,
+                 wait_for_subscribers=args.wait_for_subscribers,
+                 wait_timeout=args.wait_timeout)
+    except (BagError, ValueError) as error:
+        print(f'error: {error}', file=sys.stderr)
+        return 2
+    except RuntimeError as error:
+        print(f'error: {error}', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

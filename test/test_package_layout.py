@@ -1,0 +1,155 @@
+"""Packaging: setup.py declarations, package.xml, and a real colcon build of the checkout."""
+
+import json
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import colcon_helpers
+import pytest
+from colcon_helpers import CHECKOUT, EXECUTABLES, PACKAGE, find_executable
+
+import dq_nmpc_ros
+
+_READ_SETUP = '''
+import json, sys
+from setuptools import distutils  # noqa: F401  (setuptools' own distutils)
+import distutils.core
+dist = distutils.core.run_setup('setup.py', stop_after='config')
+print(json.dumps({
+    'name': dist.get_name(), 'version': dist.get_version(), 'license': dist.get_license(),
+    'packages': dist.packages, 'package_data': dist.package_data,
+    'data_files': dist.data_files, 'entry_points': dist.entry_points,
+}))
+'''
+
+
+@pytest.fixture(scope='module')
+def setup_info():
+    """What setup.py declares, read by running it (stopped before any command)."""
+    result = subprocess.run([sys.executable, '-c', _READ_SETUP], cwd=CHECKOUT,
+                            stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def test_setup_declares_the_five_console_scripts(setup_info):
+    scripts = {}
+    for line in setup_info['entry_points']['console_scripts']:
+        name, target = (part.strip() for part in line.split('='))
+        scripts[name] = target
+    assert scripts == {exe: f'{PACKAGE}.{exe}:main' for exe in EXECUTABLES}
+
+
+def test_setup_installs_marker_package_xml_config_and_launch(setup_info):
+    data = {dest: sources for dest, sources in setup_info['data_files']}
+    assert data['share/ament_index/resource_index/packages'] == [f'resource/{PACKAGE}']
+    assert data[f'share/{PACKAGE}'] == ['package.xml']
+    assert 'config/controller.yaml' in data[f'share/{PACKAGE}/config']
+    assert 'config/vehicles/paper_quad.yaml' in data[f'share/{PACKAGE}/config/vehicles']
+    assert 'launch/flight.launch.py' in data[f'share/{PACKAGE}/launch']
+    shipped = sorted(str(p.relative_to(CHECKOUT)) for p in (CHECKOUT / 'config').rglob('*.yaml'))
+    declared = sorted(s for dest, sources in data.items() if '/config' in dest for s in sources)
+    assert declared == shipped, 'every config/**/*.yaml must be installed'
+    for sources in data.values():
+        for source in sources:
+            assert (CHECKOUT / source).is_file(), source
+    assert setup_info['package_data'] == {PACKAGE: ['ros/*.xml']}
+
+
+def test_every_source_folder_is_a_package(setup_info):
+    # find_packages() skips folders without __init__.py: their modules would not be installed.
+    folders = {p.parent for p in (CHECKOUT / PACKAGE).rglob('*.py')
+               if '__pycache__' not in p.parts}
+    missing = sorted(str(f.relative_to(CHECKOUT)) for f in folders
+                     if not (f / '__init__.py').is_file())
+    assert not missing, f'folders with modules but no __init__.py: {missing}'
+    expected = {'.'.join(f.relative_to(CHECKOUT).parts) for f in folders}
+    assert expected <= set(setup_info['packages'])
+    assert 'test' not in setup_info['packages']
+
+
+def test_package_xml_matches_setup(setup_info):
+    root = ET.parse(CHECKOUT / 'package.xml').getroot()
+    assert root.get('format') == '3'
+    assert root.findtext('name') == PACKAGE == setup_info['name']
+    assert root.findtext('version') == setup_info['version'] == dq_nmpc_ros.__version__
+    assert root.findtext('export/build_type') == 'ament_python'
+    assert setup_info['license'] == 'Apache-2.0'
+    exec_depends = {e.text for e in root.findall('exec_depend')}
+    needed = {'rclpy', 'std_msgs', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'trajectory_msgs',
+              'visualization_msgs', 'diagnostic_msgs', 'std_srvs', 'python3-numpy',
+              'python3-yaml'}
+    assert needed <= exec_depends, sorted(needed - exec_depends)
+    assert 'python3-pytest' in {e.text for e in root.findall('test_depend')}
+    assert (CHECKOUT / 'resource' / PACKAGE).is_file()
+
+
+def test_setup_cfg_puts_scripts_where_ros2_run_looks():
+    text = (CHECKOUT / 'setup.cfg').read_text()
+    assert f'script_dir=$base/lib/{PACKAGE}' in text
+    assert f'install_scripts=$base/lib/{PACKAGE}' in text
+
+
+def test_find_executable_follows_the_ament_marker(tmp_path):
+    without_marker = tmp_path / 'a'
+    with_marker = tmp_path / 'b'
+    for prefix in (without_marker, with_marker):
+        exe = prefix / 'lib' / PACKAGE / 'controller'
+        exe.parent.mkdir(parents=True)
+        exe.write_text('#!/bin/sh\n')
+        exe.chmod(0o755)
+    marker = with_marker / 'share' / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
+    marker.parent.mkdir(parents=True)
+    marker.touch()
+    found = find_executable([without_marker, with_marker], PACKAGE, 'controller')
+    assert found == with_marker / 'lib' / PACKAGE / 'controller'
+    with pytest.raises(FileNotFoundError, match='sim'):
+        find_executable([without_marker, with_marker], PACKAGE, 'sim')
+    with pytest.raises(FileNotFoundError, match='not found'):
+        find_executable([without_marker], PACKAGE, 'controller')
+
+
+def test_colcon_build_installs_executables_and_share_files(colcon_install):
+    prefix = colcon_install
+    for exe in EXECUTABLES:
+        path = find_executable([prefix], PACKAGE, exe)
+        assert path == prefix / 'lib' / PACKAGE / exe
+        assert os.access(path, os.X_OK)
+        shebang = path.read_text().splitlines()[0]
+        assert shebang.startswith('#!') and 'python' in shebang, shebang
+    share = prefix / 'share' / PACKAGE
+    for relative in ('config/controller.yaml', 'config/vehicles/paper_quad.yaml', 'package.xml',
+                     'launch/flight.launch.py'):
+        assert (share / relative).is_file(), relative
+    marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
+    assert marker.is_file()
+    installed = colcon_helpers.site_packages(prefix) / PACKAGE
+    assert (installed / '__init__.py').is_file()
+    assert (installed / 'ros' / 'fastdds_localhost.xml').is_file()
+
+
+def test_installed_copy_imports_and_finds_its_config(colcon_install, tmp_path):
+    # From the install tree alone (checkout off PYTHONPATH), as after `source install/setup.bash`.
+    env = colcon_helpers.install_env(colcon_install)
+    code = ('import json, dq_nmpc_ros, dq_nmpc_ros.paths as p; '
+            'print(json.dumps([dq_nmpc_ros.__file__, str(p.config_dir())]))')
+    result = subprocess.run([sys.executable, '-c', code], cwd=tmp_path, env=env,
+                            stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    module_file, config_dir = json.loads(result.stdout.strip().splitlines()[-1])
+    assert Path(module_file).is_relative_to(colcon_install), module_file
+    assert Path(config_dir) == colcon_install / 'share' / PACKAGE / 'config'
+
+
+def test_package_xml_parses_cleanly_with_catkin_pkg():
+    package = pytest.importorskip('catkin_pkg.package', reason='catkin_pkg not installed')
+    warnings = []
+    parsed = package.parse_package(str(CHECKOUT), warnings=warnings)
+    assert warnings == []
+    assert parsed.package_format == 3 and parsed.name == PACKAGE
+    assert [license_ for license_ in parsed.licenses] == ['Apache-2.0']

@@ -1,0 +1,300 @@
+"""dq_nmpc_ros.ros.processes: environment, executable lookup, process stop escalation, Fast DDS
+profile (late-joiner discovery measured between real rclpy processes on loopback)."""
+
+import os
+import signal
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from dq_nmpc_ros.ros.processes import (FASTDDS_PROFILE, PACKAGE_PARENT, NodeProcess,
+                                       ProcessGroup, find_executable, ros_environment)
+
+
+def _script(tmp_path, name, body):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(body))
+    return [sys.executable, str(path)]
+
+
+# --- ros_environment -------------------------------------------------------------------------
+
+def test_ros_environment_confines_discovery_and_sets_paths():
+    base = {'ROS_LOCALHOST_ONLY': '1', 'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp',
+            'ROS_STATIC_PEERS': '10.0.0.2', 'AMENT_PREFIX_PATH': '/opt/other',
+            'PYTHONPATH': '/somewhere', 'LD_LIBRARY_PATH': '/libs',
+            '_ROS_WHEELS_BOOTSTRAP_COMPLETE': '1', 'KEEP': 'me'}
+    env = ros_environment(domain_id=42, base=base)
+    assert env['ROS_DOMAIN_ID'] == '42'
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    for removed in ('ROS_LOCALHOST_ONLY', 'RMW_IMPLEMENTATION', 'ROS_STATIC_PEERS'):
+        assert removed not in env
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(FASTDDS_PROFILE)
+    assert env['AMENT_PREFIX_PATH'].split(os.pathsep) == [sys.prefix, '/opt/other']
+    assert env['PYTHONPATH'].split(os.pathsep) == [str(PACKAGE_PARENT), '/somewhere']
+    assert env['PYTHONUNBUFFERED'] == '1'
+    assert env['LD_LIBRARY_PATH'] == '/libs'
+    assert env['_ROS_WHEELS_BOOTSTRAP_COMPLETE'] == '1'
+    assert env['KEEP'] == 'me'
+    assert 'ROS_DOMAIN_ID' not in base  # a copy
+
+
+def test_ros_environment_rmw_domain_and_bootstrap_flag():
+    env = ros_environment(base={'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp',
+                                'AMENT_PREFIX_PATH': sys.prefix,
+                                '_ROS_WHEELS_BOOTSTRAP_COMPLETE': '1'})
+    assert env['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp'
+    assert env['AMENT_PREFIX_PATH'] == sys.prefix  # no duplicate
+    assert 1 <= int(env['ROS_DOMAIN_ID']) <= 100
+    # Without LD_LIBRARY_PATH the child must bootstrap again.
+    assert '_ROS_WHEELS_BOOTSTRAP_COMPLETE' not in env
+    for bad in (-1, 233, 1.5, '7', True):
+        with pytest.raises(ValueError, match='domain_id'):
+            ros_environment(domain_id=bad, base={})
+
+
+def test_fastdds_profile_validates_against_the_installed_schema():
+    etree = pytest.importorskip('lxml.etree')
+    xsd = Path(sys.prefix) / 'share' / 'fastRTPS_profiles.xsd'
+    if not xsd.is_file():
+        pytest.skip(f'no Fast DDS schema at {xsd}')
+    schema = etree.XMLSchema(etree.parse(str(xsd)))
+    document = etree.parse(str(FASTDDS_PROFILE))
+    assert schema.validate(document), schema.error_log
+    ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    participant = document.find('.//f:participant', ns)
+    assert participant.get('is_default_profile') == 'true'
+    announce = participant.find('.//f:leaseAnnouncement', ns)
+    lease = participant.find('.//f:leaseDuration', ns)
+    assert (announce.findtext('f:sec', namespaces=ns), announce.findtext('f:nanosec',
+            namespaces=ns)) == ('0', '200000000')
+    assert lease.findtext('f:sec', namespaces=ns) == '5'
+
+
+# --- find_executable -------------------------------------------------------------------------
+
+def _fake_prefix(root, package, executable=None, mode=0o755):
+    marker = root / 'share' / 'ament_index' / 'resource_index' / 'packages' / package
+    marker.parent.mkdir(parents=True)
+    marker.write_text('')
+    if executable is not None:
+        exe = root / 'lib' / package / executable
+        exe.parent.mkdir(parents=True)
+        exe.write_text('#!/bin/sh\n')
+        exe.chmod(mode)
+        return exe
+    return None
+
+
+def test_find_executable_finds_it_like_ros2_run(tmp_path, monkeypatch):
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    without = tmp_path / 'without'
+    _fake_prefix(without, 'demo_pkg')  # marker but no executable
+    noexec = tmp_path / 'noexec'
+    _fake_prefix(noexec, 'demo_pkg', 'talker', mode=0o644)
+    good = tmp_path / 'good'
+    exe = _fake_prefix(good, 'demo_pkg', 'talker')
+    prefixes = [empty, without, noexec, good]
+    assert find_executable('demo_pkg', 'talker', prefixes) == exe
+    monkeypatch.setenv('AMENT_PREFIX_PATH', os.pathsep.join(map(str, prefixes)))
+    assert find_executable('demo_pkg', 'talker') == exe
+
+    with pytest.raises(FileNotFoundError, match="no executable 'listener'") as error:
+        find_executable('demo_pkg', 'listener', prefixes)
+    assert str(good / 'lib' / 'demo_pkg') in str(error.value)
+    with pytest.raises(FileNotFoundError, match="package 'other_pkg' not found") as error:
+        find_executable('other_pkg', 'talker', prefixes)
+    assert str(empty) in str(error.value)
+    with pytest.raises(FileNotFoundError, match="no executable 'talker'"):
+        find_executable('demo_pkg', 'talker', [noexec])
+
+
+# --- NodeProcess / ProcessGroup --------------------------------------------------------------
+
+IGNORING = """
+import signal, sys, time
+for name in sys.argv[1:]:
+    signal.signal(getattr(signal, name), signal.SIG_IGN)
+print('ready', flush=True)
+while True:
+    time.sleep(0.05)
+"""
+
+
+@pytest.mark.parametrize('ignored, expected', [
+    ((), -signal.SIGINT),
+    (('SIGINT',), -signal.SIGTERM),
+    (('SIGINT', 'SIGTERM'), -signal.SIGKILL),
+])
+def test_stop_escalates_sigint_sigterm_sigkill(tmp_path, ignored, expected):
+    argv = _script(tmp_path, 'ignore.py', IGNORING) + list(ignored)
+    with NodeProcess(argv, log_path=tmp_path / 'child.log') as child:
+        assert child.wait_for_line('^ready$', timeout=20) == 'ready'
+        assert child.running()
+        code = child.stop(timeout=0.5)
+    assert code == expected
+    assert child.killed == (expected == -signal.SIGKILL)
+    assert not child.running()
+    assert child.stop() == expected  # idempotent
+    assert child.path == tmp_path / 'child.log'
+
+
+def test_wait_for_line_timeout_and_early_exit(tmp_path):
+    argv = _script(tmp_path, 'say.py', """
+        import sys, time
+        print('starting', flush=True)
+        print('oops on stderr', file=sys.stderr, flush=True)
+        time.sleep(float(sys.argv[1]))
+        """)
+    with NodeProcess(argv + ['30']) as child:
+        assert child.wait_for_line('oops', timeout=20) == 'oops on stderr'
+        with pytest.raises(TimeoutError, match='never'):
+            child.wait_for_line('never', timeout=0.3)
+        offset = child.log_size()
+        with pytest.raises(TimeoutError):
+            child.wait_for_line('starting', timeout=0.3, start=offset)
+    with NodeProcess(argv + ['0']) as child:
+        with pytest.raises(RuntimeError, match='exited with code 0'):
+            child.wait_for_line('ready', timeout=20)
+
+
+def test_process_group_stops_in_reverse_order_even_on_error(tmp_path):
+    order = tmp_path / 'order.txt'
+    argv = _script(tmp_path, 'member.py', f"""
+        import signal, sys, time
+        def bye(*_):
+            with open({str(order)!r}, 'a') as f:
+                f.write(sys.argv[1] + '\\n')
+            sys.exit(0)
+        signal.signal(signal.SIGINT, bye)
+        print('ready', flush=True)
+        while True:
+            time.sleep(0.05)
+        """)
+    with pytest.raises(KeyError):
+        with ProcessGroup(domain_id=7, log_dir=tmp_path / 'logs') as group:
+            members = [group.start(argv + [name], name='member', ready_pattern='ready',
+                                   timeout_ready=20) for name in ('a', 'b', 'c')]
+            assert [m.name for m in members] == ['member', 'member-2', 'member-3']
+            assert {m.env['ROS_DOMAIN_ID'] for m in members} == {'7'}
+            assert group.domain_id == 7
+            raise KeyError('boom')
+    assert order.read_text().split() == ['c', 'b', 'a']
+    assert all(m.returncode == 0 for m in members)
+    assert (tmp_path / 'logs' / 'member-3.log').is_file()
+
+
+NODE = """
+import signal, sys, time
+import rclpy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node('shm_' + sys.argv[1])
+pub = node.create_publisher(String, 'shm_chatter', 10)
+if sys.argv[1] == 'stubborn':
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+print('ready', flush=True)
+try:
+    while True:
+        pub.publish(String(data='x'))
+        time.sleep(0.05)
+except KeyboardInterrupt:
+    node.destroy_node()
+    rclpy.try_shutdown()
+"""
+
+
+def _owned_lock_files(pid):
+    out = set()
+    for fd in Path(f'/proc/{pid}/fd').iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith('/dev/shm/fastrtps_') and target.endswith('_el'):
+            out.add(Path(target))
+    return out
+
+
+@pytest.mark.ros
+def test_sigkill_removes_only_the_killed_processes_shm_segments(tmp_path, ros_domain_env):
+    argv = _script(tmp_path, 'node.py', NODE)
+    with ProcessGroup(env=ros_domain_env, log_dir=tmp_path) as group:
+        polite = group.start(argv + ['polite'], name='polite', ready_pattern='ready',
+                             timeout_ready=30)
+        stubborn = group.start(argv + ['stubborn'], name='stubborn', ready_pattern='ready',
+                               timeout_ready=30)
+        polite_files = _owned_lock_files(polite.pid)
+        stubborn_files = _owned_lock_files(stubborn.pid)
+        if not stubborn_files:
+            pytest.skip('Fast DDS did not use shared memory here')
+        segment = next(p for p in stubborn_files if not p.name.startswith('fastrtps_port'))
+        assert stubborn.stop(timeout=0.5) == -signal.SIGKILL
+        assert stubborn.killed
+        removed = set(stubborn.removed_shm)
+        assert stubborn_files | {segment.with_name(segment.name[:-3])} <= removed
+        assert not any(p.exists() for p in removed)
+        assert all(p.exists() for p in polite_files)
+        assert polite.running()
+    assert polite.returncode == -signal.SIGINT or polite.returncode == 0
+
+
+SUBSCRIBER = """
+import time
+t_start = time.monotonic()
+import rclpy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node('late_joiner')
+t0 = time.monotonic()
+got = []
+node.create_subscription(String, 'late_chatter', lambda m: got.append(time.monotonic()), 10)
+while not got and time.monotonic() - t0 < 10.0:
+    rclpy.spin_once(node, timeout_sec=0.01)
+print('first_message_after', got[0] - t0 if got else 'never', flush=True)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+TALKER = """
+import time
+import rclpy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node('talker')
+pub = node.create_publisher(String, 'late_chatter', 10)
+print('ready', flush=True)
+try:
+    while True:
+        pub.publish(String(data='hello'))
+        time.sleep(0.02)
+except KeyboardInterrupt:
+    node.destroy_node()
+    rclpy.try_shutdown()
+"""
+
+
+@pytest.mark.ros
+def test_late_joining_subscriber_gets_messages_quickly(tmp_path, ros_domain_env):
+    """With the shipped profile a late subscriber hears a running publisher in < 1.5 s.
+
+    Measured here: 0.0-0.3 s with the profile, 2.2-2.4 s without it (from the second
+    late joiner on).
+    """
+    talker = _script(tmp_path, 'talker.py', TALKER)
+    subscriber = _script(tmp_path, 'sub.py', SUBSCRIBER)
+    assert ros_domain_env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(FASTDDS_PROFILE)
+    with ProcessGroup(env=ros_domain_env, log_dir=tmp_path / 'logs') as group:
+        group.start(talker, name='talker', ready_pattern='ready', timeout_ready=30)
+        delays = []
+        for _ in range(3):
+            with NodeProcess(subscriber, env=group.env) as late:
+                line = late.wait_for_line('first_message_after', timeout=30)
+                late.wait(timeout=10)
+            delays.append(line.split()[1])
+    assert 'never' not in delays, delays
+    assert max(float(d) for d in delays) < 1.5, delays
