@@ -1,0 +1,692 @@
+"""MAVLink 2 link to a PX4 autopilot, on pymavlink, with no ROS and no threads.
+
+:class:`MavlinkLink` is the companion-computer end of the link. Everything is
+driven by the caller: :meth:`MavlinkLink.poll` reads every pending byte,
+updates the vehicle state and telemetry and sends the 1 Hz companion heartbeat
+when due (:meth:`MavlinkLink.tick`). Frames: the public API speaks ROS frames
+(world ENU, body FLU, scalar-first quaternions body -> world); the conversion
+to PX4's NED/FRD happens in :mod:`dq_nmpc_ros.mavlink.frames` only.
+
+Importing this module selects MAVLink 2 (``MAVLINK20=1``) and the ``common``
+dialect in pymavlink's ``mavutil``; that choice is process-wide in pymavlink.
+"""
+
+import collections
+import dataclasses
+import math
+import os
+import select
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ['MAVLINK20'] = '1'
+
+from pymavlink import mavutil  # noqa: E402  (needs MAVLINK20 set first)
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from dq_nmpc_ros.algebra import as_finite_vector  # noqa: E402
+from dq_nmpc_ros.mavlink import frames  # noqa: E402
+from dq_nmpc_ros.mavlink.config import URL_SCHEMES, BridgeConfig  # noqa: E402
+
+DIALECT = 'common'
+
+#: PX4 main modes (``custom_mode`` bits 16-23), from PX4's ``px4_custom_mode.h``.
+PX4_MAIN_MODES = {'MANUAL': 1, 'ALTCTL': 2, 'POSCTL': 3, 'AUTO': 4, 'ACRO': 5,
+                  'OFFBOARD': 6, 'STABILIZED': 7, 'RATTITUDE': 8}
+PX4_MAIN_MODE_OFFBOARD = PX4_MAIN_MODES['OFFBOARD']
+PX4_MAIN_MODE_POSCTL = PX4_MAIN_MODES['POSCTL']
+
+#: SET_ATTITUDE_TARGET type_mask: ignore the attitude (bit 7); rates and thrust used.
+TYPE_MASK_RATES_THRUST = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+#: param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming/disarming in PX4.
+ARM_FORCE_MAGIC = 21196
+#: A setpoint gap longer than this (s) means the stream fell below 2 Hz and restarts.
+STREAM_MAX_GAP_S = 0.5
+#: PX4 needs the offboard setpoint stream faster than this (Hz) before OFFBOARD.
+STREAM_MIN_RATE_HZ = 2.0
+
+_UINT16_MAX = 65535
+
+
+def px4_custom_mode(main_mode, sub_mode=0):
+    """HEARTBEAT ``custom_mode`` of a PX4 main mode (bits 16-23) and sub mode (bits 24-31)."""
+    return ((int(main_mode) & 0xFF) << 16) | ((int(sub_mode) & 0xFF) << 24)
+
+
+def px4_main_mode(custom_mode):
+    """PX4 main mode (bits 16-23) of a HEARTBEAT ``custom_mode``."""
+    return (int(custom_mode) >> 16) & 0xFF
+
+
+def connection_string(url):
+    """Our URL -> (pymavlink device string, extra mavlink_connection keyword arguments).
+
+    ``serial:/dev/ttyACM0:921600`` -> ``('/dev/ttyACM0', {'baud': 921600})``;
+    ``udpin:H:P``, ``udpout:H:P`` and ``tcp:H:P`` pass through. Raises
+    ValueError for any other scheme or a malformed address.
+    """
+    if not isinstance(url, str) or ':' not in url:
+        raise ValueError(f'MAVLink url must look like scheme:address, got {url!r}')
+    scheme, rest = url.split(':', 1)
+    if scheme not in URL_SCHEMES:
+        raise ValueError(f'MAVLink url scheme must be one of {URL_SCHEMES}, got {url!r}')
+    if scheme == 'serial':
+        device, sep, baud = rest.rpartition(':')
+        if not sep or not device or not baud.isdigit() or int(baud) <= 0:
+            raise ValueError(f'serial url must be serial:DEVICE:BAUD, got {url!r}')
+        return device, {'baud': int(baud)}
+    host, sep, port = rest.rpartition(':')
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f'{scheme} url must be {scheme}:HOST:PORT, got {url!r}')
+    if scheme == 'tcp':
+        return url, {'retries': 1, 'reconnect_delay': 0.2}
+    return url, {}
+
+
+def open_connection(url, source_system, source_component):
+    """Open a MAVLink 2 ``common``-dialect pymavlink connection for ``url``.
+
+    Raises ValueError for a bad URL and OSError if the port cannot be opened
+    (RuntimeError for a serial URL without pyserial installed).
+    """
+    device, kwargs = connection_string(url)
+    try:
+        conn = mavutil.mavlink_connection(device, source_system=source_system,
+                                          source_component=source_component,
+                                          dialect=DIALECT, **kwargs)
+    except ModuleNotFoundError as error:
+        raise RuntimeError(f'cannot open {url!r}: {error} (pip install pyserial)') from error
+    conn.robust_parsing = True
+    conn.mav.robust_parsing = True
+    return conn
+
+
+def load_signing_key(path):
+    """Read a MAVLink 2 signing key file: 32 raw bytes or 64 hex characters -> bytes (32,)."""
+    data = Path(path).read_bytes() if Path(path).is_file() else None
+    if data is None:
+        raise ValueError(f'signing key file not found: {path!r}')
+    if len(data) == 32:
+        return data
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode('ascii'))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise ValueError(f'signing key file {path!r} must hold 32 raw bytes or 64 hex characters, '
+                     f'got {len(data)} bytes')
+
+
+def refuse_unsigned(mav, msg_id):
+    """``allow_unsigned_callback`` that refuses every unsigned (or badly signed) message."""
+    return False
+
+
+def read_messages(conn, max_reads=1000):
+    """Read all pending bytes of a pymavlink connection -> list of parsed messages.
+
+    Includes ``BAD_DATA`` messages for malformed bytes (robust parsing). On UDP
+    a frame never spans datagrams, so bytes left over at the end of a datagram
+    are dropped as one ``BAD_DATA`` instead of swallowing the next datagram.
+    Raises nothing for bad input; OSError from the port propagates.
+    """
+    messages = []
+    datagrams = isinstance(conn, mavutil.mavudp)
+    for _ in range(max_reads):
+        data = conn.recv() if datagrams else conn.recv(4096)
+        if not data:
+            break
+        messages.extend(conn.mav.parse_buffer(data) or [])
+        if datagrams:
+            messages.extend(conn.mav.parse_buffer(b'') or [])
+            leftover = _reset_parser(conn.mav)
+            if leftover:
+                messages.append(mavlink2.MAVLink_bad_data(leftover, 'truncated datagram'))
+    if not datagrams:
+        messages.extend(conn.mav.parse_buffer(b'') or [])
+    return messages
+
+
+def _reset_parser(mav):
+    """Drop a MAVLink parser's partial frame; return the dropped bytes."""
+    leftover = bytes(mav.buf[mav.buf_index:])
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    return leftover
+
+
+@dataclasses.dataclass
+class CommandResult:
+    """Outcome of a COMMAND_LONG: ``accepted``, MAV_RESULT code (None: no ACK), message."""
+
+    command: int
+    accepted: bool
+    result: int | None
+    message: str
+
+
+@dataclasses.dataclass
+class PendingCommand:
+    """A COMMAND_LONG waiting for its COMMAND_ACK; ``result`` is set when done."""
+
+    command: int
+    sent_s: float
+    deadline_s: float
+    result: CommandResult | None = None
+
+    @property
+    def done(self):
+        """True once an ACK arrived or the timeout passed."""
+        return self.result is not None
+
+
+@dataclasses.dataclass
+class VehicleState:
+    """The autopilot as its HEARTBEAT reports it.
+
+    ``connected``: a heartbeat arrived within the link-loss timeout;
+    ``link_lost``: heartbeats arrived before but stopped for longer than it.
+    """
+
+    heartbeat_count: int = 0
+    last_heartbeat_s: float | None = None
+    armed: bool = False
+    base_mode: int = 0
+    custom_mode: int = 0
+    main_mode: int = 0
+    system_status: int = 0
+    autopilot: int | None = None
+    vehicle_type: int | None = None
+    connected: bool = False
+    link_lost: bool = False
+
+    @property
+    def offboard(self):
+        """True if the main mode is OFFBOARD (6)."""
+        return self.main_mode == PX4_MAIN_MODE_OFFBOARD
+
+
+@dataclasses.dataclass
+class Attitude:
+    """ATTITUDE_QUATERNION in ROS frames: body FLU -> world ENU, rates (3,) rad/s FLU."""
+
+    q_enu_flu: np.ndarray
+    body_rates_flu: np.ndarray
+    time_boot_ms: int
+    received_s: float
+
+
+@dataclasses.dataclass
+class LocalPosition:
+    """LOCAL_POSITION_NED in ENU: position (3,) m, velocity (3,) m/s."""
+
+    position_enu: np.ndarray
+    velocity_enu: np.ndarray
+    time_boot_ms: int
+    received_s: float
+
+
+@dataclasses.dataclass
+class Odometry:
+    """ODOMETRY in ROS frames.
+
+    Position (3,) m world ENU, q body FLU -> world ENU, velocity (3,) m/s world
+    ENU, body rates (3,) rad/s FLU.
+    """
+
+    position_enu: np.ndarray
+    q_enu_flu: np.ndarray
+    velocity_enu: np.ndarray
+    body_rates_flu: np.ndarray
+    time_usec: int
+    estimator_type: int
+    received_s: float
+
+
+@dataclasses.dataclass
+class Battery:
+    """SYS_STATUS battery: voltage (V) and remaining (%), None where PX4 reports unknown."""
+
+    voltage_v: float | None
+    remaining_pct: float | None
+    received_s: float
+
+
+@dataclasses.dataclass
+class StatusText:
+    """A STATUSTEXT: MAV_SEVERITY (0 emergency .. 7 debug) and text."""
+
+    severity: int
+    text: str
+    received_s: float
+
+
+@dataclasses.dataclass
+class LinkCounters:
+    """Message counters: everything refused or ignored is counted, never raised."""
+
+    received: int = 0
+    malformed: int = 0
+    bad_signature: int = 0
+    unsigned_rejected: int = 0
+    unexpected_system: int = 0
+    io_errors: int = 0
+    heartbeats_sent: int = 0
+    setpoints_sent: int = 0
+    odometry_sent: int = 0
+    commands_sent: int = 0
+
+
+class SetpointStream:
+    """Tracks the setpoint stream: its rate over the last second and its age.
+
+    A gap longer than ``STREAM_MAX_GAP_S`` (rate below 2 Hz) restarts the stream.
+    Times in s from the link's clock.
+    """
+
+    def __init__(self):
+        self._times = collections.deque()
+        self.started_s = None
+        self.last_s = None
+
+    def record(self, now):
+        """Note one setpoint sent at ``now``."""
+        if self.last_s is None or now - self.last_s > STREAM_MAX_GAP_S:
+            self.started_s = now
+            self._times.clear()
+        self.last_s = now
+        self._times.append(now)
+        self._trim(now)
+
+    def _trim(self, now):
+        while self._times and self._times[0] <= now - 1.0:
+            self._times.popleft()
+
+    def rate_hz(self, now):
+        """Mean setpoint rate (Hz) over the last second (0 if stopped or < 2 samples)."""
+        if self.last_s is None or now - self.last_s > STREAM_MAX_GAP_S:
+            return 0.0
+        self._trim(now)
+        if len(self._times) < 2 or self._times[-1] <= self._times[0]:
+            return 0.0
+        return (len(self._times) - 1) / (self._times[-1] - self._times[0])
+
+    def duration_s(self, now):
+        """How long the current uninterrupted stream has run (0 if none)."""
+        if self.last_s is None or now - self.last_s > STREAM_MAX_GAP_S:
+            return 0.0
+        return now - self.started_s
+
+    def ready(self, now, min_duration_s):
+        """True if the stream runs faster than 2 Hz and has lasted ``min_duration_s``."""
+        return (self.duration_s(now) >= min_duration_s
+                and self.rate_hz(now) > STREAM_MIN_RATE_HZ)
+
+
+def _unit_or_none(q):
+    q = np.asarray(q, dtype=float)
+    norm = float(np.linalg.norm(q))
+    if not np.all(np.isfinite(q)) or norm < 0.5:
+        return None
+    return q / norm
+
+
+class MavlinkLink:
+    """Companion-computer end of a MAVLink 2 link to a PX4 autopilot.
+
+    ``MavlinkLink(config: BridgeConfig, clock=time.monotonic)``. Not thread-safe:
+    call every method from one thread. ``clock`` returns seconds; tests may pass
+    their own. Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, config=None, clock=time.monotonic):
+        self.config = config if config is not None else BridgeConfig()
+        self.clock = clock
+        self.connection = open_connection(self.config.url, self.config.source_system,
+                                          self.config.source_component)
+        self.mav = self.connection.mav
+        self.state = VehicleState()
+        self.counters = LinkCounters()
+        self.attitude = None
+        self.local_position = None
+        self.odometry = None
+        self.battery = None
+        self.statustexts = collections.deque(maxlen=self.config.statustext_history)
+        self.stream = SetpointStream()
+        self._pending = {}
+        self._started_s = self.clock()
+        self._next_heartbeat_s = self._started_s
+        self._closed = False
+        if self.config.signing_key_file:
+            self.setup_signing(load_signing_key(self.config.signing_key_file))
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    def close(self):
+        """Close the port (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self.connection.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def fileno(self):
+        """The port's file descriptor (for select), or None."""
+        return self.connection.fd
+
+    # -- signing -----------------------------------------------------------------------------
+
+    def setup_signing(self, key, sign_outgoing=True, allow_unsigned_callback=refuse_unsigned,
+                      link_id=0):
+        """Turn on MAVLink 2 signing with a 32-byte ``key``.
+
+        By default outgoing messages are signed and every unsigned or wrongly
+        signed incoming message is refused and counted.
+        """
+        key = bytes(key)
+        if len(key) != 32:
+            raise ValueError(f'signing key must be 32 bytes, got {len(key)}')
+        self.connection.setup_signing(key, sign_outgoing=sign_outgoing,
+                                      allow_unsigned_callback=allow_unsigned_callback,
+                                      link_id=link_id)
+
+    # -- receiving ---------------------------------------------------------------------------
+
+    def poll(self, now=None):
+        """Read and handle every pending message, then :meth:`tick`; never raises on bad input.
+
+        Returns the list of ``(message type, parsed value)`` handled, e.g.
+        ``('ATTITUDE_QUATERNION', Attitude)``, ``('HEARTBEAT', VehicleState)``.
+        """
+        events = []
+        try:
+            messages = read_messages(self.connection)
+        except Exception:  # noqa: BLE001 - a port error must not escape poll()
+            self.counters.io_errors += 1
+            messages = []
+        now = self.clock() if now is None else now
+        for msg in messages:
+            try:
+                event = self._handle(msg, now)
+            except Exception:  # noqa: BLE001 - a malformed field must not escape poll()
+                self.counters.malformed += 1
+                continue
+            if event is not None:
+                events.append(event)
+        self._update_signing_counters()
+        self.tick(now)
+        return events
+
+    def _update_signing_counters(self):
+        signing = self.mav.signing
+        self.counters.bad_signature = signing.badsig_count
+        self.counters.unsigned_rejected = signing.reject_count
+
+    def _handle(self, msg, now):
+        msg_type = msg.get_type()
+        if msg_type == 'BAD_DATA':
+            if 'signature' not in str(getattr(msg, 'reason', '')).lower():
+                self.counters.malformed += 1
+            return None
+        if msg.get_srcSystem() != self.config.target_system:
+            self.counters.unexpected_system += 1
+            return None
+        self.counters.received += 1
+        handler = self._HANDLERS.get(msg_type)
+        if handler is None:
+            return None
+        value = handler(self, msg, now)
+        return None if value is None else (msg_type, value)
+
+    def _on_heartbeat(self, msg, now):
+        if msg.get_srcComponent() != self.config.target_component:
+            return None
+        if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
+            return None
+        state = self.state
+        state.heartbeat_count += 1
+        state.last_heartbeat_s = now
+        state.base_mode = msg.base_mode
+        state.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        state.custom_mode = msg.custom_mode
+        state.main_mode = px4_main_mode(msg.custom_mode)
+        state.system_status = msg.system_status
+        state.autopilot = msg.autopilot
+        state.vehicle_type = msg.type
+        state.connected = True
+        state.link_lost = False
+        return state
+
+    def _on_command_ack(self, msg, now):
+        pending = self._pending.get(msg.command)
+        if pending is None or pending.done:
+            return None
+        if msg.result == mavlink2.MAV_RESULT_IN_PROGRESS:
+            return None
+        accepted = msg.result == mavlink2.MAV_RESULT_ACCEPTED
+        name = mavlink2.enums['MAV_RESULT'].get(msg.result)
+        text = name.name if name is not None else f'MAV_RESULT {msg.result}'
+        pending.result = CommandResult(msg.command, accepted, msg.result, text)
+        del self._pending[msg.command]
+        return pending.result
+
+    def _on_attitude_quaternion(self, msg, now):
+        q = _unit_or_none([msg.q1, msg.q2, msg.q3, msg.q4])
+        if q is None:
+            self.counters.malformed += 1
+            return None
+        self.attitude = Attitude(
+            frames.quat_ned_frd_to_enu_flu(q),
+            frames.frd_to_flu([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
+            msg.time_boot_ms, now)
+        return self.attitude
+
+    def _on_local_position_ned(self, msg, now):
+        self.local_position = LocalPosition(frames.ned_to_enu([msg.x, msg.y, msg.z]),
+                                            frames.ned_to_enu([msg.vx, msg.vy, msg.vz]),
+                                            msg.time_boot_ms, now)
+        return self.local_position
+
+    def _on_odometry(self, msg, now):
+        q_ned_frd = _unit_or_none(msg.q)
+        if q_ned_frd is None:
+            self.counters.malformed += 1
+            return None
+        in_body = msg.child_frame_id in (mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_BODY_NED)
+        position, q, velocity, rates = frames.odometry_to_enu_flu(
+            [msg.x, msg.y, msg.z], q_ned_frd, [msg.vx, msg.vy, msg.vz],
+            [msg.rollspeed, msg.pitchspeed, msg.yawspeed], velocity_in_body=in_body)
+        self.odometry = Odometry(position, q, velocity, rates, msg.time_usec,
+                                 msg.estimator_type, now)
+        return self.odometry
+
+    def _on_sys_status(self, msg, now):
+        voltage = None if msg.voltage_battery == _UINT16_MAX else msg.voltage_battery / 1000.0
+        remaining = None if msg.battery_remaining < 0 else float(msg.battery_remaining)
+        self.battery = Battery(voltage, remaining, now)
+        return self.battery
+
+    def _on_statustext(self, msg, now):
+        text = msg.text
+        if isinstance(text, (bytes, bytearray)):
+            text = text.decode('utf-8', errors='replace')
+        status = StatusText(msg.severity, text.rstrip('\x00'), now)
+        self.statustexts.append(status)
+        return status
+
+    _HANDLERS = {
+        'HEARTBEAT': _on_heartbeat,
+        'COMMAND_ACK': _on_command_ack,
+        'ATTITUDE_QUATERNION': _on_attitude_quaternion,
+        'LOCAL_POSITION_NED': _on_local_position_ned,
+        'ODOMETRY': _on_odometry,
+        'SYS_STATUS': _on_sys_status,
+        'STATUSTEXT': _on_statustext,
+    }
+
+    # -- periodic work -----------------------------------------------------------------------
+
+    def tick(self, now=None):
+        """Send the companion heartbeat when due, update link loss, expire command waits."""
+        now = self.clock() if now is None else now
+        if now >= self._next_heartbeat_s:
+            self.send_heartbeat()
+            period = 1.0 / self.config.heartbeat_rate_hz
+            self._next_heartbeat_s = max(self._next_heartbeat_s + period, now)
+        last = self.state.last_heartbeat_s
+        if last is not None:
+            alive = now - last <= self.config.link_loss_timeout_s
+            self.state.connected = alive
+            self.state.link_lost = not alive
+        for command, pending in list(self._pending.items()):
+            if now >= pending.deadline_s:
+                pending.result = CommandResult(
+                    command, False, None,
+                    f'no COMMAND_ACK for command {command} within '
+                    f'{pending.deadline_s - pending.sent_s:.3g} s')
+                del self._pending[command]
+
+    # -- sending -----------------------------------------------------------------------------
+
+    def _time_boot_ms(self):
+        return int((self.clock() - self._started_s) * 1000.0) & 0xFFFFFFFF
+
+    def send_heartbeat(self):
+        """Send our HEARTBEAT: MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, ACTIVE."""
+        self.mav.heartbeat_send(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                                mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+                                mavlink2.MAV_STATE_ACTIVE)
+        self.counters.heartbeats_sent += 1
+
+    def send_rates_thrust(self, body_rates_flu, thrust_normalized, now=None):
+        """Send SET_ATTITUDE_TARGET with body rates (3,) rad/s FLU and thrust in [0, 1].
+
+        ``type_mask`` 128 (attitude ignored, ``q = [1, 0, 0, 0]``); rates are
+        converted to FRD. Counts towards the OFFBOARD setpoint stream. Raises
+        ValueError for non-finite rates or thrust outside [0, 1].
+        """
+        rates_frd = frames.flu_to_frd(as_finite_vector(body_rates_flu, 3, 'body_rates_flu'))
+        thrust = float(thrust_normalized)
+        if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
+            raise ValueError(f'thrust_normalized must be in [0, 1], got {thrust_normalized!r}')
+        self.mav.set_attitude_target_send(
+            self._time_boot_ms(), self.config.target_system, self.config.target_component,
+            TYPE_MASK_RATES_THRUST, [1.0, 0.0, 0.0, 0.0],
+            float(rates_frd[0]), float(rates_frd[1]), float(rates_frd[2]), thrust)
+        self.counters.setpoints_sent += 1
+        self.stream.record(self.clock() if now is None else now)
+
+    def send_odometry(self, position_enu, quaternion_enu_flu, velocity_world_enu,
+                      body_rates_flu, time_usec, pose_covariance=None,
+                      velocity_covariance=None, reset_counter=0, quality=0):
+        """Send ODOMETRY (331) for EKF2 vision fusion, converted to NED/FRD.
+
+        Position (3,) m world ENU, quaternion (4,) body FLU -> world ENU,
+        velocity (3,) m/s world ENU, body rates (3,) rad/s FLU, ``time_usec``
+        int µs. Sent with ``frame_id`` MAV_FRAME_LOCAL_NED, ``child_frame_id``
+        MAV_FRAME_BODY_FRD and ``estimator_type`` VISION: per the MAVLink spec the
+        twist is in the child frame, so the velocity is sent in **body FRD**.
+        Covariances (21,) upper-triangular; default unknown (first element NaN).
+        """
+        position_ned, q_ned_frd, velocity_body_frd, rates_frd = frames.odometry_to_ned_frd(
+            position_enu, quaternion_enu_flu, velocity_world_enu, body_rates_flu)
+        unknown = [math.nan] + [0.0] * 20
+        pose_cov = unknown if pose_covariance is None else \
+            as_finite_vector(pose_covariance, 21, 'pose_covariance').tolist()
+        vel_cov = unknown if velocity_covariance is None else \
+            as_finite_vector(velocity_covariance, 21, 'velocity_covariance').tolist()
+        time_usec = int(time_usec)
+        if time_usec < 0:
+            raise ValueError(f'time_usec must be >= 0, got {time_usec}')
+        self.mav.odometry_send(
+            time_usec, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+            *[float(v) for v in position_ned], [float(v) for v in q_ned_frd],
+            *[float(v) for v in velocity_body_frd], *[float(v) for v in rates_frd],
+            pose_cov, vel_cov, int(reset_counter) & 0xFF, mavlink2.MAV_ESTIMATOR_TYPE_VISION,
+            int(quality))
+        self.counters.odometry_sent += 1
+
+    # -- commands ----------------------------------------------------------------------------
+
+    def send_command(self, command, params=(), wait=True, timeout_s=None):
+        """Send COMMAND_LONG ``command`` with up to 7 ``params``; await its COMMAND_ACK.
+
+        ``wait=True``: block (polling the link) until the ACK or the timeout
+        (``command_ack_timeout_s``), return a :class:`CommandResult`.
+        ``wait=False``: return a :class:`PendingCommand` that later :meth:`poll`
+        calls complete. A new command with the same id supersedes a pending one.
+        """
+        params = [float(p) for p in params] + [0.0] * (7 - len(params))
+        if len(params) != 7 or not all(math.isfinite(p) for p in params):
+            raise ValueError(f'COMMAND_LONG needs up to 7 finite params, got {params}')
+        timeout_s = self.config.command_ack_timeout_s if timeout_s is None else timeout_s
+        now = self.clock()
+        old = self._pending.pop(command, None)
+        if old is not None:
+            old.result = CommandResult(command, False, None, 'superseded by a new command')
+        pending = PendingCommand(command, now, now + timeout_s)
+        self._pending[command] = pending
+        self.mav.command_long_send(self.config.target_system, self.config.target_component,
+                                   command, 0, *params)
+        self.counters.commands_sent += 1
+        if not wait:
+            return pending
+        return self.wait_for(pending)
+
+    def wait_for(self, pending):
+        """Poll until ``pending`` completes (ACK or timeout) -> its CommandResult."""
+        while not pending.done:
+            self.poll()
+            if pending.done:
+                break
+            fd = self.fileno()
+            remaining = max(0.0, min(0.02, pending.deadline_s - self.clock()))
+            if fd is not None:
+                try:
+                    select.select([fd], [], [], remaining)
+                except (OSError, ValueError):
+                    time.sleep(remaining)
+            else:
+                time.sleep(remaining)
+        return pending.result
+
+    def offboard_ready(self, now=None):
+        """True if setpoints have streamed > 2 Hz for ``pre_offboard_stream_s``."""
+        now = self.clock() if now is None else now
+        return self.stream.ready(now, self.config.pre_offboard_stream_s)
+
+    def request_offboard(self, wait=True):
+        """Ask PX4 for OFFBOARD (MAV_CMD_DO_SET_MODE, param1 = 1, param2 = 6).
+
+        Refused locally (not sent; ``result`` None) unless :meth:`offboard_ready`.
+        """
+        now = self.clock()
+        if not self.offboard_ready(now):
+            message = (f'refused: setpoint stream {self.stream.rate_hz(now):.1f} Hz for '
+                       f'{self.stream.duration_s(now):.2f} s; need > {STREAM_MIN_RATE_HZ} Hz '
+                       f'for {self.config.pre_offboard_stream_s} s')
+            result = CommandResult(mavlink2.MAV_CMD_DO_SET_MODE, False, None, message)
+            if wait:
+                return result
+            return PendingCommand(mavlink2.MAV_CMD_DO_SET_MODE, now, now, result)
+        return self.send_command(mavlink2.MAV_CMD_DO_SET_MODE,
+                                 (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                  PX4_MAIN_MODE_OFFBOARD), wait=wait)
+
+    def arm(self, arm=True, force=False, wait=True):
+        """Arm (or disarm) with MAV_CMD_COMPONENT_ARM_DISARM; ``force`` sends param2 21196."""
+        return self.send_command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                                 (1.0 if arm else 0.0, ARM_FORCE_MAGIC if force else 0.0),
+                                 wait=wait)
+
+    def disarm(self, force=False, wait=True):
+        """Disarm; see :meth:`arm`."""
+        return self.arm(False, force=force, wait=wait)
