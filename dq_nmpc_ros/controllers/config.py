@@ -77,7 +77,7 @@ class ControllerConfig(ConfigBase):
     qp_solver: str = 'hpipm'
     #: HPIPM: mode ('speed_abs', 'speed', 'balance', 'robust'), iteration cap, and the value
     #: that replaces infinite bounds (HPIPM stalls with huge ones).
-    hpipm_mode: str = 'speed'
+    hpipm_mode: str = 'speed_abs'
     qp_max_iter: int = 50
     qp_inf: float = 1.0e4
     #: 'rti': one Gauss-Newton QP per control step. 'sqp': iterate to the tolerance.

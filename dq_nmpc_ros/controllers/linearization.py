@@ -13,6 +13,12 @@ and assembles them into the sparse QP in the step ``Δw`` that HPIPM's
 structure expects: rows ``[gap_0, C_0, gap_1, C_1, ..., C_N]`` with the gap rows
 ``A_k Δx_k + B_k Δu_k - Δx_{k+1} = -gap_k``.
 
+It also returns the KKT residuals at ``w`` for given multipliers (CasADi's
+convention ``∇f + Aᵀ λ_a + λ_x = 0``), as inf-norms: stationarity, equality
+(gaps, initial state, unit-norm equality), inequality (bound and unit-norm
+band violations) and complementarity (multiplier times slack, slacks capped at
+``qp_inf`` as the QP solver sees them).
+
 Weights enter as inputs (square roots of the diagonals), so retuning them never
 rebuilds or recompiles anything.
 """
@@ -23,9 +29,9 @@ import numpy as np
 from dq_nmpc_ros.controllers.codegen import compile_function
 from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE
 
-#: Outputs of the linearization function, in order.
-OUTPUTS = ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx', 'cost', 'stage_grad', 'terminal_grad',
-           'gaps', 'jac_x', 'jac_u', 'norm_value', 'norm_jac')
+#: Inputs and outputs of the linearization function, in order.
+INPUTS = ('w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds', 'lam_a', 'lam_x')
+OUTPUTS = ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx', 'cost', 'kkt', 'gaps', 'jac_x', 'jac_u')
 
 
 class Linearization:
@@ -96,6 +102,9 @@ class Linearization:
         sqrt_wn = ca.MX.sym('sqrt_wn', self.terminal_weight_size)
         bounds = ca.MX.sym('bounds', 4, max(nx, nu))  # rows: lbu, ubu, lbs, ubs (padded)
         norm_bounds = ca.MX.sym('norm_bounds', 2)
+        n_rows = N * nx + N * nh
+        lam_a = ca.MX.sym('lam_a', n_rows)
+        lam_x = ca.MX.sym('lam_x', self.nw)
 
         z = ca.reshape(w[0:N * nz], nz, N)
         xs, us = z[0:nx, :], z[nx:nz, :]
@@ -137,12 +146,63 @@ class Linearization:
         lower_w = ca.vertcat(step_x0, lower_w[nx:])
         upper_w = ca.vertcat(step_x0, upper_w[nx:])
         cost = ca.sum2(costs) + cost_n
+        lba, uba = ca.vertcat(*lower), ca.vertcat(*upper)
+        kkt = self._kkt(gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps)
         return ca.Function(
-            f'lin_{self.ocp.name}_n{N}', [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds],
-            [hessian, gradient, a_matrix, ca.vertcat(*lower), ca.vertcat(*upper), lower_w,
-             upper_w, cost, grad, grad_n, gaps, jac_x, jac_u, ca.horzcat(h, h_n),
-             ca.horzcat(jac_h, jac_h_n)],
-            ['w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds'], list(OUTPUTS))
+            f'lin_{self.ocp.name}_n{N}_{self.unit_norm}',
+            [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds, lam_a, lam_x],
+            [hessian, gradient, a_matrix, lba, uba, lower_w, upper_w, cost, kkt, gaps, jac_x,
+             jac_u], list(INPUTS), list(OUTPUTS))
+
+    def _kkt(self, gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps):
+        """KKT residuals (4,) at Δw = 0: see the module docstring."""
+        nx, nh = self.nx, self.nh
+        cap = self.ocp.config.qp_inf
+
+        def inf_norm(v):
+            return ca.mmax(ca.fabs(v)) if v.numel() else ca.MX(0)
+
+        stationarity = inf_norm(gradient + ca.mtimes(a_matrix.T, lam_a) + lam_x)
+        equality = ca.fmax(inf_norm(gaps), inf_norm(lower_w[0:nx]))
+        inequality = ca.fmax(ca.mmax(ca.fmax(lower_w[nx:], 0)), ca.mmax(ca.fmax(-upper_w[nx:], 0)))
+        slack_up = ca.fmin(upper_w[nx:], cap)
+        slack_low = ca.fmin(-lower_w[nx:], cap)
+        complementarity = ca.fmax(ca.mmax(ca.fmax(lam_x[nx:], 0) * slack_up),
+                                  ca.mmax(ca.fmax(-lam_x[nx:], 0) * slack_low))
+        if nh:
+            rows = self.norm_rows()
+            norm_low, norm_up = lba[rows], uba[rows]
+            if self.unit_norm == 'equality':
+                equality = ca.fmax(equality, inf_norm(norm_low))
+            else:
+                inequality = ca.fmax(inequality, ca.fmax(ca.mmax(ca.fmax(norm_low, 0)),
+                                                         ca.mmax(ca.fmax(-norm_up, 0))))
+                lam_rows = lam_a[rows]
+                complementarity = ca.fmax(complementarity, ca.fmax(
+                    ca.mmax(ca.fmax(lam_rows, 0) * ca.fmin(norm_up, cap)),
+                    ca.mmax(ca.fmax(-lam_rows, 0) * ca.fmin(-norm_low, cap))))
+        return ca.vertcat(stationarity, equality, inequality, complementarity)
+
+    def norm_rows(self):
+        """Row indices of the unit-norm constraints in A (after gap k for k >= 1, and last)."""
+        if not self.nh:
+            return []
+        rows, row = [], 0
+        for k in range(self.N):
+            row += self.nx
+            if k > 0:
+                rows.append(row)
+                row += self.nh
+        rows.append(row)
+        return rows
+
+    def gap_rows(self):
+        """Row index arrays (nx,) of each gap constraint in A."""
+        rows, row = [], 0
+        for k in range(self.N):
+            rows.append(np.arange(row, row + self.nx))
+            row += self.nx + (self.nh if k > 0 else 0)
+        return rows
 
     # --- numeric helpers --------------------------------------------------------------
     def bounds_matrix(self):

@@ -15,10 +15,15 @@ import dataclasses
 import casadi as ca
 import numpy as np
 
+from dq_nmpc_ros.controllers.fastcall import BufferedFunction
+
+#: QP inputs that are outputs of the linearization (same arrays, no copies).
+SHARED = {'h': 'H', 'g': 'g', 'a': 'A', 'lba': 'lba', 'uba': 'uba', 'lbx': 'lbx', 'ubx': 'ubx'}
+
 
 @dataclasses.dataclass
 class QpSolution:
-    """Result of one QP solve: step (nw,), multipliers, status, iterations."""
+    """Result of one QP solve: step (nw,), multipliers, status, iterations (numpy copies)."""
 
     step: np.ndarray
     lam_a: np.ndarray
@@ -28,14 +33,21 @@ class QpSolution:
     message: str
 
 
-def _array(value):
-    return np.asarray(value, dtype=float).reshape(-1)
+def _failed(linearization, message):
+    nan = np.full(linearization.nw, np.nan)
+    return QpSolution(nan, np.zeros(linearization.sparsity_a.size1()),
+                      np.zeros(linearization.nw), False, 0, message)
+
+
+def dense(sparsity, nonzeros):
+    """Dense numpy matrix of a sparsity pattern and its nonzeros."""
+    return ca.DM(sparsity, nonzeros).full()
 
 
 class SparseQp:
     """A CasADi conic plugin on the sparse QP (HPIPM with the OCP structure)."""
 
-    def __init__(self, linearization, plugin, config):
+    def __init__(self, linearization, plugin, config, lin_outputs):
         options = {'error_on_fail': False}
         if plugin == 'hpipm':
             options.update(linearization.structure())
@@ -48,17 +60,23 @@ class SparseQp:
             options.update({'print_iter': False, 'print_header': False,
                             'max_iter': config.qp_max_iter * 20})
         self.plugin = plugin
+        self.lin = linearization
         self.solver = ca.conic(f'qp_{plugin}', plugin, {'h': linearization.sparsity_h,
                                                        'a': linearization.sparsity_a}, options)
+        self.call = BufferedFunction(
+            self.solver, {name: lin_outputs[key] for name, key in SHARED.items()})
 
     def solve(self, out):
-        """Solve the QP from the linearization's outputs (dict of DMs) -> QpSolution."""
-        sol = self.solver(h=out['H'], g=out['g'], a=out['A'], lba=out['lba'], uba=out['uba'],
-                          lbx=out['lbx'], ubx=out['ubx'])
-        stats = self.solver.stats()
-        step = _array(sol['x'])
+        """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution."""
+        try:
+            self.call()
+        except RuntimeError as error:  # CasADi refuses ill-posed data (NaN or crossed bounds)
+            return _failed(self.lin, str(error).splitlines()[-1][:200])
+        stats = self.call.stats()
+        result = self.call.outputs
+        step = result['x'].copy()
         success = bool(stats.get('success', False)) and bool(np.all(np.isfinite(step)))
-        return QpSolution(step, _array(sol['lam_a']), _array(sol['lam_x']), success,
+        return QpSolution(step, result['lam_a'].copy(), result['lam_x'].copy(), success,
                           int(stats.get('iter_count', -1) or 0),
                           str(stats.get('return_status', stats.get('unified_return_status', ''))))
 
@@ -104,12 +122,17 @@ class CondensedDaqp:
         return matrix, offset
 
     def solve(self, out):
-        """Solve from the linearization's outputs (dict of DMs) -> QpSolution."""
+        """Solve from the linearization's outputs (dict of nonzero arrays) -> QpSolution."""
         lin = self.lin
-        hessian = ca.DM(out['H']).full()
-        gradient = _array(out['g'])
-        lbx, ubx = _array(out['lbx']), _array(out['ubx'])
-        jac_x, jac_u, gaps = out['jac_x'].full(), out['jac_u'].full(), out['gaps'].full()
+        hessian = dense(lin.sparsity_h, out['H'])
+        gradient = out['g']
+        lbx, ubx = out['lbx'], out['ubx']
+        nx, nu, N = self.nx, self.nu, self.N
+        jac_x = out['jac_x'].reshape((nx, N * nx), order='F')
+        jac_u = out['jac_u'].reshape((nx, N * nu), order='F')
+        gaps = out['gaps'].reshape((nx, N), order='F')
+        if not (np.all(np.isfinite(hessian)) and np.all(np.isfinite(gradient))):
+            return _failed(lin, 'non-finite QP data')
         matrix, offset = self._affine_map(jac_x, jac_u, gaps, lbx[:lin.nx])
         h_c = matrix.T @ hessian @ matrix
         g_c = matrix.T @ (hessian @ offset + gradient)
@@ -118,9 +141,9 @@ class CondensedDaqp:
             rows_a.append(matrix[self.state_index])
             lower_a.append(lbx[self.state_index] - offset[self.state_index])
             upper_a.append(ubx[self.state_index] - offset[self.state_index])
-        a_full = ca.DM(out['A']).full()
-        lba, uba = _array(out['lba']), _array(out['uba'])
-        norm_rows = self._norm_rows()
+        a_full = dense(lin.sparsity_a, out['A'])
+        lba, uba = out['lba'], out['uba']
+        norm_rows = np.asarray(self.lin.norm_rows(), dtype=int)
         if len(norm_rows):
             rows_a.append(a_full[norm_rows] @ matrix)
             shift = a_full[norm_rows] @ offset
@@ -129,29 +152,20 @@ class CondensedDaqp:
         a_c = np.vstack(rows_a) if rows_a else np.zeros((0, self.n_inputs))
         lower_c = np.concatenate(lower_a) if lower_a else np.zeros(0)
         upper_c = np.concatenate(upper_a) if upper_a else np.zeros(0)
-        sol = self.solver(h=0.5 * (h_c + h_c.T), g=g_c, a=a_c, lba=lower_c, uba=upper_c,
-                          lbx=lbx[self.input_index], ubx=ubx[self.input_index])
+        try:
+            sol = self.solver(h=0.5 * (h_c + h_c.T), g=g_c, a=a_c, lba=lower_c, uba=upper_c,
+                              lbx=lbx[self.input_index], ubx=ubx[self.input_index])
+        except RuntimeError as error:
+            return _failed(lin, str(error).splitlines()[-1][:200])
         stats = self.solver.stats()
-        du = _array(sol['x'])
+        du = np.asarray(sol['x'].nonzeros())
         step = matrix @ du + offset
-        lam_x, lam_a = self._multipliers(hessian, gradient, a_full, step, _array(sol['lam_x']),
-                                         _array(sol['lam_a']), norm_rows)
+        lam_x, lam_a = self._multipliers(hessian, gradient, a_full, step,
+                                         np.asarray(sol['lam_x'].nonzeros()),
+                                         np.asarray(sol['lam_a'].nonzeros()), norm_rows)
         success = bool(stats.get('success', False)) and bool(np.all(np.isfinite(step)))
         return QpSolution(step, lam_a, lam_x, success, int(stats.get('iter_count', -1) or 0),
                           str(stats.get('return_status', '')))
-
-    def _norm_rows(self):
-        """Row indices of the unit-norm constraints in the sparse A."""
-        if not self.nh:
-            return np.zeros(0, dtype=int)
-        rows, row = [], 0
-        for k in range(self.N):
-            row += self.nx
-            if k > 0:
-                rows.append(row)
-                row += self.nh
-        rows.append(row)
-        return np.asarray(rows, dtype=int)
 
     def _multipliers(self, hessian, gradient, a_full, step, lam_inputs, lam_general, norm_rows):
         """Recover the sparse QP's multipliers from the condensed ones (backward sweep)."""
@@ -163,7 +177,7 @@ class CondensedDaqp:
         lam_a = np.zeros(a_full.shape[0])
         lam_a[norm_rows] = lam_general[n_state:]
         residual = hessian @ step + gradient + lam_x + a_full.T @ lam_a
-        gap_rows = self._gap_rows()
+        gap_rows = self.lin.gap_rows()
         # Column of x_{k+1} holds -I from gap k and A_{k+1}ᵀ from gap k+1.
         lam_next = np.zeros(nx)
         for k in range(N - 1, -1, -1):
@@ -177,16 +191,9 @@ class CondensedDaqp:
         lam_x[:nx] -= full[:nx]
         return lam_x, lam_a
 
-    def _gap_rows(self):
-        rows, row = [], 0
-        for k in range(self.N):
-            rows.append(np.arange(row, row + self.nx))
-            row += self.nx + (self.nh if k > 0 else 0)
-        return rows
 
-
-def make_qp(linearization, config):
-    """The QP back end named by ``config.qp_solver``."""
+def make_qp(linearization, config, lin_outputs):
+    """The QP back end named by ``config.qp_solver``, reading ``lin_outputs`` in place."""
     if config.qp_solver == 'daqp':
         return CondensedDaqp(linearization, config)
-    return SparseQp(linearization, config.qp_solver, config)
+    return SparseQp(linearization, config.qp_solver, config, lin_outputs)

@@ -16,8 +16,11 @@ import time
 import casadi as ca
 import numpy as np
 
-from dq_nmpc_ros.controllers.linearization import OUTPUTS, Linearization
+from dq_nmpc_ros.controllers.fastcall import BufferedFunction
+from dq_nmpc_ros.controllers.linearization import Linearization
 from dq_nmpc_ros.controllers.qp import make_qp
+
+KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
 
 STATUS_OK = 'ok'
 STATUS_QP_FAILED = 'qp_failed'
@@ -56,9 +59,14 @@ class SqpSolver:
         self.config = config
         compile_code = config.compile if compile_code is None else compile_code
         self.lin = Linearization(ocp, compile_code=compile_code)
-        self.qp = make_qp(self.lin, config)
-        self.bounds = self.lin.bounds_matrix()
-        self.norm_bounds = self.lin.norm_bounds()
+        self.lin_call = BufferedFunction(self.lin.function)
+        self.qp = make_qp(self.lin, config, self.lin_call.outputs)
+        inputs = self.lin_call.inputs
+        inputs['bounds'][:] = self.lin.bounds_matrix().reshape(-1, order='F')
+        inputs['norm_bounds'][:] = self.lin.norm_bounds()
+        # Nonzero indices of the Hessian's diagonal, for Levenberg-Marquardt damping in place.
+        self._hessian_diagonal = np.flatnonzero(
+            ca.project(ca.DM.eye(self.lin.nw), self.lin.sparsity_h).nonzeros())
         self.set_weights(config)
         self.w = None
         self.lam_a = None
@@ -69,8 +77,9 @@ class SqpSolver:
         """Take the weights of ``config`` (same formulation); no rebuild, no recompile."""
         ocp_weights = type(self.ocp)(config, self.ocp.vehicle)
         norm_weight = config.unit_norm_weight
-        self.sqrt_w = np.sqrt(np.append(ocp_weights.stage_weights(), norm_weight))
-        self.sqrt_wn = np.sqrt(np.append(ocp_weights.terminal_weights(), norm_weight))
+        inputs = self.lin_call.inputs
+        inputs['sqrt_w'][:] = np.sqrt(np.append(ocp_weights.stage_weights(), norm_weight))
+        inputs['sqrt_wn'][:] = np.sqrt(np.append(ocp_weights.terminal_weights(), norm_weight))
 
     def initialize(self, x0, inputs=None):
         """Guess: ``x0`` at every node, the given inputs (N, 4) or hover."""
@@ -95,45 +104,28 @@ class SqpSolver:
 
     # --- one iteration ------------------------------------------------------------------
     def _linearize(self, w, x0, refs):
-        values = self.lin.function(w, x0, refs, self.sqrt_w, self.sqrt_wn, self.bounds,
-                                   self.norm_bounds)
-        return dict(zip(OUTPUTS, values))
+        """Evaluate the linearization at ``w``; returns its output arrays (overwritten next call).
 
-    def kkt_residuals(self, out):
-        """KKT residuals at the linearization point ``out`` with the current multipliers."""
-        gradient = np.asarray(out['g']).reshape(-1)
-        a_lam = np.asarray(ca.mtimes(out['A'].T, ca.DM(self.lam_a))).reshape(-1)
-        stationarity = gradient + a_lam + self.lam_x
-        lba = np.asarray(out['lba']).reshape(-1)
-        uba = np.asarray(out['uba']).reshape(-1)
-        lbx = np.asarray(out['lbx']).reshape(-1)
-        ubx = np.asarray(out['ubx']).reshape(-1)
-        nx = self.lin.nx
-        equal = lba == uba
-        equality = max(np.max(np.abs(lba[equal]), initial=0.0), np.max(np.abs(lbx[:nx])))
-        # At Δw = 0 the constraints read lba <= 0 <= uba and lbx <= 0 <= ubx.
-        inequality = max(np.max(np.maximum(lba[~equal], 0.0), initial=0.0),
-                         np.max(np.maximum(-uba[~equal], 0.0), initial=0.0),
-                         np.max(np.maximum(lbx[nx:], 0.0), initial=0.0),
-                         np.max(np.maximum(-ubx[nx:], 0.0), initial=0.0))
-        lam_up_x = np.maximum(self.lam_x[nx:], 0.0)
-        lam_low_x = np.maximum(-self.lam_x[nx:], 0.0)
-        slack_up = np.where(np.isfinite(ubx[nx:]), ubx[nx:], 0.0)
-        slack_low = np.where(np.isfinite(lbx[nx:]), -lbx[nx:], 0.0)
-        lam_a_in = self.lam_a[~equal]
-        complementarity = max(
-            np.max(np.abs(lam_up_x * slack_up), initial=0.0),
-            np.max(np.abs(lam_low_x * slack_low), initial=0.0),
-            np.max(np.abs(np.maximum(lam_a_in, 0.0) * uba[~equal]), initial=0.0),
-            np.max(np.abs(np.maximum(-lam_a_in, 0.0) * lba[~equal]), initial=0.0))
-        return {'stationarity': float(np.max(np.abs(stationarity))),
-                'equality': float(equality), 'inequality': float(inequality),
-                'complementarity': float(complementarity)}
+        ``refs`` (17, N+1) column per node, or (N+1, 17) row per node.
+        """
+        inputs = self.lin_call.inputs
+        inputs['w'][:] = w
+        inputs['x0'][:] = x0
+        refs = np.asarray(refs)
+        inputs['refs'][:] = (refs.reshape(-1, order='F') if refs.shape[0] != self.lin.N + 1
+                             else refs.reshape(-1))
+        inputs['lam_a'][:] = self.lam_a
+        inputs['lam_x'][:] = self.lam_x
+        return self.lin_call()
+
+    @staticmethod
+    def kkt_residuals(out):
+        """KKT residuals of a linearization's outputs, as a dict of floats."""
+        return dict(zip(KKT_NAMES, (float(v) for v in out['kkt'])))
 
     def _merit(self, out):
         """l1 merit: cost + 100 * (gap and constraint violations)."""
-        lba = np.asarray(out['lba']).reshape(-1)
-        uba = np.asarray(out['uba']).reshape(-1)
+        lba, uba = out['lba'], out['uba']
         violation = np.sum(np.maximum(lba, 0.0)) + np.sum(np.maximum(-uba, 0.0))
         return float(out['cost']) + 100.0 * violation
 
@@ -147,10 +139,9 @@ class SqpSolver:
         t1 = time.perf_counter()
         stats.linearization_ms += (t1 - t0) * 1e3
         stats.kkt = self.kkt_residuals(out)
-        stats.cost = float(out['cost'])
+        stats.cost = float(out['cost'][0])
         if damping > 0.0:
-            out = dict(out)
-            out['H'] = out['H'] + damping * ca.DM.eye(self.lin.nw)
+            out['H'][self._hessian_diagonal] += damping
         solution = self.qp.solve(out)
         stats.qp_ms += (time.perf_counter() - t1) * 1e3
         stats.qp_iterations += max(solution.iterations, 0)
@@ -163,14 +154,20 @@ class SqpSolver:
         alpha = 1.0
         if line_search:
             merit0 = self._merit(out)
+            saved_out = {name: value.copy() for name, value in out.items()}
             while alpha > 1e-3:
                 trial = self._linearize(self.w + alpha * solution.step, x0, refs)
                 if self._merit(trial) <= merit0 or not np.isfinite(merit0):
                     break
                 alpha *= 0.5
+            for name, value in saved_out.items():
+                out[name][:] = value
         self.w = self.w + alpha * solution.step
-        self.lam_a = (1.0 - alpha) * self.lam_a + alpha * solution.lam_a
-        self.lam_x = (1.0 - alpha) * self.lam_x + alpha * solution.lam_x
+        if alpha == 1.0:
+            self.lam_a, self.lam_x = solution.lam_a, solution.lam_x
+        else:
+            self.lam_a = (1.0 - alpha) * self.lam_a + alpha * solution.lam_a
+            self.lam_x = (1.0 - alpha) * self.lam_x + alpha * solution.lam_x
         stats.status = STATUS_OK
         return solution, out
 
@@ -190,7 +187,7 @@ class SqpSolver:
         full_sqp = max_iterations > 1
         line_search = False if line_search is None else line_search
         damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
-        saved = (self.w.copy(), self.lam_a.copy(), self.lam_x.copy())
+        saved = (self.w.copy(), self.lam_a, self.lam_x)
         for _ in range(max_iterations):
             solution, out = self.iterate(x0, refs, stats, damping, line_search)
             if solution is None:
@@ -211,5 +208,5 @@ class SqpSolver:
     def _converged(self, x0, refs, stats, tolerance):
         out = self._linearize(self.w, x0, refs)
         stats.kkt = self.kkt_residuals(out)
-        stats.cost = float(out['cost'])
+        stats.cost = float(out['cost'][0])
         return stats.kkt_max < tolerance
