@@ -26,17 +26,17 @@ controller:
       max_consecutive_failures: 3
       compile: true
       dq:
-        pose: [40.0, 40.0, 40.0, 800.0, 800.0, 800.0]
-        twist: [0.5, 0.5, 0.5, 1.0, 1.0, 1.0]
-        input: [0.02, 400.0, 400.0, 400.0]
-        terminal_pose: [40.0, 40.0, 40.0, 800.0, 800.0, 800.0]
-        terminal_twist: [0.5, 0.5, 0.5, 1.0, 1.0, 1.0]
+        pose: [5.0, 5.0, 200.0, 800.0, 800.0, 2000.0]
+        twist: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+        input: [1.5, 104.0, 104.0, 5860.0]
+        terminal_pose: [5.0, 5.0, 200.0, 800.0, 800.0, 2000.0]
+        terminal_twist: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
       baseline:
         position: [200.0, 200.0, 500.0]
         velocity: [1.0, 1.0, 1.0]
         attitude: [5.0, 5.0, 200.0]
         rates: [1.0, 1.0, 1.0]
-        input: [0.02, 400.0, 400.0, 400.0]
+        input: [1.5, 104.0, 104.0, 5860.0]
         terminal_position: [200.0, 200.0, 500.0]
         terminal_velocity: [1.0, 1.0, 1.0]
         terminal_attitude: [5.0, 5.0, 200.0]

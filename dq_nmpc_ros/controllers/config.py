@@ -9,6 +9,12 @@ QP_SOLVERS = ('hpipm', 'daqp', 'qrqp', 'osqp')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
 
 
+#: Sun et al.'s R = 6 I on four rotor thrusts, mapped to (f, τ) through the paper vehicle's
+#: plus-configuration mixer (arm 0.17 m, torque/thrust ratio 0.016 m):
+#: R_(f,τ) = 6 diag(1/4, 1/(2 l²), 1/(2 l²), 1/(4 κ²)).
+INPUT_WEIGHTS = (1.5, 104.0, 104.0, 5860.0)
+
+
 def _require_positive_weights(name, values, size):
     require(len(values) == size, f'{name} needs {size} numbers, got {list(values)}')
     require_finite(name, *values)
@@ -20,16 +26,25 @@ def _require_positive_weights(name, values, size):
 class DqWeights(ConfigBase):
     """Diagonal weights of the DQ-NMPC cost (paper eq. 11-12).
 
-    ``pose`` weighs ``Ln(q̂_d* ⊠ q̂) = (½φ, ½t)``: 3 rotation entries (1/rad²),
-    then 3 translation entries (1/m²). ``twist`` weighs ``(ω_d - ω, v_b,d - v_b)``.
+    ``pose`` weighs ``Ln(q̂_d* ⊠ q̂) = (½φ, ½t)``: 3 rotation entries, then 3
+    translation entries. ``twist`` weighs ``(ω_d - ω, v_b,d - v_b)``.
     ``input`` weighs ``(f_d - f, τ_d - τ)`` in 1/N² and 1/(N·m)².
+
+    Tuning rule (one weight set, used in every experiment): the DQ cost has the
+    same quadratic approximation at zero error as the baseline's. The baseline's
+    attitude error ``vec(r_d* ⊗ r) ≈ ½φ`` equals the DQ rotation part, so the
+    rotation weights are the baseline's (5, 5, 200); the DQ translation part is
+    ``½t``, so its weights are 4x the baseline's position weights (200, 200, 500);
+    twist and input weights are the baseline's. Both then settle from the same
+    small errors alike (about 2 s from 2 m / 90° here), and any difference is the
+    formulation's at large errors.
     """
 
-    pose: tuple[float, ...] = (40.0, 40.0, 40.0, 800.0, 800.0, 800.0)
-    twist: tuple[float, ...] = (0.5, 0.5, 0.5, 1.0, 1.0, 1.0)
-    input: tuple[float, ...] = (0.02, 400.0, 400.0, 400.0)
-    terminal_pose: tuple[float, ...] = (40.0, 40.0, 40.0, 800.0, 800.0, 800.0)
-    terminal_twist: tuple[float, ...] = (0.5, 0.5, 0.5, 1.0, 1.0, 1.0)
+    pose: tuple[float, ...] = (5.0, 5.0, 200.0, 800.0, 800.0, 2000.0)
+    twist: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    input: tuple[float, ...] = INPUT_WEIGHTS
+    terminal_pose: tuple[float, ...] = (5.0, 5.0, 200.0, 800.0, 800.0, 2000.0)
+    terminal_twist: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 
     def validate(self):
         """Every weight is a positive diagonal of the right size."""
@@ -42,14 +57,17 @@ class DqWeights(ConfigBase):
 class BaselineWeights(ConfigBase):
     """Diagonal weights of the baseline NMPC (Sun et al., T-RO 2022).
 
-    ``attitude`` weighs the vector part of ``r_d* ⊗ r`` (short way).
+    ``attitude`` weighs the vector part of ``r_d* ⊗ r`` (short way). Sun et al.'s
+    proportions: Q_pos = diag(200, 200, 500), Q_v = I, Q_q = diag(5, 5, 200), Q_ω = I;
+    the input weight is their R = 6 I on rotor thrusts mapped to (f, τ)
+    (:data:`INPUT_WEIGHTS`).
     """
 
     position: tuple[float, ...] = (200.0, 200.0, 500.0)
     velocity: tuple[float, ...] = (1.0, 1.0, 1.0)
     attitude: tuple[float, ...] = (5.0, 5.0, 200.0)
     rates: tuple[float, ...] = (1.0, 1.0, 1.0)
-    input: tuple[float, ...] = (0.02, 400.0, 400.0, 400.0)
+    input: tuple[float, ...] = INPUT_WEIGHTS
     terminal_position: tuple[float, ...] = (200.0, 200.0, 500.0)
     terminal_velocity: tuple[float, ...] = (1.0, 1.0, 1.0)
     terminal_attitude: tuple[float, ...] = (5.0, 5.0, 200.0)
