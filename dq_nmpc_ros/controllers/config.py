@@ -94,8 +94,10 @@ class ControllerConfig(ConfigBase):
     #: QP back end: 'hpipm' (structured, default), 'daqp' (condensed), 'qrqp', 'osqp'.
     qp_solver: str = 'hpipm'
     #: HPIPM: mode ('speed_abs', 'speed', 'balance', 'robust'), iteration cap, and the value
-    #: that replaces infinite bounds (HPIPM stalls with huge ones).
-    hpipm_mode: str = 'speed_abs'
+    #: that replaces infinite bounds (HPIPM stalls with huge ones). 'speed_abs' is ~10 % faster
+    #: but its multipliers do not satisfy stationarity, so KKT residuals (and a full SQP's
+    #: convergence test) are wrong with it.
+    hpipm_mode: str = 'speed'
     qp_max_iter: int = 50
     qp_inf: float = 1.0e4
     #: 'rti': one Gauss-Newton QP per control step. 'sqp': iterate to the tolerance.
@@ -105,7 +107,9 @@ class ControllerConfig(ConfigBase):
     #: Full SQP: Levenberg-Marquardt damping added to the Gauss-Newton Hessian.
     sqp_levenberg_marquardt: float = 0.0
     #: Unit norm of the primary part (eq. 17): 'soft' (a least-squares penalty with weight
-    #: unit_norm_weight), 'equality', 'inequality' (|P|² within 1 ± unit_norm_band), 'none'.
+    #: unit_norm_weight, as the authors' code), 'equality', 'inequality' (|P|² within
+    #: 1 ± unit_norm_band), 'none'. RK4 shrinks |P|² by ~1e-4 per node, so 'equality' is
+    #: nearly infeasible (it forces ω ≈ 0) and is offered only for study; use 'soft'.
     unit_norm: str = 'soft'
     unit_norm_weight: float = 10.0
     unit_norm_band: float = 1.0e-3

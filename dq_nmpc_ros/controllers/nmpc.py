@@ -102,6 +102,9 @@ class NmpcController:
         refs = self._valid_reference(refs)
         if x_ne is None or refs is None:
             status = STATUS_INVALID_STATE if x_ne is None else STATUS_INVALID_REFERENCE
+            if self.solver.w is not None:
+                self._shift(time_s)
+                self.last_time_s = time_s if time_s is not None else self.last_time_s
             return self._fallback(SolveStats(status=status), x_ne)
         x0 = np.asarray(self._from_ne(x_ne)).reshape(-1)
         solver = self.solver

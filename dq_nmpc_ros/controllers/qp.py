@@ -127,9 +127,10 @@ class CondensedDaqp:
         hessian = dense(lin.sparsity_h, out['H'])
         gradient = out['g']
         lbx, ubx = out['lbx'], out['ubx']
-        nx, nu, N = self.nx, self.nu, self.N
-        jac_x = out['jac_x'].reshape((nx, N * nx), order='F')
-        jac_u = out['jac_u'].reshape((nx, N * nu), order='F')
+        nx, N = self.nx, self.N
+        function = lin.function
+        jac_x = dense(function.sparsity_out('jac_x'), out['jac_x'])
+        jac_u = dense(function.sparsity_out('jac_u'), out['jac_u'])
         gaps = out['gaps'].reshape((nx, N), order='F')
         if not (np.all(np.isfinite(hessian)) and np.all(np.isfinite(gradient))):
             return _failed(lin, 'non-finite QP data')

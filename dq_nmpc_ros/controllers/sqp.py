@@ -127,7 +127,7 @@ class SqpSolver:
         """l1 merit: cost + 100 * (gap and constraint violations)."""
         lba, uba = out['lba'], out['uba']
         violation = np.sum(np.maximum(lba, 0.0)) + np.sum(np.maximum(-uba, 0.0))
-        return float(out['cost']) + 100.0 * violation
+        return float(out['cost'][0]) + 100.0 * violation
 
     def iterate(self, x0, refs, stats, damping=0.0, line_search=False):
         """One Gauss-Newton SQP iteration from the current iterate; updates ``stats``.
@@ -188,20 +188,26 @@ class SqpSolver:
         line_search = False if line_search is None else line_search
         damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
         saved = (self.w.copy(), self.lam_a, self.lam_x)
+        successes = 0
         for _ in range(max_iterations):
             solution, out = self.iterate(x0, refs, stats, damping, line_search)
-            if solution is None:
+            if solution is None or not np.all(np.isfinite(self.w)):
+                if solution is not None:
+                    stats.status = STATUS_NONFINITE
+                # Keep the last good iterate: a failure late in a full SQP run must not throw
+                # away the iterations before it.
+                self.w, self.lam_a, self.lam_x = saved
+                if successes:
+                    stats.qp_message = f'{stats.status} after {successes} good iterations'
+                    stats.status = STATUS_OK
                 break
+            successes += 1
+            saved = (self.w.copy(), self.lam_a, self.lam_x)
             if tolerance is not None and self._converged(x0, refs, stats, tolerance):
                 break
         else:
             if tolerance is not None and full_sqp:
                 stats.status = STATUS_MAX_ITER
-        if stats.status in (STATUS_QP_FAILED, STATUS_NONFINITE) or not np.all(
-                np.isfinite(self.w)):
-            if stats.status == STATUS_OK:
-                stats.status = STATUS_NONFINITE
-            self.w, self.lam_a, self.lam_x = saved
         stats.step_ms = (time.perf_counter() - start) * 1e3
         return stats
 
