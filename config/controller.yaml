@@ -3,6 +3,26 @@
 # Units: SI. Weights are diagonals; see dq_nmpc_ros/controllers/config.py for every field.
 controller:
   ros__parameters:
+    # --- node (dq_nmpc_ros.ros.node_config.ControllerNodeConfig) ---
+    vehicle: paper_quad            # config/vehicles/<name>.yaml or a file path (read-only)
+    world_frame: world             # ENU (read-only)
+    body_frame: base_link          # FLU; also the reference's joint name (read-only)
+    trigger: odometry              # odometry: solve per odom message | timer (read-only)
+    timer_rate_hz: 100.0           # timer mode rate (Hz, read-only)
+    rate_cap_hz: 200.0             # odometry mode: max average solve rate (Hz)
+    odom_timeout_s: 0.1            # no valid odometry this long: stop publishing setpoints
+    warm_start_reset_gap_s: 0.5    # reset the NMPC warm start after a longer odometry gap
+    max_odom_age_s: 0.5            # refuse stamps this far from the node clock (s); 0 = off
+    quaternion_tolerance: 0.05     # | |q| - 1 | above: refuse; below: normalize
+    use_mocap_pose: false          # mocap/pose (PoseStamped) instead of odom (read-only)
+    mocap_filter_cutoff_hz: 20.0   # low-pass of the mocap pose's finite-difference twist
+    publish_wrench: true           # also cmd/wrench (thrust N, torque N m)
+    publish_predicted_path: true   # predicted_path for RViz, at most predicted_path_rate_hz
+    predicted_path_rate_hz: 20.0
+    diagnostics_rate_hz: 2.0       # (read-only)
+    goal_speed_m_s: 0.5            # reference/pose goal: minimum-jerk move over
+    goal_min_duration_s: 2.0       #   max(goal_min_duration_s, distance / goal_speed_m_s)
+    # --- the NMPC (dq_nmpc_ros.controllers.config.ControllerConfig) ---
     nmpc:
       controller_type: dq
       horizon_steps: 20

@@ -2,7 +2,17 @@
 # PlantConfig.from_yaml('config/sim.yaml', node='sim', section='plant')).
 sim:
   ros__parameters:
+    # --- node (dq_nmpc_ros.ros.node_config.SimNodeConfig); read-only unless noted ---
     vehicle: paper_quad
+    odom_rate_hz: 240.0            # odom and sim/ground_truth rate (the mocap rate, Hz)
+    world_frame: world
+    body_frame: base_link
+    initial_position: [0.0, 0.0, 1.0]   # m, world ENU; level, at rest
+    initial_yaw_rad: 0.0
+    hold_hover_thrust: true        # hover thrust until the first command (live)
+    max_catch_up_s: 0.05           # most simulated time per tick after a stall (live)
+    # --- the plant (dq_nmpc_ros.simulation.config.PlantConfig); live except rate_hz and
+    # input_mode ---
     plant:
       rate_hz: 1000.0
       input_mode: rates_thrust

@@ -18,7 +18,10 @@ It speaks PX4's side of the offboard API well enough to test the bridge:
   the plant's true state at ``--telemetry-rate`` (50-100 Hz), LOCAL_POSITION_NED
   with them, SYS_STATUS at 1 Hz;
 - the ``COM_OF_LOSS_T``-like failsafe: setpoints silent for ``--offboard-loss-timeout``
-  (1 s) in OFFBOARD -> POSCTL with a position hold, and a STATUSTEXT.
+  (1 s) in OFFBOARD -> POSCTL with a position hold, and a STATUSTEXT;
+- an RC override for tests (``--rc-override-after S``): S seconds after OFFBOARD is first
+  granted, the pilot's mode switch takes the vehicle to POSCTL (position hold) once, with a
+  STATUSTEXT, as PX4 does when RC overrides offboard.
 
 Disarmed, the plant is frozen (resting where it is; there is no ground model).
 Armed outside OFFBOARD, a small PD position/attitude hold keeps it where it was.
@@ -98,7 +101,8 @@ class Px4Sim:
     """
 
     def __init__(self, url, vehicle, plant, thrust_map, telemetry_rate_hz=50.0,
-                 offboard_loss_timeout_s=1.0, system_id=1, component_id=1, stream_s=1.0):
+                 offboard_loss_timeout_s=1.0, system_id=1, component_id=1, stream_s=1.0,
+                 rc_override_after_s=None):
         self.vehicle = vehicle
         self.plant = plant
         self.thrust_map = thrust_map
@@ -122,6 +126,8 @@ class Px4Sim:
         self.ignored = 0
         self.reported = None
         self.unsimulated_s = 0.0
+        self.rc_override_after_s = rc_override_after_s
+        self.rc_override_at_s = None  # monotonic time of the pending override
 
     def close(self):
         """Close the port."""
@@ -178,6 +184,9 @@ class Px4Sim:
                 if self.stream.ready(now, self.stream_s):
                     self.main_mode = mode
                     result = mavlink2.MAV_RESULT_ACCEPTED
+                    if self.rc_override_after_s is not None:
+                        self.rc_override_at_s = now + self.rc_override_after_s
+                        self.rc_override_after_s = None  # once
                 else:
                     result = mavlink2.MAV_RESULT_DENIED
                     self.statustext(mavlink2.MAV_SEVERITY_CRITICAL,
@@ -215,6 +224,16 @@ class Px4Sim:
             self.setpoint = None
             self.statustext(mavlink2.MAV_SEVERITY_WARNING,
                             'Failsafe: offboard control lost, Position mode')
+
+    def check_rc_override(self, now):
+        """The simulated RC mode switch: OFFBOARD -> POSCTL hold when its time comes."""
+        if self.rc_override_at_s is None or now < self.rc_override_at_s:
+            return
+        self.rc_override_at_s = None
+        if self.main_mode == PX4_MAIN_MODE_OFFBOARD:
+            self.main_mode = PX4_MAIN_MODE_POSCTL
+            self.capture_hold()
+            self.statustext(mavlink2.MAV_SEVERITY_WARNING, 'RC override: Position mode')
 
     def command_plant(self):
         """Feed the plant the setpoint (OFFBOARD) or the hold controller's command."""
@@ -287,6 +306,7 @@ class Px4Sim:
         """One loop iteration at monotonic time ``now`` (s)."""
         self.handle_messages(now)
         self.check_offboard_loss(now)
+        self.check_rc_override(now)
         self.advance(now)
         reported = (self.armed, self.main_mode)
         if now >= self.next_heartbeat_s or reported != self.reported:
@@ -326,6 +346,9 @@ def build_parser():
                         help='ODOMETRY/ATTITUDE_QUATERNION rate, 50-100 Hz')
     parser.add_argument('--offboard-loss-timeout', type=float, default=1.0,
                         help='COM_OF_LOSS_T: setpoint silence (s) that ends OFFBOARD')
+    parser.add_argument('--rc-override-after', type=float, default=None, metavar='S',
+                        help='simulate an RC override: S s after OFFBOARD is first granted, '
+                             'switch to POSCTL (once)')
     parser.add_argument('--loop-rate', type=float, default=250.0,
                         help='simulation/IO loop rate (Hz)')
     parser.add_argument('--initial-position', type=float, nargs=3, default=(0.0, 0.0, 0.0),
@@ -343,6 +366,8 @@ def _check_args(args):
                          f'{args.offboard_loss_timeout}')
     if args.loop_rate < args.telemetry_rate:
         raise ValueError(f'--loop-rate ({args.loop_rate}) must be >= --telemetry-rate')
+    if args.rc_override_after is not None and not args.rc_override_after >= 0.0:
+        raise ValueError(f'--rc-override-after must be >= 0, got {args.rc_override_after}')
     if args.duration < 0.0:
         raise ValueError(f'--duration must be >= 0, got {args.duration}')
 
@@ -363,7 +388,8 @@ def make_sim(args):
     thrust_map = ThrustMap(bridge.thrust_map, vehicle.mass_kg, vehicle.gravity_m_s2)
     return Px4Sim(args.url, vehicle, plant, thrust_map, args.telemetry_rate,
                   args.offboard_loss_timeout, system_id=args.system_id,
-                  stream_s=bridge.pre_offboard_stream_s)
+                  stream_s=bridge.pre_offboard_stream_s,
+                  rc_override_after_s=args.rc_override_after)
 
 
 def main(argv=None):

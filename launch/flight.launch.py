@@ -17,7 +17,7 @@ from launch_ros.actions import Node
 
 PACKAGE = 'dq_nmpc_ros'
 # ROS parameter names the launch arguments set (ControllerConfig / ReferenceConfig fields).
-CONTROLLER_TYPE_PARAM = 'controller_type'
+CONTROLLER_TYPE_PARAM = 'nmpc.controller_type'
 TRAJECTORY_PARAM = 'trajectory'
 
 

@@ -8,9 +8,9 @@ PY="$ROOT/.venv/bin/python"
 bash "$ROOT/scripts/setup_venv.sh"
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 
-if "$PY" -c 'import importlib.util, sys
-sys.exit(0 if importlib.util.find_spec("dq_nmpc_ros.flight") else 1)'; then
-    exec "$PY" -m dq_nmpc_ros.flight "$@"
+# Without arguments: the README's main job, a 20 s DQ-NMPC circle (2 m radius) at 2 m/s.
+if [[ $# -eq 0 ]]; then
+    set -- --trajectory circle --duration 20 --v-max 2.0 --controller dq --json out/flight.json
 fi
-echo "run_flight: dq_nmpc_ros.flight not available yet; running the in-process experiment" >&2
-exec "$PY" -m dq_nmpc_ros.experiments track --controller dq --trajectory circle --duration 10
+cd "$ROOT"
+exec "$PY" -m dq_nmpc_ros.flight "$@"

@@ -32,6 +32,8 @@ _DOMAIN_MIN, _DOMAIN_MAX = 1, 100
 def pytest_configure(config):
     config.addinivalue_line(
         'markers', 'ros: starts real rclpy nodes in subprocesses (loopback discovery only)')
+    config.addinivalue_line(
+        'markers', 'soak: long-running soak of the whole loop (deselect with -m "not soak")')
 
 
 class _DomainIds:

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
+from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE, make_ocp
 from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
 from dq_nmpc_ros.vehicles.dynamics import NE_STATE_SIZE
@@ -51,6 +52,16 @@ class ControlCommand:
     predicted_states: np.ndarray = None
 
 
+def _advance(rows, steps):
+    """Rows (K, n) sampled on a uniform grid, resampled ``steps`` (a float) grid steps later."""
+    count = len(rows)
+    query = np.minimum(np.arange(count) + steps, count - 1)
+    lower = np.minimum(np.floor(query).astype(int), count - 1)
+    upper = np.minimum(lower + 1, count - 1)
+    fraction = (query - lower)[:, None]
+    return (1.0 - fraction) * rows[lower] + fraction * rows[upper]
+
+
 class NmpcController:
     """DQ-NMPC or the baseline, by ``config.controller_type``, on an SQP-RTI solver."""
 
@@ -63,8 +74,10 @@ class NmpcController:
         self.stage_times_s = np.arange(self.N + 1) * config.step_s
         x_ne = ca.SX.sym('x_ne', NE_STATE_SIZE)
         x = ca.SX.sym('x', self.ocp.nx)
-        self._from_ne = ca.Function('from_ne', [x_ne], [self.ocp.from_ne_state(x_ne)])
-        self._to_ne = ca.Function('to_ne', [x], [self.ocp.to_ne_state(x)]).map(self.N + 1)
+        self._from_ne = BufferedFunction(
+            ca.Function('from_ne', [x_ne], [self.ocp.from_ne_state(x_ne)]))
+        self._to_ne = BufferedFunction(
+            ca.Function('to_ne', [x], [self.ocp.to_ne_state(x)]).map(self.N + 1))
         self.lbu, self.ubu = self.ocp.input_bounds()
         self.rate_limit = np.asarray(vehicle.body_rate_max_rad_s)
         self.reset()
@@ -106,7 +119,7 @@ class NmpcController:
                 self._shift(time_s)
                 self.last_time_s = time_s if time_s is not None else self.last_time_s
             return self._fallback(SolveStats(status=status), x_ne)
-        x0 = np.asarray(self._from_ne(x_ne)).reshape(-1)
+        x0 = self.to_ocp_state(x_ne)
         solver = self.solver
         iterations = 1
         if solver.w is None:
@@ -123,6 +136,11 @@ class NmpcController:
             return self._fallback(stats, x_ne)
         self.failures = 0
         return self._command(stats)
+
+    def to_ocp_state(self, x_ne):
+        """Measured Newton-Euler state (13,) -> this controller's OCP state (nx,), a copy."""
+        self._from_ne.inputs['i0'][:] = x_ne
+        return self._from_ne()['o0'].copy()
 
     def _valid_state(self, x_ne):
         try:
@@ -153,22 +171,18 @@ class NmpcController:
         return refs
 
     def _shift(self, time_s):
-        """Move the warm start forward by the time since the last step."""
+        """Move the warm start forward by the time since the last step.
+
+        Linear interpolation between nodes; the last node is held.
+        """
         if time_s is None or self.last_time_s is None:
             return
         elapsed = time_s - self.last_time_s
         if not elapsed > 0.0:
             return
         xs, us = self.solver.trajectory
-        h = self.config.step_s
-        grid = self.stage_times_s
-        query = np.minimum(grid + elapsed, grid[-1])
-        xs = np.column_stack([np.interp(query, grid, xs[:, i]) for i in range(xs.shape[1])])
-        u_grid = grid[:-1]
-        u_query = np.minimum(u_grid + elapsed, u_grid[-1])
-        us = np.column_stack([np.interp(u_query, u_grid, us[:, i]) for i in range(us.shape[1])])
-        del h
-        self.solver.w = self.solver.lin.join(xs, us)
+        self.solver.w = self.solver.lin.join(_advance(xs, elapsed / self.config.step_s),
+                                             _advance(us, elapsed / self.config.step_s))
 
     def _large_error(self, x_ne, ref):
         position_error = np.linalg.norm(x_ne[0:3] - ref[0:3])
@@ -180,7 +194,8 @@ class NmpcController:
     def predicted_states(self):
         """Predicted Newton-Euler states (N+1, 13) of the current iterate."""
         xs, _ = self.solver.trajectory
-        return np.asarray(self._to_ne(xs.T)).T
+        self._to_ne.inputs['i0'][:] = xs.reshape(-1)
+        return self._to_ne()['o0'].reshape(self.N + 1, -1).copy()
 
     def _command(self, stats, safe=False):
         xs, us = self.solver.trajectory

@@ -45,35 +45,56 @@ def dense(sparsity, nonzeros):
 
 
 class SparseQp:
-    """A CasADi conic plugin on the sparse QP (HPIPM with the OCP structure)."""
+    """A CasADi conic plugin on the sparse QP (HPIPM with the OCP structure).
+
+    HPIPM's fast modes occasionally fail on hard QPs (large errors); a failed solve is
+    retried once in ``robust`` mode, which costs time only when it is needed.
+    """
 
     def __init__(self, linearization, plugin, config, lin_outputs):
+        self.plugin = plugin
+        self.lin = linearization
+        shared = {name: lin_outputs[key] for name, key in SHARED.items()}
+        self.solver = self._conic(config, config.hpipm_mode)
+        self.call = BufferedFunction(self.solver, shared)
+        self.retry = None
+        if plugin == 'hpipm' and config.hpipm_mode != 'robust':
+            self.retry = BufferedFunction(self._conic(config, 'robust'), shared)
+
+    def _conic(self, config, hpipm_mode):
+        plugin, linearization = self.plugin, self.lin
         options = {'error_on_fail': False}
         if plugin == 'hpipm':
             options.update(linearization.structure())
             options['inf'] = config.qp_inf
-            options['hpipm'] = {'mode': config.hpipm_mode, 'iter_max': config.qp_max_iter}
+            options['hpipm'] = {'mode': hpipm_mode, 'iter_max': config.qp_max_iter}
         elif plugin == 'osqp':
             options['osqp'] = {'verbose': False, 'max_iter': 50 * config.qp_max_iter,
                                'eps_abs': 1e-8, 'eps_rel': 1e-8, 'polish': True}
         elif plugin == 'qrqp':
             options.update({'print_iter': False, 'print_header': False,
                             'max_iter': config.qp_max_iter * 20})
-        self.plugin = plugin
-        self.lin = linearization
-        self.solver = ca.conic(f'qp_{plugin}', plugin, {'h': linearization.sparsity_h,
-                                                       'a': linearization.sparsity_a}, options)
-        self.call = BufferedFunction(
-            self.solver, {name: lin_outputs[key] for name, key in SHARED.items()})
+        return ca.conic(f'qp_{plugin}_{hpipm_mode}', plugin, {
+            'h': linearization.sparsity_h, 'a': linearization.sparsity_a}, options)
 
     def solve(self, out):
         """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution."""
+        solution = self._solve(self.call)
+        if not solution.success and self.retry is not None:
+            retried = self._solve(self.retry)
+            retried.iterations += solution.iterations
+            retried.message = f'retried in robust mode after: {solution.message}'
+            if retried.success:
+                return retried
+        return solution
+
+    def _solve(self, call):
         try:
-            self.call()
+            call()
         except RuntimeError as error:  # CasADi refuses ill-posed data (NaN or crossed bounds)
             return _failed(self.lin, str(error).splitlines()[-1][:200])
-        stats = self.call.stats()
-        result = self.call.outputs
+        stats = call.stats()
+        result = call.outputs
         step = result['x'].copy()
         success = bool(stats.get('success', False)) and bool(np.all(np.isfinite(step)))
         return QpSolution(step, result['lam_a'].copy(), result['lam_x'].copy(), success,

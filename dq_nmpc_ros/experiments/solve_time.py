@@ -1,0 +1,77 @@
+"""``solve-time``: the controller's step time over K consecutive RTI steps in closed loop.
+
+The controller flies the paper's Lissajous at 4.68 m/s peak speed on the ideal
+plant (rates_thrust mode) at ``--control-rate-hz``. The first ``--warmup``
+steps (the start-up SQP and the phase ramp) are flown but not timed; the next
+``--steps`` steps are. Only the controller's own step is timed (its
+``SolveStats.step_ms``, ``linearization_ms`` and ``qp_ms``, wall clock), not
+the plant or the reference. Timings on a loaded machine are inflated.
+"""
+
+import numpy as np
+
+from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.simulation.metrics import percentiles
+from dq_nmpc_ros.trajectories.sources import PAPER_ROBUSTNESS_V_MAX_M_S, paper_trajectory
+
+NAME = 'solve-time'
+HELP = 'time K consecutive RTI steps in closed loop on the Lissajous at 4.68 m/s'
+#: Issue 3's target for DQ-NMPC at N = 20 with HPIPM (ms).
+TARGET_P50_MS = 0.5
+TARGET_P99_MS = 1.0
+
+
+def add_arguments(parser):
+    """Arguments of ``solve-time``."""
+    parser.add_argument('--controller', choices=common.CONTROLLERS, default='dq')
+    parser.add_argument('--horizon-steps', type=common.positive_int, default=20)
+    parser.add_argument('--qp-solver', choices=('hpipm', 'daqp'), default='hpipm')
+    parser.add_argument('--steps', type=common.positive_int, default=1000,
+                        help='timed steps (default %(default)s)')
+    parser.add_argument('--warmup', type=int, default=200,
+                        help='untimed steps before (default %(default)s)')
+    parser.add_argument('--control-rate-hz', type=common.positive_float, default=100.0)
+    common.add_common_arguments(parser, jobs=False, plot=False)
+
+
+def run(args):
+    """Fly warm-up + K steps and return the timing percentiles (ms)."""
+    if args.warmup < 0:
+        raise ValueError(f'--warmup must be >= 0, got {args.warmup}')
+    config = common.controller_config(args.controller, horizon_steps=args.horizon_steps,
+                                      qp_solver=args.qp_solver)
+    source = common.CachedSource(paper_trajectory('lissajous', v_max=PAPER_ROBUSTNESS_V_MAX_M_S))
+    total = args.warmup + args.steps
+    result = common.fly(config, source, common.ideal_plant_config('rates_thrust', seed=args.seed),
+                        total / args.control_rate_hz, args.control_rate_hz)
+    timed = slice(args.warmup, None)
+    step_ms = np.asarray(result.step_ms)[timed]
+    iterations = np.asarray(result.sqp_iterations)[timed]
+    statuses = result.statuses[timed]
+    return {
+        'controller': args.controller, 'horizon_steps': args.horizon_steps,
+        'qp_solver': args.qp_solver, 'steps': int(step_ms.size), 'requested_steps': args.steps,
+        'warmup_steps': args.warmup, 'control_rate_hz': args.control_rate_hz,
+        'step_ms': percentiles(step_ms),
+        'linearization_ms': percentiles(np.asarray(result.linearization_ms)[timed]),
+        'qp_ms': percentiles(np.asarray(result.qp_ms)[timed]),
+        'rti_steps': int(np.sum(iterations == 1)),
+        'statuses': common.status_counts(statuses), 'diverged': bool(result.diverged),
+        'pos_rmse_m': result.metrics(after_s=args.warmup / args.control_rate_hz)['pos_rmse_m'],
+        'cpu': common.cpu_model(),
+    }
+
+
+def table(result):
+    """Percentiles; the issue's target beside DQ-NMPC at N = 20 with HPIPM."""
+    s, lin, qp = result['step_ms'], result['linearization_ms'], result['qp_ms']
+    rows = [['step', s['p50'], s['p90'], s['p99'], s['max']],
+            ['linearization', lin['p50'], lin['p90'], lin['p99'], lin['max']],
+            ['qp', qp['p50'], qp['p90'], qp['p99'], qp['max']]]
+    if (result['controller'] == 'dq' and result['horizon_steps'] == 20
+            and result['qp_solver'] == 'hpipm'):
+        rows.append(['target (issue 3)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
+    title = (f'solve-time: {common.LABELS[result["controller"]]}, N={result["horizon_steps"]}, '
+             f'{result["qp_solver"]}, {result["steps"]} timed steps ({result["rti_steps"]} '
+             f'pure RTI), statuses {result["statuses"]}, cpu {result["cpu"]} (ms, wall clock)')
+    return common.format_table(['', 'p50', 'p90', 'p99', 'max'], rows, title)

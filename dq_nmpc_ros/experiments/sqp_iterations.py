@@ -1,0 +1,128 @@
+"""``sqp-iterations``: full-SQP iterations to convergence from large pose errors (Fig. SQP).
+
+For each of ``--poses`` random initial poses (position uniform in the
+regulation box at >= ``--min-distance`` m from the origin, angle uniform in
+[``--min-angle-deg``, 180]°, at rest), each controller and each QP solver
+solve the regulation OCP once (target: origin, identity, hover) with
+``SqpSolver.solve(max_iterations=--max-iterations, tolerance=--tolerance)``
+from a hover guess at the initial state, with full Gauss-Newton steps (acados'
+default) or, with ``--line-search``, a backtracking line search. The
+count is the number of SQP iterations until every KKT residual is below the
+tolerance. Mean ± std are over the converged solves; failures and iteration
+caps are counted separately.
+"""
+
+import numpy as np
+
+from dq_nmpc_ros.controllers.ocp import hover_reference
+from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments.regulation import full_sqp, random_pose
+
+NAME = 'sqp-iterations'
+HELP = 'full-SQP iterations to convergence on random large-error poses (Fig. SQP)'
+QP_SOLVERS = ('hpipm', 'daqp')
+
+
+def add_arguments(parser):
+    """Arguments of ``sqp-iterations``."""
+    parser.add_argument('--poses', type=common.positive_int, default=20)
+    parser.add_argument('--min-distance', type=float, default=3.0, help='m (default 3)')
+    parser.add_argument('--min-angle-deg', type=float, default=120.0)
+    parser.add_argument('--max-iterations', type=common.positive_int, default=200)
+    parser.add_argument('--tolerance', type=common.positive_float, default=1e-4)
+    parser.add_argument('--qp-solvers', nargs='+', choices=QP_SOLVERS, default=list(QP_SOLVERS))
+    parser.add_argument('--line-search', action='store_true',
+                        help='backtracking line search (default: full Gauss-Newton steps, as '
+                             'acados\' default SQP)')
+    common.add_common_arguments(parser)
+
+
+def _solve(task):
+    """Worker: one full SQP solve (top level, for the process pool)."""
+    config = common.controller_config(task['controller'], qp_solver=task['qp_solver'])
+    controller = common.get_controller(config)
+    v = common.vehicle()
+    refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
+                           count=controller.N + 1)
+    x = np.concatenate([task['position'], np.zeros(3), task['rotation'], np.zeros(3)])
+    try:
+        stats = full_sqp(controller, x, refs, max_iterations=task['max_iterations'],
+                         tolerance=task['tolerance'], line_search=task['line_search'])
+    except Exception as error:  # noqa: BLE001 - a broken solver path is a result, not a crash
+        return {'controller': task['controller'], 'qp_solver': task['qp_solver'],
+                'index': task['index'], 'iterations': 0,
+                'status': f'exception: {type(error).__name__}: {error}'[:160],
+                'converged': False, 'kkt': {}, 'solve_ms': float('nan')}
+    return {'controller': task['controller'], 'qp_solver': task['qp_solver'],
+            'index': task['index'], 'iterations': stats.sqp_iterations, 'status': stats.status,
+            'converged': stats.status == 'ok', 'kkt': dict(stats.kkt),
+            'solve_ms': stats.step_ms}
+
+
+def run(args):
+    """Solve from every pose with every controller and QP solver."""
+    rng = np.random.default_rng(args.seed)
+    poses = [random_pose(rng, angle_range=(np.radians(args.min_angle_deg), np.pi),
+                         min_distance_m=args.min_distance) for _ in range(args.poses)]
+    tasks = [{'controller': c, 'qp_solver': q, 'index': i, 'position': p, 'rotation': r,
+              'max_iterations': args.max_iterations, 'tolerance': args.tolerance,
+              'line_search': args.line_search}
+             for c in common.CONTROLLERS for q in args.qp_solvers
+             for i, (p, r, _) in enumerate(poses)]
+    solves = common.run_trials(_solve, tasks, args.jobs, label=NAME)
+    result = {}
+    for c in common.CONTROLLERS:
+        result[c] = {}
+        for q in args.qp_solvers:
+            mine = [s for s in solves if s['controller'] == c and s['qp_solver'] == q]
+            done = [s['iterations'] for s in mine if s['converged']]
+            stats = common.summary(done)
+            result[c][q] = {
+                'mean': stats['mean'], 'std': stats['std'], 'median': stats['median'],
+                'max': stats['max'], 'converged': len(done), 'trials': len(mine),
+                'statuses': common.status_counts([s['status'] for s in mine]),
+                'iterations': [s['iterations'] for s in mine],
+                'solve_ms': common.summary([s['solve_ms'] for s in mine])}
+    result['settings'] = {
+        'poses': args.poses, 'min_distance_m': args.min_distance,
+        'min_angle_deg': args.min_angle_deg, 'max_iterations': args.max_iterations,
+        'tolerance': args.tolerance, 'line_search': args.line_search,
+        'seed': args.seed, 'initial_distance_m': [float(np.linalg.norm(p)) for p, _, _ in poses],
+        'initial_angle_rad': [a for _, _, a in poses]}
+    return result
+
+
+def table(result):
+    """Mean ± std iterations per controller and QP solver."""
+    rows = []
+    solvers = [q for q in QP_SOLVERS if q in result['dq']]
+    for c in common.CONTROLLERS:
+        for q in solvers:
+            s = result[c][q]
+            rows.append([common.LABELS[c], q, common.mean_std(s, 1),
+                         f'{s["converged"]}/{s["trials"]}', s['statuses'],
+                         s['solve_ms']['median']])
+    st = result['settings']
+    title = (f'sqp-iterations: {st["poses"]} poses (>= {st["min_distance_m"]} m, '
+             f'>= {st["min_angle_deg"]}°), tolerance {st["tolerance"]}, cap '
+             f'{st["max_iterations"]} (paper Fig. SQP: DQ-NMPC needs fewer iterations with '
+             'both QP solvers; it gives no numbers)')
+    return common.format_table(['', 'QP', 'iterations mean ± std (converged)', 'converged',
+                                'statuses', 'solve ms median'], rows, title)
+
+
+def plot(result, path):
+    """Bar chart of mean ± std iterations (Fig. SQP)."""
+    plt = common.pyplot()
+    solvers = [q for q in QP_SOLVERS if q in result['dq']]
+    figure, axis = plt.subplots(figsize=(6, 4))
+    width = 0.35
+    for k, c in enumerate(common.CONTROLLERS):
+        means = [result[c][q]['mean'] or 0.0 for q in solvers]
+        stds = [result[c][q]['std'] or 0.0 for q in solvers]
+        axis.bar(np.arange(len(solvers)) + (k - 0.5) * width, means, width, yerr=stds,
+                 capsize=4, label=common.LABELS[c])
+    axis.set_xticks(np.arange(len(solvers)), solvers)
+    axis.set_ylabel('SQP iterations to KKT tolerance')
+    axis.legend()
+    common.save_figure(figure, path)

@@ -1,0 +1,106 @@
+"""``track``: fly one controller along one trajectory in the offline simulator, print metrics.
+
+The plant is the ideal model (see :func:`~.common.ideal_plant_config`), the
+controller runs at ``--control-rate-hz`` in the chosen input mode, and the
+metrics (:meth:`ClosedLoopResult.metrics`) are taken over ``t >= --after`` s:
+position RMSE (m), orientation RMSE (rad), the summed step-to-step change of
+the thrust (N) and body-rate (rad/s) commands, and the controller's step-time
+percentiles (ms, wall clock on this machine).
+"""
+
+from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.trajectories.sources import PAPER_ROBUSTNESS_V_MAX_M_S, paper_trajectory
+
+NAME = 'track'
+HELP = 'fly the offline simulator along a trajectory and print the tracking metrics'
+TRAJECTORIES = ('hover', 'circle', 'lissajous', 'aggressive')
+
+
+def add_arguments(parser):
+    """Arguments of ``track``."""
+    parser.add_argument('--controller', choices=common.CONTROLLERS, default='dq')
+    parser.add_argument('--trajectory', choices=TRAJECTORIES, default='lissajous')
+    parser.add_argument('--v-max', type=common.positive_float, default=None,
+                        help='peak speed (m/s); default: the paper\'s for the trajectory '
+                             '(4.68, aggressive 13.66); ignored for hover')
+    parser.add_argument('--duration', type=common.positive_float, default=10.0,
+                        help='flight time (s), default %(default)s')
+    parser.add_argument('--input-mode', choices=common.INPUT_MODES, default='rates_thrust')
+    parser.add_argument('--control-rate-hz', type=common.positive_float, default=100.0)
+    parser.add_argument('--after', type=float, default=common.METRICS_AFTER_S,
+                        help='metrics over t >= AFTER s (default %(default)s)')
+    common.add_common_arguments(parser, jobs=False, plot=True)
+
+
+def run(args):
+    """Fly and return the metrics dict (issue 3's keys plus details)."""
+    source = paper_trajectory(args.trajectory, v_max=args.v_max)
+    v_max = peak_speed(source)
+    config = common.controller_config(args.controller)
+    plant = common.ideal_plant_config(args.input_mode, seed=args.seed)
+    result = common.fly(config, common.CachedSource(source), plant, args.duration,
+                        args.control_rate_hz)
+    metrics = result.metrics(after_s=args.after)
+    return {
+        'controller': args.controller, 'trajectory': args.trajectory,
+        'v_max': float(v_max) if v_max is not None else None,
+        'input_mode': args.input_mode, 'duration_s': args.duration,
+        'control_rate_hz': args.control_rate_hz, 'metrics_after_s': args.after,
+        'pos_rmse_m': metrics['pos_rmse_m'], 'ori_rmse_rad': metrics['ori_rmse_rad'],
+        'du_rate': metrics['du_rate'], 'step_ms': metrics['step_ms'],
+        'linearization_ms': metrics['linearization_ms'], 'qp_ms': metrics['qp_ms'],
+        'final_pos_err_m': metrics['final_pos_err_m'],
+        'final_ori_err_rad': metrics['final_ori_err_rad'],
+        'converged': metrics['converged'], 'diverged': bool(result.diverged),
+        'flown_s': float(result.time_s[-1]) if len(result.time_s) else 0.0,
+        'statuses': common.status_counts(result.statuses),
+        '_series': {'t': result.time_s, 'pos_err': result.position_errors,
+                    'ori_err': result.orientation_errors},
+    }
+
+
+def peak_speed(source):
+    """Peak speed (m/s) of a paper trajectory: v_max of a Lissajous, the circle's speed, 0."""
+    for name in ('v_max_m_s', 'speed_m_s'):
+        if hasattr(source, name):
+            return float(getattr(source, name))
+    return 0.0
+
+
+def table(result):
+    """The metrics, beside the paper's Table 3 ideal row where it applies."""
+    from dq_nmpc_ros.experiments.robustness import PAPER_TABLE3
+    rows = [['this run', result['pos_rmse_m'], result['ori_rmse_rad'],
+             ', '.join(f'{v:.2f}' for v in result['du_rate']), result['step_ms']['p50'],
+             result['step_ms']['p99'], result['converged']]]
+    paper = PAPER_TABLE3['ideal'][result['controller']]
+    if (result['trajectory'] in ('circle', 'lissajous') and result['v_max'] is not None
+            and abs(result['v_max'] - PAPER_ROBUSTNESS_V_MAX_M_S) < 0.05):
+        rows.append(['paper Table 3 (ideal, circle+lissajous)', mean_pm(paper['pos']),
+                     mean_pm(paper['ori']), ', '.join(str(v) for v in paper['du']), '-', '-',
+                     '-'])
+    title = (f'track: {common.LABELS[result["controller"]]} on {result["trajectory"]} '
+             f'(v_max {result["v_max"]} m/s, {result["input_mode"]}, '
+             f'{result["flown_s"]:.2f} s flown, metrics after {result["metrics_after_s"]} s; '
+             f'du = summed |Δf| N, |Δω| rad/s)')
+    return common.format_table(['', 'pos RMSE m', 'ori RMSE rad', 'du (f, ω)', 'step p50 ms',
+                                'step p99 ms', 'converged'], rows, title)
+
+
+def mean_pm(pair):
+    """``'m ± s'`` of a (mean, std) pair."""
+    return f'{pair[0]} ± {pair[1]}'
+
+
+def plot(result, path):
+    """Position and orientation error over time."""
+    plt = common.pyplot()
+    series = result['_series']
+    figure, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    axes[0].plot(series['t'], series['pos_err'])
+    axes[0].set_ylabel('‖p_d − p‖ (m)')
+    axes[1].plot(series['t'], series['ori_err'])
+    axes[1].set_ylabel('‖ln(r_d* ⊗ r)‖ (rad)')
+    axes[1].set_xlabel('t (s)')
+    axes[0].set_title(f'{common.LABELS[result["controller"]]}, {result["trajectory"]}')
+    common.save_figure(figure, path)

@@ -1,0 +1,525 @@
+"""The ``px4_bridge`` ROS 2 node: controller commands -> MAVLink -> PX4, PX4 telemetry -> ROS.
+
+Topics (relative names; ROS frames world ENU, body FLU, REP 103/105):
+
+- subscribes ``cmd/rates_thrust`` (geometry_msgs/TwistStamped): ``twist.angular`` body rates
+  (rad/s, FLU), ``twist.linear.z`` mass-normalized collective thrust (m/s²). Newtons =
+  ``linear.z`` · vehicle mass (parameter ``vehicle``), mapped to PX4's [0, 1] by the
+  :class:`~dq_nmpc_ros.mavlink.thrust_map.ThrustMap`, and sent as SET_ATTITUDE_TARGET (one
+  MAVLink setpoint per message received, never an invented one);
+- subscribes ``cmd/wrench`` (geometry_msgs/WrenchStamped, only if ``use_wrench``):
+  ``wrench.force.z`` collective thrust (N) replaces ``linear.z`` · mass; the rates still
+  come from ``cmd/rates_thrust``, and a wrench older than ``setpoint_timeout_s`` blocks
+  forwarding;
+- subscribes ``odom`` (nav_msgs/Odometry, only if ``forward_odometry``): mocap/vision
+  odometry forwarded to EKF2 as ODOMETRY (VISION) decimated to ``odometry_rate_hz``;
+- publishes ``px4/odom`` (nav_msgs/Odometry, PX4's estimate in ENU/FLU, twist in the child
+  frame: ``twist.linear`` body FLU velocity m/s, ``twist.angular`` body FLU rates rad/s),
+  stamped with PX4's measurement time mapped to the node clock (a one-way time sync);
+- publishes ``px4/battery`` (sensor_msgs/BatteryState) from SYS_STATUS;
+- publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray): link up/down, mode, armed,
+  setpoint rate, thrust clamps and the link counters, at ``diagnostics_rate_hz`` and at
+  once on a change of link state, mode or arming.
+
+Services: ``~/arm`` (std_srvs/SetBool; ``data`` true arms, false disarms) and
+``~/offboard`` (std_srvs/Trigger). Both fail at once with a clear message when the link is
+down; arming and OFFBOARD also need a fresh setpoint stream (a setpoint within
+``setpoint_timeout_s``; OFFBOARD: > 2 Hz for ``pre_offboard_stream_s``). Disarming needs
+only the link. The callbacks are coroutines: they send the COMMAND_LONG with the link's
+non-blocking API and ``await`` the COMMAND_ACK (or the ``command_ack_timeout_s`` expiry),
+which the poll timer completes, so the single-threaded executor keeps forwarding setpoints
+while a command is in flight (the services have a reentrant callback group of their own, so
+a pending one blocks neither the timers nor the other service).
+
+Failsafes: setpoints silent for ``setpoint_timeout_s`` -> nothing is forwarded (logged once
+per gap), so PX4's own COM_OF_LOSS_T acts; link loss (no autopilot HEARTBEAT for
+``link_loss_timeout_s``) -> reported, arm/offboard refused; the autopilot leaving OFFBOARD
+on its own (RC override, failsafe) -> reported, and the bridge never requests OFFBOARD
+again by itself (only a ``~/offboard`` call does); malformed MAVLink bytes and messages from
+another system id than ``target_system`` -> ignored, counted (``link_malformed``,
+``link_unexpected_system``) and logged at most every 10 s per kind.
+
+Parameters: :class:`BridgeNodeConfig`: every :class:`~dq_nmpc_ros.mavlink.config.BridgeConfig`
+field under its dotted name (``url``, ``thrust_map.model``, ...; ``config/bridge.yaml``) plus
+the node's own (``vehicle``, ``use_wrench``, ...), declared through
+:class:`~dq_nmpc_ros.ros.params.ConfigParameters`. All are read-only after start-up (the
+link is opened once); bad values make the node refuse to start with the reason.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import BatteryState
+from std_srvs.srv import SetBool, Trigger
+
+from dq_nmpc_ros.config_io import require, require_finite
+from dq_nmpc_ros.mavlink.config import BridgeConfig
+from dq_nmpc_ros.mavlink.link import PX4_MAIN_MODES, MavlinkLink
+from dq_nmpc_ros.mavlink.thrust_map import ThrustMap
+from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import qos
+from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError
+from dq_nmpc_ros.vehicles import load_vehicle
+
+@dataclasses.dataclass(frozen=True)
+class BridgeNodeConfig(BridgeConfig):
+    """The ``px4_bridge`` node's parameters: every :class:`BridgeConfig` field plus these.
+
+    - ``vehicle``: vehicle file or shipped name: its mass (kg) turns ``linear.z`` (m/s²)
+      into newtons, its ``body_rate_max_rad_s`` clips the forwarded rates (counted);
+    - ``use_wrench``: thrust (N) from ``cmd/wrench`` ``force.z`` instead of ``linear.z`` · m;
+    - ``forward_odometry``: forward ``odom`` (mocap) to EKF2 as ODOMETRY;
+    - ``poll_rate_hz``: rate of the timer that polls the link (telemetry, heartbeat, ACKs);
+    - ``diagnostics_rate_hz``: periodic diagnostics (changes are published at once too);
+    - ``frame_id``, ``child_frame_id``: frames of ``px4/odom`` (world ENU, body FLU);
+    - ``quaternion_tolerance``: ``odom`` quaternions within it of unit norm are normalized,
+      others refused (counted).
+    """
+
+    vehicle: str = 'px4_1500g'
+    use_wrench: bool = False
+    forward_odometry: bool = True
+    poll_rate_hz: float = 200.0
+    diagnostics_rate_hz: float = 1.0
+    frame_id: str = 'world'
+    child_frame_id: str = 'base_link'
+    quaternion_tolerance: float = conv.DEFAULT_QUATERNION_TOLERANCE
+
+    def validate(self):
+        """BridgeConfig's checks, then the node's own; ValueError naming the value."""
+        super().validate()
+        require(bool(self.vehicle), 'vehicle must name a vehicle file, got an empty string')
+        for name, low, high in (('poll_rate_hz', 10.0, 1000.0),
+                                ('diagnostics_rate_hz', 0.1, 100.0),
+                                ('quaternion_tolerance', 0.0, 0.5)):
+            value = getattr(self, name)
+            require_finite(name, value)
+            require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')
+        for name in ('frame_id', 'child_frame_id'):
+            value = getattr(self, name)
+            require(bool(value) and ' ' not in value,
+                    f'{name} must be a non-empty frame id without spaces, got {value!r}')
+
+    @property
+    def link_config(self):
+        """The :class:`BridgeConfig` part (for :class:`MavlinkLink`)."""
+        names = {f.name for f in dataclasses.fields(BridgeConfig)}
+        return BridgeConfig(**{k: v for k, v in vars(self).items() if k in names})
+
+
+#: Time sync of PX4 telemetry stamps (see ``BridgeNode._stamp_from_px4``): clock drift
+#: allowed (s/s) and the largest delay (s) assumed between a measurement and its receipt.
+CLOCK_DRIFT = 1e-4
+MAX_TELEMETRY_DELAY_S = 0.1
+
+#: Ignored MAVLink input (malformed, foreign system) is logged at most this often (s).
+IGNORED_LOG_PERIOD_S = 10.0
+
+#: Topics of PX4's telemetry (relative names).
+TOPIC_PX4_ODOM = 'px4/odom'
+TOPIC_PX4_BATTERY = 'px4/battery'
+
+_MODE_NAMES = {number: name for name, number in PX4_MAIN_MODES.items()}
+
+
+def mode_name(main_mode):
+    """PX4 main mode number -> name (``'OFFBOARD'``), or ``'MODE_<n>'`` if unknown."""
+    return _MODE_NAMES.get(int(main_mode), f'MODE_{int(main_mode)}')
+
+
+# -- the node ----------------------------------------------------------------------------------
+
+class _Completion:
+    """Awaitable that finishes when a :class:`~dq_nmpc_ros.mavlink.link.PendingCommand` does.
+
+    Inside an rclpy executor task a bare ``yield`` suspends the coroutine until the
+    executor's next wake-up (at the latest the next poll-timer tick), so awaiting this
+    never blocks the executor.
+    """
+
+    def __init__(self, pending):
+        self.pending = pending
+
+    def __await__(self):
+        while not self.pending.done:
+            yield
+        return self.pending.result
+
+
+class BridgeNode(Node):
+    """ROS 2 node ``px4_bridge`` around one :class:`~dq_nmpc_ros.mavlink.link.MavlinkLink`.
+
+    ``BridgeNode(node_name='px4_bridge', **node_kwargs)`` reads its parameters, opens the
+    link (raises :class:`~dq_nmpc_ros.ros.params.ParameterError`, a ValueError, for a bad
+    parameter or a port that cannot be opened) and
+    creates the topics, services and timers described in the module docstring. Not
+    thread-safe: spin it with a single-threaded executor. :meth:`destroy_node` closes the
+    link.
+    """
+
+    def __init__(self, node_name='px4_bridge', **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        read_only = BridgeNodeConfig().to_flat()  # no live changes: the link is built once
+        self.params = ConfigParameters(self, BridgeNodeConfig, read_only=read_only)
+        self.config = config = self.params.config
+        try:
+            self.vehicle = load_vehicle(config.vehicle)
+            self.thrust_map = ThrustMap(config.thrust_map, self.vehicle.mass_kg,
+                                        self.vehicle.gravity_m_s2)
+        except ValueError as error:
+            raise ParameterError(f'{node_name}: {error}') from error
+        self.rate_limits = np.asarray(self.vehicle.body_rate_max_rad_s, dtype=float)
+        try:
+            self.link = MavlinkLink(config.link_config)
+        except (OSError, RuntimeError, ValueError) as error:
+            raise ParameterError(f'{node_name}: cannot open {config.url!r}: {error}') \
+                from error
+        self.counts = {
+            'setpoints_received': 0, 'setpoints_forwarded': 0, 'setpoints_rejected': 0,
+            'setpoints_stale': 0, 'setpoints_without_wrench': 0, 'rate_clamps': 0,
+            'setpoint_timeouts': 0, 'odometry_received': 0, 'odometry_forwarded': 0,
+            'odometry_rejected': 0, 'offboard_exits': 0, 'link_losses': 0,
+        }
+        self._last_setpoint_s = None
+        self._setpoints_stopped = False
+        self._last_wrench = None  # (thrust N, received s)
+        self._next_odometry_s = 0.0
+        self._link_status = 'waiting'  # waiting | up | down
+        self._mode = None
+        self._armed = None
+        self._last_clamps = 0
+        self._last_statustext = ''
+        self._diagnostics_dirty = True
+        self._px4_sync = None  # (offset ROS - PX4 (s), last PX4 time (s), updated (s))
+        self._ignored = {}  # link counter name -> (count seen, time of the last log line)
+
+        self.create_subscription(TwistStamped, qos.TOPIC_CMD_RATES_THRUST,
+                                 self._on_rates_thrust, qos.SENSOR_QOS)
+        if config.use_wrench:
+            self.create_subscription(WrenchStamped, qos.TOPIC_CMD_WRENCH, self._on_wrench,
+                                     qos.SENSOR_QOS)
+        if config.forward_odometry:
+            self.create_subscription(Odometry, qos.TOPIC_ODOM, self._on_odom, qos.SENSOR_QOS)
+        self.odom_pub = self.create_publisher(Odometry, TOPIC_PX4_ODOM, qos.SENSOR_QOS)
+        self.battery_pub = self.create_publisher(BatteryState, TOPIC_PX4_BATTERY,
+                                                 qos.DEFAULT_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, qos.TOPIC_DIAGNOSTICS,
+                                                     qos.DEFAULT_QOS)
+        # The service coroutines stay pending while they await an ACK; a callback group of
+        # their own keeps that from blocking the poll timer (default group) that completes it.
+        services = ReentrantCallbackGroup()
+        self.create_service(SetBool, '~/arm', self._on_arm, callback_group=services)
+        self.create_service(Trigger, '~/offboard', self._on_offboard, callback_group=services)
+        self.create_timer(1.0 / config.poll_rate_hz, self._on_poll)
+        self.create_timer(1.0 / config.diagnostics_rate_hz, self._publish_diagnostics)
+        self.get_logger().info(
+            f'px4_bridge ready: {config.url} (system {config.target_system}), vehicle '
+            f'{self.vehicle.name} ({self.vehicle.mass_kg} kg), thrust map '
+            f'{config.thrust_map.model}, setpoint timeout {config.setpoint_timeout_s} s')
+
+    # -- commands in -----------------------------------------------------------------------
+
+    def _now_s(self):
+        return self.link.clock()
+
+    def _ros_age_s(self, stamp):
+        """Age (s) of a header stamp on the node's clock; None for an unset (zero) stamp."""
+        if stamp.sec == 0 and stamp.nanosec == 0:
+            return None
+        return self.get_clock().now().nanoseconds * 1e-9 - conv.stamp_to_seconds(stamp)
+
+    def _on_wrench(self, msg):
+        thrust_n, _, reason = conv.wrench_to_thrust_torque(msg)
+        if thrust_n is None:
+            self.counts['setpoints_rejected'] += 1
+            self.get_logger().warning(f'refused: {reason}', throttle_duration_sec=1.0)
+            return
+        self._last_wrench = (thrust_n, self._now_s())
+
+    def _on_rates_thrust(self, msg):
+        """One controller command -> one SET_ATTITUDE_TARGET (or nothing if it is unusable)."""
+        now = self._now_s()
+        self.counts['setpoints_received'] += 1
+        rates, thrust_n, reason = conv.twist_to_rates_thrust(msg, self.vehicle.mass_kg)
+        if rates is None:
+            self.counts['setpoints_rejected'] += 1
+            self.get_logger().warning(f'refused: {reason}', throttle_duration_sec=1.0)
+            return
+        age = self._ros_age_s(msg.header.stamp)
+        if age is not None and age > self.config.setpoint_timeout_s:
+            self.counts['setpoints_stale'] += 1
+            self.get_logger().warning(f'stale setpoint refused ({age:.3f} s old)',
+                                      throttle_duration_sec=1.0)
+            return
+        if self.config.use_wrench:
+            wrench = self._last_wrench
+            if wrench is None or now - wrench[1] > self.config.setpoint_timeout_s:
+                self.counts['setpoints_without_wrench'] += 1
+                return
+            thrust_n = wrench[0]
+        clipped = np.clip(rates, -self.rate_limits, self.rate_limits)
+        if np.any(clipped != rates):
+            self.counts['rate_clamps'] += 1
+        normalized = self.thrust_map.to_normalized(thrust_n)
+        clamps = self.thrust_map.clamp_count
+        if clamps != self._last_clamps:
+            self._last_clamps = clamps
+            low, high = self.thrust_map.range_n
+            self.get_logger().warning(
+                f'thrust {thrust_n:.3f} N clamped to {normalized:.3f} (range {low:.2f}-'
+                f'{high:.2f} N); {clamps} clamps so far', throttle_duration_sec=1.0)
+        self.link.send_rates_thrust(clipped, normalized, now)
+        self.counts['setpoints_forwarded'] += 1
+        self._last_setpoint_s = now
+        if self._setpoints_stopped:
+            self._setpoints_stopped = False
+            self.get_logger().info('setpoint stream resumed: forwarding again')
+            self._diagnostics_dirty = True
+
+    def _on_odom(self, msg):
+        """Mocap odometry -> ODOMETRY to EKF2 (VISION), decimated to odometry_rate_hz."""
+        self.counts['odometry_received'] += 1
+        now = self._now_s()
+        if now < self._next_odometry_s:
+            return
+        time_s, state, reason = conv.odometry_to_state(msg, self.config.quaternion_tolerance)
+        if state is None:
+            self.counts['odometry_rejected'] += 1
+            self.get_logger().warning(f'refused: {reason}', throttle_duration_sec=1.0)
+            return
+        if time_s <= 0.0:
+            time_s = self.get_clock().now().nanoseconds * 1e-9
+        self.link.send_odometry(state[0:3], state[6:10], state[3:6], state[10:13],
+                                int(round(time_s * 1e6)))
+        self.counts['odometry_forwarded'] += 1
+        period = 1.0 / self.config.odometry_rate_hz
+        self._next_odometry_s = max(self._next_odometry_s + period, now)
+
+    # -- link polling ----------------------------------------------------------------------
+
+    def _on_poll(self):
+        now = self._now_s()
+        for kind, value in self.link.poll(now):
+            if kind == 'ODOMETRY':
+                self._publish_odometry(value)
+            elif kind == 'SYS_STATUS':
+                self._publish_battery(value)
+            elif kind == 'STATUSTEXT':
+                self._last_statustext = value.text
+                self.get_logger().info(f'PX4: {value.text}')
+        self._report_ignored(now)
+        self._check_setpoint_timeout(now)
+        self._check_vehicle_state()
+        if self._diagnostics_dirty:
+            self._publish_diagnostics()
+
+    def _report_ignored(self, now):
+        """Log ignored MAVLink input (malformed bytes, foreign system ids).
+
+        Per kind at most every :data:`IGNORED_LOG_PERIOD_S`; the link counters count each.
+        """
+        counters = self.link.counters
+        foreign = f'MAVLink messages from a system id other than {self.config.target_system}'
+        for name, what in (('malformed', 'malformed MAVLink data'),
+                           ('unexpected_system', foreign)):
+            total = getattr(counters, name)
+            seen, logged_s = self._ignored.get(name, (0, -math.inf))
+            if total <= seen:
+                continue
+            if now - logged_s >= IGNORED_LOG_PERIOD_S:
+                self.get_logger().warning(
+                    f'ignored {what}: {total} so far (counted in diagnostics link_{name}; this '
+                    f'line at most every {IGNORED_LOG_PERIOD_S:g} s)')
+                logged_s = now
+            self._ignored[name] = (total, logged_s)
+
+    def _check_setpoint_timeout(self, now):
+        last = self._last_setpoint_s
+        if last is None or self._setpoints_stopped:
+            return
+        if now - last > self.config.setpoint_timeout_s:
+            self._setpoints_stopped = True
+            self.counts['setpoint_timeouts'] += 1
+            self._diagnostics_dirty = True
+            self.get_logger().warning(
+                f'no setpoint for {now - last:.2f} s (> setpoint_timeout_s = '
+                f'{self.config.setpoint_timeout_s} s): not forwarding; PX4\'s offboard-loss '
+                f'failsafe (COM_OF_LOSS_T) takes over')
+
+    def _check_vehicle_state(self):
+        state = self.link.state
+        status = 'up' if state.connected else ('down' if state.link_lost else 'waiting')
+        if status != self._link_status:
+            if status == 'up':
+                self.get_logger().info(
+                    f'link up: PX4 heartbeat from system {self.config.target_system}'
+                    + (' (recovered)' if self._link_status == 'down' else ''))
+            elif status == 'down':
+                self.counts['link_losses'] += 1
+                self.get_logger().error(
+                    f'link down: no autopilot HEARTBEAT for > {self.config.link_loss_timeout_s}'
+                    f' s; arm/offboard refused')
+            self._link_status = status
+            self._diagnostics_dirty = True
+        if not state.connected:
+            return
+        if self._mode is not None and state.main_mode != self._mode:
+            if self._mode == PX4_MAIN_MODES['OFFBOARD']:
+                self.counts['offboard_exits'] += 1
+                self.get_logger().warning(
+                    f'autopilot left OFFBOARD on its own (now {mode_name(state.main_mode)}); '
+                    f'the bridge will not re-enter OFFBOARD by itself (call ~/offboard)')
+            else:
+                self.get_logger().info(f'PX4 mode {mode_name(state.main_mode)}')
+            self._diagnostics_dirty = True
+        if self._armed is not None and state.armed != self._armed:
+            self.get_logger().info('PX4 armed' if state.armed else 'PX4 disarmed')
+            self._diagnostics_dirty = True
+        self._mode = state.main_mode
+        self._armed = state.armed
+
+    # -- telemetry out ---------------------------------------------------------------------
+
+    def _publish_odometry(self, odometry):
+        """The link's Odometry (ENU/FLU) as nav_msgs/Odometry; twist in the child frame."""
+        state = np.concatenate([odometry.position_enu, odometry.velocity_enu,
+                                odometry.q_enu_flu, odometry.body_rates_flu])
+        stamp_s = self._stamp_from_px4(odometry.time_usec * 1e-6)
+        self.odom_pub.publish(conv.state_to_odometry(
+            stamp_s, state, self.config.frame_id, self.config.child_frame_id))
+
+    def _stamp_from_px4(self, px4_time_s):
+        """PX4's ODOMETRY ``time_usec`` (its boot clock, s) -> a ROS stamp (s, node clock).
+
+        One-way time sync: the offset ROS - PX4 is the smallest ``receipt - px4_time``
+        seen (the least-delayed message), allowed to grow by :data:`CLOCK_DRIFT` (100 ppm)
+        and never more than :data:`MAX_TELEMETRY_DELAY_S` below the receipt; a PX4 clock
+        that runs backwards (reboot) resets it. So messages that arrive in a burst keep
+        their own measurement times instead of all getting the burst's receipt time, and
+        no stamp is later than its receipt.
+        """
+        now = self.get_clock().now().nanoseconds * 1e-9
+        candidate = now - px4_time_s
+        last = self._px4_sync
+        if last is None or px4_time_s < last[1] - 0.5:
+            offset = candidate
+        else:
+            offset, _, updated = last
+            offset = min(candidate, offset + CLOCK_DRIFT * max(now - updated, 0.0))
+            offset = max(offset, candidate - MAX_TELEMETRY_DELAY_S)
+        self._px4_sync = (offset, px4_time_s, now)
+        return min(px4_time_s + offset, now)
+
+    def _publish_battery(self, battery):
+        msg = BatteryState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.voltage = math.nan if battery.voltage_v is None else float(battery.voltage_v)
+        msg.percentage = math.nan if battery.remaining_pct is None else \
+            float(battery.remaining_pct) / 100.0
+        for name in ('temperature', 'current', 'charge', 'capacity', 'design_capacity'):
+            setattr(msg, name, math.nan)
+        msg.power_supply_status = BatteryState.POWER_SUPPLY_STATUS_UNKNOWN
+        msg.power_supply_health = BatteryState.POWER_SUPPLY_HEALTH_UNKNOWN
+        msg.power_supply_technology = BatteryState.POWER_SUPPLY_TECHNOLOGY_UNKNOWN
+        msg.present = True
+        self.battery_pub.publish(msg)
+
+    def status(self):
+        """The bridge's state as a flat dict (str -> bool/int/float/str), for diagnostics."""
+        now = self._now_s()
+        state = self.link.state
+        last = self._last_setpoint_s
+        values = {
+            'link': self._link_status,
+            'mode': mode_name(state.main_mode) if state.heartbeat_count else 'unknown',
+            'armed': bool(state.armed),
+            'offboard': bool(state.offboard),
+            'forwarding': last is not None and not self._setpoints_stopped,
+            'setpoint_rate_hz': self.link.stream.rate_hz(now),
+            'setpoint_age_s': math.inf if last is None else now - last,
+            'thrust_clamps': self.thrust_map.clamp_count,
+            'thrust_clamps_low': self.thrust_map.clamp_low_count,
+            'thrust_clamps_high': self.thrust_map.clamp_high_count,
+            'last_statustext': self._last_statustext,
+        }
+        values.update(self.counts)
+        values.update({f'link_{k}': v for k, v in vars(self.link.counters).items()})
+        return values
+
+    def _publish_diagnostics(self):
+        self._diagnostics_dirty = False
+        values = self.status()
+        if values['link'] == 'down':
+            level, message = 'error', 'link down'
+        elif values['link'] == 'waiting':
+            level, message = 'warn', 'waiting for the autopilot heartbeat'
+        elif values['offboard'] and not values['forwarding']:
+            level, message = 'warn', 'link up, OFFBOARD, setpoints stopped'
+        else:
+            level = 'ok'
+            message = f'link up, {values["mode"]}, {"armed" if values["armed"] else "disarmed"}'
+        self.diagnostics_pub.publish(conv.diagnostic_array(
+            self.get_clock().now().nanoseconds * 1e-9, f'{self.get_name()}: MAVLink link',
+            self.config.url, level, message, values))
+
+    # -- services ------------------------------------------------------------------------
+
+    def _refusal(self, need_stream):
+        """Why a command must not be sent now (str), or None."""
+        state = self.link.state
+        if not state.connected:
+            what = 'lost' if state.link_lost else 'not up yet'
+            return (f'refused: MAVLink link {what} (no autopilot HEARTBEAT within '
+                    f'{self.config.link_loss_timeout_s} s)')
+        if need_stream:
+            last = self._last_setpoint_s
+            if last is None or self._setpoints_stopped or \
+                    self._now_s() - last > self.config.setpoint_timeout_s:
+                return (f'refused: no fresh setpoint stream on cmd/rates_thrust (none within '
+                        f'setpoint_timeout_s = {self.config.setpoint_timeout_s} s)')
+        return None
+
+    async def _on_arm(self, request, response):
+        """``~/arm``: SetBool data true = arm, false = disarm; awaits the COMMAND_ACK."""
+        arm = bool(request.data)
+        verb = 'arm' if arm else 'disarm'
+        refusal = self._refusal(need_stream=arm)
+        if refusal is not None:
+            self.get_logger().warning(f'{verb} {refusal}')
+            response.success, response.message = False, refusal
+            return response
+        result = await _Completion(self.link.arm(arm, wait=False))
+        response.success = bool(result.accepted)
+        response.message = f'{verb}: {result.message}'
+        self._log_outcome(response.success, f'{verb} requested: {result.message}')
+        return response
+
+    async def _on_offboard(self, request, response):
+        """``~/offboard``: request OFFBOARD (needs a > 2 Hz stream); awaits the COMMAND_ACK."""
+        refusal = self._refusal(need_stream=True)
+        if refusal is None:
+            result = await _Completion(self.link.request_offboard(wait=False))
+            response.success = bool(result.accepted)
+            response.message = f'offboard: {result.message}'
+        else:
+            response.success, response.message = False, refusal
+        self._log_outcome(response.success, f'OFFBOARD requested: {response.message}')
+        return response
+
+    def _log_outcome(self, success, text):
+        # rclpy ties a severity to each logging call site: one call per severity.
+        if success:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
+
+    def destroy_node(self):
+        """Close the MAVLink link, then destroy the node."""
+        self.link.close()
+        return super().destroy_node()

@@ -1,0 +1,605 @@
+"""The controller node: odometry and reference in, DQ-NMPC (or baseline) setpoints out.
+
+Topics (relative names; QoS from :mod:`dq_nmpc_ros.ros.qos`):
+
+- in ``odom`` (nav_msgs/Odometry, sensor data): pose in the world frame, twist in the body
+  frame (REP 105); or ``mocap/pose`` (geometry_msgs/PoseStamped) with ``use_mocap_pose``;
+- in ``reference/trajectory`` (trajectory_msgs/MultiDOFJointTrajectory, reliable): a window of
+  full-state points; a new message replaces the old one; sampled (slerp for the attitude) at
+  the odometry stamp plus the NMPC's stage times; past its end the last point is held;
+- in ``reference/pose`` (geometry_msgs/PoseStamped, reliable): a goal: minimum-jerk move from
+  the current position and yaw to the goal's position and yaw (roll/pitch level), then hover;
+- out ``cmd/rates_thrust`` (TwistStamped, sensor data), ``cmd/wrench`` (WrenchStamped),
+  ``predicted_path`` (nav_msgs/Path), ``diagnostics`` (DiagnosticArray, ~2 Hz). Setpoints are
+  stamped with the stamp of the odometry they were computed from.
+
+Behaviour:
+
+- **Trigger**: by default a solve runs in the odometry callback (the setpoint is as fresh as
+  the measurement). The single-threaded executor never runs two callbacks at once, and the
+  odometry subscription keeps only the newest message, so a message that arrives during a
+  solve is replaced by the next one. A token bucket keeps the solve rate, averaged over
+  50 ms, at most ``rate_cap_hz``. With ``trigger: timer`` a timer at ``timer_rate_hz``
+  solves with the latest odometry.
+- **Before the first valid odometry** nothing is published. Until a reference arrives the
+  node holds the first valid odometry's position and yaw, level and at rest.
+- **Odometry timeout**: no valid odometry for ``odom_timeout_s`` -> no setpoints (logged
+  once per outage); fresh odometry resumes them, with the warm start reset if the gap was
+  longer than ``warm_start_reset_gap_s``. The age of odometry counts from its receipt minus
+  the lag of its stamp behind the node clock (when ``max_odom_age_s > 0``), so a message that
+  arrives already older than ``odom_timeout_s`` neither resumes nor continues setpoints.
+- **Refused input** (counted in diagnostics, each kind logged once): odometry with NaN/inf or
+  a bad quaternion, messages in another frame than ``world_frame``/``body_frame`` (empty
+  frame ids are accepted; there is no tf here), duplicate or out-of-order stamps, stamps
+  further than ``max_odom_age_s`` from the node clock; invalid references and goals (see
+  :mod:`dq_nmpc_ros.ros.conversions`). A refused reference keeps the previous one.
+- **Timing**: latency from odometry receipt (``time.perf_counter`` at callback entry) to the
+  setpoint publish, the achieved control rate, and the solve time, in the diagnostics.
+  ``missed_deadlines`` counts steps whose trigger-to-publish time exceeded one period of the
+  target rate (the next odometry or timer tick was already due: a starved CPU or a long
+  solve), logged at most every 10 s; ``missed_ticks`` counts solves that did not happen.
+- **Solver failures** (the core's policy, :mod:`dq_nmpc_ros.controllers.nmpc`): logged once
+  per episode (first failure; the safe command once; the recovery once), counted in
+  ``solver_failures`` and ``safe_commands``; the status is in ``status``.
+- **Parameters**: :class:`~dq_nmpc_ros.ros.node_config.ControllerNodeConfig`; weights and
+  bounds retune live (``NmpcController.update_config``, next solve, no rebuild).
+
+The log line ``controller ready`` appears once the solver is built and has solved once.
+"""
+
+import collections
+import dataclasses
+import math
+import time
+
+import casadi as ca
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from dq_nmpc_ros.algebra import (
+    quat_conjugate, quat_exp, quat_from_axis_angle, quat_log, quat_multiply,
+)
+from dq_nmpc_ros.controllers.nmpc import NmpcController
+from dq_nmpc_ros.controllers.ocp import hover_reference, pack_reference
+from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import qos
+from dq_nmpc_ros.ros.node_config import (
+    CONTROLLER_RANGES, CONTROLLER_READ_ONLY, ControllerNodeConfig,
+)
+from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError
+from dq_nmpc_ros.trajectories.flatness import sample_reference
+from dq_nmpc_ros.trajectories.sources import Setpoint
+from dq_nmpc_ros.vehicles import load_vehicle
+
+#: The rate limiter's token bucket holds this many seconds of the cap (at least 2 tokens): the
+#: average rate over any such span stays <= rate_cap_hz, while solves lost to a busy CPU or
+#: jittery odometry can be made up right after.
+TOKEN_BUCKET_SPAN_S = 0.05
+#: Sampling of a goal's minimum-jerk move (s), and the most samples it may take.
+GOAL_SAMPLE_DT_S = 0.02
+GOAL_MAX_SAMPLES = 2000
+#: Rate (Hz) of the odometry watchdog that logs timeouts.
+WATCHDOG_RATE_HZ = 20.0
+REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_order_stamp',
+                 'clock_skew', 'invalid_reference', 'invalid_goal')
+
+
+class WindowSampler:
+    """Stage references (K, 17) from a reference window at K query times, vectorized.
+
+    The same result as ``references_from_samples(samples.interpolate(times))`` (linear for
+    vectors, slerp for the attitude, the first/last sample held outside the window, exact at
+    the sample times; checked by the tests), but one compiled call for all K slerps instead
+    of K Python ones: ``ReferenceSamples.interpolate`` costs ~1.2-1.6 ms per call for K = 21,
+    about a third of a control step. The slerp is the algebra's own
+    ``a ⊗ exp(f log(a* ⊗ b))`` (as :func:`~dq_nmpc_ros.algebra.quat_slerp`), evaluated by
+    CasADi on the algebra functions; window quaternion signs are already continuous.
+    """
+
+    def __init__(self, count):
+        a, b = ca.SX.sym('a', 4), ca.SX.sym('b', 4)
+        f = ca.SX.sym('f')
+        slerp = quat_multiply(a, quat_exp(f * quat_log(quat_multiply(quat_conjugate(a), b),
+                                                       short_way=False)))
+        self.count = count
+        self._slerp = ca.Function('slerp', [a, b, f], [slerp]).map(count)
+
+    def __call__(self, samples, times):
+        """References (K, 17) of ``samples`` (ReferenceSamples) at ``times`` (K,) s."""
+        t = samples.time_s
+        if t.size == 1:
+            lower = upper = np.zeros(times.size, dtype=int)
+            frac = np.zeros(times.size)
+        else:
+            clamped = np.clip(times, t[0], t[-1])
+            lower = np.clip(np.searchsorted(t, clamped, side='right') - 1, 0, t.size - 2)
+            upper = lower + 1
+            frac = (clamped - t[lower]) / (t[upper] - t[lower])
+        w0, w1 = (1.0 - frac)[:, None], frac[:, None]
+
+        def lerp(values):
+            return w0 * values[lower] + w1 * values[upper]
+
+        q0, q1 = samples.rotation[lower], samples.rotation[upper]
+        rotation = np.asarray(self._slerp(q0.T, q1.T, frac[None, :])).T
+        rotation = np.where(frac[:, None] >= 1.0, q1, np.where(frac[:, None] <= 0.0, q0,
+                                                               rotation))
+        thrust = (1.0 - frac) * samples.thrust_n[lower] + frac * samples.thrust_n[upper]
+        return pack_reference(lerp(samples.position), lerp(samples.velocity), rotation,
+                              lerp(samples.body_rates), thrust, lerp(samples.torque_n_m))
+
+
+def _percentile(values, q):
+    return float(np.percentile(values, q)) if len(values) else float('nan')
+
+
+class ControllerNode(Node):
+    """See the module docstring. Raises ValueError (ParameterError) for bad parameters."""
+
+    def __init__(self, node_name='controller', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.params = ConfigParameters(self, ControllerNodeConfig, CONTROLLER_READ_ONLY,
+                                       CONTROLLER_RANGES, apply=self._apply_config)
+        self.config = self.params.config
+        cfg = self.config
+        try:
+            self.vehicle = load_vehicle(cfg.vehicle)
+        except ValueError as error:
+            raise ParameterError(f'vehicle: {error}') from error
+        self.get_logger().info(f'building the {cfg.nmpc.controller_type} NMPC '
+                               f'(N = {cfg.nmpc.horizon_steps}, {cfg.nmpc.qp_solver}) for '
+                               f'{self.vehicle.name}')
+        self.controller = NmpcController(cfg.nmpc, self.vehicle)
+        self._sampler = WindowSampler(self.controller.N + 1)
+        self._warm_up()
+        self._init_state()
+
+        self.pub_rates = self.create_publisher(TwistStamped, qos.TOPIC_CMD_RATES_THRUST,
+                                               qos.SENSOR_QOS)
+        self.pub_wrench = self.create_publisher(WrenchStamped, qos.TOPIC_CMD_WRENCH,
+                                                qos.SENSOR_QOS)
+        self.pub_path = self.create_publisher(Path, qos.TOPIC_PREDICTED_PATH, qos.DEFAULT_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, qos.TOPIC_DIAGNOSTICS,
+                                              qos.DEFAULT_QOS)
+        if cfg.use_mocap_pose:
+            self.create_subscription(PoseStamped, qos.TOPIC_MOCAP_POSE, self._on_mocap_pose,
+                                     qos.LATEST_SENSOR_QOS)
+        else:
+            self.create_subscription(Odometry, qos.TOPIC_ODOM, self._on_odometry,
+                                     qos.LATEST_SENSOR_QOS)
+        self.create_subscription(MultiDOFJointTrajectory, qos.TOPIC_REFERENCE_TRAJECTORY,
+                                 self._on_trajectory, qos.REFERENCE_SUBSCRIPTION_QOS)
+        self.create_subscription(PoseStamped, qos.TOPIC_REFERENCE_POSE, self._on_goal,
+                                 qos.REFERENCE_SUBSCRIPTION_QOS)
+        if cfg.trigger == 'timer':
+            self.create_timer(1.0 / cfg.timer_rate_hz, self._on_control_timer)
+        self.create_timer(1.0 / WATCHDOG_RATE_HZ, self._on_watchdog)
+        self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics)
+        self.get_logger().info(
+            f'controller ready: {cfg.nmpc.controller_type} NMPC, trigger {cfg.trigger} '
+            f'({cfg.timer_rate_hz if cfg.trigger == "timer" else cfg.rate_cap_hz:g} Hz'
+            f'{"" if cfg.trigger == "timer" else " cap"}), frames {cfg.world_frame}/'
+            f'{cfg.body_frame}')
+
+    # --- set-up -----------------------------------------------------------------------------
+    def _warm_up(self):
+        """One solve at hover so that the first real step does not pay for lazy set-up."""
+        v = self.vehicle
+        x = np.concatenate([[0.0, 0.0, 1.0], np.zeros(3), [1.0, 0.0, 0.0, 0.0], np.zeros(3)])
+        refs = hover_reference([0.0, 0.0, 1.0], mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
+                               count=self.controller.N + 1)
+        self.controller.step(x, refs, 0.0)
+        self.controller.reset()
+
+    def _init_state(self):
+        self._latest = None            # (stamp_s, x13, perf_counter at receipt)
+        self.odometry_lag_s = 0.0
+        self._last_stamp = None
+        self._last_valid_mono = None
+        self._timed_out = False
+        self._reference = None         # ('hold', refs) | ('trajectory' | 'goal', samples)
+        self._tokens = 2.0
+        self._tokens_time = None
+        self._mocap = None             # (stamp_s, position, rotation, v, ω) of the filter
+        self.refused = dict.fromkeys(REFUSAL_KINDS, 0)
+        self._logged = set()
+        self.counts = collections.Counter()
+        self._window = []              # (step_ms, latency_ms, safe, failed) since last diag
+        self._diag_time = time.monotonic()
+        self._diag_published = 0
+        self._diag_timeouts = 0
+        self._diag_had_odometry = False
+        self._stamp_intervals = collections.deque(maxlen=200)
+        self.missed_ticks = 0
+        self._failure_steps = 0        # failed solves in the current failure episode
+        self._safe_logged = False
+        self._last_command = None
+        self._last_path_mono = -math.inf
+
+    def _apply_config(self, config):
+        """Take a validated new config live (ValueError if it needs a rebuild)."""
+        if config.nmpc != self.config.nmpc:
+            self.controller.update_config(config.nmpc)
+        self.config = config
+
+    def _now_s(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _refuse(self, kind, reason):
+        self.refused[kind] += 1
+        if kind not in self._logged:
+            self._logged.add(kind)
+            self.get_logger().warning(f'refused {kind.replace("_", " ")}: {reason} (further '
+                                      f'refusals of this kind are only counted in diagnostics)')
+
+    # --- inputs -----------------------------------------------------------------------------
+    def _frames_ok(self, what, frame_id, child_frame_id=None):
+        """Refuse a message in another frame (no tf here); empty frame ids are accepted."""
+        cfg = self.config
+        if frame_id and frame_id != cfg.world_frame:
+            self._refuse('wrong_frame', f'{what} frame_id {frame_id!r} is not world_frame '
+                                        f'{cfg.world_frame!r}')
+            return False
+        if child_frame_id and child_frame_id != cfg.body_frame:
+            self._refuse('wrong_frame', f'{what} child_frame_id {child_frame_id!r} is not '
+                                        f'body_frame {cfg.body_frame!r}')
+            return False
+        return True
+
+    def _on_odometry(self, msg):
+        received = time.perf_counter()
+        if not self._frames_ok('odometry', msg.header.frame_id, msg.child_frame_id):
+            return
+        stamp_s, state, reason = conv.odometry_to_state(msg, self.config.quaternion_tolerance)
+        if state is None:
+            self._refuse('invalid_odometry', reason)
+            return
+        self._accept_state(stamp_s, state, received)
+
+    def _on_mocap_pose(self, msg):
+        received = time.perf_counter()
+        if not self._frames_ok('mocap pose', msg.header.frame_id):
+            return
+        stamp_s, position, rotation, reason = conv.pose_stamped_to_pose(
+            msg, self.config.quaternion_tolerance)
+        if position is None:
+            self._refuse('invalid_odometry', reason)
+            return
+        if not self._stamp_ok(stamp_s):
+            return
+        state = self._filter_mocap(stamp_s, position, rotation)
+        self._accept_state(stamp_s, state, received, checked=True)
+
+    def _filter_mocap(self, stamp_s, position, rotation):
+        """Velocity and body rates of a pose stream: finite differences, first-order low-pass.
+
+        ``v_k = v_{k-1} + α ((p_k - p_{k-1}) / dt - v_{k-1})``, ``α = 1 - exp(-2π f_c dt)``,
+        and the same for ``ω = log(r_{k-1}* ⊗ r_k) / dt`` (body frame); zero at the start.
+        """
+        velocity, rates = np.zeros(3), np.zeros(3)
+        if self._mocap is not None:
+            t0, p0, r0, v0, w0 = self._mocap
+            dt = stamp_s - t0
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self.config.mocap_filter_cutoff_hz * dt)
+            if np.dot(r0, rotation) < 0.0:
+                rotation = -rotation
+            raw_v = (position - p0) / dt
+            raw_w = quat_log(quat_multiply(quat_conjugate(r0), rotation)) / dt
+            velocity = v0 + alpha * (raw_v - v0)
+            rates = w0 + alpha * (raw_w - w0)
+        self._mocap = (stamp_s, position, rotation, velocity, rates)
+        return np.concatenate([position, velocity, rotation, rates])
+
+    def _stamp_ok(self, stamp_s):
+        last = self._last_stamp
+        if last is not None and stamp_s == last:
+            self._refuse('duplicate_stamp', f'stamp {stamp_s:.9f} s repeats the last one')
+            return False
+        if last is not None and stamp_s < last:
+            self._refuse('out_of_order_stamp',
+                         f'stamp {stamp_s:.9f} s is older than the last one {last:.9f} s')
+            return False
+        limit = self.config.max_odom_age_s
+        if limit > 0.0:
+            skew = self._now_s() - stamp_s
+            if abs(skew) > limit:
+                self._refuse('clock_skew', f'stamp {stamp_s:.6f} s is {skew:+.3f} s from the '
+                                           f'node clock (max_odom_age_s = {limit:g})')
+                return False
+        return True
+
+    def _accept_state(self, stamp_s, state, received, checked=False):
+        if not checked and not self._stamp_ok(stamp_s):
+            return
+        if self._last_stamp is not None:
+            self._stamp_intervals.append(stamp_s - self._last_stamp)
+        self._last_stamp = stamp_s
+        # The measurement's age: receipt, minus how old its stamp already was (when stamps are
+        # checked against the node clock at all).
+        lag = max(0.0, self._now_s() - stamp_s) if self.config.max_odom_age_s > 0.0 else 0.0
+        self.odometry_lag_s = lag
+        gap = self._odometry_age()
+        self._last_valid_mono = time.monotonic() - lag
+        self._latest = (stamp_s, state, received)
+        if self._reference is None:
+            self._reference = ('hold', self._hold_references(state))
+            self.get_logger().info(
+                f'first valid odometry: holding position {np.round(state[0:3], 3).tolist()} '
+                f'until a reference arrives')
+        if lag > self.config.odom_timeout_s:  # arrived, but already too old to act on
+            self._declare_timeout()
+            return
+        if self._timed_out:
+            self._timed_out = False
+            reset = gap > self.config.warm_start_reset_gap_s
+            if reset:
+                self.controller.reset()
+            self.get_logger().info(f'odometry resumed after {gap:.3f} s: setpoints resume'
+                                   f'{" (warm start reset)" if reset else ""}')
+        if self.config.trigger == 'odometry' and self._rate_cap_allows():
+            self._control_step()
+
+    def _hold_references(self, state):
+        yaw = conv.yaw_of(state[6:10])
+        v = self.vehicle
+        return hover_reference(state[0:3], quat_from_axis_angle([0.0, 0.0, 1.0], yaw),
+                               v.mass_kg, v.gravity_m_s2, count=self.controller.N + 1)
+
+    def _rate_cap_allows(self):
+        now = time.monotonic()
+        if self._tokens_time is not None:
+            cap = self.config.rate_cap_hz
+            self._tokens = min(max(2.0, cap * TOKEN_BUCKET_SPAN_S),
+                               self._tokens + (now - self._tokens_time) * cap)
+        self._tokens_time = now
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        self.counts['skipped_rate_cap'] += 1
+        return False
+
+    def _on_trajectory(self, msg):
+        if not self._frames_ok('reference', msg.header.frame_id):
+            return
+        samples, note = conv.trajectory_to_samples(msg, self.vehicle,
+                                                   self.config.quaternion_tolerance,
+                                                   joint_name=self.config.body_frame)
+        if samples is None:
+            self._refuse('invalid_reference', note)
+            return
+        if note:
+            self.counts['reference_filled'] += 1
+            if 'reference_filled' not in self._logged:
+                self._logged.add('reference_filled')
+                self.get_logger().warning(f'reference accepted with {note}')
+        if self._reference is None or self._reference[0] != 'trajectory':
+            self.get_logger().info(f'tracking reference/trajectory ({len(samples)} points)')
+        self._reference = ('trajectory', samples)
+        self.counts['references'] += 1
+
+    def _on_goal(self, msg):
+        if not self._frames_ok('goal', msg.header.frame_id):
+            return
+        stamp_s, position, rotation, reason = conv.pose_stamped_to_pose(
+            msg, self.config.quaternion_tolerance)
+        if position is None:
+            self._refuse('invalid_goal', reason)
+            return
+        if self._latest is None:
+            self._refuse('invalid_goal', 'a goal needs odometry first (the move starts from '
+                                         'the current pose)')
+            return
+        start_s, state, _ = self._latest
+        distance = float(np.linalg.norm(position - state[0:3]))
+        duration = max(self.config.goal_min_duration_s, distance / self.config.goal_speed_m_s)
+        source = Setpoint(state[0:3], conv.yaw_of(state[6:10]), position, conv.yaw_of(rotation),
+                          duration)
+        # Sampled once, densely, then interpolated like a trajectory window (the goal is held
+        # after the move: past the last sample the sampler holds it).
+        span = duration + self.controller.stage_times_s[-1]
+        step = max(GOAL_SAMPLE_DT_S, span / GOAL_MAX_SAMPLES)
+        times = np.arange(0.0, span + step, step)
+        samples = sample_reference(source, times, self.vehicle)
+        self._reference = ('goal', dataclasses.replace(samples, time_s=times + start_s))
+        self.get_logger().info(f'goal {np.round(position, 3).tolist()}: minimum-jerk move '
+                               f'over {duration:.2f} s, then hover')
+
+    def _references(self, stamp_s):
+        kind = self._reference[0]
+        if kind == 'hold':
+            return self._reference[1]
+        return self._sampler(self._reference[1], stamp_s + self.controller.stage_times_s)
+
+    # --- control ----------------------------------------------------------------------------
+    def _odometry_age(self):
+        if self._last_valid_mono is None:
+            return math.inf
+        return time.monotonic() - self._last_valid_mono
+
+    def _on_control_timer(self):
+        started = time.perf_counter()
+        if self._latest is None:
+            return
+        if self._odometry_age() > self.config.odom_timeout_s:
+            self._declare_timeout()
+            return
+        self._control_step(started)
+
+    def _on_watchdog(self):
+        if self._latest is not None and not self._timed_out and \
+                self._odometry_age() > self.config.odom_timeout_s:
+            self._declare_timeout()
+
+    def _declare_timeout(self):
+        if self._timed_out:
+            return
+        self._timed_out = True
+        self.counts['odometry_timeouts'] += 1
+        self.get_logger().warning(
+            f'odometry timeout: no valid odometry for {self._odometry_age():.3f} s '
+            f'(odom_timeout_s = {self.config.odom_timeout_s:g}); setpoints stopped')
+
+    def _control_step(self, started=None):
+        """One solve and publish. ``started``: perf_counter of the trigger (default: receipt)."""
+        stamp_s, state, received = self._latest
+        started = received if started is None else started
+        command = self.controller.step(state, self._references(stamp_s), stamp_s)
+        values = np.concatenate([[command.thrust_n, command.collective_acceleration_m_s2],
+                                 command.body_rates_rad_s, command.torque_n_m])
+        if not np.all(np.isfinite(values)):  # the controller guarantees this; never publish NaN
+            self.counts['nonfinite_commands'] += 1
+            return
+        # Setpoints carry the stamp of the odometry they were computed from (not now()): a
+        # consumer can pair each command with its measurement (bag playback, latency) and
+        # judge its age by the measurement's age.
+        cfg = self.config
+        self.pub_rates.publish(conv.command_to_twist(command, stamp_s, cfg.body_frame))
+        if cfg.publish_wrench:
+            self.pub_wrench.publish(conv.command_to_wrench(command, stamp_s, cfg.body_frame))
+        published = time.perf_counter()
+        self._record(command, (published - received) * 1e3)
+        self._check_deadline((published - started) * 1e3)
+        if cfg.publish_predicted_path and command.predicted_states is not None:
+            mono = time.monotonic()
+            if mono - self._last_path_mono >= 1.0 / cfg.predicted_path_rate_hz:
+                self._last_path_mono = mono
+                self.pub_path.publish(conv.predicted_path(
+                    command.predicted_states, stamp_s, self.controller.config.step_s,
+                    cfg.world_frame))
+
+    def _check_deadline(self, step_ms):
+        """Count a missed deadline (``step_ms``: trigger to publish, ms).
+
+        Missed: longer than one period of the target rate, so the next odometry or timer tick
+        was already due. Logged at most every 10 s.
+        """
+        period_ms = 1e3 / self.target_rate_hz()
+        if step_ms <= period_ms:
+            return
+        self.counts['missed_deadlines'] += 1
+        self.get_logger().warning(
+            f'missed deadline: control step took {step_ms:.1f} ms > {period_ms:.1f} ms (one '
+            f'period at {self.target_rate_hz():.0f} Hz); {self.counts["missed_deadlines"]} so '
+            f'far (counted in diagnostics missed_deadlines; this line at most every 10 s)',
+            throttle_duration_sec=10.0)
+
+    def _record(self, command, latency_ms):
+        self.counts['setpoints'] += 1
+        status = command.stats.status
+        if status != 'ok':
+            self.counts['solver_failures'] += 1
+            if self._failure_steps == 0:
+                self.get_logger().warning(
+                    f'solver failure ({status}): commanding from the shifted previous solution; '
+                    f'after {self.controller.config.max_consecutive_failures} in a row the safe '
+                    f'hover/level command (further failures counted in diagnostics)')
+            self._failure_steps += 1
+        if command.safe:
+            self.counts['safe_commands'] += 1
+            if not self._safe_logged:
+                self._safe_logged = True
+                self.get_logger().error(
+                    f'safe fallback command (hover thrust, level attitude) after '
+                    f'{self._failure_steps} failed solves')
+        if status == 'ok' and self._failure_steps:
+            self.get_logger().info(f'solver recovered after {self._failure_steps} failed '
+                                   f'solve(s): NMPC commands resume')
+            self._failure_steps = 0
+            self._safe_logged = False
+        self._last_command = command
+        self._window.append((command.stats.step_ms, latency_ms, command.safe,
+                             command.stats.status != 'ok'))
+
+    # --- diagnostics ------------------------------------------------------------------------
+    def target_rate_hz(self):
+        """The rate the controller should achieve (Hz).
+
+        Timer mode: ``timer_rate_hz``. Odometry mode: ``min(rate_cap_hz, odometry rate)``, the
+        odometry rate from the median interval of consecutive accepted stamps.
+        """
+        if self.config.trigger == 'timer':
+            return self.config.timer_rate_hz
+        if not self._stamp_intervals:
+            return self.config.rate_cap_hz
+        interval = float(np.median(self._stamp_intervals))
+        return min(self.config.rate_cap_hz, 1.0 / interval) if interval > 0 else \
+            self.config.rate_cap_hz
+
+    def diagnostics_values(self):
+        """The current diagnostics as a dict (also published on ``diagnostics``)."""
+        now = time.monotonic()
+        elapsed = max(now - self._diag_time, 1e-9)
+        window = self._window
+        rate = (self.counts['setpoints'] - self._diag_published) / elapsed
+        step_ms = [w[0] for w in window]
+        latency_ms = [w[1] for w in window]
+        command = self._last_command
+        stats = command.stats if command is not None else None
+        values = {
+            'status': stats.status if stats else 'no_command',
+            'safe': bool(command.safe) if command else False,
+            'trigger': self.config.trigger,
+            'reference': self._reference[0] if self._reference else 'none',
+            'control_rate_hz': rate,
+            'setpoints_published': self.counts['setpoints'],
+            'target_rate_hz': self.target_rate_hz(),
+            'missed_ticks': self.missed_ticks,
+            'missed_deadlines': self.counts['missed_deadlines'],
+            'solve_ms_p50': _percentile(step_ms, 50),
+            'solve_ms_p99': _percentile(step_ms, 99),
+            'latency_ms_p50': _percentile(latency_ms, 50),
+            'latency_ms_p99': _percentile(latency_ms, 99),
+            'sqp_iterations': stats.sqp_iterations if stats else 0,
+            'qp_iterations': stats.qp_iterations if stats else 0,
+            'kkt_residual': float(stats.kkt_max) if stats else float('nan'),
+            'solver_failures': self.counts['solver_failures'],
+            'safe_commands': self.counts['safe_commands'],
+            'window_failures': sum(1 for w in window if w[3]),
+            'odometry_age_s': self._odometry_age(),
+            'odometry_lag_s': self.odometry_lag_s,
+            'odometry_timed_out': self._timed_out,
+            'odometry_timeouts': self.counts['odometry_timeouts'],
+            'skipped_rate_cap': self.counts['skipped_rate_cap'],
+            'references_received': self.counts['references'],
+            'references_filled': self.counts['reference_filled'],
+        }
+        values.update({f'refused_{kind}': count for kind, count in self.refused.items()})
+        return values
+
+    def _count_missed_ticks(self):
+        """Add this window's shortfall (target rate x duration - setpoints) to missed_ticks.
+
+        Only windows with odometry throughout and no timeout count: a missed tick is a solve
+        the controller should have done but did not (busy CPU, long solves).
+        """
+        elapsed = time.monotonic() - self._diag_time
+        published = self.counts['setpoints'] - self._diag_published
+        if self._diag_had_odometry and not self._timed_out and \
+                self.counts['odometry_timeouts'] == self._diag_timeouts:
+            self.missed_ticks += max(0, int(round(self.target_rate_hz() * elapsed)) - published)
+        self._diag_had_odometry = self._latest is not None
+        self._diag_timeouts = self.counts['odometry_timeouts']
+
+    def _on_diagnostics(self):
+        self._count_missed_ticks()
+        values = self.diagnostics_values()
+        if self._latest is None:
+            level, message = 'warn', 'waiting for odometry'
+        elif self._timed_out:
+            level, message = 'warn', 'odometry timeout: setpoints stopped'
+        elif any(w[2] for w in self._window):
+            level, message = 'error', 'safe fallback command (solver failures)'
+        elif values['window_failures']:
+            level, message = 'warn', f'solver failures ({values["status"]})'
+        else:
+            level, message = 'ok', f'tracking {values["reference"]}'
+        self.pub_diag.publish(conv.diagnostic_array(
+            self._now_s(), self.get_fully_qualified_name(), self.vehicle.name, level, message,
+            values))
+        self._window = []
+        self._diag_time = time.monotonic()
+        self._diag_published = self.counts['setpoints']

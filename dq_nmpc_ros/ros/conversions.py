@@ -1,0 +1,395 @@
+"""ROS message <-> core conversions: the only place that knows ROS's ``(x, y, z, w)`` order.
+
+Frames (REP 103/105): world ENU, body FLU. The core's Newton-Euler state ``x13`` is
+``(p (3) world m, v (3) world m/s, r (4) scalar-first body->world, ω (3) body rad/s)``.
+
+- ``nav_msgs/Odometry``: ``pose`` is the body pose in ``header.frame_id`` (the world);
+  ``twist`` is in ``child_frame_id`` (the body), so its linear part is the *body-axis*
+  velocity: ``v_world = r ⊗ v_body ⊗ r*`` on the way in, the inverse on the way out.
+- ``trajectory_msgs/MultiDOFJointTrajectory`` (``reference/trajectory``): ``joint_names ==
+  ['base_link']`` (the body frame), one transform per point (world pose), one velocity
+  (linear world m/s, angular body rad/s), one acceleration (linear world m/s², angular body
+  rad/s²); ``time_from_start`` relative to ``header.stamp``.
+- ``geometry_msgs/TwistStamped`` (``cmd/rates_thrust``): ``twist.angular`` body rates (FLU,
+  rad/s), ``twist.linear.z`` mass-normalized collective thrust (m/s²), x = y = 0.
+- ``geometry_msgs/WrenchStamped`` (``cmd/wrench``): ``force.z`` thrust (N), ``torque`` (N·m),
+  body frame.
+
+Bad input policy (issue 7 items 1, 2 and 5): the ``*_to_*`` readers never raise on message
+content. They return the converted value and ``''``, or ``None`` and a reason string:
+
+- any NaN or infinity -> refused;
+- a quaternion whose norm is off 1 by more than ``quaternion_tolerance`` -> refused; within
+  it -> normalized. The sign of a quaternion is free (``q`` and ``-q`` are one attitude);
+  the controller aligns signs with its prediction, so sign flips do not disturb it;
+- trajectories: no points, wrong ``joint_names``, not exactly one transform per point, more
+  than one velocity or acceleration per point, or ``time_from_start`` not strictly
+  increasing -> refused. A single point is accepted (held). A point with *no* velocity or
+  *no* acceleration gets zeros (a note saying so is returned instead of ``''``).
+
+The reference's thrust and torque are not in the message: they are recomputed per point
+from the acceleration and angular acceleration, ``f = m |a + g e_z|`` and
+``τ = J ω̇ + ω × J ω`` (Euler's equation, as in :mod:`dq_nmpc_ros.trajectories.flatness`).
+"""
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, Transform, Twist, TwistStamped, WrenchStamped
+from nav_msgs.msg import Odometry, Path
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+from dq_nmpc_ros.algebra import rotate, rotate_inverse
+from dq_nmpc_ros.trajectories.flatness import ReferenceSamples, _torques
+
+#: Default tolerance on |q| - 1 before a quaternion is refused (within it: normalized).
+DEFAULT_QUATERNION_TOLERANCE = 0.05
+#: The single joint of a reference trajectory: the body frame.
+JOINT_NAME = 'base_link'
+_NS = 1_000_000_000
+
+
+# --- time ----------------------------------------------------------------------------------
+def stamp_to_seconds(stamp):
+    """``builtin_interfaces/Time`` (or Duration) -> float seconds."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def seconds_to_stamp(seconds):
+    """Float seconds (>= 0, finite) -> ``builtin_interfaces/Time``; ValueError otherwise."""
+    if not math.isfinite(seconds) or seconds < 0.0:
+        raise ValueError(f'a stamp needs finite seconds >= 0, got {seconds!r}')
+    total = int(round(seconds * _NS))
+    return Time(sec=total // _NS, nanosec=total % _NS)
+
+
+def seconds_to_duration(seconds):
+    """Float seconds (finite, may be negative) -> ``builtin_interfaces/Duration``."""
+    if not math.isfinite(seconds):
+        raise ValueError(f'a duration needs finite seconds, got {seconds!r}')
+    total = int(round(seconds * _NS))
+    return Duration(sec=total // _NS, nanosec=total % _NS)
+
+
+# --- quaternions and vectors ---------------------------------------------------------------
+def quaternion_from_ros(msg):
+    """``geometry_msgs/Quaternion`` (x, y, z, w) -> scalar-first array (4,) (not checked)."""
+    return np.array([msg.w, msg.x, msg.y, msg.z], dtype=float)
+
+
+def quaternion_to_ros(q, msg):
+    """Write scalar-first ``q`` (4,) into ``msg`` (a geometry_msgs/Quaternion); returns it."""
+    msg.w, msg.x, msg.y, msg.z = (float(v) for v in q)
+    return msg
+
+
+def vector_from_ros(msg):
+    """``geometry_msgs/Vector3`` or ``Point`` -> array (3,)."""
+    return np.array([msg.x, msg.y, msg.z], dtype=float)
+
+
+def vector_to_ros(v, msg):
+    """Write ``v`` (3,) into ``msg`` (Vector3 or Point); returns it."""
+    msg.x, msg.y, msg.z = (float(c) for c in v)
+    return msg
+
+
+def checked_quaternion(q, tolerance, name='quaternion'):
+    """Return ``(unit q (4,), '')`` or ``(None, reason)`` per the module's policy."""
+    if not np.all(np.isfinite(q)):
+        return None, f'{name} is not finite: {q.tolist()}'
+    with np.errstate(over='ignore'):
+        norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > tolerance:
+        return None, (f'{name} norm {norm:.6g} is off 1 by more than the tolerance '
+                      f'{tolerance:g}: {q.tolist()}')
+    return q / norm, ''
+
+
+def _finite(name, values):
+    values = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(values)):
+        return f'{name} is not finite: {values.tolist()}'
+    return ''
+
+
+def yaw_of(rotation):
+    """Heading (rad) of a scalar-first body->world rotation: the angle of body x in the world."""
+    x_axis = rotate(rotation, np.array([1.0, 0.0, 0.0]))
+    return float(math.atan2(x_axis[1], x_axis[0]))
+
+
+# --- odometry --------------------------------------------------------------------------------
+def odometry_to_state(msg, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE):
+    """``nav_msgs/Odometry`` -> ``(time_s, x13, '')`` or ``(time_s, None, reason)``.
+
+    ``time_s``: ``header.stamp`` in seconds. ``x13``: ``(p, v_world, r, ω)``; the message's
+    body-frame linear twist is rotated into the world frame with the (normalized) attitude.
+    """
+    time_s = stamp_to_seconds(msg.header.stamp)
+    pose, twist = msg.pose.pose, msg.twist.twist
+    position = vector_from_ros(pose.position)
+    v_body = vector_from_ros(twist.linear)
+    omega = vector_from_ros(twist.angular)
+    for name, values in (('position', position), ('linear velocity', v_body),
+                         ('angular velocity', omega)):
+        reason = _finite(f'odometry {name}', values)
+        if reason:
+            return time_s, None, reason
+    rotation, reason = checked_quaternion(quaternion_from_ros(pose.orientation),
+                                          quaternion_tolerance, 'odometry orientation')
+    if rotation is None:
+        return time_s, None, reason
+    with np.errstate(over='ignore', invalid='ignore'):
+        state = np.concatenate([position, rotate(rotation, v_body), rotation, omega])
+    if not np.all(np.isfinite(state)):
+        return time_s, None, f'odometry velocity overflows in the world frame: {v_body.tolist()}'
+    return time_s, state, ''
+
+
+def state_to_odometry(time_s, state, frame_id='world', child_frame_id='base_link'):
+    """Newton-Euler state (13,) at ``time_s`` (s) -> ``nav_msgs/Odometry`` (REP 105 twist)."""
+    state = np.asarray(state, dtype=float).reshape(13)
+    msg = Odometry()
+    msg.header.stamp = seconds_to_stamp(time_s)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    vector_to_ros(state[0:3], msg.pose.pose.position)
+    quaternion_to_ros(state[6:10], msg.pose.pose.orientation)
+    vector_to_ros(rotate_inverse(state[6:10], state[3:6]), msg.twist.twist.linear)
+    vector_to_ros(state[10:13], msg.twist.twist.angular)
+    return msg
+
+
+def pose_stamped_to_pose(msg, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE):
+    """``geometry_msgs/PoseStamped`` -> ``(time_s, position (3,), rotation (4,), '')``.
+
+    Refused: ``(time_s, None, None, reason)``.
+    """
+    time_s = stamp_to_seconds(msg.header.stamp)
+    position = vector_from_ros(msg.pose.position)
+    reason = _finite('pose position', position)
+    if reason:
+        return time_s, None, None, reason
+    rotation, reason = checked_quaternion(quaternion_from_ros(msg.pose.orientation),
+                                          quaternion_tolerance, 'pose orientation')
+    if rotation is None:
+        return time_s, None, None, reason
+    return time_s, position, rotation, ''
+
+
+def pose_to_pose_stamped(time_s, position, rotation, frame_id='world'):
+    """Position (3,) m and scalar-first rotation (4,) -> ``geometry_msgs/PoseStamped``."""
+    msg = PoseStamped()
+    msg.header.stamp = seconds_to_stamp(time_s)
+    msg.header.frame_id = frame_id
+    vector_to_ros(position, msg.pose.position)
+    quaternion_to_ros(rotation, msg.pose.orientation)
+    return msg
+
+
+# --- reference trajectories ------------------------------------------------------------------
+def samples_to_trajectory(samples, stamp_s, frame_id='world', joint_name=JOINT_NAME):
+    """:class:`ReferenceSamples` -> ``MultiDOFJointTrajectory`` stamped ``stamp_s`` (s).
+
+    ``time_from_start`` of point k is ``samples.time_s[k] - stamp_s``. Thrust and torque are
+    not carried (the reader recomputes them from the accelerations).
+    """
+    msg = MultiDOFJointTrajectory()
+    msg.header.stamp = seconds_to_stamp(stamp_s)
+    msg.header.frame_id = frame_id
+    msg.joint_names = [joint_name]
+    points = []
+    for k in range(len(samples)):
+        point = MultiDOFJointTrajectoryPoint()
+        transform = Transform()
+        vector_to_ros(samples.position[k], transform.translation)
+        quaternion_to_ros(samples.rotation[k], transform.rotation)
+        velocity = Twist()
+        vector_to_ros(samples.velocity[k], velocity.linear)
+        vector_to_ros(samples.body_rates[k], velocity.angular)
+        acceleration = Twist()
+        vector_to_ros(samples.acceleration[k], acceleration.linear)
+        vector_to_ros(samples.angular_acceleration[k], acceleration.angular)
+        point.transforms = [transform]
+        point.velocities = [velocity]
+        point.accelerations = [acceleration]
+        point.time_from_start = seconds_to_duration(float(samples.time_s[k]) - stamp_s)
+        points.append(point)
+    msg.points = points
+    return msg
+
+
+def _twist_or_zero(items, what, index, notes):
+    if len(items) == 0:
+        notes.add(f'missing {what} filled with zeros')
+        return np.zeros(3), np.zeros(3), ''
+    if len(items) != 1:
+        return None, None, f'point {index} has {len(items)} {what} (need 1)'
+    return vector_from_ros(items[0].linear), vector_from_ros(items[0].angular), ''
+
+
+def trajectory_to_samples(msg, vehicle, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE,
+                          joint_name=JOINT_NAME):
+    """``MultiDOFJointTrajectory`` -> ``(ReferenceSamples, note)`` or ``(None, reason)``.
+
+    Sample times are absolute: ``header.stamp + time_from_start`` (s). ``vehicle`` (a
+    VehicleConfig) gives m, g and J for the recomputed thrust and torque. ``note`` is ``''``
+    or says what was filled in (missing velocities/accelerations -> zeros). See the module
+    docstring for what is refused.
+    """
+    try:
+        return _trajectory_to_samples(msg, vehicle, quaternion_tolerance, joint_name)
+    except (ValueError, TypeError, OverflowError) as error:  # malformed beyond the checks
+        return None, f'reference refused: {error}'
+
+
+def _trajectory_to_samples(msg, vehicle, tolerance, joint_name):
+    names = list(msg.joint_names)
+    if names != [joint_name]:
+        return None, f'reference joint_names must be [{joint_name!r}], got {names}'
+    count = len(msg.points)
+    if count == 0:
+        return None, 'reference has no points'
+    stamp_s = stamp_to_seconds(msg.header.stamp)
+    times = np.empty(count)
+    position = np.empty((count, 3))
+    rotation = np.empty((count, 4))
+    velocity = np.empty((count, 3))
+    rates = np.empty((count, 3))
+    acceleration = np.empty((count, 3))
+    angular_acceleration = np.empty((count, 3))
+    notes = set()
+    for k, point in enumerate(msg.points):
+        if len(point.transforms) != 1:
+            return None, f'reference point {k} has {len(point.transforms)} transforms (need 1)'
+        times[k] = stamp_s + stamp_to_seconds(point.time_from_start)
+        transform = point.transforms[0]
+        position[k] = vector_from_ros(transform.translation)
+        q, reason = checked_quaternion(quaternion_from_ros(transform.rotation), tolerance,
+                                       f'reference point {k} rotation')
+        if q is None:
+            return None, reason
+        rotation[k] = q
+        velocity[k], rates[k], reason = _twist_or_zero(point.velocities, 'velocities', k, notes)
+        if reason:
+            return None, 'reference ' + reason
+        acceleration[k], angular_acceleration[k], reason = _twist_or_zero(
+            point.accelerations, 'accelerations', k, notes)
+        if reason:
+            return None, 'reference ' + reason
+    for name, values in (('position', position), ('velocity', velocity),
+                         ('angular velocity', rates), ('acceleration', acceleration),
+                         ('angular acceleration', angular_acceleration)):
+        reason = _finite(f'reference {name}', values)
+        if reason:
+            return None, reason
+    if np.any(np.diff(times) <= 0.0):
+        return None, f'reference time_from_start must be strictly increasing, got ' \
+                     f'{(times - stamp_s).tolist()}'
+    gravity = np.array([0.0, 0.0, vehicle.gravity_m_s2])
+    with np.errstate(over='ignore', invalid='ignore'):
+        thrust = vehicle.mass_kg * np.linalg.norm(acceleration + gravity, axis=1)
+        torque = _torques(vehicle.inertia_matrix, rates, angular_acceleration)
+    reason = _finite('reference thrust/torque (from the accelerations)',
+                     np.column_stack([thrust, torque]))
+    if reason:
+        return None, reason
+    samples = ReferenceSamples(
+        time_s=times, position=position, velocity=velocity, acceleration=acceleration,
+        rotation=rotation, body_rates=rates, angular_acceleration=angular_acceleration,
+        thrust_n=thrust, torque_n_m=torque)
+    return samples, '; '.join(sorted(notes))
+
+
+# --- commands --------------------------------------------------------------------------------
+def command_to_twist(command, stamp_s, frame_id='base_link'):
+    """ControlCommand -> ``TwistStamped``: angular = body rates, linear.z = f/m (m/s²)."""
+    msg = TwistStamped()
+    msg.header.stamp = seconds_to_stamp(stamp_s)
+    msg.header.frame_id = frame_id
+    vector_to_ros(command.body_rates_rad_s, msg.twist.angular)
+    msg.twist.linear.x = 0.0
+    msg.twist.linear.y = 0.0
+    msg.twist.linear.z = float(command.collective_acceleration_m_s2)
+    return msg
+
+
+def command_to_wrench(command, stamp_s, frame_id='base_link'):
+    """ControlCommand -> ``WrenchStamped``: force.z = thrust (N), torque (N·m), body frame."""
+    msg = WrenchStamped()
+    msg.header.stamp = seconds_to_stamp(stamp_s)
+    msg.header.frame_id = frame_id
+    msg.wrench.force.z = float(command.thrust_n)
+    vector_to_ros(command.torque_n_m, msg.wrench.torque)
+    return msg
+
+
+def twist_to_rates_thrust(msg, mass_kg):
+    """``cmd/rates_thrust`` -> ``(body_rates (3,) rad/s, thrust_n, '')`` or ``(None, None, why)``.
+
+    ``thrust_n = linear.z * mass_kg``.
+    """
+    rates = vector_from_ros(msg.twist.angular)
+    accel = float(msg.twist.linear.z)
+    reason = _finite('rates_thrust command', np.append(rates, accel))
+    if reason:
+        return None, None, reason
+    return rates, accel * float(mass_kg), ''
+
+
+def wrench_to_thrust_torque(msg):
+    """``cmd/wrench`` -> ``(thrust_n, torque (3,) N·m, '')`` or ``(None, None, reason)``."""
+    thrust = float(msg.wrench.force.z)
+    torque = vector_from_ros(msg.wrench.torque)
+    reason = _finite('wrench command', np.append(torque, thrust))
+    if reason:
+        return None, None, reason
+    return thrust, torque, ''
+
+
+def predicted_path(states, stamp_s, step_s, frame_id='world'):
+    """Predicted states (K, 13) -> ``nav_msgs/Path``, pose k stamped ``stamp_s + k step_s``."""
+    states = np.asarray(states, dtype=float)
+    msg = Path()
+    msg.header.stamp = seconds_to_stamp(stamp_s)
+    msg.header.frame_id = frame_id
+    msg.poses = [pose_to_pose_stamped(stamp_s + k * step_s, x[0:3], x[6:10], frame_id)
+                 for k, x in enumerate(states)]
+    return msg
+
+
+# --- diagnostics -----------------------------------------------------------------------------
+LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+          'error': DiagnosticStatus.ERROR, 'stale': DiagnosticStatus.STALE}
+
+
+def _format_value(value):
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return str(value)
+
+
+def diagnostic_array(stamp_s, name, hardware_id, level, message, values):
+    """One-status ``DiagnosticArray``: ``level`` in ``LEVELS`` keys; ``values`` a dict.
+
+    Values are written as strings (floats with 6 significant digits).
+    """
+    if level not in LEVELS:
+        raise ValueError(f'diagnostic level must be one of {sorted(LEVELS)}, got {level!r}')
+    status = DiagnosticStatus(level=LEVELS[level], name=name, message=message,
+                              hardware_id=hardware_id)
+    status.values = [KeyValue(key=str(k), value=_format_value(v)) for k, v in values.items()]
+    msg = DiagnosticArray()
+    msg.header.stamp = seconds_to_stamp(stamp_s)
+    msg.status = [status]
+    return msg
+
+
+def diagnostic_values(msg):
+    """``{key: value string}`` of the first status of a ``DiagnosticArray`` (for readers)."""
+    if not msg.status:
+        return {}
+    return {kv.key: kv.value for kv in msg.status[0].values}

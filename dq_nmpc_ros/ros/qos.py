@@ -1,0 +1,45 @@
+"""QoS profiles of the package's topics (one place, so every node agrees).
+
+- :data:`SENSOR_QOS` (``odom``, ``mocap/pose``, ``sim/ground_truth``, ``cmd/*``): best effort,
+  keep last 5, volatile, like ``rclpy.qos.qos_profile_sensor_data``. A late or lost
+  sample is better than a queued, stale one.
+- :data:`LATEST_SENSOR_QOS`: the same with depth 1, for the controller's ``odom`` and the sim's
+  ``cmd/*`` subscriptions: after a long callback only the newest sample is processed.
+- :data:`REFERENCE_PUBLISHER_QOS` (``reference/trajectory``): reliable, keep last 1, transient
+  local, so a late-joining subscriber that asks for transient local (RViz, a recorder) gets the
+  latest window at once.
+- :data:`REFERENCE_SUBSCRIPTION_QOS` (``reference/trajectory``, ``reference/pose``): reliable,
+  keep last 1, volatile. Volatile subscriptions match volatile and transient-local publishers
+  alike (a ``ros2 topic pub`` goal with default QoS included); the reference window is
+  republished at >= 20 Hz, so a late joiner waits at most one period.
+- :data:`DEFAULT_QOS` (``predicted_path``, ``diagnostics``): reliable, keep last 10.
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                        history=HistoryPolicy.KEEP_LAST, depth=5,
+                        durability=DurabilityPolicy.VOLATILE)
+LATEST_SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                               history=HistoryPolicy.KEEP_LAST, depth=1,
+                               durability=DurabilityPolicy.VOLATILE)
+REFERENCE_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                     history=HistoryPolicy.KEEP_LAST, depth=1,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+REFERENCE_SUBSCRIPTION_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                        history=HistoryPolicy.KEEP_LAST, depth=1,
+                                        durability=DurabilityPolicy.VOLATILE)
+DEFAULT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST, depth=10,
+                         durability=DurabilityPolicy.VOLATILE)
+
+#: Topic names (relative, so a namespace separates vehicles).
+TOPIC_ODOM = 'odom'
+TOPIC_MOCAP_POSE = 'mocap/pose'
+TOPIC_GROUND_TRUTH = 'sim/ground_truth'
+TOPIC_REFERENCE_TRAJECTORY = 'reference/trajectory'
+TOPIC_REFERENCE_POSE = 'reference/pose'
+TOPIC_CMD_RATES_THRUST = 'cmd/rates_thrust'
+TOPIC_CMD_WRENCH = 'cmd/wrench'
+TOPIC_PREDICTED_PATH = 'predicted_path'
+TOPIC_DIAGNOSTICS = 'diagnostics'

@@ -1,0 +1,167 @@
+"""Shared helpers of the ROS tests: node processes and an in-process probe node.
+
+- :func:`node_argv`: the command line of ``python -m dq_nmpc_ros.<node>`` with a parameter
+  file and ``-p`` overrides.
+- :func:`write_params`: a ROS 2 parameter file for one node from a nested dict.
+- :class:`Probe`: an rclpy node in the test process (its own context, the test's domain and
+  loopback-only discovery) that records topics, publishes, and sets/gets parameters of other
+  nodes with ``AsyncParameterClient``. It spins only inside its own calls (``spin_for``,
+  ``wait_for``), in the calling thread, so nothing runs behind the test's back.
+"""
+
+import collections
+import os
+import sys
+import time
+
+import yaml
+
+from dq_nmpc_ros.paths import config_file
+
+_PROBE_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE', 'ROS_DOMAIN_ID')
+
+
+def _param_text(value):
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(_param_text(v) for v in value) + ']'
+    return str(value)
+
+
+def node_argv(node, params_file='default', overrides=None):
+    """``[python, -m, dq_nmpc_ros.<node>, --ros-args, --params-file F, -p k:=v ...]``.
+
+    ``params_file``: a path, ``'default'`` (the shipped ``config/<node>.yaml``) or None.
+    """
+    argv = [sys.executable, '-m', f'dq_nmpc_ros.{node}', '--ros-args']
+    if params_file == 'default':
+        params_file = config_file(f'{node}.yaml')
+    if params_file is not None:
+        argv += ['--params-file', str(params_file)]
+    for name, value in (overrides or {}).items():
+        argv += ['-p', f'{name}:={_param_text(value)}']
+    return argv
+
+
+def write_params(path, node, parameters):
+    """Write ``{node: {ros__parameters: parameters}}`` as YAML to ``path``; returns it."""
+    with open(path, 'w') as handle:
+        yaml.safe_dump({node: {'ros__parameters': parameters}}, handle)
+    return path
+
+
+class Probe:
+    """An in-process rclpy node for a test; see the module docstring. Use with ``with``."""
+
+    def __init__(self, env, name='test_probe'):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._saved_env = {key: os.environ.get(key) for key in _PROBE_ENV}
+        for key in _PROBE_ENV:
+            os.environ[key] = env[key]
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=int(env['ROS_DOMAIN_ID']))
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages = collections.defaultdict(list)
+        self._clients = {}
+
+    # --- topics -------------------------------------------------------------------------
+    def record(self, topic, msg_type, qos):
+        """Record ``topic`` into ``self.messages[topic]`` as ``(perf_counter, msg)``."""
+        records = self.messages[topic]
+
+        def callback(msg):
+            records.append((time.perf_counter(), msg))
+
+        self.node.create_subscription(msg_type, topic, callback, qos)
+        return records
+
+    def publisher(self, topic, msg_type, qos):
+        """A publisher on ``topic``."""
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def now_s(self):
+        """The probe node's clock (s)."""
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def spin_for(self, seconds, every=None, period=None):
+        """Spin ``seconds``; call ``every()`` each ``period`` s if given."""
+        deadline = time.monotonic() + seconds
+        next_call = time.monotonic()
+        while True:
+            now = time.monotonic()
+            if now >= deadline:
+                return
+            if every is not None and now >= next_call:
+                every()
+                next_call += period
+                if next_call < now:
+                    next_call = now + period
+            wait = deadline - now
+            if every is not None:
+                wait = min(wait, max(next_call - time.monotonic(), 0.0))
+            self.executor.spin_once(timeout_sec=min(wait, 0.01))
+
+    def wait_for(self, predicate, timeout, what='condition', every=None, period=None):
+        """Spin until ``predicate()`` is true; AssertionError naming ``what`` after timeout."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+            self.spin_for(0.02, every, period)
+
+    # --- parameters ---------------------------------------------------------------------
+    def _client(self, node_name):
+        from rclpy.parameter_client import AsyncParameterClient
+
+        if node_name not in self._clients:
+            client = AsyncParameterClient(self.node, node_name)
+            self.wait_for(lambda: client.services_are_ready(), 10.0,
+                          f'parameter services of {node_name}')
+            self._clients[node_name] = client
+        return self._clients[node_name]
+
+    def _result(self, future, what):
+        self.wait_for(future.done, 10.0, what)
+        return future.result()
+
+    def set_parameters(self, node_name, values):
+        """Set ``{name: value}`` on ``node_name``; list of SetParametersResult (per name)."""
+        from rclpy.parameter import Parameter
+
+        client = self._client(node_name)
+        params = [Parameter(name, value=value) for name, value in values.items()]
+        return self._result(client.set_parameters(params), f'set {list(values)}').results
+
+    def get_parameters(self, node_name, names):
+        """Values (Python) of ``names`` on ``node_name``."""
+        from rclpy.parameter import parameter_value_to_python
+
+        client = self._client(node_name)
+        response = self._result(client.get_parameters(list(names)), f'get {list(names)}')
+        return [parameter_value_to_python(v) for v in response.values]
+
+    def close(self):
+        """Destroy the node and shut the probe's context down; restore the environment."""
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        for key, value in self._saved_env.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

@@ -1,0 +1,186 @@
+"""Small versions of every experiment subcommand: outputs parse, keys are stable, values sane."""
+
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments.__main__ import main, run_command
+
+CHECKOUT = Path(__file__).resolve().parent.parent
+
+
+def _run(tmp_path, argv, name='out.json'):
+    path = tmp_path / name
+    run_command([*argv, '--json', path], quiet=True)
+    return json.loads(path.read_text())
+
+
+def _finite(*values):
+    return all(v is not None and math.isfinite(v) for v in values)
+
+
+def test_track_circle_keys_and_accuracy(tmp_path):
+    out = _run(tmp_path, ['track', '--controller', 'dq', '--trajectory', 'circle', '--v-max', '2',
+                          '--duration', '2', '--plot', tmp_path / 'track.png'])
+    for key in ('controller', 'trajectory', 'v_max', 'pos_rmse_m', 'ori_rmse_rad', 'du_rate',
+                'step_ms', 'converged'):
+        assert key in out
+    assert out['controller'] == 'dq' and out['trajectory'] == 'circle' and out['v_max'] == 2.0
+    assert set(out['step_ms']) == {'p50', 'p90', 'p99', 'max'}
+    assert out['converged'] is True
+    assert 0.0 <= out['pos_rmse_m'] < 0.05 and 0.0 <= out['ori_rmse_rad'] < 0.1
+    assert len(out['du_rate']) == 2 and all(v > 0.0 for v in out['du_rate'])
+    assert (tmp_path / 'track.png').stat().st_size > 1000
+
+
+def test_solve_time_keys_and_order(tmp_path):
+    out = _run(tmp_path, ['solve-time', '--controller', 'baseline', '--horizon-steps', '20',
+                          '--steps', '40', '--warmup', '20'])
+    for key in ('controller', 'horizon_steps', 'qp_solver', 'steps', 'step_ms',
+                'linearization_ms', 'qp_ms', 'cpu'):
+        assert key in out
+    assert out['controller'] == 'baseline' and out['horizon_steps'] == 20
+    assert out['qp_solver'] == 'hpipm' and out['steps'] == 40
+    s = out['step_ms']
+    assert 0.0 < s['p50'] <= s['p90'] <= s['p99'] <= s['max']
+    # The parts of a step cannot take longer than the step.
+    assert out['linearization_ms']['p50'] + out['qp_ms']['p50'] <= s['max']
+    assert isinstance(out['cpu'], str) and out['cpu']
+
+
+def test_regulation_in_a_process_pool(tmp_path):
+    # The real command line, in a subprocess, with two spawned workers.
+    path = tmp_path / 'regulation.json'
+    plot = tmp_path / 'regulation.png'
+    env = dict(os.environ, PYTHONPATH=str(CHECKOUT))
+    result = subprocess.run(
+        [sys.executable, '-m', 'dq_nmpc_ros.experiments', 'regulation', '--trials', '2',
+         '--duration', '5', '--jobs', '2', '--seed', '3', '--json', str(path), '--plot',
+         str(plot)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert 'regulation [' in result.stderr  # the progress bar
+    assert 'DQ-NMPC' in result.stdout and 'Baseline' in result.stdout
+    out = json.loads(path.read_text())
+    assert set(out['controllers']) == {'dq', 'baseline'}
+    for summary in out['controllers'].values():
+        for key in ('trials', 'converged', 'final_pos_err_m', 'final_ori_err_rad',
+                    'settling_time_s', 'kkt'):
+            assert key in summary
+        assert summary['trials'] == 2 and 0 <= summary['converged'] <= 2
+        assert set(summary['kkt']) == {'stationarity', 'equality', 'inequality',
+                                       'complementarity'}
+        # From up to 6.9 m and π rad, 5 s of control must bring the vehicle close.
+        assert 0.0 <= summary['final_pos_err_m']['max'] < 0.5
+        assert 0.0 <= summary['final_ori_err_rad']['max'] < 0.5
+        if summary['converged']:
+            assert 0.0 <= summary['settling_time_s']['max'] <= 4.0
+    assert plot.stat().st_size > 1000
+    assert (tmp_path / 'regulation_kkt.png').stat().st_size > 1000
+
+
+def test_sqp_iterations_keys(tmp_path):
+    out = _run(tmp_path, ['sqp-iterations', '--poses', '1', '--qp-solvers', 'hpipm',
+                          '--max-iterations', '6', '--plot', tmp_path / 'sqp.png'])
+    for controller in ('dq', 'baseline'):
+        entry = out[controller]['hpipm']
+        assert 'mean' in entry and 'std' in entry
+        assert entry['trials'] == 1 and 0 <= entry['converged'] <= 1
+        assert all(1 <= n <= 6 for n in entry['iterations'])
+        if entry['converged']:
+            assert 1 <= entry['mean'] <= 6
+    distance = out['settings']['initial_distance_m'][0]
+    angle = out['settings']['initial_angle_rad'][0]
+    assert distance >= 3.0 and math.radians(120.0) <= angle <= math.pi
+
+
+def test_robustness_keys_and_sanity(tmp_path):
+    out = _run(tmp_path, ['robustness', '--seeds', '1', '--duration', '2', '--scenarios',
+                          'ideal', 'mass', '--trajectories', 'circle', '--input-modes',
+                          'rates_thrust', '--plot', tmp_path / 'rob.png'])
+    entries = out['scenarios']
+    for e in entries:
+        for key in ('name', 'trajectory', 'controller', 'pos_rmse_m', 'ori_rmse_rad', 'du'):
+            assert key in e
+        assert set(e['pos_rmse_m']) == {'mean', 'std'} and len(e['du']) == 2
+        assert _finite(e['pos_rmse_m']['mean'], e['ori_rmse_rad']['mean'], *e['du'])
+    assert {e['trajectory'] for e in entries} == {'circle', 'both'}
+    ideal = [e for e in entries if e['name'] == 'ideal']
+    assert {e['controller'] for e in ideal} == {'dq', 'baseline'}
+    assert all(e['pos_rmse_m']['mean'] < 0.1 for e in ideal)
+    # +20 % mass the model does not know about sags the vehicle below the reference.
+    for controller in ('dq', 'baseline'):
+        heavy = [e for e in entries if e['name'] == 'mass' and e['controller'] == controller]
+        light = [e for e in ideal if e['controller'] == controller]
+        assert heavy[0]['pos_rmse_m']['mean'] > light[0]['pos_rmse_m']['mean']
+    assert out['paper_input_mode'] == 'rates_thrust'
+    assert out['paper']['ideal']['dq']['pos_rmse_m'] == [0.039, 0.005]
+
+
+def test_aggressive_reports_both_outcomes(tmp_path):
+    out = _run(tmp_path, ['aggressive', '--duration', '2', '--plot', tmp_path / 'agg.png'])
+    assert set(out['controllers']) == {'dq', 'baseline'}
+    for flight in out['controllers'].values():
+        assert sum(flight['statuses'].values()) >= 1
+        assert flight['diverged'] in (True, False)
+        assert 0.0 <= flight['max_speed_m_s'] < 20.0
+        assert flight['reference_max_speed_m_s'] <= 13.7
+    assert (tmp_path / 'agg.png').stat().st_size > 1000
+
+
+def test_cost_landscape_baseline_flattens(tmp_path):
+    out = _run(tmp_path, ['cost-landscape', '--points', '37'])
+    angles = out['angles_rad']
+    assert len(angles) == 37 and angles[0] == 0.0 and abs(angles[-1] - math.pi) < 1e-12
+    for controller in ('dq', 'baseline'):
+        for axis in ('roll (x)', 'yaw (z)'):
+            cost = out[controller][axis]['cost']
+            assert cost[0] == pytest.approx(0.0, abs=1e-12)
+            assert all(b > a for a, b in zip(cost, cost[1:]))
+    ratio = out['slope_at_pi_over_max_slope']
+    assert ratio['dq roll (x)'] > 0.9 and ratio['baseline roll (x)'] < 0.1
+
+
+def test_report_writes_a_page(tmp_path):
+    page = tmp_path / 'docs' / 'results.md'
+    result = run_command(['report', '--only', 'cost-landscape', '--out', page,
+                          '--json-dir', tmp_path / 'json'], quiet=True)
+    text = page.read_text()
+    assert '## Orientation cost' in text and '## Machine' in text
+    assert common.cpu_model() in text
+    assert '](figures/cost_landscape.png)' in text
+    assert (tmp_path / 'docs' / 'figures' / 'cost_landscape.png').is_file()
+    assert json.loads((tmp_path / 'json' / 'cost-landscape.json').read_text())['angles_rad']
+    assert result['failures'] == {}
+
+
+def test_bad_arguments_are_refused(capsys):
+    with pytest.raises(SystemExit):
+        main(['regulation', '--trials', '0'])
+    with pytest.raises(SystemExit):
+        main(['track', '--trajectory', 'spiral'])
+    with pytest.raises(ValueError, match='weights'):
+        common.controller_config('dq', dq=None)
+    with pytest.raises(ValueError, match='jobs'):
+        common.run_trials(abs, [1], jobs=0)
+
+
+def test_common_helpers():
+    text = common.to_json({'a': float('nan'), 'b': [1, float('inf')], 'c': True})
+    assert json.loads(text) == {'a': None, 'b': [1, None], 'c': True}
+    stream = io.StringIO()
+    progress = common.Progress(3, 'x', stream=stream)
+    progress.update(2)
+    progress.close()
+    assert '2/3' in stream.getvalue() and stream.getvalue().endswith('\n')
+    assert common.run_trials(abs, [-3, 2, -1], jobs=1) == [3, 2, 1]
+    table = common.format_table(['a', 'bb'], [[1.23456, 'x'], [float('nan'), None]])
+    assert '1.235' in table and table.count('\n') == 3
+    s = common.summary([1.0, 3.0, float('nan')])
+    assert s['mean'] == 2.0 and s['count'] == 2

@@ -1,0 +1,378 @@
+"""``python -m dq_nmpc_ros.flight``: real closed-loop flights of separate ROS 2 processes.
+
+The flights run the orchestrator as a subprocess (it starts the recorder, sim or px4_sim +
+px4_bridge, controller and reference as processes of its own) on this test's own
+``ROS_DOMAIN_ID`` with loopback-only discovery. Each test reaps every process the
+orchestrator reported starting, even if the orchestrator itself had to be killed.
+
+The 60 s soak is marked ``soak`` (deselect with ``-m "not soak"``). The offline tests at the
+end check the orchestrator's pieces (command lines, metrics from a real rosbag2 file written
+here) without ROS processes.
+"""
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dq_nmpc_ros import flight
+from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply
+
+ROOT = Path(__file__).resolve().parent.parent
+FLIGHT_KEYS = {'controller', 'trajectory', 'duration_s', 'pos_rmse_m', 'ori_rmse_rad',
+               'control_rate_hz', 'latency_ms', 'step_ms', 'bag'}
+SOAK_KEYS = {'duration_s', 'rss_mb', 'missed_ticks', 'ticks', 'step_ms', 'pos_rmse_m'}
+#: A moderate circle (2 m radius at 1.5 m/s) that a 2-core machine shared with other work flies.
+V_MAX = '1.5'
+_PID_LINE = re.compile(r'flight: (\S+) up \(pid (\d+)\)')
+
+
+def _alive(pid):
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(')') + 2] != 'Z'
+
+
+def _reap(text):
+    """Kill (group-wise) every child the orchestrator reported that is still alive."""
+    survivors = []
+    for name, pid in _PID_LINE.findall(text):
+        pid = int(pid)
+        if _alive(pid):
+            survivors.append(name)
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+    return survivors
+
+
+def run_flight(env, *args, timeout=150.0, interrupt_after=None):
+    """Run the orchestrator; returns (returncode, stdout, stderr); reaps its children.
+
+    ``interrupt_after``: a regex; once stdout shows it, send SIGINT to the orchestrator.
+    Asserts that no child it started outlives it.
+    """
+    argv = [sys.executable, '-m', 'dq_nmpc_ros.flight', *map(str, args)]
+    process = subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    out_lines = []
+    try:
+        if interrupt_after is not None:
+            pattern = re.compile(interrupt_after)
+            deadline = time.monotonic() + timeout
+            for line in process.stdout:
+                out_lines.append(line)
+                if pattern.search(line):
+                    process.send_signal(signal.SIGINT)
+                    break
+                if time.monotonic() > deadline:
+                    break
+        stdout, stderr = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.send_signal(signal.SIGINT)
+        try:
+            stdout, stderr = process.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            stdout, stderr = process.communicate()
+        survivors = _reap(''.join(out_lines) + stdout)
+        pytest.fail(f'flight did not finish within {timeout} s (killed; reaped {survivors})\n'
+                    f'{stdout}\n{stderr}')
+    stdout = ''.join(out_lines) + stdout
+    survivors = _reap(stdout)
+    assert not survivors, f'processes outlived the orchestrator: {survivors}\n{stdout}'
+    return process.returncode, stdout, stderr
+
+
+def _domain(env):
+    return env['ROS_DOMAIN_ID']
+
+
+def _finite(value):
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+def _check_bag(bag, topics):
+    """The bag opens with rosbags' own reader and holds messages on every topic."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(bag) as reader:
+        counts = {c.topic: 0 for c in reader.connections}
+        for connection, _, _ in reader.messages():
+            counts[connection.topic] += 1
+        types = {c.topic: c.msgtype for c in reader.connections}
+    for topic in topics:
+        assert counts.get('/' + topic, 0) > 0, f'no messages on /{topic} in {bag}: {counts}'
+        assert types['/' + topic] == flight.RECORDED_TOPICS.get(
+            topic, flight.PX4_TOPICS.get(topic))
+    return counts
+
+
+# --- real flights ----------------------------------------------------------------------------
+@pytest.mark.ros
+def test_flight_circle(tmp_path, ros_domain_env):
+    summary_path, bag = tmp_path / 'summary.json', tmp_path / 'bag'
+    code, out, err = run_flight(
+        ros_domain_env, '--trajectory', 'circle', '--duration', 8, '--v-max', V_MAX,
+        '--json', summary_path, '--bag', bag, '--domain-id', _domain(ros_domain_env))
+    assert code == 0, f'{out}\n{err}'
+    summary = json.loads(summary_path.read_text())
+    assert FLIGHT_KEYS <= set(summary), set(summary)
+    assert summary['controller'] == 'dq' and summary['trajectory'] == 'circle'
+    assert summary['duration_s'] == 8.0
+    assert summary['bag'] == str(bag)
+    assert summary['pos_rmse_m'] < 0.05, summary
+    assert summary['ori_rmse_rad'] < 0.1, summary
+    # Odometry at 240 Hz with the 200 Hz cap: sane, not necessarily 200 Hz on a busy machine.
+    assert 20.0 < summary['control_rate_hz'] <= 1.05 * 200.0, summary
+    for key in ('latency_ms', 'step_ms'):
+        p50, p99 = summary[key]['p50'], summary[key]['p99']
+        assert _finite(p50) and _finite(p99) and 0.0 < p50 <= p99, summary
+    assert summary['samples'] > 8 * 100  # ground truth at 240 Hz over ~7 s
+    assert 'position RMSE (m)' in out and 'control rate (Hz)' in out
+    _check_bag(bag, flight.RECORDED_TOPICS)
+
+
+@pytest.mark.ros
+def test_flight_px4_chain(tmp_path, ros_domain_env):
+    summary_path, bag = tmp_path / 'summary.json', tmp_path / 'bag'
+    code, out, err = run_flight(
+        ros_domain_env, '--px4', '--trajectory', 'circle', '--duration', 6, '--v-max', V_MAX,
+        '--json', summary_path, '--bag', bag, '--domain-id', _domain(ros_domain_env))
+    assert code == 0, f'{out}\n{err}'
+    summary = json.loads(summary_path.read_text())
+    assert FLIGHT_KEYS <= set(summary)
+    assert summary['truth_topic'] == 'px4/odom'
+    assert summary['pos_rmse_m'] < 0.05, summary
+    link = summary['link']
+    assert set(link) >= {'setpoint_rate_hz', 'thrust_clamps', 'offboard', 'armed'}
+    assert link['offboard'] is True and link['armed'] is True, link
+    assert link['setpoint_rate_hz'] > 2.0 and link['thrust_clamps'] == 0, link
+    assert 'MAV_RESULT_ACCEPTED' in out
+    _check_bag(bag, ['px4/odom', 'cmd/rates_thrust', 'reference/trajectory', 'diagnostics'])
+
+
+@pytest.mark.ros
+def test_bad_params_file_fails_with_the_node_log(tmp_path, ros_domain_env):
+    params = tmp_path / 'bad.yaml'
+    params.write_text('controller:\n  ros__parameters:\n    nmpc:\n      horizon_steps: -3\n')
+    summary_path = tmp_path / 'summary.json'
+    code, out, err = run_flight(
+        ros_domain_env, '--trajectory', 'hover', '--duration', 5, '--params', params,
+        '--json', summary_path, '--bag', tmp_path / 'bag', '--domain-id',
+        _domain(ros_domain_env), timeout=90.0)
+    assert code == flight.EXIT_FAILED, f'{out}\n{err}'
+    assert 'controller did not come up' in err, err
+    assert 'horizon_steps' in err and 'refusing to start' in err, err  # the log's tail
+    assert not summary_path.exists()
+
+
+@pytest.mark.ros
+def test_sigint_stops_every_process(tmp_path, ros_domain_env):
+    summary_path = tmp_path / 'summary.json'
+    code, out, err = run_flight(
+        ros_domain_env, '--trajectory', 'hover', '--duration', 60, '--json', summary_path,
+        '--bag', tmp_path / 'bag', '--domain-id', _domain(ros_domain_env),
+        interrupt_after=r'flight: flying hover', timeout=90.0)
+    assert code == flight.EXIT_INTERRUPTED, f'{out}\n{err}'
+    assert 'interrupted' in err
+    names = {name for name, _ in _PID_LINE.findall(out)}
+    assert names >= {'recorder', 'sim', 'controller', 'reference'}, out
+    assert not summary_path.exists()
+    assert (tmp_path / 'bag' / 'metadata.yaml').is_file()  # the recorder closed its bag
+
+
+@pytest.mark.ros
+@pytest.mark.soak
+def test_soak_60_s(tmp_path, ros_domain_env):
+    summary_path = tmp_path / 'soak.json'
+    code, out, err = run_flight(
+        ros_domain_env, '--soak', 60, '--v-max', V_MAX, '--json', summary_path,
+        '--bag', tmp_path / 'bag', '--domain-id', _domain(ros_domain_env), timeout=200.0)
+    assert code == 0, f'{out}\n{err}'
+    summary = json.loads(summary_path.read_text())
+    assert SOAK_KEYS <= set(summary), set(summary)
+    assert 58.0 <= summary['duration_s'] <= 75.0
+    rss = summary['rss_mb']
+    assert {'sim', 'controller', 'reference', 'recorder'} <= set(rss['per_process'])
+    assert rss['start'] > 100.0 and rss['end'] > 100.0, rss
+    assert rss['end'] - rss['start'] < max(50.0, 0.1 * rss['start']), rss
+    for name, entry in rss['per_process'].items():
+        assert entry['end'] - entry['start'] < 30.0, (name, entry)
+    assert isinstance(summary['ticks'], int) and summary['ticks'] > 60 * 20, summary
+    assert isinstance(summary['missed_ticks'], int) and summary['missed_ticks'] >= 0
+    p50, p99 = summary['step_ms']['p50'], summary['step_ms']['p99']
+    assert _finite(p50) and _finite(p99) and 0.0 < p50 <= p99
+    assert len(summary['step_ms_windows']) >= 6
+    assert _finite(summary['pos_rmse_m']) and summary['pos_rmse_m'] < 0.25, summary
+    flown = [s['trajectory'] for s in summary['segments']]
+    assert flown[:3] == ['circle', 'transition to lissajous', 'lissajous'], flown
+
+
+# --- offline: options, command lines, metrics ------------------------------------------------
+def _plan(*argv):
+    args = flight.build_parser().parse_args(list(argv))
+    flight.check_args(args)
+    return flight.Plan(args)
+
+
+def _pairs(argv, flag):
+    return [argv[i + 1] for i, a in enumerate(argv) if a == flag]
+
+
+def test_usage_errors_exit_2(tmp_path, capsys):
+    assert flight.main(['--trajectory', 'circle']) == flight.EXIT_USAGE
+    assert '--duration is required' in capsys.readouterr().err
+    missing = tmp_path / 'missing.yaml'
+    assert flight.main(['--duration', '5', '--params', str(missing)]) == flight.EXIT_USAGE
+    assert str(missing) in capsys.readouterr().err
+    (tmp_path / 'bag').mkdir()
+    assert flight.main(['--duration', '5', '--bag', str(tmp_path / 'bag')]) == \
+        flight.EXIT_USAGE
+    assert 'already exists' in capsys.readouterr().err
+    assert flight.main(['--duration', '5', '--rate', '0']) == flight.EXIT_USAGE
+    assert '--rate' in capsys.readouterr().err
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('reference: [unclosed\n')
+    assert flight.main(['--duration', '5', '--params', str(bad)]) == flight.EXIT_USAGE
+    assert 'invalid YAML' in capsys.readouterr().err
+
+
+def test_command_lines(tmp_path):
+    params = tmp_path / 'p.yaml'
+    params.write_text('controller:\n  ros__parameters:\n    rate_cap_hz: 150.0\n')
+    plan = _plan('--trajectory', 'circle', '--duration', '5', '--controller', 'baseline',
+                 '--rate', '150', '--params', str(params), '--seed', '7',
+                 '--bag', str(tmp_path / 'bag'))
+    controller = plan.controller_argv()
+    assert controller[:3] == [sys.executable, '-m', 'dq_nmpc_ros.controller']
+    files = _pairs(controller, '--params-file')
+    assert files[0].endswith('config/controller.yaml') and files[1] == str(params)
+    overrides = _pairs(controller, '-p')
+    assert 'nmpc.controller_type:=baseline' in overrides
+    assert 'trigger:=timer' in overrides and 'timer_rate_hz:=150.0' in overrides
+    assert plan.rate_cap_hz == 150.0  # read from the user's file
+    [(name, sim, ready)] = plan.vehicle_processes()
+    assert name == 'sim' and re.search(ready, 'sim ready: ...')
+    sim_overrides = _pairs(sim, '-p')
+    assert 'initial_position:=[2.0,0.0,1.5]' in sim_overrides  # the circle's start
+    assert 'plant.seed:=7' in sim_overrides and 'vehicle:=paper_quad' in sim_overrides
+    reference = _pairs(plan.reference_argv('circle'), '-p')
+    assert 'trajectory:=circle' in reference
+    recorder = plan.recorder_argv()
+    assert recorder[3:5] == ['record', str(tmp_path / 'bag')]
+    assert 'sim/ground_truth=nav_msgs/msg/Odometry' in recorder
+
+
+def test_px4_command_lines(tmp_path):
+    params = tmp_path / 'p.yaml'
+    params.write_text('px4_bridge:\n  ros__parameters:\n    vehicle: paper_quad\n'
+                      '    thrust_map:\n      hover_thrust_normalized: 0.45\n')
+    plan = _plan('--px4', '--trajectory', 'lissajous', '--duration', '5', '--v-max', '1.5',
+                 '--bag', str(tmp_path / 'bag'), '--params', str(params), '--seed', '3')
+    assert plan.log_dir == tmp_path / 'bag-logs'
+    assert _pairs(plan.controller_argv(), '-r') == ['odom:=px4/odom']
+    (sim_name, sim, _), (bridge_name, bridge, ready) = plan.vehicle_processes()
+    assert (sim_name, bridge_name) == ('px4_sim', 'px4_bridge')
+    url = _pairs(sim, '--url')[0]
+    port = int(url.rsplit(':', 1)[1])
+    assert url == f'udpout:127.0.0.1:{port}'
+    assert f'url:=udpin:127.0.0.1:{port}' in _pairs(bridge, '-p')
+    start = sim.index('--initial-position') + 1
+    assert sim[start:start + 3] == ['0.0', '0.0', '1.5']  # the Lissajous start
+    assert 'v_max_m_s:=1.5' in _pairs(plan.reference_argv('lissajous'), '-p')
+    assert _pairs(sim, '--seed') == ['3'] and not _pairs(sim, '--sim-params')
+    # px4_sim gets the shipped bridge block with the user's values, without node-only keys.
+    from dq_nmpc_ros.mavlink.config import BridgeConfig
+    bridge_config = BridgeConfig.from_yaml(_pairs(sim, '--bridge-params')[0], node='px4_bridge')
+    assert bridge_config.thrust_map.hover_thrust_normalized == 0.45
+    assert bridge_config.pre_offboard_stream_s == 1.0
+    assert plan.truth_topic == 'px4/odom' and 'px4/odom' in plan.topics
+
+
+def _circle_window(stamp, count=31, dt=0.06, radius=2.0, speed=2.0):
+    """A MultiDOFJointTrajectory window of a circle (yaw = phase) from ``stamp`` (s)."""
+    from dq_nmpc_ros.ros.conversions import samples_to_trajectory
+    from dq_nmpc_ros.trajectories.flatness import ReferenceSamples
+
+    times = stamp + dt * np.arange(count)
+    phase = speed / radius * times
+    position = np.column_stack([radius * np.cos(phase), radius * np.sin(phase),
+                                np.full(count, 1.5)])
+    rotation = np.array([quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), p) for p in phase])
+    zeros = np.zeros((count, 3))
+    samples = ReferenceSamples(time_s=times, position=position, velocity=zeros,
+                               acceleration=zeros, rotation=rotation, body_rates=zeros,
+                               angular_acceleration=zeros, thrust_n=np.ones(count),
+                               torque_n_m=zeros)
+    return samples_to_trajectory(samples, stamp)
+
+
+def test_tracking_metrics_from_a_real_bag(tmp_path):
+    """Truth offset by 0.1 m and rotated by 0.05 rad from the circle gives those RMSEs."""
+    from dq_nmpc_ros.bag import write_bag
+    from dq_nmpc_ros.ros.conversions import diagnostic_array, state_to_odometry
+
+    t0, offset, tilt = 1000.0, np.array([0.0, 0.0, 0.1]), 0.05
+    tilt_q = quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), tilt)
+    messages = []
+    for k in range(100):  # reference windows at 50 Hz over 2 s
+        stamp = t0 + 0.02 * k
+        messages.append(('reference/trajectory', None, int(stamp * 1e9), _circle_window(stamp)))
+    for k in range(480):  # ground truth at 240 Hz
+        t = t0 + k / 240.0
+        phase = t
+        yaw_q = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), phase)
+        state = np.concatenate([[2.0 * np.cos(phase), 2.0 * np.sin(phase), 1.5] + offset,
+                                np.zeros(3), quat_multiply(yaw_q, tilt_q), np.zeros(3)])
+        messages.append(('sim/ground_truth', None, int(t * 1e9), state_to_odometry(t, state)))
+        messages.append(('odom', None, int(t * 1e9), state_to_odometry(t, state)))
+    for k in range(4):  # controller diagnostics at 2 Hz: 90 ticks per 0.5 s window
+        t = t0 + 0.5 * (k + 1)
+        values = {'solve_ms_p50': 1.0 + k, 'solve_ms_p99': 2.0 + k, 'latency_ms_p50': 0.5,
+                  'latency_ms_p99': 0.9, 'control_rate_hz': 180.0,
+                  'setpoints_published': 90 * (k + 1)}
+        messages.append(('diagnostics', None, int(t * 1e9),
+                         diagnostic_array(t, '/controller', 'quad', 'ok', 'tracking', values)))
+    messages.sort(key=lambda m: m[2])
+    bag = tmp_path / 'bag'
+    write_bag(bag, messages)
+
+    data = flight.FlightData(bag, 'sim/ground_truth', 'paper_quad')
+    pos_err, ori_err = data.tracking_errors(t0 + 0.5, t0 + 2.0)
+    assert pos_err.size > 300
+    np.testing.assert_allclose(pos_err, 0.1, atol=2e-3)  # window interpolation error only
+    np.testing.assert_allclose(ori_err, tilt, atol=2e-3)
+    assert data.input_rate_hz(t0, t0 + 2.0) == pytest.approx(240.0, rel=1e-6)
+    statuses = data.statuses('controller', key='solve_ms_p50')
+    assert len(statuses) == 4
+    percentiles = flight._window_percentiles(statuses, 'solve_ms_p50', 'solve_ms_p99')
+    assert percentiles['p50'] == pytest.approx(2.5)
+    assert 4.0 < percentiles['p99'] <= 5.0
+    # 90 ticks per 0.5 s window where 200 Hz would give 100: 10 missed per interval.
+    ticks, missed, source = flight.missed_ticks(statuses, 200.0)
+    assert (ticks, missed, source) == (270, 30, 'estimated')
+    ticks, missed, _ = flight.missed_ticks(statuses, 180.0)
+    assert missed == 0
+
+
+def test_summary_table_and_json_values():
+    summary = {'controller': 'dq', 'trajectory': 'circle', 'duration_s': 8.0,
+               'pos_rmse_m': 0.01, 'ori_rmse_rad': float('nan'), 'control_rate_hz': 199.0,
+               'latency_ms': {'p50': 1.0, 'p99': 3.0}, 'step_ms': {'p50': 0.5, 'p99': 2.0},
+               'bag': 'out/bag'}
+    table = flight.format_summary(summary)
+    assert 'position RMSE (m)' in table and '0.01' in table and 'n/a' in table
+    assert flight._nan_to_none(summary)['ori_rmse_rad'] is None
+    json.dumps(flight._nan_to_none(summary), allow_nan=False)
