@@ -13,6 +13,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from strategies import normalized, unit_axes, unit_interval, unit_quaternions  # noqa: F401
 from dq_nmpc_ros.algebra import backend
 from dq_nmpc_ros.algebra import dual_quaternion as dqm
 from dq_nmpc_ros.algebra import quaternion as qm
@@ -31,20 +32,6 @@ IDENTITY_DQ = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 # ---------------------------------------------------------------- strategies
 
-_unit_interval = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
-
-
-def _normalized(values):
-    array = np.asarray(values, dtype=float)
-    return array / np.linalg.norm(array)
-
-
-#: Unit quaternions (4,): a 4-vector with norm bounded away from 0, normalized.
-unit_quaternions = st.tuples(*[_unit_interval] * 4).filter(
-    lambda v: np.linalg.norm(v) > 0.1).map(_normalized)
-#: Unit axes (3,).
-unit_axes = st.tuples(*[_unit_interval] * 3).filter(
-    lambda v: np.linalg.norm(v) > 0.1).map(_normalized)
 #: Rotation angles (rad) in [0, π), tiny ones included (series branches).
 angles_below_pi = st.one_of(st.floats(0.0, 1e-5), st.floats(0.0, np.pi - 1e-6))
 #: Positions (3,) m in a 10 m box.
@@ -133,7 +120,7 @@ def test_quat_from_matrix_inverts_quat_to_matrix(r):
     [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [0, 1, 1], [1, 0, 1], [1, 1, 1], [1, -2, 3]])
 @pytest.mark.parametrize('angle', [0.0, 1e-8, 1.0, np.pi - 1e-9, np.pi])
 def test_quat_from_matrix_every_shepperd_branch(axis, angle):
-    r = quat_from_axis_angle(_normalized(axis), angle)
+    r = quat_from_axis_angle(normalized(axis), angle)
     assert_same_rotation(quat_from_matrix(quat_to_matrix(r)), r, atol=1e-12)
 
 
@@ -329,8 +316,8 @@ _RNG = np.random.default_rng(20240607)
 
 
 def _sample_quaternions():
-    near = [quat_exp(angle * _normalized(_RNG.normal(size=3))) for angle in (1e-8, 1e-7, 2e-6)]
-    random = [_normalized(_RNG.normal(size=4)) for _ in range(4)]
+    near = [quat_exp(angle * normalized(_RNG.normal(size=3))) for angle in (1e-8, 1e-7, 2e-6)]
+    random = [normalized(_RNG.normal(size=4)) for _ in range(4)]
     return [IDENTITY_Q, -IDENTITY_Q, *near, -near[0], *random,
             quat_exp(np.array([0.0, 0.0, np.pi - 1e-3]))]
 
@@ -456,7 +443,7 @@ def test_dq_log_jacobian_at_identity(symbol_type):
 @pytest.mark.parametrize('symbol_type', [ca.SX, ca.MX], ids=['SX', 'MX'])
 @pytest.mark.parametrize('angle', [1e-8, 1e-6, 1e-3])
 def test_dq_log_jacobian_near_identity_matches_finite_differences(symbol_type, angle):
-    q0 = dq_from_pose([1e-8, -2e-8, 3e-8], quat_exp(angle * _normalized([1.0, -2.0, 0.5])))
+    q0 = dq_from_pose([1e-8, -2e-8, 3e-8], quat_exp(angle * normalized([1.0, -2.0, 0.5])))
     jacobian = _dq_log_jacobian(q0, symbol_type)
     assert np.all(np.isfinite(jacobian))
     step = 1e-6

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from strategies import normalized, unit_axes, unit_interval, unit_quaternions  # noqa: F401
 from dq_nmpc_ros.algebra import (
     dq_norm, quat_conjugate, quat_exp, quat_from_axis_angle, quat_log, quat_multiply,
 )
@@ -26,18 +27,6 @@ PROPERTY = settings(derandomize=True, max_examples=15, deadline=None, database=N
 VEHICLES = ('paper_quad', 'px4_1500g')
 DURATION_S = 2.0
 
-_unit_interval = st.floats(-1.0, 1.0)
-
-
-def _normalized(values):
-    array = np.asarray(values, dtype=float)
-    return array / np.linalg.norm(array)
-
-
-unit_quaternions = st.tuples(*[_unit_interval] * 4).filter(
-    lambda v: np.linalg.norm(v) > 0.1).map(_normalized)
-unit_axes = st.tuples(*[_unit_interval] * 3).filter(
-    lambda v: np.linalg.norm(v) > 0.1).map(_normalized)
 
 
 @st.composite
@@ -138,7 +127,7 @@ def test_integration_difference_is_truncation_error():
     discretization error and not a model mismatch, which would not shrink."""
     vehicle = _vehicle('paper_quad')
     x_ne0 = np.concatenate([[1.0, -2.0, 3.0], [2.0, -1.0, 0.5],
-                            _normalized([0.9, 0.2, -0.3, 0.1]), [1.5, -1.0, 0.8]])
+                            normalized([0.9, 0.2, -0.3, 0.1]), [1.5, -1.0, 0.8]])
     u = np.array([1.3 * vehicle.hover_thrust_n, 0.04, -0.03, 0.02])
 
     def difference(substeps):
@@ -185,7 +174,7 @@ def test_numpy_and_casadi_dynamics_agree(name):
             x, u = symbol_type.sym('x', size), symbol_type.sym('u', INPUT_SIZE)
             compiled = ca.Function('f', [x, u], [model(x, u), rk4_step(model, x, u, 0.01)])
             for _ in range(5):
-                r = _normalized(rng.normal(size=4))
+                r = normalized(rng.normal(size=4))
                 x_value = convert(np.concatenate([rng.uniform(-5, 5, 3), rng.uniform(-3, 3, 3),
                                                   r, rng.uniform(-2, 2, 3)]))
                 u_value = np.array([rng.uniform(5, 20), *rng.uniform(-0.05, 0.05, 3)])
@@ -259,7 +248,7 @@ def test_spin_about_a_principal_axis(name, axis):
     vehicle = _vehicle(name)
     omega = np.zeros(3)
     omega[axis] = 1.5
-    r0 = _normalized([0.8, -0.1, 0.3, 0.5])
+    r0 = normalized([0.8, -0.1, 0.3, 0.5])
     x_ne = np.concatenate([np.zeros(3), np.zeros(3), r0, omega])
     dq_states, ne_states_ = _run(name, x_ne, np.array([vehicle.hover_thrust_n, 0, 0, 0]),
                                  1e-3, 1)
@@ -272,7 +261,7 @@ def test_spin_about_a_principal_axis(name, axis):
 def test_rk4_substeps_equal_repeated_steps():
     vehicle = _vehicle('px4_1500g')
     _, ne_model = _models(vehicle)
-    x = np.concatenate([[0.0, 1.0, 2.0], [0.3, 0.2, -0.1], _normalized([1, 0.2, 0.1, -0.3]),
+    x = np.concatenate([[0.0, 1.0, 2.0], [0.3, 0.2, -0.1], normalized([1, 0.2, 0.1, -0.3]),
                         [0.5, -0.4, 0.3]])
     u = np.array([16.0, 0.1, -0.05, 0.02])
     once = rk4_step(ne_model, x, u, 0.01, substeps=2)
