@@ -1,7 +1,8 @@
 """The simulated quadrotor: rigid body, rate loop, motor lag, drag, loads, mocap.
 
 Integrates the Newton-Euler model (:mod:`dq_nmpc_ros.vehicles.dynamics`) with
-RK4 at ``PlantConfig.rate_hz``. One step, compiled once into a CasADi function:
+RK4 at ``PlantConfig.rate_hz``. One step, built once as a CasADi function and
+accumulated over the steps of an ``advance`` (one call per control period):
 
 1. rates_thrust mode: the rate PID turns the body-rate setpoint into a torque;
    wrench mode: the commanded torque is used as is. Both are clipped to the
@@ -17,9 +18,13 @@ import collections
 import casadi as ca
 import numpy as np
 
-from dq_nmpc_ros.algebra.quaternion import quat_exp, quat_multiply, rotate, rotate_inverse
+from dq_nmpc_ros.algebra.quaternion import (
+    cross, quat_exp, quat_multiply, rotate, rotate_inverse,
+)
 from dq_nmpc_ros.simulation.config import PlantConfig
-from dq_nmpc_ros.vehicles.dynamics import NE_STATE_SIZE, newton_euler_dynamics, rk4_step
+from dq_nmpc_ros.vehicles.dynamics import (
+    NE_STATE_SIZE, angular_acceleration, newton_euler_dynamics, rk4_step,
+)
 
 
 def hover_state(position=(0.0, 0.0, 0.0)):
@@ -47,23 +52,64 @@ class Plant:
                      + c.drag_factor * np.asarray(c.extra_drag_n_s_m))
         self.rng = np.random.default_rng(c.seed if seed is None else seed)
         self._step = self._build_step()
+        self._accumulated_steps = {}
         self.reset(hover_state())
 
     def _build_step(self):
+        """One plant step as a CasADi function ``(z, command) -> z``.
+
+        ``z`` (20,): state (13), applied wrench (4), rate integral (3); ``command`` (8,):
+        thrust (N), rate setpoint (3) rad/s, torque (3) N·m, rate-loop flag (1 = rates).
+        """
         v, c = self.vehicle, self.config
-        x = ca.SX.sym('x', NE_STATE_SIZE)
-        u = ca.SX.sym('u', 4)
+        gains = c.rate_loop
+        z = ca.SX.sym('z', NE_STATE_SIZE + 7)
+        command = ca.SX.sym('command', 8)
+        x, applied, integral = z[0:NE_STATE_SIZE], z[13:17], z[17:20]
+        thrust, rate_setpoint, torque_command, rate_mode = (
+            command[0], command[1:4], command[4:7], command[7])
+        rates = x[10:13]
+        inertia = ca.DM(self.inertia)
+        torque_max = ca.DM(self.torque_max)
+        # PX4-like rate PID (kd acts on the measured angular acceleration of the last step).
+        error = rate_setpoint - rates
+        rate_dot = angular_acceleration(rates, applied[1:4] + ca.DM(c.external_moment_n_m),
+                                        self.inertia)
+        demand = ca.DM(gains.kp) * error + ca.DM(gains.ki) * integral - ca.DM(gains.kd) * rate_dot
+        pid_torque = ca.mtimes(inertia, demand) + cross(rates, ca.mtimes(inertia, rates))
+        clipped = ca.fmin(ca.fmax(pid_torque, -torque_max), torque_max)
+        saturated = ca.fabs(clipped - pid_torque) > 1e-12
+        limit = ca.DM(gains.integrator_limit)
+        integral_next = ca.if_else(
+            rate_mode * (1 - saturated) > 0.5,
+            ca.fmin(ca.fmax(integral + error * self.dt, -limit), limit), integral)
+        torque = ca.if_else(rate_mode > 0.5, clipped, torque_command)
+        wrench = ca.vertcat(ca.fmin(ca.fmax(thrust, v.thrust_min_n), v.thrust_max_n),
+                            ca.fmin(ca.fmax(torque, -torque_max), torque_max))
+        applied_next = applied + self.motor_alpha * (wrench - applied)
+
         force = ca.DM(c.external_force_n)
         moment = ca.DM(c.external_moment_n_m)
         drag = ca.DM(self.drag)
 
-        def dynamics(state, wrench):
+        def dynamics(state, u):
             drag_world = rotate(state[6:10], -drag * rotate_inverse(state[6:10], state[3:6]))
-            return newton_euler_dynamics(state, wrench, v.mass_kg, self.inertia, v.gravity_m_s2,
+            return newton_euler_dynamics(state, u, v.mass_kg, self.inertia, v.gravity_m_s2,
                                          force_world=force + drag_world, moment_body=moment)
 
-        x_next = rk4_step(dynamics, x, u, self.dt)
-        return ca.Function('plant_step', [x, u], [x_next])
+        x_next = rk4_step(dynamics, x, applied_next, self.dt)
+        r = x_next[6:10]
+        x_next = ca.vertcat(x_next[0:6], r / ca.sqrt(ca.sumsqr(r)), x_next[10:13])
+        return ca.Function('plant_step', [z, command], [ca.vertcat(x_next, applied_next,
+                                                                   integral_next)])
+
+    def _accumulated(self, steps):
+        """``steps`` plant steps in one call: (z (20,), command) -> z at every step (20, steps)."""
+        function = self._accumulated_steps.get(steps)
+        if function is None:
+            function = self._step.mapaccum(steps)
+            self._accumulated_steps[steps] = function
+        return function
 
     def reset(self, state, time_s=0.0):
         """Set the true state (13,) and clear the loop, motor and measurement history."""
@@ -73,7 +119,6 @@ class Plant:
         self.command_wrench_n = self.applied.copy()
         self.rate_setpoint = None
         self.rate_integral = np.zeros(3)
-        self.previous_rates = self.state[10:13].copy()
         latency_steps = int(round(self.config.latency_s / self.dt))
         self.history = collections.deque(maxlen=latency_steps + 1)
         self.history.append((self.time_s, self.state.copy()))
@@ -90,42 +135,36 @@ class Plant:
         self.command_wrench_n = np.concatenate([[float(thrust_n)],
                                                 np.asarray(torque_n_m, dtype=float).reshape(3)])
 
-    def _rate_loop_torque(self):
-        gains = self.config.rate_loop
-        rates = self.state[10:13]
-        error = self.rate_setpoint - rates
-        rate_dot = (rates - self.previous_rates) / self.dt
-        demand = (np.asarray(gains.kp) * error + np.asarray(gains.ki) * self.rate_integral
-                  - np.asarray(gains.kd) * rate_dot)
-        torque = self.inertia @ demand + np.cross(rates, self.inertia @ rates)
-        clipped = np.clip(torque, -self.torque_max, self.torque_max)
-        saturated = np.abs(clipped - torque) > 1e-12
-        limit = np.asarray(gains.integrator_limit)
-        self.rate_integral = np.where(
-            saturated, self.rate_integral,
-            np.clip(self.rate_integral + error * self.dt, -limit, limit))
-        return clipped
-
     # --- simulation --------------------------------------------------------------------
     def advance(self, duration_s):
-        """Integrate for ``duration_s`` (rounded to whole steps); returns the true state."""
+        """Integrate for ``duration_s`` (rounded to whole steps); returns the true state.
+
+        Raises FloatingPointError for a non-finite command or if the state becomes
+        non-finite (the offline closed loop stops a diverging run on it).
+        """
         steps = max(int(round(duration_s / self.dt)), 0)
-        v = self.vehicle
-        for _ in range(steps):
-            wrench = self.command_wrench_n.copy()
-            if self.rate_setpoint is not None:
-                wrench[1:4] = self._rate_loop_torque()
-            wrench[0] = np.clip(wrench[0], v.thrust_min_n, v.thrust_max_n)
-            wrench[1:4] = np.clip(wrench[1:4], -self.torque_max, self.torque_max)
-            self.applied = self.applied + self.motor_alpha * (wrench - self.applied)
-            self.previous_rates = self.state[10:13].copy()
-            state = np.asarray(self._step(self.state, self.applied)).reshape(-1)
-            if not np.all(np.isfinite(state)):
-                raise FloatingPointError(f'plant state became non-finite at t={self.time_s}')
-            state[6:10] /= np.linalg.norm(state[6:10])
-            self.state = state
-            self.time_s += self.dt
-            self.history.append((self.time_s, self.state.copy()))
+        if steps == 0:
+            return self.state
+        rate_mode = self.rate_setpoint is not None
+        command = np.concatenate([[self.command_wrench_n[0]],
+                                  self.rate_setpoint if rate_mode else np.zeros(3),
+                                  self.command_wrench_n[1:4], [1.0 if rate_mode else 0.0]])
+        if not np.all(np.isfinite(command)):
+            raise FloatingPointError(f'non-finite plant command {command.tolist()} at '
+                                     f't={self.time_s}')
+        z = np.concatenate([self.state, self.applied, self.rate_integral])
+        trajectory = np.asarray(self._accumulated(steps)(z, command))
+        if not np.all(np.isfinite(trajectory)):
+            raise FloatingPointError(f'plant state became non-finite after t={self.time_s}')
+        keep = min(steps, self.history.maxlen)
+        for k in range(steps - keep, steps):
+            self.history.append((self.time_s + (k + 1) * self.dt,
+                                 trajectory[0:NE_STATE_SIZE, k].copy()))
+        final = trajectory[:, -1]
+        self.state = final[0:NE_STATE_SIZE].copy()
+        self.applied = final[13:17].copy()
+        self.rate_integral = final[17:20].copy()
+        self.time_s += steps * self.dt
         return self.state
 
     def measured_state(self):
