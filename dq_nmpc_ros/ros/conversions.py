@@ -42,7 +42,7 @@ from nav_msgs.msg import Odometry, Path
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from dq_nmpc_ros.algebra import rotate, rotate_inverse
-from dq_nmpc_ros.trajectories.flatness import ReferenceSamples, _torques
+from dq_nmpc_ros.trajectories.flatness import ReferenceSamples, feedforward_inputs
 
 #: Default tolerance on |q| - 1 before a quaternion is refused (within it: normalized).
 DEFAULT_QUATERNION_TOLERANCE = 0.05
@@ -289,10 +289,8 @@ def _trajectory_to_samples(msg, vehicle, tolerance, joint_name):
     if np.any(np.diff(times) <= 0.0):
         return None, f'reference time_from_start must be strictly increasing, got ' \
                      f'{(times - stamp_s).tolist()}'
-    gravity = np.array([0.0, 0.0, vehicle.gravity_m_s2])
     with np.errstate(over='ignore', invalid='ignore'):
-        thrust = vehicle.mass_kg * np.linalg.norm(acceleration + gravity, axis=1)
-        torque = _torques(vehicle.inertia_matrix, rates, angular_acceleration)
+        thrust, torque = feedforward_inputs(vehicle, acceleration, rates, angular_acceleration)
     reason = _finite('reference thrust/torque (from the accelerations)',
                      np.column_stack([thrust, torque]))
     if reason:

@@ -141,6 +141,19 @@ def _torques(inertia, omega, omega_dot):
     return omega_dot @ inertia.T + np.cross(omega, j_omega)
 
 
+def feedforward_inputs(vehicle, acceleration, body_rates, angular_acceleration):
+    """Thrust (K,) N and torque (K, 3) N·m that realize the given motion (rows of K).
+
+    ``f = m |a + g e_z|`` (world acceleration (K, 3) m/s²) and ``τ = J ω̇ + ω × J ω``
+    (body rates and angular acceleration (K, 3)), as flatness gives them.
+    """
+    mass, inertia, gravity = _vehicle_terms(vehicle)
+    acceleration = np.atleast_2d(np.asarray(acceleration, dtype=float))
+    thrust = mass * np.linalg.norm(acceleration + np.array([0.0, 0.0, gravity]), axis=1)
+    torque = _torques(inertia, np.atleast_2d(body_rates), np.atleast_2d(angular_acceleration))
+    return thrust, torque
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class FullReference:
     """Full state and input reference at one instant (world ENU, body FLU, SI).
