@@ -11,6 +11,7 @@ controller:
     timer_rate_hz: 100.0           # timer mode rate (Hz, read-only)
     rate_cap_hz: 200.0             # odometry mode: max average solve rate (Hz)
     odom_timeout_s: 0.1            # no valid odometry this long: stop publishing setpoints
+    odom_queue_depth: 1            # >1 solves every queued odometry (bag playback); read-only
     warm_start_reset_gap_s: 0.5    # reset the NMPC warm start after a longer odometry gap
     max_odom_age_s: 0.5            # refuse stamps this far from the node clock (s); 0 = off
     quaternion_tolerance: 0.05     # | |q| - 1 | above: refuse; below: normalize

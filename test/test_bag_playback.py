@@ -9,7 +9,7 @@ conversions and core, offline, by the same script).
   the core today still gives the committed expectation (bit for bit: same code, same inputs;
   if this fails the core or config/controller.yaml changed: re-run
   ``scripts/make_test_bag.py --record-expectation``).
-- ``python -m dq_nmpc_ros.bag play`` (``--rate 0.5``: odometry every 20 ms of wall time, so
+- ``python -m dq_nmpc_ros.bag play`` (``--rate 0.25``: odometry every 40 ms of wall time, so
   no message arrives while a solve still runs) into a controller process (odometry
   triggered, shipped parameters, ``max_odom_age_s: 0`` as the bag's stamps are old): one
   setpoint per odometry message, carrying its stamp, matching the expectation to
@@ -48,12 +48,17 @@ BAG = DATA / 'circle_bag'
 EXPECTATION = DATA / 'controller_setpoints.json'
 SCRIPT = Path(__file__).resolve().parent.parent / 'scripts' / 'make_test_bag.py'
 TOLERANCE = 1e-6
-PLAY_RATE = 0.5
+PLAY_RATE = 0.25
 #: The fresh recording plays the committed bag this slowly (odometry 30 ms apart) and is
 #: replayed at rate 1, so its recorded spacing leaves room for every solve.
 RECORD_RATE = 1.0 / 3.0
 READY_TIMEOUT_S = 60.0
-CONTROLLER_OVERRIDES = {'max_odom_age_s': 0.0, 'publish_predicted_path': False}
+#: Bag stamps are old (no clock-skew check); wall-clock stalls of the player must not stop
+#: setpoints or reset the warm start (both would make the result depend on the machine's load),
+#: and a burst after a stall is queued and solved in order, not skipped.
+CONTROLLER_OVERRIDES = {'max_odom_age_s': 0.0, 'publish_predicted_path': False,
+                        'odom_timeout_s': 5.0, 'warm_start_reset_gap_s': 1000.0,
+                        'odom_queue_depth': 200}
 ODOM_TYPE = 'nav_msgs/msg/Odometry'
 REFERENCE_TYPE = 'trajectory_msgs/msg/MultiDOFJointTrajectory'
 
@@ -194,9 +199,9 @@ def test_playback_matches_expectation(ros_domain_env, tmp_path):
 def _record_fresh(env, out, log_dir):
     """``bag record`` of a ``bag play --rate RECORD_RATE`` of the committed bag into ``out``.
 
-    Returns None (the caller records again) when the recording lost a message or holds
-    odometry closer than half its nominal spacing (a stalled recorder or player bunches
-    messages, and a bunch played back makes the controller skip one).
+    Returns None (the caller records again) when the best-effort recording lost a message.
+    Bunched messages (a stalled recorder or player) are fine: the controller queues them
+    (``odom_queue_depth``) and solves each in order.
     """
     recorder = NodeProcess(
         _python_m('dq_nmpc_ros.bag', 'record', out, '--topics', 'odom',
@@ -216,9 +221,6 @@ def _record_fresh(env, out, log_dir):
     if info['topics']['/odom']['count'] != 300 or \
             info['topics']['/reference/trajectory']['count'] != 60:
         return None
-    odom_ns = [t for topic, _, t, _ in read_bag(out, ['odom']) if topic == '/odom']
-    if np.min(np.diff(odom_ns)) < 0.5 * 10_000_000 / RECORD_RATE:
-        return None
     return out
 
 
@@ -227,7 +229,7 @@ def test_fresh_recording_replays_identically(ros_domain_env, tmp_path):
     env = ros_domain_env
     fresh = _record_fresh(env, tmp_path / 'fresh_a', tmp_path) or \
         _record_fresh(env, tmp_path / 'fresh_b', tmp_path)
-    assert fresh is not None, 'two recordings lost or bunched messages (see the logs)'
+    assert fresh is not None, 'two recordings lost messages (see the logs)'
     # The same messages (raw bytes, in order) with receipt times: a recording of its own.
     committed = [(topic, data) for topic, _, _, data in read_raw(BAG)]
     recorded = list(read_raw(fresh))

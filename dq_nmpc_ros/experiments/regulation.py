@@ -9,8 +9,10 @@ mode (thrust and torque applied directly, the model's own input), for
 
 Solver schedule (the paper ran acados SQP; full SQP at every step does not fit
 600 trials in 10 minutes on 2 cores): at the first step a full Gauss-Newton
-SQP from the hover guess at the initial state (``SqpSolver.solve`` with full
-steps, as acados' default SQP, or ``--line-search``; KKT tolerance :data:`SQP_TOLERANCE`, at most
+SQP from the hover guess at the initial state (``SqpSolver.solve`` with a
+backtracking line search on an l1 merit; ``--no-line-search`` takes full Gauss-Newton steps as
+acados' default SQP does, which oscillates from large errors here; KKT tolerance
+:data:`SQP_TOLERANCE`, at most
 :data:`SQP_MAX_ITERATIONS` iterations), then one RTI step per control step
 (the controller's large-error SQP switch is turned off so that the rest of
 the run is pure RTI). The KKT residuals of every solve are recorded.
@@ -21,6 +23,7 @@ staying there"); its settling time is the first time after which both stay
 below those bounds until the end.
 """
 
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -54,9 +57,10 @@ def add_arguments(parser):
     parser.add_argument('--input-mode', choices=common.INPUT_MODES, default='wrench')
     parser.add_argument('--controllers', nargs='+', choices=common.CONTROLLERS,
                         default=list(common.CONTROLLERS))
-    parser.add_argument('--line-search', action='store_true',
-                        help='backtracking line search in the first (full) SQP solve; default: '
-                             'full Gauss-Newton steps, as acados\' default SQP')
+    parser.add_argument('--line-search', action=argparse.BooleanOptionalAction, default=True,
+                        help='backtracking line search in the first (full) SQP solve (default '
+                             'on; --no-line-search: full Gauss-Newton steps, as acados\' default '
+                             'SQP, which oscillate from large errors)')
     common.add_common_arguments(parser)
 
 

@@ -5,13 +5,15 @@ regulation box at >= ``--min-distance`` m from the origin, angle uniform in
 [``--min-angle-deg``, 180]°, at rest), each controller and each QP solver
 solve the regulation OCP once (target: origin, identity, hover) with
 ``SqpSolver.solve(max_iterations=--max-iterations, tolerance=--tolerance)``
-from a hover guess at the initial state, with full Gauss-Newton steps (acados'
-default) or, with ``--line-search``, a backtracking line search. The
+from a hover guess at the initial state, with a backtracking line search on an l1 merit
+(default) or, with ``--no-line-search``, full Gauss-Newton steps (acados' default, which
+oscillate from these errors and rarely converge). The
 count is the number of SQP iterations until every KKT residual is below the
 tolerance. Mean ± std are over the converged solves; failures and iteration
 caps are counted separately.
 """
 
+import argparse
 import numpy as np
 
 from dq_nmpc_ros.controllers.ocp import hover_reference
@@ -31,9 +33,9 @@ def add_arguments(parser):
     parser.add_argument('--max-iterations', type=common.positive_int, default=200)
     parser.add_argument('--tolerance', type=common.positive_float, default=1e-4)
     parser.add_argument('--qp-solvers', nargs='+', choices=QP_SOLVERS, default=list(QP_SOLVERS))
-    parser.add_argument('--line-search', action='store_true',
-                        help='backtracking line search (default: full Gauss-Newton steps, as '
-                             'acados\' default SQP)')
+    parser.add_argument('--line-search', action=argparse.BooleanOptionalAction, default=True,
+                        help='backtracking line search (default on; --no-line-search: full '
+                             'Gauss-Newton steps, as acados\' default SQP)')
     common.add_common_arguments(parser)
 
 

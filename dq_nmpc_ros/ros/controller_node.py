@@ -170,7 +170,7 @@ class ControllerNode(Node):
                                      qos.LATEST_SENSOR_QOS)
         else:
             self.create_subscription(Odometry, qos.TOPIC_ODOM, self._on_odometry,
-                                     qos.LATEST_SENSOR_QOS)
+                                     qos.sensor_qos(cfg.odom_queue_depth))
         self.create_subscription(MultiDOFJointTrajectory, qos.TOPIC_REFERENCE_TRAJECTORY,
                                  self._on_trajectory, qos.REFERENCE_SUBSCRIPTION_QOS)
         self.create_subscription(PoseStamped, qos.TOPIC_REFERENCE_POSE, self._on_goal,
@@ -216,6 +216,8 @@ class ControllerNode(Node):
         self._stamp_intervals = collections.deque(maxlen=200)
         self.missed_ticks = 0
         self._failure_steps = 0        # failed solves in the current failure episode
+        self._deadline_ms = 1e3 / (self.config.timer_rate_hz if self.config.trigger == 'timer'
+                                   else self.config.rate_cap_hz)
         self._safe_logged = False
         self._last_command = None
         self._last_path_mono = -math.inf
@@ -474,16 +476,16 @@ class ControllerNode(Node):
     def _check_deadline(self, step_ms):
         """Count a missed deadline (``step_ms``: trigger to publish, ms).
 
-        Missed: longer than one period of the target rate, so the next odometry or timer tick
-        was already due. Logged at most every 10 s.
+        Missed: longer than one period of the target rate (as of the last diagnostics), so the
+        next odometry or timer tick was already due. Logged at most every 10 s.
         """
-        period_ms = 1e3 / self.target_rate_hz()
+        period_ms = self._deadline_ms  # refreshed with the diagnostics (no median per step)
         if step_ms <= period_ms:
             return
         self.counts['missed_deadlines'] += 1
         self.get_logger().warning(
             f'missed deadline: control step took {step_ms:.1f} ms > {period_ms:.1f} ms (one '
-            f'period at {self.target_rate_hz():.0f} Hz); {self.counts["missed_deadlines"]} so '
+            f'period at {1e3 / period_ms:.0f} Hz); {self.counts["missed_deadlines"]} so '
             f'far (counted in diagnostics missed_deadlines; this line at most every 10 s)',
             throttle_duration_sec=10.0)
 
@@ -549,6 +551,7 @@ class ControllerNode(Node):
             'target_rate_hz': self.target_rate_hz(),
             'missed_ticks': self.missed_ticks,
             'missed_deadlines': self.counts['missed_deadlines'],
+            'nonfinite_commands': self.counts['nonfinite_commands'],
             'solve_ms_p50': _percentile(step_ms, 50),
             'solve_ms_p99': _percentile(step_ms, 99),
             'latency_ms_p50': _percentile(latency_ms, 50),
@@ -583,6 +586,7 @@ class ControllerNode(Node):
             self.missed_ticks += max(0, int(round(self.target_rate_hz() * elapsed)) - published)
         self._diag_had_odometry = self._latest is not None
         self._diag_timeouts = self.counts['odometry_timeouts']
+        self._deadline_ms = 1e3 / self.target_rate_hz()
 
     def _on_diagnostics(self):
         self._count_missed_ticks()

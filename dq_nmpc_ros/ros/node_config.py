@@ -35,6 +35,9 @@ class ControllerNodeConfig(ConfigBase):
     - ``rate_cap_hz``: odometry mode never solves faster than this on average over 50 ms (a
       token bucket, so 240 Hz odometry with a 200 Hz cap gives 200 Hz).
     - ``odom_timeout_s``: no valid odometry for this long -> stop publishing setpoints.
+    - ``odom_queue_depth``: odometry messages queued while a solve runs (1: only the newest
+      is solved, right for flight; more: every message of a burst is solved in order, for
+      deterministic bag playback).
     - ``warm_start_reset_gap_s``: when odometry resumes after a gap longer than this, the
       NMPC's warm start is reset (a cold start with SQP iterations); after shorter gaps the
       shifted warm start is kept (a cold start costs several solves, bad on a busy CPU).
@@ -57,6 +60,7 @@ class ControllerNodeConfig(ConfigBase):
     timer_rate_hz: float = 100.0
     rate_cap_hz: float = 200.0
     odom_timeout_s: float = 0.1
+    odom_queue_depth: int = 1
     warm_start_reset_gap_s: float = 0.5
     max_odom_age_s: float = 0.5
     quaternion_tolerance: float = 0.05
@@ -75,6 +79,8 @@ class ControllerNodeConfig(ConfigBase):
         require(bool(self.vehicle), 'vehicle must name a vehicle file, got an empty string')
         _require_frame('world_frame', self.world_frame)
         _require_frame('body_frame', self.body_frame)
+        require(1 <= self.odom_queue_depth <= 1000,
+                f'odom_queue_depth must be in [1, 1000], got {self.odom_queue_depth}')
         require(self.trigger in TRIGGERS,
                 f'trigger must be one of {list(TRIGGERS)}, got {self.trigger!r}')
         for name, low, high in (('timer_rate_hz', 1.0, 1000.0), ('rate_cap_hz', 1.0, 1000.0),
@@ -141,7 +147,7 @@ class SimNodeConfig(ConfigBase):
 #: Parameters fixed for a node's lifetime (need a rebuild, a new timer or new subscriptions).
 CONTROLLER_READ_ONLY = (
     'vehicle', 'world_frame', 'body_frame', 'trigger', 'timer_rate_hz', 'use_mocap_pose',
-    'diagnostics_rate_hz',
+    'diagnostics_rate_hz', 'odom_queue_depth',
     *(f'nmpc.{name}' for name in (
         'controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps', 'qp_solver',
         'hpipm_mode', 'qp_max_iter', 'qp_inf', 'unit_norm', 'unit_norm_band',

@@ -23,6 +23,14 @@ SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
 LATEST_SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                                history=HistoryPolicy.KEEP_LAST, depth=1,
                                durability=DurabilityPolicy.VOLATILE)
+
+
+def sensor_qos(depth):
+    """Best-effort, volatile, keep-last ``depth`` (``LATEST_SENSOR_QOS`` for depth 1)."""
+    return QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
+                      depth=int(depth), durability=DurabilityPolicy.VOLATILE)
+
+
 REFERENCE_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                                      history=HistoryPolicy.KEEP_LAST, depth=1,
                                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
