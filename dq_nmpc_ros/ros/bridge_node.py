@@ -185,6 +185,7 @@ class BridgeNode(Node):
             'setpoints_stale': 0, 'setpoints_without_wrench': 0, 'rate_clamps': 0,
             'setpoint_timeouts': 0, 'odometry_received': 0, 'odometry_forwarded': 0,
             'odometry_rejected': 0, 'offboard_exits': 0, 'link_losses': 0,
+            'telemetry_rejected': 0,
         }
         self._last_setpoint_s = None
         self._setpoints_stopped = False
@@ -390,6 +391,11 @@ class BridgeNode(Node):
         """The link's Odometry (ENU/FLU) as nav_msgs/Odometry; twist in the child frame."""
         state = np.concatenate([odometry.position_enu, odometry.velocity_enu,
                                 odometry.q_enu_flu, odometry.body_rates_flu])
+        if not np.all(np.isfinite(state)):
+            self.counts['telemetry_rejected'] += 1
+            self.get_logger().warning(f'refused PX4 ODOMETRY with non-finite values: '
+                                      f'{state.tolist()}', throttle_duration_sec=10.0)
+            return
         stamp_s = self._stamp_from_px4(odometry.time_usec * 1e-6)
         self.odom_pub.publish(conv.state_to_odometry(
             stamp_s, state, self.config.frame_id, self.config.child_frame_id))
