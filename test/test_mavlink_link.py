@@ -451,3 +451,19 @@ def test_degenerate_quaternions_are_counted_not_raised(pair):
                            [math.nan] * 21, [math.nan] * 21)
     assert poll_until(link, lambda: link.counters.malformed >= 3)
     assert link.attitude is None and link.odometry is None
+
+
+def test_non_finite_telemetry_is_refused_but_nan_covariance_is_fine(pair):
+    link, peer = pair()
+    identity = [1.0, 0.0, 0.0, 0.0]
+    peer.mav.odometry_send(7, 1, 12, math.nan, 0.0, 0.0, identity, 0.0, 0.0, 0.0, 0.0, 0.0,
+                           0.0, [math.nan] * 21, [math.nan] * 21)
+    peer.mav.local_position_ned_send(8, 0.0, math.inf, 0.0, 0.0, 0.0, 0.0)
+    peer.mav.attitude_quaternion_send(9, 1.0, 0.0, 0.0, 0.0, math.nan, 0.0, 0.0)
+    assert poll_until(link, lambda: link.counters.malformed >= 3)
+    assert link.odometry is None and link.local_position is None and link.attitude is None
+    # NaN covariances mean "unknown" in MAVLink: that odometry is accepted.
+    peer.mav.odometry_send(10, 1, 12, 1.0, 2.0, 3.0, identity, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                           [math.nan] * 21, [math.nan] * 21)
+    assert poll_until(link, lambda: link.odometry is not None)
+    assert link.counters.malformed == 3

@@ -335,6 +335,25 @@ def _unit_or_none(q):
     return q / norm
 
 
+#: The state fields of the telemetry that becomes vehicle state: a message with any of them
+#: non-finite is refused (counted as malformed). Covariances may be NaN (MAVLink: unknown).
+_STATE_FIELDS = {
+    'ATTITUDE_QUATERNION': ('q1', 'q2', 'q3', 'q4', 'rollspeed', 'pitchspeed', 'yawspeed'),
+    'LOCAL_POSITION_NED': ('x', 'y', 'z', 'vx', 'vy', 'vz'),
+    'ODOMETRY': ('x', 'y', 'z', 'q', 'vx', 'vy', 'vz', 'rollspeed', 'pitchspeed', 'yawspeed'),
+}
+
+
+def _state_fields_finite(msg, fields):
+    """True if every named field (scalar or array) of a MAVLink message is finite."""
+    for name in fields:
+        value = getattr(msg, name)
+        values = value if isinstance(value, (list, tuple)) else [value]
+        if not all(math.isfinite(float(item)) for item in values):
+            return False
+    return True
+
+
 class MavlinkLink:
     """Companion-computer end of a MAVLink 2 link to a PX4 autopilot.
 
@@ -442,6 +461,10 @@ class MavlinkLink:
         self.counters.received += 1
         handler = self._HANDLERS.get(msg_type)
         if handler is None:
+            return None
+        fields = _STATE_FIELDS.get(msg_type)
+        if fields and not _state_fields_finite(msg, fields):
+            self.counters.malformed += 1  # NaN/inf telemetry must never become a ROS state
             return None
         value = handler(self, msg, now)
         return None if value is None else (msg_type, value)
