@@ -30,7 +30,7 @@ controller:
       horizon_s: 1.5
       integrator_substeps: 1
       qp_solver: hpipm
-      hpipm_mode: speed
+      hpipm_mode: speed_abs
       qp_max_iter: 50
       qp_inf: 10000.0
       sqp_mode: rti

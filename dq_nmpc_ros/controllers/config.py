@@ -94,10 +94,10 @@ class ControllerConfig(ConfigBase):
     #: QP back end: 'hpipm' (structured, default), 'daqp' (condensed), 'qrqp', 'osqp'.
     qp_solver: str = 'hpipm'
     #: HPIPM: mode ('speed_abs', 'speed', 'balance', 'robust'), iteration cap, and the value
-    #: that replaces infinite bounds (HPIPM stalls with huge ones). 'speed_abs' is ~10 % faster
-    #: but its multipliers do not satisfy stationarity, so KKT residuals (and a full SQP's
-    #: convergence test) are wrong with it.
-    hpipm_mode: str = 'speed'
+    #: that replaces infinite bounds (HPIPM stalls with huge ones). 'speed_abs' is the fastest;
+    #: the equality multipliers are always computed (comp_dual_sol_eq), so the KKT residuals
+    #: are right in every mode. A failed QP is retried once in 'robust' mode.
+    hpipm_mode: str = 'speed_abs'
     qp_max_iter: int = 50
     qp_inf: float = 1.0e4
     #: 'rti': one Gauss-Newton QP per control step. 'sqp': iterate to the tolerance.

@@ -67,7 +67,10 @@ class SparseQp:
         if plugin == 'hpipm':
             options.update(linearization.structure())
             options['inf'] = config.qp_inf
-            options['hpipm'] = {'mode': hpipm_mode, 'iter_max': config.qp_max_iter}
+            # comp_dual_sol_eq: the fast modes skip the equality multipliers otherwise, and
+            # the KKT residuals need them.
+            options['hpipm'] = {'mode': hpipm_mode, 'iter_max': config.qp_max_iter,
+                                'comp_dual_sol_eq': 1}
         elif plugin == 'osqp':
             options['osqp'] = {'verbose': False, 'max_iter': 50 * config.qp_max_iter,
                                'eps_abs': 1e-8, 'eps_rel': 1e-8, 'polish': True}
