@@ -467,3 +467,41 @@ def test_non_finite_telemetry_is_refused_but_nan_covariance_is_fine(pair):
                            [math.nan] * 21, [math.nan] * 21)
     assert poll_until(link, lambda: link.odometry is not None)
     assert link.counters.malformed == 3
+
+
+def test_serial_link_over_a_pseudo_terminal():
+    # A real serial device node (a pty): the autopilot side speaks raw MAVLink bytes on the
+    # master end, the link opens the slave as `serial:<dev>:<baud>` through pyserial.
+    import os
+    import select
+    import tty
+
+    from pymavlink.dialects.v20 import common as dialect
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    link = MavlinkLink(BridgeConfig(url=f'serial:{os.ttyname(slave)}:921600'))
+    try:
+        encoder = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+        frame = encoder.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+                                         base, px4_custom_mode(6), mavlink2.MAV_STATE_ACTIVE)
+        os.write(master, frame.pack(encoder))
+        assert poll_until(link, lambda: link.state.heartbeat_count >= 1)
+        assert link.state.armed and link.state.offboard
+        link.send_rates_thrust([0.1, 0.2, 0.3], 0.5)
+        parser = dialect.MAVLink(None)
+        received = []
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and not any(
+                m.get_type() == 'SET_ATTITUDE_TARGET' for m in received):
+            if select.select([master], [], [], 0.1)[0]:  # never block the test on a read
+                received += parser.parse_buffer(os.read(master, 4096)) or []
+        target = next(m for m in received if m.get_type() == 'SET_ATTITUDE_TARGET')
+        assert target.type_mask == 128
+        np.testing.assert_allclose([target.body_roll_rate, target.body_pitch_rate,
+                                    target.body_yaw_rate], [0.1, -0.2, -0.3], atol=1e-6)
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)

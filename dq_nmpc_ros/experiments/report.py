@@ -11,7 +11,6 @@ written by hand.
 import datetime
 import shlex
 import math
-import tempfile
 import time
 from pathlib import Path
 
@@ -35,7 +34,7 @@ def add_arguments(parser):
     parser.add_argument('--figures', default=None,
                         help='figure folder (default: figures/ next to --out)')
     parser.add_argument('--json-dir', default=None,
-                        help='where the experiments\' JSON goes (default: a temporary folder)')
+                        help='where the experiments\' JSON goes (default: out/report)')
     parser.add_argument('--only', nargs='+', default=None,
                         help='run only these experiments (names as in the subcommands)')
     parser.add_argument('--seed', type=int, default=0)
@@ -79,7 +78,8 @@ def run(args):
     from dq_nmpc_ros.experiments.__main__ import run_command
     out = Path(args.out)
     figures = Path(args.figures) if args.figures else out.parent / 'figures'
-    json_dir = Path(args.json_dir) if args.json_dir else Path(tempfile.mkdtemp(prefix='dq_'))
+    json_dir = Path(args.json_dir or 'out/report')
+    json_dir.mkdir(parents=True, exist_ok=True)
     size = 'full' if args.full else 'small'
     machine_before = common.machine_info()
     results, commands, durations, failures = {}, {}, {}, {}
