@@ -211,13 +211,27 @@ def quat_from_matrix(matrix):
 
 
 def quat_slerp(a, b, fraction):
-    """Spherical interpolation from unit ``a`` to unit ``b`` (short way), (4,).
+    """Spherical interpolation from unit ``a`` to unit ``b``, the short way; numeric only.
 
-    Numeric only; ``fraction`` in [0, 1].
+    Shapes (4,), (4,), scalar -> (4,), or rows (K, 4), (K, 4), (K,) -> (K, 4) (vectorized:
+    a reference window is interpolated in one call). ``fraction`` in [0, 1]: 0 gives ``a``,
+    1 gives ``b`` (or ``-b``, the same rotation). Uses ``(sin((1-f)θ) a + sin(fθ) b) / sin θ``
+    with ``cos θ = |a·b|``, and the normalized linear blend where θ is tiny.
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    if np.dot(a, b) < 0.0:
-        b = -b
-    delta = quat_log(quat_multiply(quat_conjugate(a), b), short_way=False)
-    return quat_multiply(a, quat_exp(float(fraction) * delta))
+    single = a.ndim == 1
+    a, b = np.atleast_2d(a), np.atleast_2d(b)
+    f = np.broadcast_to(np.asarray(fraction, dtype=float).reshape(-1), (a.shape[0],))[:, None]
+    dot = np.sum(a * b, axis=1, keepdims=True)
+    b = np.where(dot < 0.0, -b, b)
+    cos_theta = np.minimum(np.abs(dot), 1.0)
+    theta = np.arccos(cos_theta)
+    sin_theta = np.sin(theta)
+    tiny = sin_theta < 1e-9
+    safe = np.where(tiny, 1.0, sin_theta)
+    wa = np.where(tiny, 1.0 - f, np.sin((1.0 - f) * theta) / safe)
+    wb = np.where(tiny, f, np.sin(f * theta) / safe)
+    result = wa * a + wb * b
+    result /= np.linalg.norm(result, axis=1, keepdims=True)
+    return result[0] if single else result

@@ -52,7 +52,6 @@ import dataclasses
 import math
 import time
 
-import casadi as ca
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
@@ -61,7 +60,7 @@ from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from dq_nmpc_ros.algebra import (
-    quat_conjugate, quat_exp, quat_from_axis_angle, quat_log, quat_multiply,
+    quat_conjugate, quat_from_axis_angle, quat_log, quat_multiply,
 )
 from dq_nmpc_ros.controllers.nmpc import NmpcController
 from dq_nmpc_ros.controllers.ocp import hover_reference, pack_reference
@@ -89,46 +88,19 @@ REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_o
 
 
 class WindowSampler:
-    """Stage references (K, 17) from a reference window at K query times, vectorized.
+    """Stage references (K, 17) from a reference window at K query times.
 
-    The same result as ``references_from_samples(samples.interpolate(times))`` (linear for
-    vectors, slerp for the attitude, the first/last sample held outside the window, exact at
-    the sample times; checked by the tests), but one compiled call for all K slerps instead
-    of K Python ones: ``ReferenceSamples.interpolate`` costs ~1.2-1.6 ms per call for K = 21,
-    about a third of a control step. The slerp is the algebra's own
-    ``a ⊗ exp(f log(a* ⊗ b))`` (as :func:`~dq_nmpc_ros.algebra.quat_slerp`), evaluated by
-    CasADi on the algebra functions; window quaternion signs are already continuous.
+    The same numbers as ``references_from_samples(samples.interpolate(times))``
+    (:meth:`ReferenceSamples.blend` does the interpolation for both), without building a
+    validated ReferenceSamples on every control step.
     """
 
     def __init__(self, count):
-        a, b = ca.SX.sym('a', 4), ca.SX.sym('b', 4)
-        f = ca.SX.sym('f')
-        slerp = quat_multiply(a, quat_exp(f * quat_log(quat_multiply(quat_conjugate(a), b),
-                                                       short_way=False)))
         self.count = count
-        self._slerp = ca.Function('slerp', [a, b, f], [slerp]).map(count)
 
     def __call__(self, samples, times):
         """References (K, 17) of ``samples`` (ReferenceSamples) at ``times`` (K,) s."""
-        t = samples.time_s
-        if t.size == 1:
-            lower = upper = np.zeros(times.size, dtype=int)
-            frac = np.zeros(times.size)
-        else:
-            clamped = np.clip(times, t[0], t[-1])
-            lower = np.clip(np.searchsorted(t, clamped, side='right') - 1, 0, t.size - 2)
-            upper = lower + 1
-            frac = (clamped - t[lower]) / (t[upper] - t[lower])
-        w0, w1 = (1.0 - frac)[:, None], frac[:, None]
-
-        def lerp(values):
-            return w0 * values[lower] + w1 * values[upper]
-
-        q0, q1 = samples.rotation[lower], samples.rotation[upper]
-        rotation = np.asarray(self._slerp(q0.T, q1.T, frac[None, :])).T
-        rotation = np.where(frac[:, None] >= 1.0, q1, np.where(frac[:, None] <= 0.0, q0,
-                                                               rotation))
-        thrust = (1.0 - frac) * samples.thrust_n[lower] + frac * samples.thrust_n[upper]
+        lerp, rotation, thrust = samples.blend(np.asarray(times, dtype=float))
         return pack_reference(lerp(samples.position), lerp(samples.velocity), rotation,
                               lerp(samples.body_rates), thrust, lerp(samples.torque_n_m))
 

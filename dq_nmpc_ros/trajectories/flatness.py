@@ -294,12 +294,25 @@ class ReferenceSamples:
 
         Exact (bit for bit) at the sample times; holds the first sample before
         ``time_s[0]`` and the last after ``time_s[-1]``. The result's
-        quaternion signs are continuous. Vectorized except for the slerp of
-        rows that fall strictly between two samples.
+        quaternion signs are continuous. Vectorized (one slerp call for all rows).
         """
         times = np.asarray(times, dtype=float).reshape(-1)
         if not np.all(np.isfinite(times)):
             raise ValueError(f'times must be finite, got {times.tolist()}')
+        lerp, rotation, thrust = self.blend(times)
+        return ReferenceSamples(
+            time_s=_strictly_increasing_or_raise(times), position=lerp(self.position),
+            velocity=lerp(self.velocity), acceleration=lerp(self.acceleration),
+            rotation=rotation, body_rates=lerp(self.body_rates),
+            angular_acceleration=lerp(self.angular_acceleration),
+            thrust_n=thrust, torque_n_m=lerp(self.torque_n_m))
+
+    def blend(self, times):
+        """The interpolation at finite ``times`` (M,) s, without building a ReferenceSamples.
+
+        Returns ``(lerp, rotation (M, 4), thrust_n (M,))`` where ``lerp(values)`` blends any
+        (K, n) per-sample array the same way; used on the controller's hot path.
+        """
         count = self.time_s.size
         if count == 1:
             lower = np.zeros(times.size, dtype=int)
@@ -315,16 +328,13 @@ class ReferenceSamples:
         def lerp(values):
             return w0 * values[lower] + w1 * values[upper]
 
+        between = (frac > 0.0) & (frac < 1.0)
         rotation = np.where(frac[:, None] >= 1.0, self.rotation[upper], self.rotation[lower])
-        for i in np.flatnonzero((frac > 0.0) & (frac < 1.0)):
-            rotation[i] = quat_slerp(self.rotation[lower[i]], self.rotation[upper[i]], frac[i])
-        return ReferenceSamples(
-            time_s=_strictly_increasing_or_raise(times), position=lerp(self.position),
-            velocity=lerp(self.velocity), acceleration=lerp(self.acceleration),
-            rotation=rotation, body_rates=lerp(self.body_rates),
-            angular_acceleration=lerp(self.angular_acceleration),
-            thrust_n=(1.0 - frac) * self.thrust_n[lower] + frac * self.thrust_n[upper],
-            torque_n_m=lerp(self.torque_n_m))
+        if np.any(between):
+            rotation[between] = quat_slerp(self.rotation[lower[between]],
+                                           self.rotation[upper[between]], frac[between])
+        thrust = (1.0 - frac) * self.thrust_n[lower] + frac * self.thrust_n[upper]
+        return lerp, rotation, thrust
 
 
 def _strictly_increasing_or_raise(times):
