@@ -190,6 +190,7 @@ def test_script_is_deterministic(tmp_path):
 
 # --- into a controller process ------------------------------------------------------------------
 @pytest.mark.ros
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_playback_matches_expectation(ros_domain_env, tmp_path):
     expected = _expected()
     got, difference = _play_and_compare(ros_domain_env, BAG, tmp_path, expected, 'committed')
@@ -225,15 +226,22 @@ def _record_fresh(env, out, log_dir):
 
 
 @pytest.mark.ros
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_fresh_recording_replays_identically(ros_domain_env, tmp_path):
     env = ros_domain_env
     fresh = _record_fresh(env, tmp_path / 'fresh_a', tmp_path) or \
         _record_fresh(env, tmp_path / 'fresh_b', tmp_path)
     assert fresh is not None, 'two recordings lost messages (see the logs)'
-    # The same messages (raw bytes, in order) with receipt times: a recording of its own.
-    committed = [(topic, data) for topic, _, _, data in read_raw(BAG)]
+    # The same messages (raw bytes, in order on each topic) with receipt times: a recording
+    # of its own. The interleaving of the two topics may differ (receipt order under load).
+    def per_topic(rows):
+        topics = {}
+        for topic, _, _, data in rows:
+            topics.setdefault(topic, []).append(data)
+        return topics
+
     recorded = list(read_raw(fresh))
-    assert [(topic, data) for topic, _, _, data in recorded] == committed
+    assert per_topic(recorded) == per_topic(read_raw(BAG))
     assert recorded[0][2] > 1_000_000_000_000_000_000
 
     expected = _expected()

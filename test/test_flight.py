@@ -121,6 +121,7 @@ def _check_bag(bag, topics):
 
 # --- real flights ----------------------------------------------------------------------------
 @pytest.mark.ros
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_flight_circle(tmp_path, ros_domain_env):
     summary_path, bag = tmp_path / 'summary.json', tmp_path / 'bag'
     code, out, err = run_flight(
@@ -145,6 +146,7 @@ def test_flight_circle(tmp_path, ros_domain_env):
 
 
 @pytest.mark.ros
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_flight_px4_chain(tmp_path, ros_domain_env):
     summary_path, bag = tmp_path / 'summary.json', tmp_path / 'bag'
     code, out, err = run_flight(

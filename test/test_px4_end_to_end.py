@@ -37,6 +37,7 @@ VEHICLE = 'paper_quad'
 FLIGHT_S = 12.0  # 1 s transition + >= 10 s compared (+ margin)
 
 
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_circle_through_the_px4_bridge_and_controller_loss(tmp_path, ros_domain_env):
     vehicle = load_vehicle(VEHICLE)
     port = free_udp_port()

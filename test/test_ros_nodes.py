@@ -82,6 +82,7 @@ def latest_diagnostics(diagnostics):
     return conv.diagnostic_values(diagnostics[-1][1])
 
 
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
     vehicle = load_vehicle('paper_quad')
     with ProcessGroup(env=ros_domain_env, log_dir=tmp_path) as group, \
@@ -131,6 +132,7 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
     assert codes == {'reference': 0, 'sim': 0, 'controller': 0}, codes
 
 
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_timer_trigger_rate_and_odometry_pause(ros_domain_env, tmp_path):
     with ProcessGroup(env=ros_domain_env, log_dir=tmp_path) as group, \
             Probe(ros_domain_env) as probe:

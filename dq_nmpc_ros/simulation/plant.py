@@ -27,6 +27,10 @@ from dq_nmpc_ros.vehicles.dynamics import (
 )
 
 
+#: advance() integrates in chunks of 1, 2, 4, ... 2**(CHUNK_POWERS-1) steps, built at start-up.
+CHUNK_POWERS = 7
+
+
 def hover_state(position=(0.0, 0.0, 0.0)):
     """A state at rest, level, at ``position`` (m)."""
     return np.concatenate([np.asarray(position, dtype=float), np.zeros(3),
@@ -53,6 +57,8 @@ class Plant:
         self.rng = np.random.default_rng(c.seed if seed is None else seed)
         self._step = self._build_step()
         self._accumulated_steps = {}
+        for power in range(CHUNK_POWERS):
+            self._accumulated(2 ** power)
         self.reset(hover_state())
 
     def _build_step(self):
@@ -104,7 +110,11 @@ class Plant:
                                                                    integral_next)])
 
     def _accumulated(self, steps):
-        """``steps`` plant steps in one call: (z (20,), command) -> z at every step (20, steps)."""
+        """``steps`` (a power of two) plant steps in one call: (z, command) -> z (20, steps).
+
+        Built once per chunk size (building a CasADi function takes milliseconds, too long
+        to do inside a real-time tick).
+        """
         function = self._accumulated_steps.get(steps)
         if function is None:
             function = self._step.mapaccum(steps)
@@ -153,7 +163,14 @@ class Plant:
             raise FloatingPointError(f'non-finite plant command {command.tolist()} at '
                                      f't={self.time_s}')
         z = np.concatenate([self.state, self.applied, self.rate_integral])
-        trajectory = np.asarray(self._accumulated(steps)(z, command))
+        chunks, remaining = [], steps
+        while remaining:
+            size = min(2 ** (remaining.bit_length() - 1), 2 ** (CHUNK_POWERS - 1))
+            chunk = np.asarray(self._accumulated(size)(z, command))
+            chunks.append(chunk)
+            z = chunk[:, -1]
+            remaining -= size
+        trajectory = np.hstack(chunks)
         if not np.all(np.isfinite(trajectory)):
             raise FloatingPointError(f'plant state became non-finite after t={self.time_s}')
         keep = min(steps, self.history.maxlen)
