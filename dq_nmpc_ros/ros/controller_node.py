@@ -81,6 +81,9 @@ TOKEN_BUCKET_SPAN_S = 0.05
 #: Sampling of a goal's minimum-jerk move (s), and the most samples it may take.
 GOAL_SAMPLE_DT_S = 0.02
 GOAL_MAX_SAMPLES = 2000
+#: Timer trigger: deadline checks per control period (see ControllerNode.__init__).
+TIMER_OVERSAMPLING = 3
+TIMER_CATCH_UP = 3
 #: Rate (Hz) of the odometry watchdog that logs timeouts.
 WATCHDOG_RATE_HZ = 20.0
 REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_order_stamp',
@@ -148,7 +151,13 @@ class ControllerNode(Node):
         self.create_subscription(PoseStamped, qos.TOPIC_REFERENCE_POSE, self._on_goal,
                                  qos.REFERENCE_SUBSCRIPTION_QOS)
         if cfg.trigger == 'timer':
-            self.create_timer(1.0 / cfg.timer_rate_hz, self._on_control_timer)
+            # Deadline-based: a timer at TIMER_OVERSAMPLING x the rate checks the next deadline,
+            # so a tick delayed by the scheduler is made up at the next check (rclpy's own timer
+            # drops a late tick); at most TIMER_CATCH_UP periods are made up, one per check.
+            self._control_period_s = 1.0 / cfg.timer_rate_hz
+            self._next_deadline = None
+            self.create_timer(self._control_period_s / TIMER_OVERSAMPLING,
+                              self._on_control_timer)
         self.create_timer(1.0 / WATCHDOG_RATE_HZ, self._on_watchdog)
         self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics)
         self.get_logger().info(
@@ -396,6 +405,12 @@ class ControllerNode(Node):
 
     def _on_control_timer(self):
         started = time.perf_counter()
+        if self._next_deadline is None:
+            self._next_deadline = started
+        if started < self._next_deadline:
+            return
+        self._next_deadline = max(self._next_deadline + self._control_period_s,
+                                  started - TIMER_CATCH_UP * self._control_period_s)
         if self._latest is None:
             return
         if self._odometry_age() > self.config.odom_timeout_s:
