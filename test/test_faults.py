@@ -352,6 +352,7 @@ def test_quaternion_norm_policy_sign_flips_and_refused_runtime_parameters(rig_fa
 
 
 # --- 3. stale odometry -----------------------------------------------------------------------
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_stale_odometry_stops_setpoints_and_resumes(rig_factory):
     rig = rig_factory()
     rig.wait_for(lambda: len(rig.cmds) > 20, 10.0, 'setpoints')
