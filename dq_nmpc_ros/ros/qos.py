@@ -17,18 +17,16 @@
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                        history=HistoryPolicy.KEEP_LAST, depth=5,
-                        durability=DurabilityPolicy.VOLATILE)
-LATEST_SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                               history=HistoryPolicy.KEEP_LAST, depth=1,
-                               durability=DurabilityPolicy.VOLATILE)
 
 
 def sensor_qos(depth):
     """Best-effort, volatile, keep-last ``depth`` (``LATEST_SENSOR_QOS`` for depth 1)."""
     return QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
                       depth=int(depth), durability=DurabilityPolicy.VOLATILE)
+
+
+SENSOR_QOS = sensor_qos(5)
+LATEST_SENSOR_QOS = sensor_qos(1)
 
 
 REFERENCE_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
