@@ -31,6 +31,7 @@ controller:
       integrator_substeps: 1
       qp_solver: hpipm
       hpipm_mode: speed_abs
+      hpipm_interface: direct       # direct (persistent C binding) or casadi (conic)
       qp_max_iter: 50
       qp_inf: 10000.0
       sqp_mode: rti

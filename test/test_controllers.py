@@ -486,11 +486,13 @@ def test_update_config_that_needs_a_rebuild_raises(controller, change):
 
 # --- compiled vs virtual machine -----------------------------------------------------------------
 @pytest.mark.parametrize('name', ['dq', 'baseline'])
-def test_compiled_and_uncompiled_give_the_same_steps(controllers, name):
-    compiled = controllers[name]
-    compiled.reset()
+def test_compiled_and_uncompiled_give_the_same_steps(name):
+    # The QPs must be solved tighter than the 1e-9 compared: 'speed_abs' stops at a
+    # complementarity of 1e-8, which leaves ~1e-7 in a step, so this uses 'speed'.
+    config = ControllerConfig(controller_type=name, hpipm_mode='speed')
+    compiled = NmpcController(config, VEHICLE)
     assert compiled.solver.lin.compiled, 'no C compiler: the compiled path was not exercised'
-    plain = NmpcController(compiled.config, VEHICLE, compile_code=False)
+    plain = NmpcController(config, VEHICLE, compile_code=False)
     assert not plain.solver.lin.compiled
     source = Circle(1.0, 2.0, 1.0)
     states = [_tilted_state(), _tilted_state((0.35, -0.25, 1.25), 0.5),

@@ -57,7 +57,7 @@ def test_setup_installs_marker_package_xml_config_and_launch(setup_info):
     for sources in data.values():
         for source in sources:
             assert (CHECKOUT / source).is_file(), source
-    assert setup_info['package_data'] == {PACKAGE: ['ros/*.xml']}
+    assert setup_info['package_data'] == {PACKAGE: ['ros/*.xml', 'controllers/*.c']}
 
 
 def test_every_source_folder_is_a_package(setup_info):
@@ -130,6 +130,7 @@ def test_colcon_build_installs_executables_and_share_files(colcon_install):
     installed = colcon_helpers.site_packages(prefix) / PACKAGE
     assert (installed / '__init__.py').is_file()
     assert (installed / 'ros' / 'fastdds_localhost.xml').is_file()
+    assert (installed / 'controllers' / 'hpipm_direct.c').is_file()  # built on first use
 
 
 def test_installed_copy_imports_and_finds_its_config(colcon_install, tmp_path):

@@ -17,7 +17,7 @@ from pathlib import Path
 import casadi as ca
 
 LOG = logging.getLogger(__name__)
-CFLAGS = ('-O3', '-march=native', '-fPIC', '-shared')
+CFLAGS = ('-O3', '-march=native')
 
 
 def cache_dir():
@@ -36,34 +36,48 @@ def compiler():
     return None
 
 
+def compile_c_library(name, source_text, flags):
+    """Build ``source_text`` (C) into ``<cache>/<name>.so`` once; -> its Path, or None.
+
+    ``name`` must identify the source and flags (callers put a hash in it). Returns
+    None, with a warning, when there is no compiler or compiling fails.
+    """
+    library = cache_dir() / f'{name}.so'
+    if library.is_file():
+        return library
+    cc = compiler()
+    if cc is None:
+        LOG.warning('no C compiler found for %s', name)
+        return None
+    with tempfile.TemporaryDirectory() as work:
+        source = Path(work) / f'{name}.c'
+        source.write_text(source_text)
+        partial = Path(work) / f'{name}.so'
+        command = [cc, '-fPIC', '-shared', str(source), '-o', str(partial), *flags]
+        result = subprocess.run(command, capture_output=True, text=True, check=False)
+        if result.returncode != 0:
+            LOG.warning('compiling %s failed: %s', name, result.stderr.strip()[:500])
+            return None
+        # Atomic rename: concurrent processes never load a half-written library.
+        os.replace(partial, library)
+    return library
+
+
 def compile_function(function):
     """Return a compiled twin of ``function`` (a casadi.Function), or ``function`` itself.
 
-    The library is built once per definition and reused from the cache.
+    The library is built once per definition and reused from the cache. Without a
+    compiler, or when compiling fails, the function runs in CasADi's virtual machine.
     """
-    cc = compiler()
-    if cc is None:
-        LOG.warning('no C compiler found; %s runs in the CasADi virtual machine',
-                    function.name())
-        return function
     key = hashlib.sha256(function.serialize().encode() + ' '.join(CFLAGS).encode()
                          + ca.__version__.encode()).hexdigest()[:20]
     name = function.name()
     library = cache_dir() / f'{name}_{key}.so'
     if not library.is_file():
-        with tempfile.TemporaryDirectory() as work:
-            source = f'{name}_{key}.c'
-            generator = ca.CodeGenerator(source, {'with_header': False})
-            generator.add(function)
-            generator.generate(work + os.sep)
-            target = Path(work) / source
-            partial = Path(work) / f'{name}.so'
-            command = [cc, *CFLAGS, str(target), '-o', str(partial), '-lm']
-            result = subprocess.run(command, capture_output=True, text=True, check=False)
-            if result.returncode != 0:
-                LOG.warning('compiling %s failed (%s); using the CasADi virtual machine',
-                            name, result.stderr.strip()[:500])
-                return function
-            # Atomic rename: concurrent processes never load a half-written library.
-            os.replace(partial, library)
+        generator = ca.CodeGenerator(f'{name}_{key}.c', {'with_header': False})
+        generator.add(function)
+        library = compile_c_library(f'{name}_{key}', generator.dump(), [*CFLAGS, '-lm'])
+        if library is None:
+            LOG.warning('%s runs in the CasADi virtual machine', name)
+            return function
     return ca.external(name, str(library))

@@ -6,6 +6,11 @@ from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
 
 CONTROLLER_TYPES = ('dq', 'baseline')
 QP_SOLVERS = ('hpipm', 'daqp', 'qrqp', 'osqp')
+HPIPM_INTERFACES = ('direct', 'casadi')
+#: ControllerConfig fields that shape the built (and compiled) problem: fixed at run time.
+REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
+                  'qp_solver', 'hpipm_mode', 'hpipm_interface', 'qp_max_iter', 'qp_inf',
+                  'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
 
 
@@ -98,6 +103,10 @@ class ControllerConfig(ConfigBase):
     #: the equality multipliers are always computed (comp_dual_sol_eq), so the KKT residuals
     #: are right in every mode. A failed QP is retried once in 'robust' mode.
     hpipm_mode: str = 'speed_abs'
+    #: How HPIPM is called: 'direct' (a small C binding, compiled once, that keeps HPIPM's
+    #: workspace between solves and boxes only bounded variables; falls back to 'casadi'
+    #: when it cannot be built) or 'casadi' (CasADi's conic interface).
+    hpipm_interface: str = 'direct'
     qp_max_iter: int = 50
     qp_inf: float = 1.0e4
     #: 'rti': one Gauss-Newton QP per control step. 'sqp': iterate to the tolerance.
@@ -135,6 +144,8 @@ class ControllerConfig(ConfigBase):
                 f'controller_type must be one of {CONTROLLER_TYPES}, got {self.controller_type!r}')
         require(self.qp_solver in QP_SOLVERS,
                 f'qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}')
+        require(self.hpipm_interface in HPIPM_INTERFACES,
+                f'hpipm_interface must be one of {HPIPM_INTERFACES}, got {self.hpipm_interface!r}')
         require(self.hpipm_mode in ('speed_abs', 'speed', 'balance', 'robust'),
                 f'hpipm_mode must be speed_abs, speed, balance or robust, got {self.hpipm_mode!r}')
         require(self.sqp_mode in ('rti', 'sqp'),

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
+from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE, make_ocp
 from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
@@ -91,10 +92,7 @@ class NmpcController:
 
     def update_config(self, config):
         """Take new weights/bounds-free settings live; ValueError if a rebuild is needed."""
-        rebuild_fields = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
-                          'qp_solver', 'hpipm_mode', 'qp_max_iter', 'qp_inf', 'unit_norm',
-                          'unit_norm_band', 'bound_body_rates', 'compile')
-        for name in rebuild_fields:
+        for name in REBUILD_FIELDS:
             if getattr(config, name) != getattr(self.config, name):
                 raise ValueError(f'{name} cannot change at run time (it needs a rebuild): '
                                  f'{getattr(self.config, name)!r} -> {getattr(config, name)!r}')

@@ -3,7 +3,8 @@
 All of them solve the same QP in ``Δw`` (see :mod:`.linearization`) and return
 the step with multipliers in CasADi's convention, ``H Δw + g + Aᵀ λ_a + λ_x = 0``:
 
-- ``hpipm``: the sparse OCP-structured QP, HPIPM's Riccati interior point;
+- ``hpipm``: the sparse OCP-structured QP, HPIPM's Riccati interior point, called
+  through :mod:`.hpipm_direct` (persistent workspace) or CasADi's conic interface;
 - ``daqp``: DAQP (dense active set) on the QP condensed onto the inputs, whose
   Hessian is positive definite; the sparse one is singular for the 8-number
   dual-quaternion state (a 6-number residual) and DAQP diverges on it;
@@ -11,10 +12,12 @@ the step with multipliers in CasADi's convention, ``H Δw + g + Aᵀ λ_a + λ_x
 """
 
 import dataclasses
+import math
 
 import casadi as ca
 import numpy as np
 
+from dq_nmpc_ros.controllers import hpipm_direct
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 
 #: QP inputs that are outputs of the linearization (same arrays, no copies).
@@ -44,20 +47,37 @@ def dense(sparsity, nonzeros):
     return ca.DM(sparsity, nonzeros).full()
 
 
-class SparseQp:
-    """A CasADi conic plugin on the sparse QP (HPIPM with the OCP structure).
+class _RetriedQp:
+    """A QP back end whose failed solve is retried once by a more robust twin.
 
-    HPIPM's fast modes occasionally fail on hard QPs (large errors); a failed solve is
-    retried once in ``robust`` mode, which costs time only when it is needed.
+    HPIPM's fast modes occasionally fail on hard QPs (large errors); the retry in
+    ``robust`` mode costs time only when it is needed.
     """
+
+    primary = None
+    retry = None
+
+    def solve(self, out):
+        """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution."""
+        solution = self._solve(self.primary)
+        if not solution.success and self.retry is not None:
+            retried = self._solve(self.retry)
+            retried.iterations += solution.iterations
+            retried.message = f'retried in robust mode after: {solution.message}'
+            if retried.success:
+                return retried
+        return solution
+
+
+class SparseQp(_RetriedQp):
+    """A CasADi conic plugin on the sparse QP (HPIPM with the OCP structure, qrqp, osqp)."""
 
     def __init__(self, linearization, plugin, config, lin_outputs):
         self.plugin = plugin
         self.lin = linearization
         shared = {name: lin_outputs[key] for name, key in SHARED.items()}
         self.solver = self._conic(config, config.hpipm_mode)
-        self.call = BufferedFunction(self.solver, shared)
-        self.retry = None
+        self.primary = self.call = BufferedFunction(self.solver, shared)
         if plugin == 'hpipm' and config.hpipm_mode != 'robust':
             self.retry = BufferedFunction(self._conic(config, 'robust'), shared)
 
@@ -67,10 +87,7 @@ class SparseQp:
         if plugin == 'hpipm':
             options.update(linearization.structure())
             options['inf'] = config.qp_inf
-            # comp_dual_sol_eq: the fast modes skip the equality multipliers otherwise, and
-            # the KKT residuals need them.
-            options['hpipm'] = {'mode': hpipm_mode, 'iter_max': config.qp_max_iter,
-                                'comp_dual_sol_eq': 1}
+            options['hpipm'] = {'mode': hpipm_mode, **hpipm_options(config)}
         elif plugin == 'osqp':
             options['osqp'] = {'verbose': False, 'max_iter': 50 * config.qp_max_iter,
                                'eps_abs': 1e-8, 'eps_rel': 1e-8, 'polish': True}
@@ -79,17 +96,6 @@ class SparseQp:
                             'max_iter': config.qp_max_iter * 20})
         return ca.conic(f'qp_{plugin}_{hpipm_mode}', plugin, {
             'h': linearization.sparsity_h, 'a': linearization.sparsity_a}, options)
-
-    def solve(self, out):
-        """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution."""
-        solution = self._solve(self.call)
-        if not solution.success and self.retry is not None:
-            retried = self._solve(self.retry)
-            retried.iterations += solution.iterations
-            retried.message = f'retried in robust mode after: {solution.message}'
-            if retried.success:
-                return retried
-        return solution
 
     def _solve(self, call):
         try:
@@ -103,6 +109,48 @@ class SparseQp:
         return QpSolution(step, result['lam_a'].copy(), result['lam_x'].copy(), success,
                           int(stats.get('iter_count', -1) or 0),
                           str(stats.get('return_status', stats.get('unified_return_status', ''))))
+
+
+def hpipm_options(config):
+    """HPIPM options beyond the mode, for both interfaces.
+
+    comp_dual_sol_eq: the fast modes skip the equality multipliers otherwise, and the KKT
+    residuals need them.
+    """
+    return {'iter_max': config.qp_max_iter, 'comp_dual_sol_eq': 1}
+
+
+class DirectHpipmQp(_RetriedQp):
+    """HPIPM through :mod:`.hpipm_direct`: the same QP, without CasADi's per-call set-up.
+
+    Data CasADi's interface would refuse (non-finite numbers, crossed bounds) is refused
+    here before HPIPM sees it.
+    """
+
+    def __init__(self, linearization, config, lin_outputs, library):
+        self.lin = linearization
+        self.out = lin_outputs
+
+        def make(mode):
+            return hpipm_direct.DirectHpipm(library, linearization, lin_outputs, mode,
+                                            hpipm_options(config), config.qp_inf)
+
+        self.primary = make(config.hpipm_mode)
+        if config.hpipm_mode != 'robust':
+            self.retry = make('robust')
+
+    def _solve(self, solver):
+        out = self.out
+        # A dot product is finite only if every entry is: one cheap test per array.
+        if not all(math.isfinite(out[name] @ out[name]) for name in ('H', 'g', 'A', 'lba', 'uba')):
+            return _failed(self.lin, 'non-finite QP data')
+        if not np.all(out['lbx'] <= out['ubx']):  # also false for NaN
+            return _failed(self.lin, 'crossed or NaN bounds')
+        success, iterations, message = solver.solve()
+        step = solver.step.copy()
+        success = success and bool(np.all(np.isfinite(step)))
+        return QpSolution(step, solver.lam_a.copy(), solver.lam_x.copy(), success, iterations,
+                          message)
 
 
 class CondensedDaqp:
@@ -221,4 +269,8 @@ def make_qp(linearization, config, lin_outputs):
     """The QP back end named by ``config.qp_solver``, reading ``lin_outputs`` in place."""
     if config.qp_solver == 'daqp':
         return CondensedDaqp(linearization, config)
+    if config.qp_solver == 'hpipm' and config.hpipm_interface == 'direct':
+        library = hpipm_direct.load_library()
+        if library is not None:
+            return DirectHpipmQp(linearization, config, lin_outputs, library)
     return SparseQp(linearization, config.qp_solver, config, lin_outputs)

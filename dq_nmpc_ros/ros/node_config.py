@@ -12,7 +12,7 @@ declared in the parameter descriptors (the configs' ``validate()`` checks everyt
 import dataclasses
 
 from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
-from dq_nmpc_ros.controllers.config import ControllerConfig
+from dq_nmpc_ros.controllers.config import REBUILD_FIELDS, ControllerConfig
 from dq_nmpc_ros.simulation.config import PlantConfig
 from dq_nmpc_ros.trajectories.config import ReferenceConfig
 
@@ -148,10 +148,7 @@ class SimNodeConfig(ConfigBase):
 CONTROLLER_READ_ONLY = (
     'vehicle', 'world_frame', 'body_frame', 'trigger', 'timer_rate_hz', 'use_mocap_pose',
     'diagnostics_rate_hz', 'odom_queue_depth',
-    *(f'nmpc.{name}' for name in (
-        'controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps', 'qp_solver',
-        'hpipm_mode', 'qp_max_iter', 'qp_inf', 'unit_norm', 'unit_norm_band',
-        'bound_body_rates', 'compile')),
+    *(f'nmpc.{name}' for name in REBUILD_FIELDS),
 )
 SIM_READ_ONLY = ('vehicle', 'odom_rate_hz', 'world_frame', 'body_frame', 'initial_position',
                  'initial_yaw_rad', 'plant.rate_hz', 'plant.input_mode')

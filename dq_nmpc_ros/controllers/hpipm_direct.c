@@ -1,0 +1,245 @@
+/* A persistent HPIPM OCP-QP solver for the Gauss-Newton step (see hpipm_direct.py).
+ *
+ * CasADi's conic interface creates HPIPM's dimensions, QP, solution, options and
+ * workspace on every call and boxes every variable. Here they are created once;
+ * a solve scatters the linearization's CasADi-format outputs (sparse nonzeros and
+ * dense vectors, through index maps built in Python) into per-stage column-major
+ * blocks, runs HPIPM and writes the step and the multipliers back in CasADi's
+ * convention (H dw + g + A' lam_a + lam_x = 0).
+ *
+ * Maps are arrays of destination offsets into `data` (-1: not copied).
+ */
+#include <stdlib.h>
+#include <string.h>
+
+#include <hpipm_d_ocp_qp.h>
+#include <hpipm_d_ocp_qp_dim.h>
+#include <hpipm_d_ocp_qp_ipm.h>
+#include <hpipm_d_ocp_qp_sol.h>
+
+typedef struct {
+    int N, nw, na, nnz_h, nnz_a;
+    int *nx, *nu, *nbx, *nbu, *ng, *ns;
+    /* per-stage pointers into data */
+    double **A, **B, **b, **Q, **S, **R, **lbx, **ubx, **lbu, **ubu, **C, **D, **lg, **ug;
+    int **idxbx, **idxbu;
+    double *data;
+    /* maps from the CasADi arrays into data */
+    const int *map_h, *map_a, *map_b, *map_lg, *map_ug, *map_lb, *map_ub;
+    /* where stage quantities live in the CasADi vectors */
+    const int *x_offset, *u_offset, *gap_row, *general_row, *box_x, *box_u;
+    double inf;
+    /* HPIPM objects and the three allocations behind everything */
+    void *memory, *block, *ws_memory;
+    struct d_ocp_qp_dim dim;
+    struct d_ocp_qp qp;
+    struct d_ocp_qp_sol sol;
+    struct d_ocp_qp_ipm_arg arg;
+    struct d_ocp_qp_ipm_ws ws;
+    double *scratch;
+} hd_solver;
+
+static void *take(char **cursor, size_t bytes) {
+    void *at = *cursor;
+    *cursor += (bytes + 63) & ~(size_t)63;
+    return at;
+}
+
+/* dims: N, nw, na, nnz_h, nnz_a, data_size; stage arrays of length N+1.
+ * stage_offsets: for each stage the data offsets of A B b Q S R lbx ubx lbu ubu C D lg ug
+ * (14 per stage). Returns NULL when memory is short. */
+hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *nbx,
+                     const int *nbu, const int *ng, const int *stage_offsets,
+                     const int *idxbx, const int *idxbu,
+                     const int *map_h, const int *map_a, const int *map_b, const int *map_lg,
+                     const int *map_ug, const int *map_lb, const int *map_ub,
+                     const int *x_offset, const int *u_offset, const int *gap_row,
+                     const int *general_row, const int *box_x, const int *box_u,
+                     int mode, int n_options, const char *const *option_names,
+                     const double *option_values, double inf) {
+    int N = dims[0], k, i, total_nbx = 0, total_nbu = 0;
+    size_t data_size = (size_t)dims[5];
+    hd_solver *s = calloc(1, sizeof(hd_solver));
+    if (!s) return NULL;
+    s->N = N; s->nw = dims[1]; s->na = dims[2]; s->nnz_h = dims[3]; s->nnz_a = dims[4];
+    s->inf = inf;
+    s->map_h = map_h; s->map_a = map_a; s->map_b = map_b; s->map_lg = map_lg;
+    s->map_ug = map_ug; s->map_lb = map_lb; s->map_ub = map_ub;
+    s->x_offset = x_offset; s->u_offset = u_offset; s->gap_row = gap_row;
+    s->general_row = general_row; s->box_x = box_x; s->box_u = box_u;
+    for (k = 0; k <= N; ++k) { total_nbx += nbx[k]; total_nbu += nbu[k]; }
+
+    size_t ints = 6 * (size_t)(N + 1) * sizeof(int) + (size_t)(total_nbx + total_nbu) * sizeof(int);
+    size_t pointers = 16 * (size_t)(N + 1) * sizeof(void *);
+    hpipm_size_t dim_size = d_ocp_qp_dim_memsize(N);
+    size_t head = ints + pointers + data_size * sizeof(double) + (size_t)dims[1] * sizeof(double)
+                  + dim_size + 64 * 40;
+    char *block = calloc(1, head);
+    if (!block) { free(s); return NULL; }
+    char *cursor = block;
+    int *stage_ints = take(&cursor, ints);
+    s->nx = stage_ints; s->nu = s->nx + N + 1; s->nbx = s->nu + N + 1; s->nbu = s->nbx + N + 1;
+    s->ng = s->nbu + N + 1; s->ns = s->ng + N + 1;
+    int *index = s->ns + N + 1;
+    memcpy(s->nx, nx, (N + 1) * sizeof(int)); memcpy(s->nu, nu, (N + 1) * sizeof(int));
+    memcpy(s->nbx, nbx, (N + 1) * sizeof(int)); memcpy(s->nbu, nbu, (N + 1) * sizeof(int));
+    memcpy(s->ng, ng, (N + 1) * sizeof(int));
+    double ***slots[] = {&s->A, &s->B, &s->b, &s->Q, &s->S, &s->R, &s->lbx, &s->ubx, &s->lbu,
+                         &s->ubu, &s->C, &s->D, &s->lg, &s->ug};
+    for (i = 0; i < 14; ++i) *slots[i] = take(&cursor, (N + 1) * sizeof(double *));
+    s->idxbx = take(&cursor, (N + 1) * sizeof(int *));
+    s->idxbu = take(&cursor, (N + 1) * sizeof(int *));
+    s->data = take(&cursor, data_size * sizeof(double));
+    s->scratch = take(&cursor, (size_t)dims[1] * sizeof(double));
+    void *dim_memory = take(&cursor, dim_size);
+    for (k = 0; k <= N; ++k) {
+        const int *o = stage_offsets + 14 * k;
+        for (i = 0; i < 14; ++i) (*slots[i])[k] = s->data + o[i];
+        s->idxbx[k] = index; memcpy(index, idxbx, nbx[k] * sizeof(int));
+        index += nbx[k]; idxbx += nbx[k];
+        s->idxbu[k] = index; memcpy(index, idxbu, nbu[k] * sizeof(int));
+        index += nbu[k]; idxbu += nbu[k];
+    }
+
+    d_ocp_qp_dim_create(N, &s->dim, dim_memory);
+    for (k = 0; k <= N; ++k) {  /* field setters: unambiguous across HPIPM versions */
+        d_ocp_qp_dim_set_nx(k, nx[k], &s->dim);
+        d_ocp_qp_dim_set_nu(k, nu[k], &s->dim);
+        d_ocp_qp_dim_set_nbx(k, nbx[k], &s->dim);
+        d_ocp_qp_dim_set_nbu(k, nbu[k], &s->dim);
+        d_ocp_qp_dim_set_ng(k, ng[k], &s->dim);
+        d_ocp_qp_dim_set_ns(k, 0, &s->dim);
+    }
+    hpipm_size_t qp_size = d_ocp_qp_memsize(&s->dim);
+    hpipm_size_t sol_size = d_ocp_qp_sol_memsize(&s->dim);
+    hpipm_size_t arg_size = d_ocp_qp_ipm_arg_memsize(&s->dim);
+    s->memory = calloc(1, qp_size + sol_size + arg_size + 64 * 4);
+    if (!s->memory) { free(block); free(s); return NULL; }
+    cursor = s->memory;
+    d_ocp_qp_create(&s->dim, &s->qp, take(&cursor, qp_size));
+    for (k = 0; k <= N; ++k) {
+        if (nbx[k]) d_ocp_qp_set_idxbx(k, s->idxbx[k], &s->qp);
+        if (nbu[k]) d_ocp_qp_set_idxbu(k, s->idxbu[k], &s->qp);
+    }
+    d_ocp_qp_sol_create(&s->dim, &s->sol, take(&cursor, sol_size));
+    d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, take(&cursor, arg_size));
+    d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &s->arg);
+    /* options by HPIPM's field names; integer fields get the value rounded */
+    for (i = 0; i < n_options; ++i) {
+        double real = option_values[i];
+        int integer = (int)(real + (real >= 0 ? 0.5 : -0.5));
+        const char *name = option_names[i];
+        int is_real = !strcmp(name, "mu0") || !strcmp(name, "alpha_min") ||
+                      !strncmp(name, "tol_", 4) || !strcmp(name, "reg_prim") ||
+                      !strcmp(name, "lam_min") || !strcmp(name, "t_min") ||
+                      !strcmp(name, "tau_min");
+        d_ocp_qp_ipm_arg_set((char *)name, is_real ? (void *)&real : (void *)&integer, &s->arg);
+    }
+    hpipm_size_t ws_size = d_ocp_qp_ipm_ws_memsize(&s->dim, &s->arg);
+    void *ws_memory = calloc(1, ws_size + 64);
+    if (!ws_memory) { free(s->memory); free(block); free(s); return NULL; }
+    d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, ws_memory);
+    s->block = block;
+    s->ws_memory = ws_memory;
+    return s;
+}
+
+void hd_free(hd_solver *s) {
+    if (!s) return;
+    free(s->ws_memory);
+    free(s->memory);
+    free(s->block);
+    free(s);
+}
+
+static double clip(double v, double limit) {
+    return v > limit ? limit : (v < -limit ? -limit : v);
+}
+
+/* Solve from the linearization outputs; write step (nw), lam_a (na), lam_x (nw) and
+ * info[0..5] = status, iterations, res_stat, res_eq, res_ineq, res_comp. */
+void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
+              const double *lba, const double *uba, const double *lbx, const double *ubx,
+              double *step, double *lam_a, double *lam_x, double *info) {
+    int N = s->N, k, i, e, status, iterations;
+    double *data = s->data, *work = s->scratch;
+    for (e = 0; e < s->nnz_h; ++e) if (s->map_h[e] >= 0) data[s->map_h[e]] = h[e];
+    for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
+    for (i = 0; i < s->na; ++i) {
+        if (s->map_b[i] >= 0) data[s->map_b[i]] = -lba[i];
+        if (s->map_lg[i] >= 0) data[s->map_lg[i]] = clip(lba[i], s->inf);
+        if (s->map_ug[i] >= 0) data[s->map_ug[i]] = clip(uba[i], s->inf);
+    }
+    for (i = 0; i < s->nw; ++i) {
+        if (s->map_lb[i] >= 0) data[s->map_lb[i]] = clip(lbx[i], s->inf);
+        if (s->map_ub[i] >= 0) data[s->map_ub[i]] = clip(ubx[i], s->inf);
+    }
+    /* per-stage setters: the wheel's d_ocp_qp_set_all does not match its header */
+    for (k = 0; k <= N; ++k) {
+        if (k < N) {
+            d_ocp_qp_set_A(k, s->A[k], &s->qp);
+            d_ocp_qp_set_B(k, s->B[k], &s->qp);
+            d_ocp_qp_set_b(k, s->b[k], &s->qp);
+        }
+        d_ocp_qp_set_Q(k, s->Q[k], &s->qp);
+        d_ocp_qp_set_q(k, (double *)g + s->x_offset[k], &s->qp);
+        if (s->nu[k]) {
+            d_ocp_qp_set_S(k, s->S[k], &s->qp);
+            d_ocp_qp_set_R(k, s->R[k], &s->qp);
+            d_ocp_qp_set_r(k, (double *)g + s->u_offset[k], &s->qp);
+        }
+        if (s->nbx[k]) {
+            d_ocp_qp_set_lbx(k, s->lbx[k], &s->qp);
+            d_ocp_qp_set_ubx(k, s->ubx[k], &s->qp);
+        }
+        if (s->nbu[k]) {
+            d_ocp_qp_set_lbu(k, s->lbu[k], &s->qp);
+            d_ocp_qp_set_ubu(k, s->ubu[k], &s->qp);
+        }
+        if (s->ng[k]) {
+            d_ocp_qp_set_C(k, s->C[k], &s->qp);
+            d_ocp_qp_set_D(k, s->D[k], &s->qp);
+            d_ocp_qp_set_lg(k, s->lg[k], &s->qp);
+            d_ocp_qp_set_ug(k, s->ug[k], &s->qp);
+        }
+    }
+    d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);
+    d_ocp_qp_ipm_get_status(&s->ws, &status);
+    d_ocp_qp_ipm_get_iter(&s->ws, &iterations);
+    info[0] = status;
+    info[1] = iterations;
+    d_ocp_qp_ipm_get_max_res_stat(&s->ws, info + 2);
+    d_ocp_qp_ipm_get_max_res_eq(&s->ws, info + 3);
+    d_ocp_qp_ipm_get_max_res_ineq(&s->ws, info + 4);
+    d_ocp_qp_ipm_get_max_res_comp(&s->ws, info + 5);
+
+    memset(lam_a, 0, s->na * sizeof(double));
+    memset(lam_x, 0, s->nw * sizeof(double));
+    const int *box_x = s->box_x, *box_u = s->box_u, *general = s->general_row;
+    for (k = 0; k <= N; ++k) {
+        d_ocp_qp_sol_get_x(k, &s->sol, step + s->x_offset[k]);
+        if (s->nu[k]) d_ocp_qp_sol_get_u(k, &s->sol, step + s->u_offset[k]);
+        if (k < N) d_ocp_qp_sol_get_pi(k, &s->sol, lam_a + s->gap_row[k]);
+        if (s->nbx[k]) {
+            double *upper = work + s->nbx[k];
+            d_ocp_qp_sol_get_lam_lbx(k, &s->sol, work);
+            d_ocp_qp_sol_get_lam_ubx(k, &s->sol, upper);
+            for (i = 0; i < s->nbx[k]; ++i) lam_x[box_x[i]] = upper[i] - work[i];
+            box_x += s->nbx[k];
+        }
+        if (s->nbu[k]) {
+            double *upper = work + s->nbu[k];
+            d_ocp_qp_sol_get_lam_lbu(k, &s->sol, work);
+            d_ocp_qp_sol_get_lam_ubu(k, &s->sol, upper);
+            for (i = 0; i < s->nbu[k]; ++i) lam_x[box_u[i]] = upper[i] - work[i];
+            box_u += s->nbu[k];
+        }
+        if (s->ng[k]) {
+            double *upper = work + s->ng[k];
+            d_ocp_qp_sol_get_lam_lg(k, &s->sol, work);
+            d_ocp_qp_sol_get_lam_ug(k, &s->sol, upper);
+            for (i = 0; i < s->ng[k]; ++i) lam_a[general[i]] = upper[i] - work[i];
+            general += s->ng[k];
+        }
+    }
+}

@@ -1,0 +1,245 @@
+"""HPIPM called directly, with a workspace kept from one solve to the next.
+
+CasADi's ``conic('hpipm')`` allocates and sets up HPIPM's structures on every
+call and boxes every variable (±``qp_inf`` where a bound is infinite); at N = 20
+that set-up is a sixth of the QP time. :class:`DirectHpipm` builds a small C
+library (``hpipm_direct.c``, compiled once with the system compiler and cached
+like the linearization) against the HPIPM and BLASFEO that the CasADi wheel
+ships, creates HPIPM's objects once, boxes only the bounded variables, and
+reads the linearization's output arrays in place. It solves the same QP as the
+conic interface and returns the multipliers in CasADi's convention; the tests
+compare the two on recorded QPs.
+
+:func:`load_library` returns None (and logs why) when there is no compiler or
+the headers are missing; the caller then uses CasADi's interface.
+"""
+
+import ctypes
+import hashlib
+import logging
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from dq_nmpc_ros.controllers.codegen import compile_c_library
+
+LOG = logging.getLogger(__name__)
+SOURCE = Path(__file__).with_name('hpipm_direct.c')
+MODES = {'speed_abs': 0, 'speed': 1, 'balance': 2, 'robust': 3}
+#: HPIPM's return codes (hpipm_common.h).
+STATUS_MESSAGES = {0: 'SUCCESS', 1: 'MAX_ITER', 2: 'MIN_STEP', 3: 'NAN_SOL', 4: 'INCONS_EQ'}
+#: Per-stage blocks, in the order of hd_create's stage offsets.
+BLOCKS = ('A', 'B', 'b', 'Q', 'S', 'R', 'lbx', 'ubx', 'lbu', 'ubu', 'C', 'D', 'lg', 'ug')
+
+_INT_P = np.ctypeslib.ndpointer(dtype=np.intc, flags='C_CONTIGUOUS')
+_DOUBLE_P = np.ctypeslib.ndpointer(dtype=np.float64, flags='C_CONTIGUOUS')
+_library = None
+
+
+def load_library():
+    """The compiled ``hpipm_direct`` library (ctypes.CDLL), or None if it cannot be built."""
+    global _library
+    if _library is not None:
+        return _library or None
+    casadi_dir = Path(ca.__file__).parent
+    include = casadi_dir / 'include'
+    if not (include / 'hpipm_d_ocp_qp_ipm.h').is_file():
+        LOG.warning('HPIPM headers not found in %s; using CasADi\'s conic interface', include)
+        _library = False
+        return None
+    text = SOURCE.read_text()
+    key = hashlib.sha256((text + ca.__version__ + str(casadi_dir)).encode()).hexdigest()[:20]
+    path = compile_c_library(
+        f'hpipm_direct_{key}', text,
+        ['-O2', f'-I{include}', f'-L{casadi_dir}', '-l:libhpipm.so', '-l:libblasfeo.so',
+         f'-Wl,-rpath,{casadi_dir}'])
+    if path is None:
+        _library = False
+        return None
+    library = ctypes.CDLL(str(path))
+    library.hd_create.restype = ctypes.c_void_p
+    library.hd_create.argtypes = ([_INT_P] * 22 + [ctypes.c_int, ctypes.c_int,
+                                                   ctypes.POINTER(ctypes.c_char_p), _DOUBLE_P,
+                                                   ctypes.c_double])
+    library.hd_free.argtypes = [ctypes.c_void_p]
+    library.hd_free.restype = None
+    library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
+    library.hd_solve.restype = None
+    _library = library
+    return library
+
+
+def _coordinates(sparsity):
+    """Row and column (numpy int arrays) of each nonzero of a CasADi sparsity."""
+    rows, cols = sparsity.get_triplet()
+    return np.asarray(rows, dtype=int), np.asarray(cols, dtype=int)
+
+
+class _Layout:
+    """Where every QP number goes: HPIPM's per-stage blocks in one data array."""
+
+    def __init__(self, linearization):
+        lin = linearization
+        N, nx, nu, nz = lin.N, lin.nx, lin.nu, lin.nz
+        self.N = N
+        self.nx = np.full(N + 1, nx, dtype=np.intc)
+        self.nu = np.array([nu] * N + [0], dtype=np.intc)
+        self.ng = np.array([0] + [lin.nh] * N, dtype=np.intc)
+        bounded_states = np.flatnonzero(np.isfinite(lin.lbs) | np.isfinite(lin.ubs))
+        bounded_inputs = np.flatnonzero(np.isfinite(lin.lbu) | np.isfinite(lin.ubu))
+        # x_0 is fixed by its bounds, so all of it is boxed.
+        box_states = [np.arange(nx)] + [bounded_states] * N
+        box_inputs = [bounded_inputs] * N + [np.zeros(0, dtype=int)]
+        self.nbx = np.array([len(b) for b in box_states], dtype=np.intc)
+        self.nbu = np.array([len(b) for b in box_inputs], dtype=np.intc)
+        self.idxbx = np.concatenate(box_states).astype(np.intc)
+        self.idxbu = np.concatenate(box_inputs).astype(np.intc)
+        self.x_offset = (np.arange(N + 1) * nz).astype(np.intc)
+        self.u_offset = np.minimum(self.x_offset + nx, lin.nw).astype(np.intc)
+        self.box_x = np.concatenate([k * nz + b for k, b in enumerate(box_states)]).astype(np.intc)
+        self.box_u = np.concatenate([k * nz + nx + b for k, b in enumerate(box_inputs)]
+                                    ).astype(np.intc)
+        gap_rows = lin.gap_rows()
+        self.gap_row = np.array([rows[0] for rows in gap_rows], dtype=np.intc)
+        general_rows = lin.norm_rows()
+        self.general_row = np.asarray(general_rows, dtype=np.intc)
+
+        offsets = np.zeros((N + 1, len(BLOCKS)), dtype=np.intc)
+        size = 0
+        for k in range(N + 1):
+            nx_next = nx if k < N else 0
+            nu_k, ng_k, nbx_k, nbu_k = self.nu[k], self.ng[k], self.nbx[k], self.nbu[k]
+            sizes = {'A': nx_next * nx, 'B': nx_next * nu_k, 'b': nx_next, 'Q': nx * nx,
+                     'S': nu_k * nx, 'R': nu_k * nu_k, 'lbx': nbx_k, 'ubx': nbx_k,
+                     'lbu': nbu_k, 'ubu': nbu_k, 'C': ng_k * nx, 'D': ng_k * nu_k,
+                     'lg': ng_k, 'ug': ng_k}
+            for column, name in enumerate(BLOCKS):
+                offsets[k, column] = size
+                size += sizes[name]
+        self.stage_offsets = offsets
+        self.data_size = size
+        block = {name: offsets[:, column] for column, name in enumerate(BLOCKS)}
+
+        def stage_of(variable):
+            return np.minimum(variable // nz, N), variable - np.minimum(variable // nz, N) * nz
+
+        # Hessian: Q (x x), S (u rows, x columns), R (u u); the S' half is not copied.
+        rows, cols = _coordinates(lin.sparsity_h)
+        stage_r, local_r = stage_of(rows)
+        stage_c, local_c = stage_of(cols)
+        if np.any(stage_r != stage_c):
+            raise ValueError('the Hessian is not block diagonal over the stages')
+        is_u_r, is_u_c = local_r >= nx, local_c >= nx
+        map_h = np.full(rows.size, -1, dtype=np.intc)
+        xx = ~is_u_r & ~is_u_c
+        map_h[xx] = block['Q'][stage_r[xx]] + local_c[xx] * nx + local_r[xx]
+        ux = is_u_r & ~is_u_c
+        map_h[ux] = block['S'][stage_r[ux]] + local_c[ux] * nu + (local_r[ux] - nx)
+        uu = is_u_r & is_u_c
+        map_h[uu] = block['R'][stage_r[uu]] + (local_c[uu] - nx) * nu + (local_r[uu] - nx)
+        self.map_h = map_h
+
+        # Constraint rows: gap k -> A_k, B_k (the -I of x_{k+1} is implied); general -> C, D.
+        row_kind = np.full(lin.sparsity_a.size1(), -1)
+        row_stage = np.zeros(lin.sparsity_a.size1(), dtype=int)
+        row_local = np.zeros(lin.sparsity_a.size1(), dtype=int)
+        for k, gap in enumerate(gap_rows):
+            row_kind[gap], row_stage[gap], row_local[gap] = 0, k, np.arange(nx)
+        general_stages = [k for k in range(N + 1) if self.ng[k]]
+        for k, row in zip(general_stages, general_rows):
+            row_kind[row], row_stage[row], row_local[row] = 1, k, 0
+        rows, cols = _coordinates(lin.sparsity_a)
+        stage_c, local_c = stage_of(cols)
+        kind, stage, local = row_kind[rows], row_stage[rows], row_local[rows]
+        map_a = np.full(rows.size, -1, dtype=np.intc)
+        own = stage_c == stage
+        height = np.where(kind == 1, self.ng[stage], nx)  # column-major blocks
+        for selector, name, column_shift in (
+                (own & (kind == 0) & (local_c < nx), 'A', 0),
+                (own & (kind == 0) & (local_c >= nx), 'B', nx),
+                (own & (kind == 1) & (local_c < nx), 'C', 0),
+                (own & (kind == 1) & (local_c >= nx), 'D', nx)):
+            map_a[selector] = (block[name][stage[selector]] + local[selector]
+                               + (local_c[selector] - column_shift) * height[selector])
+        next_state = (kind == 0) & (stage_c == stage + 1)
+        if np.any(kind < 0) or not np.all(own | next_state):
+            raise ValueError('the constraint matrix does not have the OCP structure')
+        if np.any(local_c[next_state] != local[next_state]):
+            raise ValueError('a gap row couples to x_{k+1} off the diagonal')
+        self.map_a = map_a
+
+        na = lin.sparsity_a.size1()
+        self.map_b = np.full(na, -1, dtype=np.intc)
+        self.map_lg = np.full(na, -1, dtype=np.intc)
+        self.map_ug = np.full(na, -1, dtype=np.intc)
+        for k, gap in enumerate(gap_rows):
+            self.map_b[gap] = block['b'][k] + np.arange(nx)
+        for k, row in zip(general_stages, general_rows):
+            self.map_lg[row] = block['lg'][k]
+            self.map_ug[row] = block['ug'][k]
+        self.map_lb = np.full(lin.nw, -1, dtype=np.intc)
+        self.map_ub = np.full(lin.nw, -1, dtype=np.intc)
+        for k in range(N + 1):
+            for boxes, start, count, lower, upper in (
+                    (box_states[k], self.x_offset[k], self.nbx[k], 'lbx', 'ubx'),
+                    (box_inputs[k], self.u_offset[k], self.nbu[k], 'lbu', 'ubu')):
+                if count:
+                    self.map_lb[start + boxes] = block[lower][k] + np.arange(count)
+                    self.map_ub[start + boxes] = block[upper][k] + np.arange(count)
+
+
+class DirectHpipm:
+    """HPIPM on the linearization's QP, reading ``lin_outputs`` in place.
+
+    ``solve()`` returns (step, lam_a, lam_x, status, iterations, message) as views of
+    arrays it owns (overwritten by the next solve).
+    """
+
+    def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf):
+        self._library = library
+        layout = _Layout(linearization)
+        self._layout = layout  # the C side keeps pointers into its arrays
+        dims = np.array([layout.N, linearization.nw, linearization.sparsity_a.size1(),
+                         linearization.sparsity_h.nnz(), linearization.sparsity_a.nnz(),
+                         layout.data_size], dtype=np.intc)
+        self._dims = dims
+        handle = library.hd_create(
+            dims, layout.nx, layout.nu, layout.nbx, layout.nbu, layout.ng,
+            np.ascontiguousarray(layout.stage_offsets.reshape(-1)), layout.idxbx, layout.idxbu,
+            layout.map_h, layout.map_a, layout.map_b, layout.map_lg, layout.map_ug,
+            layout.map_lb, layout.map_ub, layout.x_offset, layout.u_offset, layout.gap_row,
+            layout.general_row, layout.box_x, layout.box_u, MODES[mode], len(options),
+            (ctypes.c_char_p * max(len(options), 1))(*[name.encode() for name in options]),
+            np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf))
+        if not handle:
+            raise MemoryError('hpipm_direct: out of memory creating the solver')
+        self._handle = ctypes.c_void_p(handle)
+        self.step = np.zeros(linearization.nw)
+        self.lam_a = np.zeros(dims[2])
+        self.lam_x = np.zeros(linearization.nw)
+        self.info = np.zeros(6)
+        arrays = [lin_outputs[name] for name in ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx')]
+        arrays += [self.step, self.lam_a, self.lam_x, self.info]
+        for array in arrays:
+            if array.dtype != np.float64 or not array.flags['C_CONTIGUOUS']:
+                raise ValueError('hpipm_direct needs contiguous float64 arrays')
+        self._arguments = [self._handle] + [array.ctypes.data_as(ctypes.c_void_p)
+                                            for array in arrays]
+        self._keep = arrays
+
+    def solve(self):
+        """Solve the QP now in the linearization's outputs -> (success, iterations, message)."""
+        self._library.hd_solve(*self._arguments)
+        status, iterations = int(self.info[0]), int(self.info[1])
+        return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
+
+    def residuals(self):
+        """HPIPM's own max residuals of the last solve: stat, eq, ineq, comp."""
+        return tuple(float(v) for v in self.info[2:6])
+
+    def __del__(self):
+        handle = getattr(self, '_handle', None)
+        if handle is not None and handle.value:
+            self._library.hd_free(handle)
+            self._handle = None

@@ -1,0 +1,144 @@
+"""The direct HPIPM binding against CasADi's conic interface, on QPs from real flights.
+
+Both solve the QP of the same linearization (the arrays are shared). They box
+different sets of variables (CasADi boxes everything at ±qp_inf), so their
+interior-point paths differ; in 'robust' mode both converge tightly and must agree.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dq_nmpc_ros.controllers import hpipm_direct
+from dq_nmpc_ros.controllers.config import ControllerConfig
+from dq_nmpc_ros.controllers.nmpc import NmpcController
+from dq_nmpc_ros.controllers.qp import DirectHpipmQp, SparseQp
+from dq_nmpc_ros.simulation import Plant, PlantConfig
+from dq_nmpc_ros.simulation.closed_loop import references_from_samples, sample_reference
+from dq_nmpc_ros.trajectories.sources import paper_trajectory
+from dq_nmpc_ros.vehicles import VehicleConfig
+
+VEHICLE = VehicleConfig()
+
+
+def _flown_qps(config, trajectory, steps, every=5):
+    """Fly ``trajectory`` in closed loop; yield the controller after every ``every``-th RTI
+    step, its linearization outputs still holding that step's QP."""
+    controller = NmpcController(config, VEHICLE)
+    plant = Plant(VEHICLE, PlantConfig(input_mode='rates_thrust'))
+    source = paper_trajectory(trajectory)
+    start = sample_reference(source, [0.0], VEHICLE)
+    plant.reset(np.concatenate([start.position[0], start.velocity[0], start.rotation[0],
+                                start.body_rates[0]]))
+    period = 0.01
+    for k in range(steps):
+        t = k * period
+        _, measured = plant.measured_state()
+        samples = sample_reference(source, t + controller.stage_times_s, VEHICLE)
+        command = controller.step(measured, references_from_samples(samples), time_s=t)
+        plant.command_rates_thrust(command.body_rates_rad_s, command.thrust_n)
+        plant.advance(period)
+        if k % every == 0 and command.stats.sqp_iterations == 1:
+            yield controller
+
+
+def _relative(a, b):
+    return float(np.max(np.abs(a - b)) / (1.0 + np.max(np.abs(b))))
+
+
+@pytest.fixture(scope='module')
+def library():
+    built = hpipm_direct.load_library()
+    assert built is not None, 'the direct HPIPM binding could not be built'
+    return built
+
+
+@pytest.mark.parametrize('name, unit_norm, trajectory', [
+    ('dq', 'soft', 'lissajous'), ('dq', 'soft', 'aggressive'), ('baseline', 'soft', 'aggressive'),
+    ('dq', 'inequality', 'lissajous')])
+def test_direct_binding_solves_the_same_qp_as_casadi(library, name, unit_norm, trajectory):
+    config = ControllerConfig(controller_type=name, unit_norm=unit_norm, hpipm_mode='robust')
+    checked = active = 0
+    steps = 700 if trajectory == 'aggressive' else 300
+    for controller in _flown_qps(config, trajectory, steps):
+        solver = controller.solver
+        out = solver.lin_call.outputs
+        direct = solver.qp
+        assert isinstance(direct, DirectHpipmQp)
+        reference = SparseQp(solver.lin, 'hpipm', config.replace(hpipm_interface='casadi'), out)
+        mine, theirs = direct.solve(out), reference.solve(out)
+        assert mine.success and theirs.success, (mine.message, theirs.message)
+        assert _relative(mine.step, theirs.step) < 1e-6
+        assert _relative(mine.lam_a, theirs.lam_a) < 1e-5
+        assert _relative(mine.lam_x, theirs.lam_x) < 1e-5
+        checked += 1
+        active += bool(np.max(np.abs(theirs.lam_x[solver.lin.nx:])) > 1e-3)
+    assert checked >= 40
+    if trajectory == 'aggressive':
+        assert active >= 5, 'the aggressive flight should saturate some bounds'
+
+
+def test_default_controller_uses_the_direct_binding(library):
+    # (test_solver.py's full-SQP KKT tests run on it too: its multipliers close the KKT.)
+    config = ControllerConfig()
+    assert config.hpipm_interface == 'direct'
+    controller = next(_flown_qps(config, 'lissajous', 20))
+    assert isinstance(controller.solver.qp, DirectHpipmQp)
+    assert controller.last_command.stats.status == 'ok'
+
+
+def test_bad_qp_data_fails_cleanly(library):
+    config = ControllerConfig()
+    controller = next(_flown_qps(config, 'lissajous', 20))
+    out = controller.solver.lin_call.outputs
+    qp = controller.solver.qp
+    saved = {name: value.copy() for name, value in out.items()}
+    try:
+        out['g'][3] = np.nan
+        solution = qp.solve(out)
+        assert not solution.success and 'non-finite' in solution.message
+        out['g'][:] = saved['g']
+        out['lbx'][5] = out['ubx'][5] + 1.0
+        solution = qp.solve(out)
+        assert not solution.success and 'crossed' in solution.message
+        out['lbx'][:] = saved['lbx']
+        assert qp.solve(out).success
+    finally:
+        for name, value in saved.items():
+            out[name][:] = value
+
+
+def test_casadi_interface_on_request():
+    config = ControllerConfig(hpipm_interface='casadi')
+    controller = NmpcController(config, VEHICLE)
+    assert type(controller.solver.qp) is SparseQp
+    with pytest.raises(ValueError, match='hpipm_interface'):
+        ControllerConfig(hpipm_interface='acados')
+
+
+def test_falls_back_to_casadi_without_a_compiler(tmp_path):
+    """No compiler on PATH and an empty cache: the controller still works, through CasADi."""
+    script = (
+        'import logging; logging.basicConfig(level=logging.WARNING)\n'
+        'from dq_nmpc_ros.controllers.config import ControllerConfig\n'
+        'from dq_nmpc_ros.controllers.nmpc import NmpcController\n'
+        'from dq_nmpc_ros.controllers.qp import SparseQp\n'
+        'from dq_nmpc_ros.simulation import hover_state\n'
+        'from dq_nmpc_ros.vehicles import VehicleConfig\n'
+        'c = NmpcController(ControllerConfig(), VehicleConfig())\n'
+        'assert type(c.solver.qp) is SparseQp, type(c.solver.qp)\n'
+        'assert not c.solver.lin.compiled\n'
+        'from dq_nmpc_ros.controllers.ocp import hover_reference\n'
+        'refs = hover_reference((0, 0, 1), count=c.config.horizon_steps + 1)\n'
+        'print("status", c.step(hover_state((0.1, 0, 1)), refs, time_s=0.0).status)\n')
+    env = {key: value for key, value in os.environ.items() if key != 'CC'}
+    env['PATH'] = os.path.dirname(sys.executable)
+    env['DQ_NMPC_CACHE'] = str(tmp_path)
+    result = subprocess.run([sys.executable, '-c', script], env=env, capture_output=True,
+                            text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert 'status ok' in result.stdout
+    assert 'no C compiler found for hpipm_direct' in result.stderr
