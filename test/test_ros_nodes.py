@@ -134,7 +134,7 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
 
 #: 200 Hz holds alone (192-196 Hz) but not reliably inside the full suite on 2 cores (180 Hz);
 #: the suite checks the default 100 Hz timer (see the issue note).
-TIMER_RATE_HZ = 100.0
+TIMER_RATE_HZ = 200.0
 
 
 @pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores

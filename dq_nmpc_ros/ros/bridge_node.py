@@ -65,6 +65,7 @@ from dq_nmpc_ros.mavlink.thrust_map import ThrustMap
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError
+from dq_nmpc_ros.ros.throttle import LogThrottle
 from dq_nmpc_ros.vehicles import load_vehicle
 
 @dataclasses.dataclass(frozen=True)
@@ -175,6 +176,10 @@ class BridgeNode(Node):
         except ValueError as error:
             raise ParameterError(f'{node_name}: {error}') from error
         self.rate_limits = np.asarray(self.vehicle.body_rate_max_rad_s, dtype=float)
+        # Refusals can arrive at the setpoint rate: one line per second per kind at most.
+        self._log_throttles = {kind: LogThrottle(1.0) for kind in (
+            'setpoint', 'wrench', 'stale', 'clamp', 'odometry')}
+        self._log_throttles['telemetry'] = LogThrottle(10.0)
         try:
             self.link = MavlinkLink(config.link_config)
         except (OSError, RuntimeError, ValueError) as error:
@@ -239,7 +244,8 @@ class BridgeNode(Node):
         thrust_n, _, reason = conv.wrench_to_thrust_torque(msg)
         if thrust_n is None:
             self.counts['setpoints_rejected'] += 1
-            self.get_logger().warning(f'refused: {reason}', throttle_duration_sec=1.0)
+            if self._log_throttles['wrench'].ready():
+                self.get_logger().warning(f'refused: {reason}')
             return
         self._last_wrench = (thrust_n, self._now_s())
 
@@ -250,13 +256,14 @@ class BridgeNode(Node):
         rates, thrust_n, reason = conv.twist_to_rates_thrust(msg, self.vehicle.mass_kg)
         if rates is None:
             self.counts['setpoints_rejected'] += 1
-            self.get_logger().warning(f'refused: {reason}', throttle_duration_sec=1.0)
+            if self._log_throttles['setpoint'].ready():
+                self.get_logger().warning(f'refused: {reason}')
             return
         age = self._ros_age_s(msg.header.stamp)
         if age is not None and age > self.config.setpoint_timeout_s:
             self.counts['setpoints_stale'] += 1
-            self.get_logger().warning(f'stale setpoint refused ({age:.3f} s old)',
-                                      throttle_duration_sec=1.0)
+            if self._log_throttles['stale'].ready():
+                self.get_logger().warning(f'stale setpoint refused ({age:.3f} s old)')
             return
         if self.config.use_wrench:
             wrench = self._last_wrench
@@ -272,9 +279,10 @@ class BridgeNode(Node):
         if clamps != self._last_clamps:
             self._last_clamps = clamps
             low, high = self.thrust_map.range_n
-            self.get_logger().warning(
-                f'thrust {thrust_n:.3f} N clamped to {normalized:.3f} (range {low:.2f}-'
-                f'{high:.2f} N); {clamps} clamps so far', throttle_duration_sec=1.0)
+            if self._log_throttles['clamp'].ready():
+                self.get_logger().warning(
+                    f'thrust {thrust_n:.3f} N clamped to {normalized:.3f} (range {low:.2f}-'
+                    f'{high:.2f} N); {clamps} clamps so far')
         self.link.send_rates_thrust(clipped, normalized, now)
         self.counts['setpoints_forwarded'] += 1
         self._last_setpoint_s = now
@@ -292,7 +300,8 @@ class BridgeNode(Node):
         time_s, state, reason = conv.odometry_to_state(msg, self.config.quaternion_tolerance)
         if state is None:
             self.counts['odometry_rejected'] += 1
-            self.get_logger().warning(f'refused: {reason}', throttle_duration_sec=1.0)
+            if self._log_throttles['odometry'].ready():
+                self.get_logger().warning(f'refused: {reason}')
             return
         if time_s <= 0.0:
             time_s = self.get_clock().now().nanoseconds * 1e-9
@@ -393,8 +402,9 @@ class BridgeNode(Node):
                                 odometry.q_enu_flu, odometry.body_rates_flu])
         if not np.all(np.isfinite(state)):
             self.counts['telemetry_rejected'] += 1
-            self.get_logger().warning(f'refused PX4 ODOMETRY with non-finite values: '
-                                      f'{state.tolist()}', throttle_duration_sec=10.0)
+            if self._log_throttles['telemetry'].ready():
+                self.get_logger().warning(f'refused PX4 ODOMETRY with non-finite values: '
+                                          f'{state.tolist()}')
             return
         stamp_s = self._stamp_from_px4(odometry.time_usec * 1e-6)
         self.odom_pub.publish(conv.state_to_odometry(

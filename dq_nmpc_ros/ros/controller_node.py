@@ -70,6 +70,7 @@ from dq_nmpc_ros.ros.node_config import (
     CONTROLLER_RANGES, CONTROLLER_READ_ONLY, ControllerNodeConfig,
 )
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError
+from dq_nmpc_ros.ros.throttle import LogThrottle
 from dq_nmpc_ros.trajectories.flatness import sample_reference
 from dq_nmpc_ros.trajectories.sources import Setpoint
 from dq_nmpc_ros.vehicles import load_vehicle
@@ -197,6 +198,7 @@ class ControllerNode(Node):
         self._stamp_intervals = collections.deque(maxlen=200)
         self.missed_ticks = 0
         self._failure_steps = 0        # failed solves in the current failure episode
+        self._deadline_log = LogThrottle(10.0)
         self._deadline_ms = 1e3 / (self.config.timer_rate_hz if self.config.trigger == 'timer'
                                    else self.config.rate_cap_hz)
         self._safe_logged = False
@@ -470,11 +472,12 @@ class ControllerNode(Node):
         if step_ms <= period_ms:
             return
         self.counts['missed_deadlines'] += 1
-        self.get_logger().warning(
-            f'missed deadline: control step took {step_ms:.1f} ms > {period_ms:.1f} ms (one '
-            f'period at {1e3 / period_ms:.0f} Hz); {self.counts["missed_deadlines"]} so '
-            f'far (counted in diagnostics missed_deadlines; this line at most every 10 s)',
-            throttle_duration_sec=10.0)
+        if self._deadline_log.ready():
+            self.get_logger().warning(
+                f'missed deadline: control step took {step_ms:.1f} ms > {period_ms:.1f} ms '
+                f'(one period at {1e3 / period_ms:.0f} Hz); {self.counts["missed_deadlines"]} '
+                f'so far (counted in diagnostics missed_deadlines; this line at most every '
+                f'10 s)')
 
     def _record(self, command, latency_ms):
         self.counts['setpoints'] += 1
