@@ -404,3 +404,23 @@ def test_compile_function_falls_back_to_the_virtual_machine(tmp_path, monkeypatc
         assert codegen.compile_function(function) is function
     assert 'failed' in caplog.text
     assert not list(tmp_path.glob('*.so'))
+
+
+@pytest.mark.parametrize('name, pose_index', [('dq', 5), ('dq', 2), ('baseline', 0)])
+def test_line_search_converges_from_a_large_error(solvers, name, pose_index):
+    """Poses of the sqp-iterations experiment (seed 0): 3.4-5.9 m and 167-180° away. With the
+    merit penalty fixed at 100 the l1 merit had its minimum at an infeasible point (gaps ~1
+    for good) and the search stalled there: none of these converged in 300 iterations."""
+    from dq_nmpc_ros.experiments.regulation import random_pose
+    rng = np.random.default_rng(0)
+    poses = [random_pose(rng, angle_range=(np.radians(120.0), np.pi), min_distance_m=3.0)
+             for _ in range(pose_index + 1)]
+    position, rotation, _ = poses[pose_index]
+    solver = solvers[name]
+    refs = hover_reference(np.zeros(3), mass_kg=VEHICLE.mass_kg, gravity=VEHICLE.gravity_m_s2,
+                           count=N + 1).T
+    x0 = _x0(solver, np.concatenate([position, np.zeros(3), rotation, np.zeros(3)]))
+    solver.initialize(x0)
+    stats = solver.solve(x0, refs, max_iterations=300, tolerance=1e-4, line_search=True)
+    assert stats.status == 'ok', (stats.sqp_iterations, stats.kkt)
+    assert stats.kkt['equality'] < 1e-6

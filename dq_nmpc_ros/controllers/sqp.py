@@ -23,6 +23,8 @@ from dq_nmpc_ros.controllers.qp import make_qp
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
 
 STATUS_OK = 'ok'
+#: Smallest l1-merit penalty on constraint violations; raised to 1.1 x the QP multipliers.
+MERIT_PENALTY_MIN = 100.0
 STATUS_QP_FAILED = 'qp_failed'
 STATUS_NONFINITE = 'nonfinite'
 STATUS_MAX_ITER = 'max_iter'
@@ -71,6 +73,7 @@ class SqpSolver:
         self.w = None
         self.lam_a = None
         self.lam_x = None
+        self._merit_penalty = MERIT_PENALTY_MIN
 
     # --- set-up ---------------------------------------------------------------------------
     def set_weights(self, config):
@@ -123,11 +126,12 @@ class SqpSolver:
         """KKT residuals of a linearization's outputs, as a dict of floats."""
         return dict(zip(KKT_NAMES, (float(v) for v in out['kkt'])))
 
-    def _merit(self, out):
-        """l1 merit: cost + 100 * (gap and constraint violations)."""
+    @staticmethod
+    def _merit(out, penalty):
+        """l1 merit: cost + penalty * (gap and constraint violations)."""
         lba, uba = out['lba'], out['uba']
         violation = np.sum(np.maximum(lba, 0.0)) + np.sum(np.maximum(-uba, 0.0))
-        return float(out['cost'][0]) + 100.0 * violation
+        return float(out['cost'][0]) + penalty * violation
 
     def iterate(self, x0, refs, stats, damping=0.0, line_search=False):
         """One Gauss-Newton SQP iteration from the current iterate; updates ``stats``.
@@ -153,11 +157,16 @@ class SqpSolver:
             return None, out
         alpha = 1.0
         if line_search:
-            merit0 = self._merit(out)
+            # The l1 merit is exact only with a penalty above the multipliers: a smaller one
+            # has minima at infeasible points, where the search stalls (gaps ~1 m for good).
+            self._merit_penalty = max(self._merit_penalty,
+                                      1.1 * float(np.max(np.abs(solution.lam_a), initial=0.0)))
+            penalty = self._merit_penalty
+            merit0 = self._merit(out, penalty)
             saved_out = {name: value.copy() for name, value in out.items()}
             while alpha > 1e-3:
                 trial = self._linearize(self.w + alpha * solution.step, x0, refs)
-                if self._merit(trial) <= merit0 or not np.isfinite(merit0):
+                if self._merit(trial, penalty) <= merit0 or not np.isfinite(merit0):
                     break
                 alpha *= 0.5
             for name, value in saved_out.items():
@@ -189,6 +198,7 @@ class SqpSolver:
         damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
         saved = (self.w.copy(), self.lam_a, self.lam_x)
         successes = 0
+        self._merit_penalty = MERIT_PENALTY_MIN  # non-decreasing within one solve
         for _ in range(max_iterations):
             solution, out = self.iterate(x0, refs, stats, damping, line_search)
             if solution is None or not np.all(np.isfinite(self.w)):
