@@ -152,6 +152,21 @@ void hd_free(hd_solver *s) {
     free(s);
 }
 
+typedef void (*stage_getter)(int stage, struct d_ocp_qp_sol *sol, double *vec);
+
+/* out[target[i]] = upper_i - lower_i for the n multipliers of stage k (CasADi's sign:
+ * positive on an active upper bound); returns the targets of the next stage. */
+static const int *scatter_multipliers(hd_solver *s, int k, int n, stage_getter lower,
+                                      stage_getter upper, const int *target, double *out) {
+    int i;
+    double *low = s->scratch, *up = s->scratch + n;
+    if (!n) return target;
+    lower(k, &s->sol, low);
+    upper(k, &s->sol, up);
+    for (i = 0; i < n; ++i) out[target[i]] = up[i] - low[i];
+    return target + n;
+}
+
 static double clip(double v, double limit) {
     return v > limit ? limit : (v < -limit ? -limit : v);
 }
@@ -162,7 +177,7 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
               const double *lba, const double *uba, const double *lbx, const double *ubx,
               double *step, double *lam_a, double *lam_x, double *info) {
     int N = s->N, k, i, e, status, iterations;
-    double *data = s->data, *work = s->scratch;
+    double *data = s->data;
     for (e = 0; e < s->nnz_h; ++e) if (s->map_h[e] >= 0) data[s->map_h[e]] = h[e];
     for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
     for (i = 0; i < s->na; ++i) {
@@ -220,26 +235,11 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
         d_ocp_qp_sol_get_x(k, &s->sol, step + s->x_offset[k]);
         if (s->nu[k]) d_ocp_qp_sol_get_u(k, &s->sol, step + s->u_offset[k]);
         if (k < N) d_ocp_qp_sol_get_pi(k, &s->sol, lam_a + s->gap_row[k]);
-        if (s->nbx[k]) {
-            double *upper = work + s->nbx[k];
-            d_ocp_qp_sol_get_lam_lbx(k, &s->sol, work);
-            d_ocp_qp_sol_get_lam_ubx(k, &s->sol, upper);
-            for (i = 0; i < s->nbx[k]; ++i) lam_x[box_x[i]] = upper[i] - work[i];
-            box_x += s->nbx[k];
-        }
-        if (s->nbu[k]) {
-            double *upper = work + s->nbu[k];
-            d_ocp_qp_sol_get_lam_lbu(k, &s->sol, work);
-            d_ocp_qp_sol_get_lam_ubu(k, &s->sol, upper);
-            for (i = 0; i < s->nbu[k]; ++i) lam_x[box_u[i]] = upper[i] - work[i];
-            box_u += s->nbu[k];
-        }
-        if (s->ng[k]) {
-            double *upper = work + s->ng[k];
-            d_ocp_qp_sol_get_lam_lg(k, &s->sol, work);
-            d_ocp_qp_sol_get_lam_ug(k, &s->sol, upper);
-            for (i = 0; i < s->ng[k]; ++i) lam_a[general[i]] = upper[i] - work[i];
-            general += s->ng[k];
-        }
+        box_x = scatter_multipliers(s, k, s->nbx[k], d_ocp_qp_sol_get_lam_lbx,
+                                    d_ocp_qp_sol_get_lam_ubx, box_x, lam_x);
+        box_u = scatter_multipliers(s, k, s->nbu[k], d_ocp_qp_sol_get_lam_lbu,
+                                    d_ocp_qp_sol_get_lam_ubu, box_u, lam_x);
+        general = scatter_multipliers(s, k, s->ng[k], d_ocp_qp_sol_get_lam_lg,
+                                      d_ocp_qp_sol_get_lam_ug, general, lam_a);
     }
 }
