@@ -138,6 +138,17 @@ def _command_block(lines, command):
     lines += ['```', command, '```', '']
 
 
+def _timing_note(machine):
+    """Whether the machine was busy before the run, judged by its 1-minute load average."""
+    load = machine['load_average'][0]
+    if load > 0.5 * machine['cores']:
+        return (f'- **Timings may be inflated**: the machine was busy when the run started (load '
+                f'{load:.2f} on {machine["cores"]} cores); the trials ran on all cores '
+                '(`--jobs`), the solve-time runs one at a time after them.')
+    return ('- The machine was otherwise idle when the run started (load average above); the '
+            'trials ran on all cores (`--jobs`), the solve-time runs one at a time after them.')
+
+
 def render(results, commands, durations, total, size, machine, machine_after, out, figures,
            failures=None):
     """The markdown page (str)."""
@@ -159,8 +170,7 @@ def render(results, commands, durations, total, size, machine, machine_after, ou
         f'{machine_after["load_average"]}',
         f'- {machine["platform"]}, Python {machine["python"]}, numpy {machine["numpy"]}, '
         f'CasADi {machine["casadi"]}',
-        '- **Timings are inflated**: other engineers shared this 2-core machine while these '
-        'runs were made (see the load average), and the trials themselves ran on both cores.',
+        _timing_note(machine),
         '',
         '## Choices that apply everywhere',
         '',
@@ -428,8 +438,8 @@ def _timing_section(lines, timing, commands):
     lines += ['## Solve time of one RTI step', '',
               'Closed loop on the Lissajous at 4.68 m/s, timing only the controller\'s step '
               '(linearization + QP + bookkeeping), after a 200-step warm-up. Issue 3\'s target '
-              'for DQ-NMPC at N = 20 with HPIPM: p50 <= 0.5 ms, p99 <= 1.0 ms. Measured on a '
-              'shared, loaded machine: read these as upper bounds.', '']
+              'for DQ-NMPC at N = 20 with HPIPM: p50 <= 0.5 ms, p99 <= 1.0 ms. Wall-clock '
+              'times; a loaded machine inflates them (see the load average under Machine).', '']
     rows = []
     for key, r in timing.items():
         s = r['step_ms']
