@@ -380,6 +380,11 @@ def test_compile_function_builds_once_and_reuses_the_cache(tmp_path, monkeypatch
     other = codegen.compile_function(_small_function(3.0))
     assert len(list(tmp_path.glob('h8_small_*.so'))) == 2
     assert float(np.asarray(other(x))[0, 0]) != pytest.approx(float(np.asarray(compiled(x))[0, 0]))
+    # Code built with -march=native on another CPU (a copied cache) is not loaded here.
+    assert 'flags' in codegen.cpu_signature() or 'Features' in codegen.cpu_signature()
+    monkeypatch.setattr(codegen, 'cpu_signature', lambda: 'x86_64\nmodel name: another CPU')
+    codegen.compile_function(_small_function())
+    assert len(list(tmp_path.glob('h8_small_*.so'))) == 3
 
 
 def test_compile_function_falls_back_to_the_virtual_machine(tmp_path, monkeypatch, caplog):

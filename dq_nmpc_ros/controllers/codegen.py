@@ -1,14 +1,17 @@
 """Compile CasADi functions to C with the system compiler, cached on disk.
 
-The cache key is a hash of the function's serialized definition and the
-compiler flags, so a changed problem never loads a stale library. When no C
-compiler is present (or compiling fails), the function runs in CasADi's
-virtual machine instead and a warning says so.
+The cache key is a hash of the function's serialized definition, the compiler
+flags and the CPU (``-march=native`` code must not be loaded on another CPU,
+e.g. a cache copied to the vehicle's computer), so a changed problem never loads
+a stale library. When no C compiler is present (or compiling fails), the
+function runs in CasADi's virtual machine instead and a warning says so.
 """
 
+import functools
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -26,6 +29,21 @@ def cache_dir():
     path = Path(base)
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@functools.cache
+def cpu_signature():
+    """The machine type and the CPU's model and feature flags (/proc/cpuinfo), as one string."""
+    wanted = ('model name', 'flags', 'Features', 'CPU part')
+    lines = []
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            key = line.split(':', 1)[0].strip()
+            if key in wanted and line not in lines:
+                lines.append(line)
+    except OSError:
+        pass
+    return '\n'.join([platform.machine(), *lines])
 
 
 def compiler():
@@ -70,7 +88,7 @@ def compile_function(function):
     compiler, or when compiling fails, the function runs in CasADi's virtual machine.
     """
     key = hashlib.sha256(function.serialize().encode() + ' '.join(CFLAGS).encode()
-                         + ca.__version__.encode()).hexdigest()[:20]
+                         + ca.__version__.encode() + cpu_signature().encode()).hexdigest()[:20]
     name = function.name()
     library = cache_dir() / f'{name}_{key}.so'
     if not library.is_file():
