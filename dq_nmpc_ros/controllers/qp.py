@@ -141,8 +141,11 @@ class DirectHpipmQp(_RetriedQp):
 
     def _solve(self, solver):
         out = self.out
-        # A dot product is finite only if every entry is: one cheap test per array.
-        if not all(math.isfinite(out[name] @ out[name]) for name in ('H', 'g', 'A', 'lba', 'uba')):
+        # A dot product is finite only if every entry is (or is huge): one cheap test per array.
+        with np.errstate(over='ignore', invalid='ignore'):
+            finite = all(math.isfinite(out[name] @ out[name])
+                         for name in ('H', 'g', 'A', 'lba', 'uba'))
+        if not finite:
             return _failed(self.lin, 'non-finite QP data')
         if not np.all(out['lbx'] <= out['ubx']):  # also false for NaN
             return _failed(self.lin, 'crossed or NaN bounds')
