@@ -314,21 +314,25 @@ def _sqp_section(lines, r, command, figures, out):
         f'{st["min_angle_deg"]}°, one full SQP solve each from a hover guess at the initial '
         f'state (line search {"on" if st["line_search"] else "off"}), until every KKT '
         f'residual < {st["tolerance"]:g} (cap {st["max_iterations"]}). Mean ± std over the '
-        'converged solves.',
+        'converged solves; the median over all poses counts a solve that did not converge at '
+        'the iterations it ran (the cap), so both formulations are compared on the same poses.',
         '',
         common.markdown_table(
-            ['', 'QP solver', 'iterations mean ± std', 'converged', 'statuses',
+            ['', 'QP solver', 'iterations mean ± std (converged)',
+             'median, all poses (failures at the cap)', 'converged', 'statuses',
              'solve time median (ms)'],
             [[common.LABELS[c], q, common.mean_std(r[c][q], 1),
+              _f(r[c][q].get('median_all_capped'), 1),
               f'{r[c][q]["converged"]}/{r[c][q]["trials"]}', r[c][q]['statuses'],
               _f(r[c][q]['solve_ms']['median'], 1)]
              for c in common.CONTROLLERS for q in solvers]),
         '']
     for q in solvers:
-        dq, base = r['dq'][q]['mean'], r['baseline'][q]['mean']
+        dq, base = r['dq'][q]['median_all_capped'], r['baseline'][q]['median_all_capped']
         if dq is None or base is None:
             continue
-        lines.append(f'- {q}: DQ-NMPC {dq:.1f} vs baseline {base:.1f} mean iterations: '
+        lines.append(f'- {q}: DQ-NMPC {dq:.1f} vs baseline {base:.1f} median iterations over all '
+                     'poses: '
                      + ('**agrees with the paper** (fewer for DQ-NMPC).' if dq < base else
                         '**disagrees with the paper** (DQ-NMPC did not need fewer).'))
     lines += ['', 'A QP failure inside the full SQP stops the solve (status `qp_failed`) and '

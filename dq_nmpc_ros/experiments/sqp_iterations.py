@@ -79,9 +79,13 @@ def run(args):
             mine = [s for s in solves if s['controller'] == c and s['qp_solver'] == q]
             done = [s['iterations'] for s in mine if s['converged']]
             stats = common.summary(done)
+            # Over every pose, a solve that did not converge counted at the iterations it ran
+            # (the cap): a lower bound that compares formulations on the same poses.
+            every = common.summary([s['iterations'] for s in mine])
             result[c][q] = {
                 'mean': stats['mean'], 'std': stats['std'], 'median': stats['median'],
-                'max': stats['max'], 'converged': len(done), 'trials': len(mine),
+                'max': stats['max'], 'median_all_capped': every['median'],
+                'converged': len(done), 'trials': len(mine),
                 'statuses': common.status_counts([s['status'] for s in mine]),
                 'iterations': [s['iterations'] for s in mine],
                 'solve_ms': common.summary([s['solve_ms'] for s in mine])}
@@ -101,7 +105,7 @@ def table(result):
     for c in common.CONTROLLERS:
         for q in solvers:
             s = result[c][q]
-            rows.append([common.LABELS[c], q, common.mean_std(s, 1),
+            rows.append([common.LABELS[c], q, common.mean_std(s, 1), s['median_all_capped'],
                          f'{s["converged"]}/{s["trials"]}', s['statuses'],
                          s['solve_ms']['median']])
     st = result['settings']
@@ -109,8 +113,9 @@ def table(result):
              f'>= {st["min_angle_deg"]}°), tolerance {st["tolerance"]}, cap '
              f'{st["max_iterations"]} (paper Fig. SQP: DQ-NMPC needs fewer iterations with '
              'both QP solvers; it gives no numbers)')
-    return common.format_table(['', 'QP', 'iterations mean ± std (converged)', 'converged',
-                                'statuses', 'solve ms median'], rows, title)
+    return common.format_table(['', 'QP', 'iterations mean ± std (converged)',
+                                'median (all, failures at the cap)', 'converged', 'statuses',
+                                'solve ms median'], rows, title)
 
 
 def plot(result, path):
