@@ -12,10 +12,12 @@ reference:
     # Hold the trajectory's start this long (s) before it begins.
     start_delay_s: 0.0
     # Published window: window_points samples window_dt_s apart (31 x 0.06 s spans 1.8 s,
-    # more than the controller's 1.5 s horizon), published at publish_rate_hz (>= 20).
+    # more than the controller's 1.5 s horizon), published at publish_rate_hz (>= 20). A
+    # window costs 3-12 ms of CPU to build (and as much to read): 25 Hz keeps the reference
+    # node light, and the 0.3 s beyond the horizon covers a window 40 ms old many times over.
     window_points: 31
     window_dt_s: 0.06
-    publish_rate_hz: 50.0
+    publish_rate_hz: 25.0
     hover:
       position_m: [0.0, 0.0, 1.5]
       yaw_rad: 0.0

@@ -3,6 +3,7 @@
 - :func:`node_argv`: the command line of ``python -m dq_nmpc_ros.<node>`` with a parameter
   file and ``-p`` overrides.
 - :func:`write_params`: a ROS 2 parameter file for one node from a nested dict.
+- :class:`MachineCheck`: whether the machine was too slow or busy to judge a real-time figure.
 - :class:`Probe`: an rclpy node in the test process (its own context, the test's domain and
   loopback-only discovery) that records topics, publishes, and sets/gets parameters of other
   nodes with ``AsyncParameterClient``. It spins only inside its own calls (``spin_for``,
@@ -19,6 +20,59 @@ import yaml
 from dq_nmpc_ros.paths import config_file
 
 _PROBE_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE', 'ROS_DOMAIN_ID')
+
+
+#: The sim's odometry timer (Hz) and the share of it a machine that runs its processes when
+#: they are ready delivers (measured 233-240 Hz on an idle 2-core VM).
+SIM_ODOMETRY_HZ = 240.0
+SIM_RATE_FRACTION = 0.8
+#: dq_nmpc_ros.experiments.common.speed_probe_ms on the 2-core VMs the real-time targets were
+#: measured on (18-20 ms), and the reading above which the machine counts as too slow (at
+#: 36-40 ms the closed loops were seen at 60-90 % of their rate and 0.6 m RMSE).
+REFERENCE_PROBE_MS = 19.0
+SLOW_PROBE_MS = 1.5 * REFERENCE_PROBE_MS
+
+
+class MachineCheck:
+    """Whether the machine was too slow or too busy to judge a real-time figure.
+
+    Create it before the test starts its processes (it reads the speed probe), and call
+    :meth:`starved` after they have stopped (it reads the probe again). Starved when the
+    sim, which does little work per tick, delivered less than ``SIM_RATE_FRACTION`` of its
+    timer (the machine did not run ready processes), or when a single thread ran
+    :func:`~dq_nmpc_ros.experiments.common.speed_probe_ms` slower than ``SLOW_PROBE_MS``
+    before or after (a host that shares its cores: every step costs that much longer). A
+    rate or a tracking error measured on such a machine says nothing about the controller.
+    """
+
+    def __init__(self):
+        self.probes_ms = [self._probe()]
+
+    @staticmethod
+    def _probe():
+        from dq_nmpc_ros.experiments.common import speed_probe_ms
+        return speed_probe_ms()
+
+    def starved(self, odometry_stamps_s, nominal_hz=SIM_ODOMETRY_HZ):
+        """The reason (str), or '' if the machine kept up.
+
+        ``odometry_stamps_s``: the sim's odometry (or ground-truth) stamps (s) over the
+        measured window; ``nominal_hz``: the rate it was set to.
+        """
+        self.probes_ms.append(self._probe())
+        stamps = sorted(odometry_stamps_s)
+        if len(stamps) < 2 or stamps[-1] <= stamps[0]:
+            return 'no odometry to measure the machine by'
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        reasons = []
+        if rate < SIM_RATE_FRACTION * nominal_hz:
+            reasons.append(f'the sim delivered {rate:.1f} Hz of its {nominal_hz:g} Hz '
+                           f'(< {SIM_RATE_FRACTION:.0%})')
+        slowest = max(self.probes_ms)
+        if slowest > SLOW_PROBE_MS:
+            reasons.append(f'speed probe {slowest:.0f} ms > {SLOW_PROBE_MS:.1f} ms (about '
+                           f'{REFERENCE_PROBE_MS:.0f} ms on the machines the targets hold on)')
+        return 'machine starved: ' + '; '.join(reasons) if reasons else ''
 
 
 def _param_text(value):

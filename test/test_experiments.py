@@ -155,6 +155,7 @@ def test_report_writes_a_page(tmp_path):
     text = page.read_text()
     assert '## Orientation cost' in text and '## Machine' in text
     assert common.cpu_model() in text
+    assert 'speed probe before/after' in text and '(steal): ' in text
     assert '](figures/cost_landscape.png)' in text
     assert (tmp_path / 'docs' / 'figures' / 'cost_landscape.png').is_file()
     assert json.loads((tmp_path / 'json' / 'cost-landscape.json').read_text())['angles_rad']
@@ -170,6 +171,17 @@ def test_bad_arguments_are_refused(capsys):
         common.controller_config('dq', dq=None)
     with pytest.raises(ValueError, match='jobs'):
         common.run_trials(abs, [1], jobs=0)
+
+
+def test_speed_probe_and_steal():
+    assert 0.0 < common.speed_probe_ms(repeats=1) < 10_000.0
+    before = {'busy': 10.0, 'idle': 5.0, 'steal': 1.0}
+    after = {'busy': 16.0, 'idle': 7.0, 'steal': 3.0}
+    assert common.steal_fraction(before, after) == pytest.approx(2.0 / 10.0)
+    assert common.steal_fraction(None, after) is None
+    assert common.steal_fraction(before, before) is None
+    times = common.cpu_times()
+    assert times is None or (times['busy'] > 0.0 and times['steal'] >= 0.0)
 
 
 def test_common_helpers():

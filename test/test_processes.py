@@ -124,6 +124,20 @@ while True:
 """
 
 
+def test_a_child_of_a_background_job_still_stops_on_sigint(tmp_path):
+    # A shell's background job runs with SIGINT ignored, and children inherit that.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        child = NodeProcess(_script(tmp_path, 'ignore.py', IGNORING),
+                            log_path=tmp_path / 'child.log').start()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    with child:
+        assert child.wait_for_line('^ready$', timeout=20) == 'ready'
+        assert child.stop(timeout=2.0) == -signal.SIGINT
+    assert not child.killed
+
+
 @pytest.mark.parametrize('ignored, expected', [
     ((), -signal.SIGINT),
     (('SIGINT',), -signal.SIGTERM),
@@ -134,7 +148,7 @@ def test_stop_escalates_sigint_sigterm_sigkill(tmp_path, ignored, expected):
     with NodeProcess(argv, log_path=tmp_path / 'child.log') as child:
         assert child.wait_for_line('^ready$', timeout=20) == 'ready'
         assert child.running()
-        code = child.stop(timeout=0.5)
+        code = child.stop(timeout=0.5 if ignored else 2.0)  # SIGINT: Python's shutdown runs
     assert code == expected
     assert child.killed == (expected == -signal.SIGKILL)
     assert not child.running()

@@ -7,7 +7,8 @@
   (``jobs <= 1``) or in a spawn-safe ``ProcessPoolExecutor``. Workers build each
   controller once (:func:`get_controller` caches them per process) and reuse it.
 - :func:`format_table`: plain-text tables for the summaries.
-- :func:`cpu_model`, :func:`machine_info`: what the numbers were measured on.
+- :func:`cpu_model`, :func:`machine_info`, :func:`speed_probe_ms`, :func:`steal_fraction`:
+  what the numbers were measured on.
 - :class:`CachedSource`: a trajectory source that memoizes its flat outputs, so
   repeated flights along one trajectory do not re-evaluate it.
 
@@ -264,8 +265,61 @@ def cpu_model():
     return platform.processor() or platform.machine() or 'unknown'
 
 
+def speed_probe_ms(repeats=5):
+    """Median wall time (ms) of a fixed single-threaded workload, over ``repeats`` runs.
+
+    A Python loop of 200 000 float operations plus 200 small numpy products: about what
+    one control step spends its time on. Machines of the same CPU model can differ by
+    a factor of two or more (a host that shares its cores); this number lets two runs
+    of the report be compared.
+    """
+    matrix = np.random.default_rng(0).standard_normal((20, 20))
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        total = 0.0
+        for i in range(200_000):
+            total += i * 0.5
+        product = matrix
+        for _ in range(200):
+            product = np.tanh(product @ matrix)
+        times.append(time.perf_counter() - started)
+    return float(np.median(times) * 1e3)
+
+
+def cpu_times():
+    """The machine's cumulative CPU times (s) from /proc/stat, or None where there is none.
+
+    -> dict with ``busy``, ``idle`` and ``steal`` (time the host gave to other guests).
+    """
+    try:
+        fields = Path('/proc/stat').read_text().splitlines()[0].split()[1:]
+        ticks = [int(value) for value in fields]
+    except (OSError, IndexError, ValueError):
+        return None
+    hz = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
+    idle = ticks[3] + (ticks[4] if len(ticks) > 4 else 0)
+    steal = ticks[7] if len(ticks) > 7 else 0
+    return {'busy': (sum(ticks[:8]) - idle - steal) / hz, 'idle': idle / hz, 'steal': steal / hz}
+
+
+def steal_fraction(before, after):
+    """Share of the CPU time between two :func:`cpu_times` readings that the host took.
+
+    A virtual machine's "steal"; None if either reading is missing or no time passed.
+    """
+    if not before or not after:
+        return None
+    spans = {key: after[key] - before[key] for key in ('busy', 'idle', 'steal')}
+    total = sum(spans.values())
+    return spans['steal'] / total if total > 0 else None
+
+
 def machine_info():
-    """Dict: CPU model, logical cores, load average, OS, Python, numpy and CasADi versions."""
+    """Dict: CPU model, cores, load average, OS, Python, numpy and CasADi versions, speed.
+
+    The speed is :func:`speed_probe_ms`, with the :func:`cpu_times` beside it.
+    """
     import casadi
     try:
         load = list(os.getloadavg())
@@ -273,7 +327,8 @@ def machine_info():
         load = None
     return {'cpu': cpu_model(), 'cores': os.cpu_count(), 'load_average': load,
             'platform': platform.platform(), 'python': platform.python_version(),
-            'numpy': np.__version__, 'casadi': casadi.__version__}
+            'numpy': np.__version__, 'casadi': casadi.__version__,
+            'speed_probe_ms': speed_probe_ms(), 'cpu_times': cpu_times()}
 
 
 # --- plotting and arguments ---------------------------------------------------------------

@@ -149,6 +149,21 @@ def _timing_note(machine):
             'trials ran on all cores (`--jobs`), the solve-time runs one at a time after them.')
 
 
+def _speed_lines(machine, machine_after):
+    """The speed probe and the host's steal over the run, where they were measured."""
+    lines = []
+    before, after = machine.get('speed_probe_ms'), machine_after.get('speed_probe_ms')
+    if before is not None and after is not None:
+        lines.append(f'- speed probe before/after (`common.speed_probe_ms`, a fixed single-'
+                     f'threaded workload; lower is faster): {before:.0f} / {after:.0f} ms. '
+                     'Wall times scale with it: compare it before comparing run times of two '
+                     'machines.')
+    steal = common.steal_fraction(machine.get('cpu_times'), machine_after.get('cpu_times'))
+    if steal is not None:
+        lines.append(f'- CPU time taken by the host during the run (steal): {100 * steal:.1f} %')
+    return lines
+
+
 def render(results, commands, durations, total, size, machine, machine_after, out, figures,
            failures=None):
     """The markdown page (str)."""
@@ -170,6 +185,7 @@ def render(results, commands, durations, total, size, machine, machine_after, ou
         f'{machine_after["load_average"]}',
         f'- {machine["platform"]}, Python {machine["python"]}, numpy {machine["numpy"]}, '
         f'CasADi {machine["casadi"]}',
+        *_speed_lines(machine, machine_after),
         _timing_note(machine),
         '',
         '## Choices that apply everywhere',

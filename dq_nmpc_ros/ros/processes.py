@@ -161,6 +161,17 @@ def _default_name(argv):
     return re.sub(r'[^A-Za-z0-9_.-]', '_', name) or 'process'
 
 
+def _default_stop_signals():
+    """In the child before exec: SIGINT and SIGTERM back to their default actions.
+
+    A shell's background job (``cmd &``, nohup) starts with SIGINT ignored, and its children
+    inherit that: Python then installs no KeyboardInterrupt handler and rclpy's nodes never
+    see the SIGINT that :meth:`NodeProcess.stop` sends first.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 class NodeProcess:
     """One child process (a ROS node or any program) in its own process group.
 
@@ -219,7 +230,8 @@ class NodeProcess:
         with self.log_path.open('ab') as log:
             self.popen = subprocess.Popen(
                 self.argv, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL,
-                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                preexec_fn=_default_stop_signals)
         return self
 
     def log_text(self):

@@ -129,7 +129,8 @@ class ReferenceConfig(ConfigBase):
       the reference at ``t, t + dt, ..., t + (n-1) dt``; it must reach beyond
       the controller's horizon (default 31 x 0.06 s spans 1.8 s, over the
       1.5 s horizon of N = 20 steps of 0.075 s); see :meth:`check_covers`.
-    - ``publish_rate_hz`` (Hz): window publish rate, >= 20.
+    - ``publish_rate_hz`` (Hz): window publish rate, >= 20 (default 25: each window
+      costs milliseconds of CPU to build and to read).
     """
 
     trajectory: str = 'hover'
@@ -138,7 +139,7 @@ class ReferenceConfig(ConfigBase):
     start_delay_s: float = 0.0
     window_points: int = 31
     window_dt_s: float = 0.06
-    publish_rate_hz: float = 50.0
+    publish_rate_hz: float = 25.0
     hover: HoverParams = dataclasses.field(default_factory=HoverParams)
     setpoint: SetpointParams = dataclasses.field(default_factory=SetpointParams)
     circle: CircleParams = dataclasses.field(default_factory=CircleParams)
