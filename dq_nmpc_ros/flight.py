@@ -1094,6 +1094,8 @@ def format_summary(summary):
         rows += [('link setpoint rate (Hz)', _fmt(link['setpoint_rate_hz'])),
                  ('link thrust clamps', _fmt(link['thrust_clamps'])),
                  ('link offboard / armed', f'{link["offboard"]} / {link["armed"]}')]
+    if 'speed_probe_ms' in summary:
+        rows.append(('machine speed probe (ms)', _fmt(summary['speed_probe_ms'])))
     rows.append(('bag', summary['bag']))
     width = max(len(label) for label, _ in rows)
     return '\n'.join(f'{label:<{width}}  {value}' for label, value in rows)
@@ -1146,6 +1148,10 @@ def main(argv=None):
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
     if summary is not None:
+        # Read after the processes stopped: how fast this machine runs one thread (timings and
+        # rates above scale with it; about 19 ms on the VMs the README's figures come from).
+        from dq_nmpc_ros.experiments.common import speed_probe_ms
+        summary['speed_probe_ms'] = speed_probe_ms()
         print(format_summary(summary), flush=True)
         if args.json:
             path = Path(args.json)

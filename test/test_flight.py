@@ -133,6 +133,7 @@ def test_flight_circle(tmp_path, ros_domain_env):
     assert summary['controller'] == 'dq' and summary['trajectory'] == 'circle'
     assert summary['duration_s'] == 8.0
     assert summary['bag'] == str(bag)
+    assert 0.0 < summary['speed_probe_ms'] < 10_000.0
     assert summary['pos_rmse_m'] < 0.05, summary
     assert summary['ori_rmse_rad'] < 0.1, summary
     # Odometry at 240 Hz with the 200 Hz cap: sane, not necessarily 200 Hz on a busy machine.
@@ -376,5 +377,8 @@ def test_summary_table_and_json_values():
                'bag': 'out/bag'}
     table = flight.format_summary(summary)
     assert 'position RMSE (m)' in table and '0.01' in table and 'n/a' in table
+    assert 'speed probe' not in table
+    assert 'machine speed probe (ms)  21.5' in flight.format_summary({**summary,
+                                                                     'speed_probe_ms': 21.5})
     assert flight._nan_to_none(summary)['ori_rmse_rad'] is None
     json.dumps(flight._nan_to_none(summary), allow_nan=False)
