@@ -1149,7 +1149,7 @@ def main(argv=None):
                 signal.signal(sig, handler)
     if summary is not None:
         # Read after the processes stopped: how fast this machine runs one thread (timings and
-        # rates above scale with it; about 19 ms on the VMs the README's figures come from).
+        # rates above scale with it; 18-20 ms on the README's VM type at its fastest).
         from dq_nmpc_ros.experiments.common import speed_probe_ms
         summary['speed_probe_ms'] = speed_probe_ms()
         print(format_summary(summary), flush=True)

@@ -26,9 +26,10 @@ _PROBE_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE',
 #: they are ready delivers (measured 233-240 Hz on an idle 2-core VM).
 SIM_ODOMETRY_HZ = 240.0
 SIM_RATE_FRACTION = 0.8
-#: dq_nmpc_ros.experiments.common.speed_probe_ms on the 2-core VMs the real-time targets were
-#: measured on (18-20 ms), and the reading above which the machine counts as too slow (at
-#: 36-40 ms the closed loops were seen at 60-90 % of their rate and 0.6 m RMSE).
+#: dq_nmpc_ros.experiments.common.speed_probe_ms at its fastest on this 2-core VM type
+#: (18-20 ms; readings up to 105 ms were seen on a busy host), and the reading above which the
+#: machine counts as too slow (at 36-40 ms the closed loops ran at 60-90 % of their rate and
+#: the PX4 chain at 0.6 m RMSE).
 REFERENCE_PROBE_MS = 19.0
 SLOW_PROBE_MS = 1.5 * REFERENCE_PROBE_MS
 
@@ -71,7 +72,7 @@ class MachineCheck:
         slowest = max(self.probes_ms)
         if slowest > SLOW_PROBE_MS:
             reasons.append(f'speed probe {slowest:.0f} ms > {SLOW_PROBE_MS:.1f} ms (about '
-                           f'{REFERENCE_PROBE_MS:.0f} ms on the machines the targets hold on)')
+                           f'{REFERENCE_PROBE_MS:.0f} ms on this VM type at its fastest)')
         return 'machine starved: ' + '; '.join(reasons) if reasons else ''
 
 
