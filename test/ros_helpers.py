@@ -3,7 +3,8 @@
 - :func:`node_argv`: the command line of ``python -m dq_nmpc_ros.<node>`` with a parameter
   file and ``-p`` overrides.
 - :func:`write_params`: a ROS 2 parameter file for one node from a nested dict.
-- :class:`MachineCheck`: whether the machine was too slow or busy to judge a real-time figure.
+- :class:`MachineCheck`: whether the machine was too slow or busy to judge a real-time figure;
+  :func:`stamp_rate_hz`: the rate of a list of stamps.
 - :class:`Probe`: an rclpy node in the test process (its own context, the test's domain and
   loopback-only discovery) that records topics, publishes, and sets/gets parameters of other
   nodes with ``AsyncParameterClient``. It spins only inside its own calls (``spin_for``,
@@ -18,13 +19,14 @@ import time
 import yaml
 
 from dq_nmpc_ros.paths import config_file
+from dq_nmpc_ros.ros.node_config import SimNodeConfig
 
 _PROBE_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE', 'ROS_DOMAIN_ID')
 
 
-#: The sim's odometry timer (Hz) and the share of it a machine that runs its processes when
-#: they are ready delivers (measured 233-240 Hz on an idle 2-core VM).
-SIM_ODOMETRY_HZ = 240.0
+#: The sim's odometry timer (Hz; config/sim.yaml keeps the default) and the share of it a
+#: machine that runs its processes when they are ready delivers (233-240 Hz on an idle VM).
+SIM_ODOMETRY_HZ = SimNodeConfig().odom_rate_hz
 SIM_RATE_FRACTION = 0.8
 #: dq_nmpc_ros.experiments.common.speed_probe_ms at its fastest on this 2-core VM type
 #: (18-20 ms; readings up to 105 ms were seen on a busy host), and the reading above which the
@@ -32,6 +34,14 @@ SIM_RATE_FRACTION = 0.8
 #: the PX4 chain at 0.6 m RMSE).
 REFERENCE_PROBE_MS = 19.0
 SLOW_PROBE_MS = 1.5 * REFERENCE_PROBE_MS
+
+
+def stamp_rate_hz(stamps_s):
+    """Messages per second (Hz) over stamps ``stamps_s`` (s), or None for fewer than two."""
+    stamps = sorted(stamps_s)
+    if len(stamps) < 2 or stamps[-1] <= stamps[0]:
+        return None
+    return (len(stamps) - 1) / (stamps[-1] - stamps[0])
 
 
 class MachineCheck:
@@ -61,12 +71,10 @@ class MachineCheck:
         measured window; ``nominal_hz``: the rate it was set to.
         """
         self.probes_ms.append(self._probe())
-        stamps = sorted(odometry_stamps_s)
-        if len(stamps) < 2 or stamps[-1] <= stamps[0]:
-            return 'no odometry to measure the machine by'
-        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        # No odometry at all is a failure for the test to find, not a sign of a slow machine.
+        rate = stamp_rate_hz(odometry_stamps_s)
         reasons = []
-        if rate < SIM_RATE_FRACTION * nominal_hz:
+        if rate is not None and rate < SIM_RATE_FRACTION * nominal_hz:
             reasons.append(f'the sim delivered {rate:.1f} Hz of its {nominal_hz:g} Hz '
                            f'(< {SIM_RATE_FRACTION:.0%})')
         slowest = max(self.probes_ms)

@@ -22,7 +22,7 @@ import time
 
 import pytest
 from nav_msgs.msg import Odometry
-from ros_helpers import node_argv, MachineCheck
+from ros_helpers import MachineCheck, node_argv, stamp_rate_hz
 from test_bridge_node import BRIDGE_READY, RosPeer, bridge_argv, free_udp_port, px4_sim_argv
 from test_ros_nodes import CIRCLE, CIRCLE_START, READY_TIMEOUT_S, tracking_rmse
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -88,14 +88,13 @@ def test_circle_through_the_px4_bridge_and_controller_loss(tmp_path, ros_domain_
             assert peer.diag('mode') == 'OFFBOARD' and peer.diag('forwarding') == 'True'
             flown = [(t, m) for t, m in odometry
                      if conv.stamp_to_seconds(m.header.stamp) >= start_s + 1.0]
-            duration = conv.stamp_to_seconds(flown[-1][1].header.stamp) - \
-                conv.stamp_to_seconds(flown[0][1].header.stamp)
+            flown_stamps = [conv.stamp_to_seconds(m.header.stamp) for _, m in flown]
+            duration = flown_stamps[-1] - flown_stamps[0]
             assert duration >= 10.0, duration
             rmse, worst = tracking_rmse(odometry, references, vehicle, start_s + 1.0)
             print(f'px4 end to end: position RMSE {rmse * 100:.2f} cm (max {worst * 100:.2f} '
                   f'cm) over {duration:.1f} s, mean setpoint rate {setpoint_rate:.1f} Hz, '
-                  f'thrust clamps {clamps}, odometry {(len(flown) - 1) / duration:.1f} Hz')
-            flown_stamps = [conv.stamp_to_seconds(m.header.stamp) for _, m in flown]
+                  f'thrust clamps {clamps}, odometry {stamp_rate_hz(flown_stamps):.1f} Hz')
             # Sanity bound only (the machine is shared): PX4 itself needs > 2 Hz.
             assert setpoint_rate > 10.0, setpoint_rate
 

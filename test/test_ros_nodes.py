@@ -20,7 +20,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from ros_helpers import Probe, node_argv, MachineCheck
+from ros_helpers import MachineCheck, Probe, node_argv, stamp_rate_hz
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from dq_nmpc_ros.ros import conversions as conv
@@ -122,7 +122,8 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
         # The odometry rate the sim delivered (ground truth is published with each odometry).
         stamps = [conv.stamp_to_seconds(m.header.stamp) for _, m in truth]
         stamps = [t for t in stamps if t >= start_s + 1.0]
-        odom_rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        odom_rate = stamp_rate_hz(stamps)
+        assert odom_rate is not None, 'no ground truth after the first second'
         expected = min(odom_rate, 200.0)
         print(f'odometry trigger: position RMSE {rmse * 100:.2f} cm (max {worst * 100:.2f} '
               f'cm), control rate {rate:.1f} Hz (odometry {odom_rate:.1f} Hz, cap 200 Hz), '
