@@ -35,11 +35,11 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'controller = dq_nmpc_ros.controller:main',
-            'sim = dq_nmpc_ros.sim:main',
-            'reference = dq_nmpc_ros.reference:main',
-            'px4_bridge = dq_nmpc_ros.px4_bridge:main',
-            'px4_sim = dq_nmpc_ros.px4_sim:main',
+            'controller = dq_nmpc_ros.ros.controller_node:main',
+            'sim = dq_nmpc_ros.ros.sim_node:main',
+            'reference = dq_nmpc_ros.ros.reference_node:main',
+            'px4_bridge = dq_nmpc_ros.ros.bridge_node:main',
+            'px4_sim = dq_nmpc_ros.tools.px4_sim:main',
         ],
     },
 )

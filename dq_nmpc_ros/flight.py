@@ -10,7 +10,8 @@ What it does (the job ``ros2 launch`` + ``ros2 bag record`` would do, without th
 1. picks a fresh random ``ROS_DOMAIN_ID`` with loopback-only discovery and the fast-discovery
    Fast DDS profile (:func:`dq_nmpc_ros.ros.processes.ros_environment`), for the children and
    for its own small monitor node;
-2. starts ``python -m dq_nmpc_ros.bag record`` (the bag, default ``out/flight-<time>/bag``) on
+2. starts ``python -m dq_nmpc_ros.tools.bag record`` (the bag, default
+   ``out/flight-<time>/bag``) on
    ``odom``, ``sim/ground_truth``, ``reference/trajectory``, ``cmd/rates_thrust``,
    ``cmd/wrench`` and ``diagnostics`` (+ ``px4/odom``, ``px4/battery`` with ``--px4``);
 3. starts the vehicle: the ``sim`` node placed at the reference's start, or with ``--px4`` the
@@ -59,9 +60,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dq_nmpc_ros.config_io import flatten, read_yaml, ros_parameters_block, unflatten
-from dq_nmpc_ros.paths import config_file
-from dq_nmpc_ros.ros.processes import ProcessGroup, ros_environment
+from dq_nmpc_ros.common.config_io import flatten, read_yaml, ros_parameters_block, unflatten
+from dq_nmpc_ros.common.paths import config_file
+from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES, ProcessGroup, ros_environment
 from dq_nmpc_ros.simulation.metrics import orientation_errors, position_errors, rmse
 
 TRAJECTORIES = ('hover', 'circle', 'lissajous')
@@ -258,8 +259,8 @@ def ros_args(node, user_params=None, overrides=None, remaps=None):
     return argv
 
 
-def _node_argv(module, *tail):
-    return [sys.executable, '-m', f'dq_nmpc_ros.{module}', *tail]
+def _node_argv(executable, *tail):
+    return [sys.executable, '-m', EXECUTABLE_MODULES[executable], *tail]
 
 
 def free_udp_port():
@@ -539,7 +540,7 @@ class FlightData:
     def __init__(self, bag, truth_topic, vehicle, input_topic='odom'):
         from rclpy.serialization import deserialize_message
 
-        from dq_nmpc_ros.bag import full_topic, message_class, read_raw
+        from dq_nmpc_ros.tools.bag import full_topic, message_class, read_raw
         from dq_nmpc_ros.ros.conversions import (
             odometry_to_state, stamp_to_seconds, trajectory_to_samples,
         )

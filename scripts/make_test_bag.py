@@ -42,10 +42,10 @@ CHECKOUT = Path(__file__).resolve().parent.parent
 if str(CHECKOUT) not in sys.path:
     sys.path.insert(0, str(CHECKOUT))
 
-from dq_nmpc_ros.bag import read_bag, write_bag  # noqa: E402
+from dq_nmpc_ros.tools.bag import read_bag, write_bag  # noqa: E402
 from dq_nmpc_ros.controllers.config import ControllerConfig  # noqa: E402
 from dq_nmpc_ros.controllers.nmpc import NmpcController  # noqa: E402
-from dq_nmpc_ros.paths import config_file  # noqa: E402
+from dq_nmpc_ros.common.paths import config_file  # noqa: E402
 from dq_nmpc_ros.ros import conversions as conv  # noqa: E402
 from dq_nmpc_ros.ros.controller_node import ControllerNode, WindowSampler  # noqa: E402
 from dq_nmpc_ros.simulation import Plant  # noqa: E402

@@ -1,6 +1,6 @@
 """Shared helpers of the ROS tests: node processes and an in-process probe node.
 
-- :func:`node_argv`: the command line of ``python -m dq_nmpc_ros.<node>`` with a parameter
+- :func:`node_argv`: the command line of ``python -m <the node's module>`` with a parameter
   file and ``-p`` overrides.
 - :func:`write_params`: a ROS 2 parameter file for one node from a nested dict.
 - :class:`MachineCheck`: whether the machine was too slow or busy to judge a real-time figure;
@@ -18,8 +18,9 @@ import time
 
 import yaml
 
-from dq_nmpc_ros.paths import config_file
+from dq_nmpc_ros.common.paths import config_file
 from dq_nmpc_ros.ros.node_config import SimNodeConfig
+from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES
 
 _PROBE_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE', 'ROS_DOMAIN_ID')
 
@@ -93,11 +94,11 @@ def _param_text(value):
 
 
 def node_argv(node, params_file='default', overrides=None):
-    """``[python, -m, dq_nmpc_ros.<node>, --ros-args, --params-file F, -p k:=v ...]``.
+    """``[python, -m, <module of node>, --ros-args, --params-file F, -p k:=v ...]``.
 
     ``params_file``: a path, ``'default'`` (the shipped ``config/<node>.yaml``) or None.
     """
-    argv = [sys.executable, '-m', f'dq_nmpc_ros.{node}', '--ros-args']
+    argv = [sys.executable, '-m', EXECUTABLE_MODULES[node], '--ros-args']
     if params_file == 'default':
         params_file = config_file(f'{node}.yaml')
     if params_file is not None:

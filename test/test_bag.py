@@ -1,4 +1,4 @@
-"""dq_nmpc_ros.bag: real rosbag2 files (rosbags), play/record between real rclpy processes."""
+"""dq_nmpc_ros.tools.bag: real rosbag2 files (rosbags), play/record between rclpy processes."""
 
 import json
 import re
@@ -10,7 +10,7 @@ import time
 import pytest
 from rclpy.serialization import deserialize_message
 
-from dq_nmpc_ros.bag import bag_info, read_bag, read_raw, write_bag
+from dq_nmpc_ros.tools.bag import bag_info, read_bag, read_raw, write_bag
 from dq_nmpc_ros.ros.processes import NodeProcess
 
 ODOM_TYPE = 'nav_msgs/msg/Odometry'
@@ -123,7 +123,7 @@ def test_write_read_round_trip_and_info(tmp_path, storage, ros_domain_env):
     assert [m[3].points[0].transforms[0].translation.x for m in only] == [0.0, 1.0, 2.0, 3.0,
                                                                           4.0]
 
-    result = NodeProcess([sys.executable, '-m', 'dq_nmpc_ros.bag', 'info', str(bag)],
+    result = NodeProcess([sys.executable, '-m', 'dq_nmpc_ros.tools.bag', 'info', str(bag)],
                          env=ros_domain_env, log_path=tmp_path / 'info.log').start()
     assert result.wait(timeout=60) == 0
     text = result.log_text()
@@ -149,7 +149,7 @@ def test_rosbags_reads_what_write_bag_wrote(tmp_path):
 @pytest.mark.parametrize('command', ['info', 'play'])
 def test_bad_bag_path_exits_2_with_a_clear_error(tmp_path, command, ros_domain_env):
     missing = tmp_path / 'no_such_bag'
-    child = NodeProcess([sys.executable, '-m', 'dq_nmpc_ros.bag', command, str(missing)],
+    child = NodeProcess([sys.executable, '-m', 'dq_nmpc_ros.tools.bag', command, str(missing)],
                         env=ros_domain_env, log_path=tmp_path / 'bad.log').start()
     try:
         assert child.wait(timeout=60) == 2
@@ -159,7 +159,7 @@ def test_bad_bag_path_exits_2_with_a_clear_error(tmp_path, command, ros_domain_e
 
 
 def test_record_refuses_an_existing_folder(tmp_path, ros_domain_env):
-    child = NodeProcess([sys.executable, '-m', 'dq_nmpc_ros.bag', 'record', str(tmp_path),
+    child = NodeProcess([sys.executable, '-m', 'dq_nmpc_ros.tools.bag', 'record', str(tmp_path),
                          '--topics', 'odom'], env=ros_domain_env,
                         log_path=tmp_path / 'rec.log').start()
     try:
@@ -211,7 +211,7 @@ def test_play_delivers_every_message_in_order_at_the_rate(tmp_path, ros_domain_e
     with NodeProcess([sys.executable, str(script), str(received)], env=ros_domain_env,
                      log_path=tmp_path / 'listener.log') as listener:
         listener.wait_for_line('^ready$', timeout=30)
-        with NodeProcess([sys.executable, '-m', 'dq_nmpc_ros.bag', 'play', str(bag),
+        with NodeProcess([sys.executable, '-m', 'dq_nmpc_ros.tools.bag', 'play', str(bag),
                           '--rate', '2.0', '--remap', '/odom:=/odom_played',
                           '--wait-for-subscribers', '2', '--wait-timeout', '20'],
                          env=ros_domain_env, log_path=tmp_path / 'play.log') as player:
@@ -275,7 +275,7 @@ def test_record_a_live_topic_until_sigint(tmp_path, ros_domain_env, storage, rel
     script = tmp_path / 'talker.py'
     script.write_text(textwrap.dedent(PUBLISHER))
     out = tmp_path / 'recorded'
-    argv = [sys.executable, '-m', 'dq_nmpc_ros.bag', 'record', str(out), '--topics', 'odom',
+    argv = [sys.executable, '-m', 'dq_nmpc_ros.tools.bag', 'record', str(out), '--topics', 'odom',
             'not_published', '--storage', storage]
     if typed:
         argv += ['--types', f'odom={ODOM_TYPE}']

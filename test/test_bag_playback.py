@@ -9,7 +9,7 @@ conversions and core, offline, by the same script).
   the core today still gives the committed expectation (bit for bit: same code, same inputs;
   if this fails the core or config/controller.yaml changed: re-run
   ``scripts/make_test_bag.py --record-expectation``).
-- ``python -m dq_nmpc_ros.bag play`` (``--rate 0.25``: odometry every 40 ms of wall time, so
+- ``python -m dq_nmpc_ros.tools.bag play`` (``--rate 0.25``: odometry every 40 ms of wall time, so
   no message arrives while a solve still runs) into a controller process (odometry
   triggered, shipped parameters, ``max_odom_age_s: 0`` as the bag's stamps are old): one
   setpoint per odometry message, carrying its stamp, matching the expectation to
@@ -39,7 +39,7 @@ import pytest
 from geometry_msgs.msg import TwistStamped
 from ros_helpers import Probe, node_argv
 
-from dq_nmpc_ros.bag import bag_info, read_bag, read_raw
+from dq_nmpc_ros.tools.bag import bag_info, read_bag, read_raw
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import NodeProcess, ProcessGroup
 
@@ -114,7 +114,7 @@ def _play_into_controller(env, bag, log_dir, expected_count, rate=PLAY_RATE):
         probe.wait_for(lambda: probe.node.count_publishers(qos.TOPIC_CMD_RATES_THRUST) >= 1,
                        10.0, 'the controller on cmd/rates_thrust')
         probe.spin_for(0.3)  # let the match settle on both sides
-        player = group.start(_python_m('dq_nmpc_ros.bag', 'play', bag, '--rate', rate,
+        player = group.start(_python_m('dq_nmpc_ros.tools.bag', 'play', bag, '--rate', rate,
                                        '--wait-for-subscribers', 2, '--wait-timeout', 15),
                              name='play')
         deadline = time.monotonic() + 60.0
@@ -205,13 +205,13 @@ def _record_fresh(env, out, log_dir):
     (``odom_queue_depth``) and solves each in order.
     """
     recorder = NodeProcess(
-        _python_m('dq_nmpc_ros.bag', 'record', out, '--topics', 'odom',
+        _python_m('dq_nmpc_ros.tools.bag', 'record', out, '--topics', 'odom',
                   'reference/trajectory', '--types', f'odom={ODOM_TYPE}',
                   f'reference/trajectory={REFERENCE_TYPE}'),
         env=env, log_path=log_dir / f'{out.name}-record.log', name='record')
     with recorder:
         recorder.wait_for_line('recording to', 20.0)
-        player = NodeProcess(_python_m('dq_nmpc_ros.bag', 'play', BAG, '--rate', RECORD_RATE,
+        player = NodeProcess(_python_m('dq_nmpc_ros.tools.bag', 'play', BAG, '--rate', RECORD_RATE,
                                        '--wait-for-subscribers', 2, '--wait-timeout', 15),
                              env=env, log_path=log_dir / f'{out.name}-play.log', name='play')
         with player:

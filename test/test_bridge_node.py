@@ -33,7 +33,7 @@ def free_udp_port():
 
 def bridge_argv(port, *params):
     """Command line of the bridge listening on loopback ``port``; ``params``: 'name:=value'."""
-    argv = [sys.executable, '-m', 'dq_nmpc_ros.px4_bridge', '--ros-args',
+    argv = [sys.executable, '-m', 'dq_nmpc_ros.ros.bridge_node', '--ros-args',
             '-p', f'url:=udpin:127.0.0.1:{port}']
     for param in params:
         argv += ['-p', param]
@@ -41,7 +41,7 @@ def bridge_argv(port, *params):
 
 
 def px4_sim_argv(port, *extra):
-    return [sys.executable, '-m', 'dq_nmpc_ros.px4_sim', '--url', f'udpout:127.0.0.1:{port}',
+    return [sys.executable, '-m', 'dq_nmpc_ros.tools.px4_sim', '--url', f'udpout:127.0.0.1:{port}',
             '--telemetry-rate', '50', *extra]
 
 
@@ -317,7 +317,7 @@ def test_wrench_thrust_and_mocap_forwarding(tmp_path, ros_domain_env, peer_facto
     from nav_msgs.msg import Odometry
 
     from dq_nmpc_ros.algebra import quat_from_axis_angle
-    from dq_nmpc_ros.mavlink.link import mavlink2, open_connection, read_messages
+    from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
 
     port = free_udp_port()
     autopilot = open_connection(f'udpout:127.0.0.1:{port}', 1, 1)  # plays PX4
@@ -408,7 +408,7 @@ def test_bad_parameters_exit_with_a_clear_message(tmp_path, ros_domain_env):
 
 def test_bridge_node_config_loads_the_shipped_file_and_refuses_bad_values():
     from dq_nmpc_ros.mavlink.config import BridgeConfig
-    from dq_nmpc_ros.paths import config_file
+    from dq_nmpc_ros.common.paths import config_file
     from dq_nmpc_ros.ros.bridge_node import BridgeNodeConfig
 
     config = BridgeNodeConfig.from_yaml(config_file('bridge.yaml'), node='px4_bridge')

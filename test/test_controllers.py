@@ -17,15 +17,15 @@ import numpy as np
 import pytest
 
 from dq_nmpc_ros.algebra import quat_from_axis_angle
-from dq_nmpc_ros.config_io import flatten, read_yaml, ros_parameters_block
+from dq_nmpc_ros.common.config_io import flatten, read_yaml, ros_parameters_block
 from dq_nmpc_ros.controllers.baseline_ocp import BaselineOcp, attitude_error
 from dq_nmpc_ros.controllers.config import BaselineWeights, ControllerConfig, DqWeights
 from dq_nmpc_ros.controllers.dq_ocp import DqOcp
 from dq_nmpc_ros.controllers.nmpc import NmpcController
 from dq_nmpc_ros.controllers.ocp import (
-    REFERENCE_SIZE, hover_reference, make_ocp, pack_reference, references_from_samples,
-    split_reference,
+    hover_reference, make_ocp, pack_reference, references_from_samples,
 )
+from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE, split_reference
 from dq_nmpc_ros.simulation import hover_state
 from dq_nmpc_ros.trajectories import Circle, sample_reference
 from dq_nmpc_ros.vehicles import VehicleConfig

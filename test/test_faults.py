@@ -24,7 +24,7 @@ from ros_helpers import Probe, node_argv, write_params
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from dq_nmpc_ros.algebra import quat_from_axis_angle
-from dq_nmpc_ros.paths import config_file
+from dq_nmpc_ros.common.paths import config_file
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import NodeProcess, ProcessGroup
@@ -698,7 +698,8 @@ def test_malformed_mavlink_and_foreign_systems_are_ignored_and_counted(ros_domai
                                                                         tmp_path):
     from test_bridge_node import BRIDGE_READY, RosPeer, bridge_argv, free_udp_port
 
-    from dq_nmpc_ros.mavlink.link import mavlink2, open_connection, px4_custom_mode
+    from dq_nmpc_ros.mavlink.commands import px4_custom_mode
+    from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection
 
     port = free_udp_port()
     autopilot = open_connection(f'udpout:127.0.0.1:{port}', 1, 1)

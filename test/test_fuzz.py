@@ -29,7 +29,8 @@ from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
-from dq_nmpc_ros.mavlink.link import MavlinkLink, mavlink2, open_connection, read_messages
+from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
+from dq_nmpc_ros.mavlink.link import MavlinkLink
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.vehicles import load_vehicle
 

@@ -12,7 +12,7 @@ from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply, quat_to_mat
 from dq_nmpc_ros.mavlink import frames
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.mavlink.thrust_map import ThrustMap, ThrustMapConfig, fit_polynomial
-from dq_nmpc_ros.paths import config_file
+from dq_nmpc_ros.common.paths import config_file
 
 SEEDED = settings(derandomize=True, max_examples=200, deadline=None)
 

@@ -9,10 +9,10 @@ import pytest
 
 from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply
 from dq_nmpc_ros.mavlink.config import BridgeConfig
-from dq_nmpc_ros.mavlink.link import (
-    MavlinkLink, connection_string, load_signing_key, mavlink2, open_connection,
-    px4_custom_mode, px4_main_mode,
-)
+from dq_nmpc_ros.mavlink.commands import px4_custom_mode, px4_main_mode
+from dq_nmpc_ros.mavlink.connection import connection_string, mavlink2, open_connection
+from dq_nmpc_ros.mavlink.link import MavlinkLink
+from dq_nmpc_ros.mavlink.signing import load_signing_key
 
 KEY = bytes(range(32))
 

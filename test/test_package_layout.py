@@ -12,6 +12,7 @@ import pytest
 from colcon_helpers import CHECKOUT, EXECUTABLES, PACKAGE, find_executable
 
 import dq_nmpc_ros
+from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES
 
 _READ_SETUP = '''
 import json, sys
@@ -41,7 +42,7 @@ def test_setup_declares_the_five_console_scripts(setup_info):
     for line in setup_info['entry_points']['console_scripts']:
         name, target = (part.strip() for part in line.split('='))
         scripts[name] = target
-    assert scripts == {exe: f'{PACKAGE}.{exe}:main' for exe in EXECUTABLES}
+    assert scripts == {exe: f'{EXECUTABLE_MODULES[exe]}:main' for exe in EXECUTABLES}
 
 
 def test_setup_installs_marker_package_xml_config_and_launch(setup_info):
@@ -136,7 +137,7 @@ def test_colcon_build_installs_executables_and_share_files(colcon_install):
 def test_installed_copy_imports_and_finds_its_config(colcon_install, tmp_path):
     # From the install tree alone (checkout off PYTHONPATH), as after `source install/setup.bash`.
     env = colcon_helpers.install_env(colcon_install)
-    code = ('import json, dq_nmpc_ros, dq_nmpc_ros.paths as p; '
+    code = ('import json, dq_nmpc_ros, dq_nmpc_ros.common.paths as p; '
             'print(json.dumps([dq_nmpc_ros.__file__, str(p.config_dir())]))')
     result = subprocess.run([sys.executable, '-c', code], cwd=tmp_path, env=env,
                             stdin=subprocess.DEVNULL, capture_output=True, text=True,

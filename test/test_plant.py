@@ -311,7 +311,7 @@ def test_invalid_rate_loop_config_names_the_field(field, value):
 
 
 def test_shipped_sim_yaml_loads():
-    from dq_nmpc_ros.paths import config_file
+    from dq_nmpc_ros.common.paths import config_file
 
     config = PlantConfig.from_yaml(config_file('sim.yaml'), node='sim', section='plant')
     assert config == PlantConfig()

@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 from dq_nmpc_ros.mavlink.config import BridgeConfig
-from dq_nmpc_ros.mavlink.link import (
-    PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL, MavlinkLink, mavlink2,
-)
+from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL
+from dq_nmpc_ros.mavlink.connection import mavlink2
+from dq_nmpc_ros.mavlink.link import MavlinkLink
 
 ROOT = Path(__file__).resolve().parent.parent
 HOVER = 0.5  # config/bridge.yaml's hover_thrust_normalized: m g in the linear map
@@ -50,7 +50,7 @@ def sim():
     link = MavlinkLink(BridgeConfig(url=f'udpin:127.0.0.1:{port}', command_ack_timeout_s=2.0))
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     process = subprocess.Popen(
-        [sys.executable, '-m', 'dq_nmpc_ros.px4_sim', '--url', f'udpout:127.0.0.1:{port}',
+        [sys.executable, '-m', 'dq_nmpc_ros.tools.px4_sim', '--url', f'udpout:127.0.0.1:{port}',
          '--duration', '120', '--telemetry-rate', '50', '--initial-position', '0', '0', '2'],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -141,7 +141,7 @@ def test_sigint_exits_cleanly(sim):
 
 
 def test_sim_params_vehicle_and_argument_checks(tmp_path):
-    from dq_nmpc_ros import px4_sim
+    from dq_nmpc_ros.tools import px4_sim
 
     params = tmp_path / 'sim.yaml'
     params.write_text('sim:\n  ros__parameters:\n    plant:\n      mass_factor: 1.1\n')

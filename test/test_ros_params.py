@@ -10,9 +10,9 @@ from nav_msgs.msg import Odometry
 from ros_helpers import Probe, node_argv, write_params
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from dq_nmpc_ros.config_io import flatten, read_yaml, ros_parameters_block
+from dq_nmpc_ros.common.config_io import flatten, read_yaml, ros_parameters_block
 from dq_nmpc_ros.controllers.ocp import pack_reference
-from dq_nmpc_ros.paths import config_file
+from dq_nmpc_ros.common.paths import config_file
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.node_config import ControllerNodeConfig, SimNodeConfig

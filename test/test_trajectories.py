@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dq_nmpc_ros.paths import config_file
+from dq_nmpc_ros.common.paths import config_file
 from dq_nmpc_ros.trajectories import (
     Circle, Delayed, FlatOutput, Hover, Lissajous, PhaseRamp, ReferenceConfig, Sampled,
     Setpoint, make_trajectory, paper_trajectory,

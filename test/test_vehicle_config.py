@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 import yaml
 
-from dq_nmpc_ros.config_io import ConfigBase, flatten, read_yaml, ros_parameters_block, unflatten
-from dq_nmpc_ros.paths import config_dir
+from dq_nmpc_ros.common.config_io import (
+    ConfigBase, flatten, read_yaml, ros_parameters_block, unflatten,
+)
+from dq_nmpc_ros.common.paths import config_dir
 from dq_nmpc_ros.vehicles import VehicleConfig, load_vehicle
 
 PAPER_INERTIA = (0.00305587, 0.00159695, 0.00159687)

@@ -12,7 +12,7 @@ from dq_nmpc_ros.algebra.backend import ops_for
 from dq_nmpc_ros.algebra.quaternion import (
     quat_conjugate, quat_multiply, short_way_sign, vector_part,
 )
-from dq_nmpc_ros.controllers.ocp import OcpDefinition, split_reference
+from dq_nmpc_ros.controllers.ocp_definition import OcpDefinition, split_reference
 from dq_nmpc_ros.vehicles.dynamics import newton_euler_dynamics
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from dq_nmpc_ros.algebra.backend import ops_for
 from dq_nmpc_ros.algebra.dual_quaternion import dq_error, dq_from_pose, dq_log
-from dq_nmpc_ros.controllers.ocp import OcpDefinition, split_reference
+from dq_nmpc_ros.controllers.ocp_definition import OcpDefinition, split_reference
 from dq_nmpc_ros.vehicles.dynamics import dq_dynamics, dq_to_ne_state, ne_to_dq_state
 
 

@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.controllers.codegen import compile_function
-from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE
+from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE
 
 #: Inputs and outputs of the linearization function, in order.
 INPUTS = ('w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds', 'lam_a', 'lam_x')

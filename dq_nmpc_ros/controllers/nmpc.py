@@ -26,7 +26,8 @@ import numpy as np
 from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
-from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE, make_ocp
+from dq_nmpc_ros.controllers.ocp import make_ocp
+from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE
 from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
 from dq_nmpc_ros.vehicles.dynamics import NE_STATE_SIZE
 

@@ -53,7 +53,7 @@ class SolveStats:
 
 
 class SqpSolver:
-    """Gauss-Newton SQP on an :class:`~.ocp.OcpDefinition`."""
+    """Gauss-Newton SQP on an :class:`~.ocp_definition.OcpDefinition`."""
 
     def __init__(self, ocp, compile_code=None):
         config = ocp.config

@@ -2,7 +2,7 @@
 
 import dataclasses
 
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 from dq_nmpc_ros.mavlink.thrust_map import ThrustMapConfig
 
 #: URL schemes :class:`dq_nmpc_ros.mavlink.link.MavlinkLink` accepts.

@@ -5,353 +5,30 @@ driven by the caller: :meth:`MavlinkLink.poll` reads every pending byte,
 updates the vehicle state and telemetry and sends the 1 Hz companion heartbeat
 when due (:meth:`MavlinkLink.tick`). Frames: the public API speaks ROS frames
 (world ENU, body FLU, scalar-first quaternions body -> world); the conversion
-to PX4's NED/FRD happens in :mod:`dq_nmpc_ros.mavlink.frames` only.
-
-Importing this module selects MAVLink 2 (``MAVLINK20=1``) and the ``common``
-dialect in pymavlink's ``mavutil``; that choice is process-wide in pymavlink.
+to PX4's NED/FRD happens in :mod:`dq_nmpc_ros.mavlink.frames` only. Transport, signing,
+telemetry types and the command protocol live in their own modules next to this one.
 """
 
 import collections
-import dataclasses
 import math
-import os
 import select
 import time
-from pathlib import Path
 
-import numpy as np
-
-os.environ['MAVLINK20'] = '1'
-
-from pymavlink import mavutil  # noqa: E402  (needs MAVLINK20 set first)
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from dq_nmpc_ros.algebra import as_finite_vector  # noqa: E402
-from dq_nmpc_ros.mavlink import frames  # noqa: E402
-from dq_nmpc_ros.mavlink.config import URL_SCHEMES, BridgeConfig  # noqa: E402
-
-DIALECT = 'common'
-
-#: PX4 main modes (``custom_mode`` bits 16-23), from PX4's ``px4_custom_mode.h``.
-PX4_MAIN_MODES = {'MANUAL': 1, 'ALTCTL': 2, 'POSCTL': 3, 'AUTO': 4, 'ACRO': 5,
-                  'OFFBOARD': 6, 'STABILIZED': 7, 'RATTITUDE': 8}
-PX4_MAIN_MODE_OFFBOARD = PX4_MAIN_MODES['OFFBOARD']
-PX4_MAIN_MODE_POSCTL = PX4_MAIN_MODES['POSCTL']
-
-#: SET_ATTITUDE_TARGET type_mask: ignore the attitude (bit 7); rates and thrust used.
-TYPE_MASK_RATES_THRUST = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-#: param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces arming/disarming in PX4.
-ARM_FORCE_MAGIC = 21196
-#: A setpoint gap longer than this (s) means the stream fell below 2 Hz and restarts.
-STREAM_MAX_GAP_S = 0.5
-#: PX4 needs the offboard setpoint stream faster than this (Hz) before OFFBOARD.
-STREAM_MIN_RATE_HZ = 2.0
+from dq_nmpc_ros.algebra import as_finite_vector
+from dq_nmpc_ros.mavlink import frames
+from dq_nmpc_ros.mavlink.commands import (
+    ARM_FORCE_MAGIC, PX4_MAIN_MODE_OFFBOARD, TYPE_MASK_RATES_THRUST, CommandResult,
+    PendingCommand, px4_main_mode,
+)
+from dq_nmpc_ros.mavlink.config import BridgeConfig
+from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
+from dq_nmpc_ros.mavlink.signing import load_signing_key, refuse_unsigned
+from dq_nmpc_ros.mavlink.telemetry import (
+    STATE_FIELDS, STREAM_MIN_RATE_HZ, Attitude, Battery, LinkCounters, LocalPosition, Odometry,
+    SetpointStream, StatusText, VehicleState, state_fields_finite, unit_or_none,
+)
 
 _UINT16_MAX = 65535
-
-
-def px4_custom_mode(main_mode, sub_mode=0):
-    """HEARTBEAT ``custom_mode`` of a PX4 main mode (bits 16-23) and sub mode (bits 24-31)."""
-    return ((int(main_mode) & 0xFF) << 16) | ((int(sub_mode) & 0xFF) << 24)
-
-
-def px4_main_mode(custom_mode):
-    """PX4 main mode (bits 16-23) of a HEARTBEAT ``custom_mode``."""
-    return (int(custom_mode) >> 16) & 0xFF
-
-
-def connection_string(url):
-    """Our URL -> (pymavlink device string, extra mavlink_connection keyword arguments).
-
-    ``serial:/dev/ttyACM0:921600`` -> ``('/dev/ttyACM0', {'baud': 921600})``;
-    ``udpin:H:P``, ``udpout:H:P`` and ``tcp:H:P`` pass through. Raises
-    ValueError for any other scheme or a malformed address.
-    """
-    if not isinstance(url, str) or ':' not in url:
-        raise ValueError(f'MAVLink url must look like scheme:address, got {url!r}')
-    scheme, rest = url.split(':', 1)
-    if scheme not in URL_SCHEMES:
-        raise ValueError(f'MAVLink url scheme must be one of {URL_SCHEMES}, got {url!r}')
-    if scheme == 'serial':
-        device, sep, baud = rest.rpartition(':')
-        if not sep or not device or not baud.isdigit() or int(baud) <= 0:
-            raise ValueError(f'serial url must be serial:DEVICE:BAUD, got {url!r}')
-        return device, {'baud': int(baud)}
-    host, sep, port = rest.rpartition(':')
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ValueError(f'{scheme} url must be {scheme}:HOST:PORT, got {url!r}')
-    if scheme == 'tcp':
-        return url, {'retries': 1, 'reconnect_delay': 0.2}
-    return url, {}
-
-
-def open_connection(url, source_system, source_component):
-    """Open a MAVLink 2 ``common``-dialect pymavlink connection for ``url``.
-
-    Raises ValueError for a bad URL and OSError if the port cannot be opened
-    (RuntimeError for a serial URL without pyserial installed).
-    """
-    device, kwargs = connection_string(url)
-    try:
-        conn = mavutil.mavlink_connection(device, source_system=source_system,
-                                          source_component=source_component,
-                                          dialect=DIALECT, **kwargs)
-    except ModuleNotFoundError as error:
-        raise RuntimeError(f'cannot open {url!r}: {error} (pip install pyserial)') from error
-    conn.robust_parsing = True
-    conn.mav.robust_parsing = True
-    return conn
-
-
-def load_signing_key(path):
-    """Read a MAVLink 2 signing key file: 32 raw bytes or 64 hex characters -> bytes (32,)."""
-    data = Path(path).read_bytes() if Path(path).is_file() else None
-    if data is None:
-        raise ValueError(f'signing key file not found: {path!r}')
-    if len(data) == 32:
-        return data
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode('ascii'))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise ValueError(f'signing key file {path!r} must hold 32 raw bytes or 64 hex characters, '
-                     f'got {len(data)} bytes')
-
-
-def refuse_unsigned(mav, msg_id):
-    """``allow_unsigned_callback`` that refuses every unsigned (or badly signed) message."""
-    return False
-
-
-def read_messages(conn, max_reads=1000):
-    """Read all pending bytes of a pymavlink connection -> list of parsed messages.
-
-    Includes ``BAD_DATA`` messages for malformed bytes (robust parsing). On UDP
-    a frame never spans datagrams, so bytes left over at the end of a datagram
-    are dropped as one ``BAD_DATA`` instead of swallowing the next datagram.
-    Raises nothing for bad input; OSError from the port propagates.
-    """
-    messages = []
-    datagrams = isinstance(conn, mavutil.mavudp)
-    for _ in range(max_reads):
-        data = conn.recv() if datagrams else conn.recv(4096)
-        if not data:
-            break
-        messages.extend(conn.mav.parse_buffer(data) or [])
-        if datagrams:
-            messages.extend(conn.mav.parse_buffer(b'') or [])
-            leftover = _reset_parser(conn.mav)
-            if leftover:
-                messages.append(mavlink2.MAVLink_bad_data(leftover, 'truncated datagram'))
-    if not datagrams:
-        messages.extend(conn.mav.parse_buffer(b'') or [])
-    return messages
-
-
-def _reset_parser(mav):
-    """Drop a MAVLink parser's partial frame; return the dropped bytes."""
-    leftover = bytes(mav.buf[mav.buf_index:])
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-    return leftover
-
-
-@dataclasses.dataclass
-class CommandResult:
-    """Outcome of a COMMAND_LONG: ``accepted``, MAV_RESULT code (None: no ACK), message."""
-
-    command: int
-    accepted: bool
-    result: int | None
-    message: str
-
-
-@dataclasses.dataclass
-class PendingCommand:
-    """A COMMAND_LONG waiting for its COMMAND_ACK; ``result`` is set when done."""
-
-    command: int
-    sent_s: float
-    deadline_s: float
-    result: CommandResult | None = None
-
-    @property
-    def done(self):
-        """True once an ACK arrived or the timeout passed."""
-        return self.result is not None
-
-
-@dataclasses.dataclass
-class VehicleState:
-    """The autopilot as its HEARTBEAT reports it.
-
-    ``connected``: a heartbeat arrived within the link-loss timeout;
-    ``link_lost``: heartbeats arrived before but stopped for longer than it.
-    """
-
-    heartbeat_count: int = 0
-    last_heartbeat_s: float | None = None
-    armed: bool = False
-    base_mode: int = 0
-    custom_mode: int = 0
-    main_mode: int = 0
-    system_status: int = 0
-    autopilot: int | None = None
-    vehicle_type: int | None = None
-    connected: bool = False
-    link_lost: bool = False
-
-    @property
-    def offboard(self):
-        """True if the main mode is OFFBOARD (6)."""
-        return self.main_mode == PX4_MAIN_MODE_OFFBOARD
-
-
-@dataclasses.dataclass
-class Attitude:
-    """ATTITUDE_QUATERNION in ROS frames: body FLU -> world ENU, rates (3,) rad/s FLU."""
-
-    q_enu_flu: np.ndarray
-    body_rates_flu: np.ndarray
-    time_boot_ms: int
-    received_s: float
-
-
-@dataclasses.dataclass
-class LocalPosition:
-    """LOCAL_POSITION_NED in ENU: position (3,) m, velocity (3,) m/s."""
-
-    position_enu: np.ndarray
-    velocity_enu: np.ndarray
-    time_boot_ms: int
-    received_s: float
-
-
-@dataclasses.dataclass
-class Odometry:
-    """ODOMETRY in ROS frames.
-
-    Position (3,) m world ENU, q body FLU -> world ENU, velocity (3,) m/s world
-    ENU, body rates (3,) rad/s FLU.
-    """
-
-    position_enu: np.ndarray
-    q_enu_flu: np.ndarray
-    velocity_enu: np.ndarray
-    body_rates_flu: np.ndarray
-    time_usec: int
-    estimator_type: int
-    received_s: float
-
-
-@dataclasses.dataclass
-class Battery:
-    """SYS_STATUS battery: voltage (V) and remaining (%), None where PX4 reports unknown."""
-
-    voltage_v: float | None
-    remaining_pct: float | None
-    received_s: float
-
-
-@dataclasses.dataclass
-class StatusText:
-    """A STATUSTEXT: MAV_SEVERITY (0 emergency .. 7 debug) and text."""
-
-    severity: int
-    text: str
-    received_s: float
-
-
-@dataclasses.dataclass
-class LinkCounters:
-    """Message counters: everything refused or ignored is counted, never raised."""
-
-    received: int = 0
-    malformed: int = 0
-    bad_signature: int = 0
-    unsigned_rejected: int = 0
-    unexpected_system: int = 0
-    io_errors: int = 0
-    heartbeats_sent: int = 0
-    setpoints_sent: int = 0
-    odometry_sent: int = 0
-    commands_sent: int = 0
-
-
-class SetpointStream:
-    """Tracks the setpoint stream: its rate over the last second and its age.
-
-    A gap longer than ``STREAM_MAX_GAP_S`` (rate below 2 Hz) restarts the stream.
-    Times in s from the link's clock.
-    """
-
-    def __init__(self):
-        self._times = collections.deque()
-        self.started_s = None
-        self.last_s = None
-
-    def record(self, now):
-        """Note one setpoint sent at ``now``."""
-        if self.last_s is None or now - self.last_s > STREAM_MAX_GAP_S:
-            self.started_s = now
-            self._times.clear()
-        self.last_s = now
-        self._times.append(now)
-        self._trim(now)
-
-    def _trim(self, now):
-        while self._times and self._times[0] <= now - 1.0:
-            self._times.popleft()
-
-    def rate_hz(self, now):
-        """Mean setpoint rate (Hz) over the last second (0 if stopped or < 2 samples)."""
-        if self.last_s is None or now - self.last_s > STREAM_MAX_GAP_S:
-            return 0.0
-        self._trim(now)
-        if len(self._times) < 2 or self._times[-1] <= self._times[0]:
-            return 0.0
-        return (len(self._times) - 1) / (self._times[-1] - self._times[0])
-
-    def duration_s(self, now):
-        """How long the current uninterrupted stream has run (0 if none)."""
-        if self.last_s is None or now - self.last_s > STREAM_MAX_GAP_S:
-            return 0.0
-        return now - self.started_s
-
-    def ready(self, now, min_duration_s):
-        """True if the stream runs faster than 2 Hz and has lasted ``min_duration_s``."""
-        return (self.duration_s(now) >= min_duration_s
-                and self.rate_hz(now) > STREAM_MIN_RATE_HZ)
-
-
-def _unit_or_none(q):
-    q = np.asarray(q, dtype=float)
-    norm = float(np.linalg.norm(q))
-    if not np.all(np.isfinite(q)) or norm < 0.5:
-        return None
-    return q / norm
-
-
-#: The state fields of the telemetry that becomes vehicle state: a message with any of them
-#: non-finite is refused (counted as malformed). Covariances may be NaN (MAVLink: unknown).
-_STATE_FIELDS = {
-    'ATTITUDE_QUATERNION': ('q1', 'q2', 'q3', 'q4', 'rollspeed', 'pitchspeed', 'yawspeed'),
-    'LOCAL_POSITION_NED': ('x', 'y', 'z', 'vx', 'vy', 'vz'),
-    'ODOMETRY': ('x', 'y', 'z', 'q', 'vx', 'vy', 'vz', 'rollspeed', 'pitchspeed', 'yawspeed'),
-}
-
-
-def _state_fields_finite(msg, fields):
-    """True if every named field (scalar or array) of a MAVLink message is finite."""
-    for name in fields:
-        value = getattr(msg, name)
-        values = value if isinstance(value, (list, tuple)) else [value]
-        if not all(math.isfinite(float(item)) for item in values):
-            return False
-    return True
 
 
 class MavlinkLink:
@@ -462,8 +139,8 @@ class MavlinkLink:
         handler = self._HANDLERS.get(msg_type)
         if handler is None:
             return None
-        fields = _STATE_FIELDS.get(msg_type)
-        if fields and not _state_fields_finite(msg, fields):
+        fields = STATE_FIELDS.get(msg_type)
+        if fields and not state_fields_finite(msg, fields):
             self.counters.malformed += 1  # NaN/inf telemetry must never become a ROS state
             return None
         value = handler(self, msg, now)
@@ -502,7 +179,7 @@ class MavlinkLink:
         return pending.result
 
     def _on_attitude_quaternion(self, msg, now):
-        q = _unit_or_none([msg.q1, msg.q2, msg.q3, msg.q4])
+        q = unit_or_none([msg.q1, msg.q2, msg.q3, msg.q4])
         if q is None:
             self.counters.malformed += 1
             return None
@@ -519,7 +196,7 @@ class MavlinkLink:
         return self.local_position
 
     def _on_odometry(self, msg, now):
-        q_ned_frd = _unit_or_none(msg.q)
+        q_ned_frd = unit_or_none(msg.q)
         if q_ned_frd is None:
             self.counters.malformed += 1
             return None

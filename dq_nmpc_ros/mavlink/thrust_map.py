@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
-from dq_nmpc_ros.config_io import ConfigBase, read_yaml, require, require_finite
-from dq_nmpc_ros.paths import config_dir
+from dq_nmpc_ros.common.config_io import ConfigBase, read_yaml, require, require_finite
+from dq_nmpc_ros.common.paths import config_dir
 
 MODELS = ('linear', 'polynomial')
 # Samples used to check that a fitted polynomial increases over the range.

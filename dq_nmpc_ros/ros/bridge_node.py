@@ -48,6 +48,7 @@ link is opened once); bad values make the node refuse to start with the reason.
 
 import dataclasses
 import math
+import sys
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -58,13 +59,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import BatteryState
 from std_srvs.srv import SetBool, Trigger
 
-from dq_nmpc_ros.config_io import require, require_finite
+from dq_nmpc_ros.common.config_io import require, require_finite
 from dq_nmpc_ros.mavlink.config import BridgeConfig
-from dq_nmpc_ros.mavlink.link import PX4_MAIN_MODES, MavlinkLink
+from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODES
+from dq_nmpc_ros.mavlink.link import MavlinkLink
 from dq_nmpc_ros.mavlink.thrust_map import ThrustMap
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
-from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError
+from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.ros.throttle import LogThrottle
 from dq_nmpc_ros.vehicles import load_vehicle
 
@@ -137,7 +139,7 @@ def mode_name(main_mode):
 # -- the node ----------------------------------------------------------------------------------
 
 class _Completion:
-    """Awaitable that finishes when a :class:`~dq_nmpc_ros.mavlink.link.PendingCommand` does.
+    """Awaitable that finishes when a :class:`~dq_nmpc_ros.mavlink.commands.PendingCommand` does.
 
     Inside an rclpy executor task a bare ``yield`` suspends the coroutine until the
     executor's next wake-up (at the latest the next poll-timer tick), so awaiting this
@@ -539,3 +541,12 @@ class BridgeNode(Node):
         """Close the MAVLink link, then destroy the node."""
         self.link.close()
         return super().destroy_node()
+
+
+def main(args=None):
+    """Executable ``px4_bridge``: spin until SIGINT/SIGTERM; exit code 0 (1: bad parameters)."""
+    return run_node(BridgeNode, args, 'px4_bridge')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

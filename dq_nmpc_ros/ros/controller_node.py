@@ -50,6 +50,7 @@ The log line ``controller ready`` appears once the solver is built and has solve
 import collections
 import dataclasses
 import math
+import sys
 import time
 
 import numpy as np
@@ -69,7 +70,7 @@ from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.node_config import (
     CONTROLLER_RANGES, CONTROLLER_READ_ONLY, ControllerNodeConfig,
 )
-from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError
+from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.ros.throttle import LogThrottle
 from dq_nmpc_ros.trajectories.flatness import sample_reference
 from dq_nmpc_ros.trajectories.sources import Setpoint
@@ -597,3 +598,12 @@ class ControllerNode(Node):
         self._window = []
         self._diag_time = time.monotonic()
         self._diag_published = self.counts['setpoints']
+
+
+def main(args=None):
+    """Executable ``controller``: spin until SIGINT/SIGTERM; exit code 0 (1: bad parameters)."""
+    return run_node(ControllerNode, args, 'controller')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

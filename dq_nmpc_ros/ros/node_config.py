@@ -11,7 +11,7 @@ declared in the parameter descriptors (the configs' ``validate()`` checks everyt
 
 import dataclasses
 
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS, ControllerConfig
 from dq_nmpc_ros.simulation.config import PlantConfig
 from dq_nmpc_ros.trajectories.config import ReferenceConfig

@@ -38,6 +38,16 @@ _SHM_DIR = Path('/dev/shm')
 DOMAIN_ID_MAX = 232
 """Largest ROS domain ID (Fast DDS port arithmetic); Linux hosts are safe up to 101."""
 
+EXECUTABLE_MODULES = {
+    'controller': 'dq_nmpc_ros.ros.controller_node',
+    'sim': 'dq_nmpc_ros.ros.sim_node',
+    'reference': 'dq_nmpc_ros.ros.reference_node',
+    'px4_bridge': 'dq_nmpc_ros.ros.bridge_node',
+    'px4_sim': 'dq_nmpc_ros.tools.px4_sim',
+    'bag': 'dq_nmpc_ros.tools.bag',
+}
+"""Executable (setup.py console script; ``bag``: ``python -m`` only) -> module with ``main``."""
+
 
 def _prepend_path(value, entry):
     """``entry`` first in the os.pathsep-separated ``value``, without duplicates."""
@@ -175,7 +185,7 @@ def _default_stop_signals():
 class NodeProcess:
     """One child process (a ROS node or any program) in its own process group.
 
-    ``argv``: the command, a list (e.g. ``[sys.executable, '-m', 'dq_nmpc_ros.sim',
+    ``argv``: the command, a list (e.g. ``[sys.executable, '-m', 'dq_nmpc_ros.ros.sim_node',
     '--ros-args', '--params-file', f]``). ``env``: its environment (default
     ``ros_environment(domain_id)``). stdout and stderr go to the log file ``log_path``
     (default: a new file in the temporary folder, kept after the process ends). Nothing runs

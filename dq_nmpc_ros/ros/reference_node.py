@@ -15,6 +15,8 @@ gravity the flatness uses; read-only). A live parameter change rebuilds the traj
 (the time origin is kept). Logs ``reference ready``.
 """
 
+import sys
+
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -22,7 +24,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.node_config import REFERENCE_RANGES, REFERENCE_READ_ONLY
-from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError
+from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.trajectories import ReferenceConfig, make_trajectory, sample_reference
 from dq_nmpc_ros.vehicles import load_vehicle
 
@@ -80,3 +82,12 @@ class ReferenceNode(Node):
     def _on_timer(self):
         self.pub.publish(self.window(self._now_s()))
         self.published += 1
+
+
+def main(args=None):
+    """Executable ``reference``: spin until SIGINT/SIGTERM; exit code 0 (1: bad parameters)."""
+    return run_node(ReferenceNode, args, 'reference')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -20,6 +20,7 @@
 Logs ``sim ready`` when it starts ticking.
 """
 
+import sys
 import time
 
 import numpy as np
@@ -31,7 +32,7 @@ from dq_nmpc_ros.algebra import quat_from_axis_angle
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.node_config import SIM_RANGES, SIM_READ_ONLY, SimNodeConfig
-from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError
+from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.simulation.plant import Plant
 from dq_nmpc_ros.vehicles import load_vehicle
 
@@ -137,3 +138,12 @@ class SimNode(Node):
                                                      cfg.body_frame))
         self.pub_truth.publish(conv.state_to_odometry(stamp_s, plant.state, cfg.world_frame,
                                                       cfg.body_frame))
+
+
+def main(args=None):
+    """Executable ``sim``: spin until SIGINT/SIGTERM; exit code 0 (1: bad parameters)."""
+    return run_node(SimNode, args, 'sim')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

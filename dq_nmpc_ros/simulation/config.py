@@ -2,7 +2,7 @@
 
 import dataclasses
 
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 
 INPUT_MODES = ('rates_thrust', 'wrench')
 

@@ -1,6 +1,6 @@
 """ReferenceConfig: which trajectory the reference node publishes, and how.
 
-Loaded like every config (:mod:`dq_nmpc_ros.config_io`), e.g. from the ROS
+Loaded like every config (:mod:`dq_nmpc_ros.common.config_io`), e.g. from the ROS
 parameter file ``config/reference.yaml`` with
 ``ReferenceConfig.from_yaml(path, node='reference')``. :func:`make_trajectory`
 turns it into a :class:`~dq_nmpc_ros.trajectories.base.TrajectorySource`.
@@ -9,7 +9,7 @@ turns it into a :class:`~dq_nmpc_ros.trajectories.base.TrajectorySource`.
 import dataclasses
 import math
 
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 from dq_nmpc_ros.trajectories.sources import (
     PAPER_AGGRESSIVE_V_MAX_M_S, PAPER_ROBUSTNESS_V_MAX_M_S, Circle, Delayed, Hover, Lissajous,
     Setpoint, paper_trajectory,

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
-from dq_nmpc_ros.paths import config_dir
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.paths import config_dir
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 PACKAGE = 'dq_nmpc_ros'
-_SOURCE_ROOT = Path(__file__).resolve().parent.parent
+_SOURCE_ROOT = Path(__file__).resolve().parents[2]
 
 
 def share_dirs():

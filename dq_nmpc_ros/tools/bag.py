@@ -1,6 +1,6 @@
 """rosbag2 files without rosbag2_py: record, play and inspect with ``rosbags`` and rclpy.
 
-Command line (``python -m dq_nmpc_ros.bag ...``; exit code 2 for bad arguments or bag paths)::
+Command line (``python -m dq_nmpc_ros.tools.bag ...``; exit code 2: bad arguments or bag paths)::
 
     record OUT_DIR --topics odom reference/trajectory [--duration S] [--storage mcap|sqlite3]
            [--types topic=pkg/msg/Type ...]
@@ -451,7 +451,7 @@ def play(bag_dir, rate=1.0, remaps=None, topics=None, start_delay=0.0,
 
 
 def _parser():
-    parser = argparse.ArgumentParser(prog='python -m dq_nmpc_ros.bag', description=__doc__
+    parser = argparse.ArgumentParser(prog='python -m dq_nmpc_ros.tools.bag', description=__doc__
                                      .split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
     rec = sub.add_parser('record', help='record live topics into a new bag')

@@ -1,6 +1,6 @@
 """A PX4-like autopilot on MAVLink around the simulator's plant (a plain process, no ROS).
 
-``python -m dq_nmpc_ros.px4_sim --url udpout:127.0.0.1:14540 [--vehicle FILE]
+``python -m dq_nmpc_ros.tools.px4_sim --url udpout:127.0.0.1:14540 [--vehicle FILE]
 [--sim-params FILE] [--duration S] [--telemetry-rate HZ]``
 
 It speaks PX4's side of the offboard API well enough to test the bridge:
@@ -38,12 +38,13 @@ import numpy as np
 from dq_nmpc_ros.algebra import quat_conjugate, quat_from_matrix, quat_log, quat_multiply, rotate
 from dq_nmpc_ros.mavlink import frames
 from dq_nmpc_ros.mavlink.config import BridgeConfig
-from dq_nmpc_ros.mavlink.link import (
-    PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL, STREAM_MIN_RATE_HZ, TYPE_MASK_RATES_THRUST,
-    SetpointStream, mavlink2, open_connection, px4_custom_mode, read_messages,
+from dq_nmpc_ros.mavlink.commands import (
+    PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL, TYPE_MASK_RATES_THRUST, px4_custom_mode,
 )
+from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
+from dq_nmpc_ros.mavlink.telemetry import STREAM_MIN_RATE_HZ, SetpointStream
 from dq_nmpc_ros.mavlink.thrust_map import ThrustMap
-from dq_nmpc_ros.paths import config_file
+from dq_nmpc_ros.common.paths import config_file
 from dq_nmpc_ros.vehicles import load_vehicle
 
 #: Bits of SET_ATTITUDE_TARGET.type_mask that make a setpoint unusable here.
@@ -329,8 +330,8 @@ class Px4Sim:
 
 
 def build_parser():
-    """Command-line options of ``python -m dq_nmpc_ros.px4_sim``."""
-    parser = argparse.ArgumentParser(prog='python -m dq_nmpc_ros.px4_sim',
+    """Command-line options of ``python -m dq_nmpc_ros.tools.px4_sim``."""
+    parser = argparse.ArgumentParser(prog='python -m dq_nmpc_ros.tools.px4_sim',
                                      description='PX4-like MAVLink autopilot around the plant.')
     parser.add_argument('--url', default='udpout:127.0.0.1:14540',
                         help='MAVLink URL (udpout:H:P, udpin:H:P, tcp:H:P, serial:DEV:BAUD)')

@@ -1,0 +1,1 @@
+"""Infrastructure shared by every layer: config types (config_io) and install paths."""
