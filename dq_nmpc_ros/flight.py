@@ -472,7 +472,8 @@ class Monitor:
 
     def pose(self):
         """Latest ``(position (3,) m, yaw rad)`` of the followed odometry, or None."""
-        from dq_nmpc_ros.ros.conversions import odometry_to_state, yaw_of
+        from dq_nmpc_ros.algebra import yaw_of
+        from dq_nmpc_ros.ros.conversions import odometry_to_state
         if self.truth is None:
             return None
         _, state, _ = odometry_to_state(self.truth)

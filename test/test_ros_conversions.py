@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
-from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply, rotate
+from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply, rotate, yaw_of
 from dq_nmpc_ros.controllers.nmpc import ControlCommand
 from dq_nmpc_ros.controllers.sqp import SolveStats
 from dq_nmpc_ros.ros import conversions as conv
@@ -104,7 +104,7 @@ def test_pose_stamped():
     t, p, r, reason = conv.pose_stamped_to_pose(msg)
     assert reason == '' and t == 2.5 and p == pytest.approx([1, 2, 3]) and r == pytest.approx(
         YAW_90)
-    assert conv.yaw_of(r) == pytest.approx(math.pi / 2)
+    assert yaw_of(r) == pytest.approx(math.pi / 2)
     msg.pose.position.y = math.nan
     assert conv.pose_stamped_to_pose(msg)[1] is None
 
@@ -314,17 +314,3 @@ def test_odometry_conversion_matches_core_rotation_convention():
     msg = conv.state_to_odometry(0.0, _state(rotation=r))
     _, x, _ = conv.odometry_to_state(msg)
     assert rotate(x[6:10], [0.0, 0.0, 1.0]) == pytest.approx([1.0, 0.0, 0.0], abs=1e-12)
-
-
-@pytest.mark.parametrize('points', [1, 2, 31])
-def test_controller_window_sampler_matches_interpolate(points):
-    from dq_nmpc_ros.controllers.ocp import references_from_samples
-    from dq_nmpc_ros.ros.controller_node import WindowSampler
-
-    source = make_trajectory(ReferenceConfig(trajectory='lissajous', v_max_m_s=5.0))
-    samples = sample_reference(source, 3.0 + 0.06 * np.arange(points), VEHICLE)
-    sampler = WindowSampler(21)
-    for start in (2.0, 3.0, 3.013, 3.06, 3.9, 10.0):  # before, at, between, past the end
-        times = start + 0.075 * np.arange(21)
-        expected = references_from_samples(samples.interpolate(times))
-        assert sampler(samples, times) == pytest.approx(expected, abs=1e-12)

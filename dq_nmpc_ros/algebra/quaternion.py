@@ -91,6 +91,15 @@ def rotate_inverse(r, v):
     return vector_part(quat_multiply(quat_multiply(quat_conjugate(r), pure(v)), r))
 
 
+def yaw_of(r):
+    """Heading (rad, in [-π, π]) of a body -> world rotation (4,), numpy only -> float.
+
+    The angle of the body x axis in the world x-y plane, from world x towards world y.
+    """
+    x_axis = rotate(np.asarray(r, dtype=float), np.array([1.0, 0.0, 0.0]))
+    return float(np.arctan2(x_axis[1], x_axis[0]))
+
+
 def short_way_sign(w):
     """Return +1 where the scalar part ``w >= 0`` and -1 elsewhere.
 

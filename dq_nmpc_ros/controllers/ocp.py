@@ -28,6 +28,18 @@ def references_from_samples(samples):
                           samples.body_rates, samples.thrust_n, samples.torque_n_m)
 
 
+def window_references(samples, times):
+    """(K, 17) stage references of a ReferenceSamples window at ``times`` (K,) s.
+
+    The same numbers as ``references_from_samples(samples.interpolate(times))``
+    (:meth:`ReferenceSamples.blend` interpolates for both; held past the window's ends),
+    without building a validated ReferenceSamples on every control step.
+    """
+    lerp, rotation, thrust = samples.blend(np.asarray(times, dtype=float))
+    return pack_reference(lerp(samples.position), lerp(samples.velocity), rotation,
+                          lerp(samples.body_rates), thrust, lerp(samples.torque_n_m))
+
+
 def hover_reference(position, yaw_rotation=(1.0, 0.0, 0.0, 0.0), mass_kg=1.0, gravity=9.81,
                     count=1):
     """(count, 17) references that hold ``position`` at rest with the given rotation."""

@@ -48,7 +48,6 @@ The log line ``controller ready`` appears once the solver is built and has solve
 """
 
 import collections
-import dataclasses
 import math
 import sys
 import time
@@ -60,11 +59,10 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from dq_nmpc_ros.algebra import (
-    quat_conjugate, quat_from_axis_angle, quat_log, quat_multiply,
-)
+from dq_nmpc_ros.algebra import quat_from_axis_angle, yaw_of
 from dq_nmpc_ros.controllers.nmpc import NmpcController
-from dq_nmpc_ros.controllers.ocp import hover_reference, pack_reference
+from dq_nmpc_ros.controllers.ocp import hover_reference, window_references
+from dq_nmpc_ros.estimation.mocap import MocapStateEstimator
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.node_config import (
@@ -72,17 +70,13 @@ from dq_nmpc_ros.ros.node_config import (
 )
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.ros.throttle import LogThrottle
-from dq_nmpc_ros.trajectories.flatness import sample_reference
-from dq_nmpc_ros.trajectories.sources import Setpoint
+from dq_nmpc_ros.trajectories.goal import plan_goal
 from dq_nmpc_ros.vehicles import load_vehicle
 
 #: The rate limiter's token bucket holds this many seconds of the cap (at least 2 tokens): the
 #: average rate over any such span stays <= rate_cap_hz, while solves lost to a busy CPU or
 #: jittery odometry can be made up right after.
 TOKEN_BUCKET_SPAN_S = 0.05
-#: Sampling of a goal's minimum-jerk move (s), and the most samples it may take.
-GOAL_SAMPLE_DT_S = 0.02
-GOAL_MAX_SAMPLES = 2000
 #: Timer trigger: deadline checks per control period (see ControllerNode.__init__).
 TIMER_OVERSAMPLING = 3
 TIMER_CATCH_UP = 3
@@ -90,24 +84,6 @@ TIMER_CATCH_UP = 3
 WATCHDOG_RATE_HZ = 20.0
 REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_order_stamp',
                  'clock_skew', 'invalid_reference', 'invalid_goal')
-
-
-class WindowSampler:
-    """Stage references (K, 17) from a reference window at K query times.
-
-    The same numbers as ``references_from_samples(samples.interpolate(times))``
-    (:meth:`ReferenceSamples.blend` does the interpolation for both), without building a
-    validated ReferenceSamples on every control step.
-    """
-
-    def __init__(self, count):
-        self.count = count
-
-    def __call__(self, samples, times):
-        """References (K, 17) of ``samples`` (ReferenceSamples) at ``times`` (K,) s."""
-        lerp, rotation, thrust = samples.blend(np.asarray(times, dtype=float))
-        return pack_reference(lerp(samples.position), lerp(samples.velocity), rotation,
-                              lerp(samples.body_rates), thrust, lerp(samples.torque_n_m))
 
 
 def _percentile(values, q):
@@ -131,7 +107,6 @@ class ControllerNode(Node):
                                f'(N = {cfg.nmpc.horizon_steps}, {cfg.nmpc.qp_solver}) for '
                                f'{self.vehicle.name}')
         self.controller = NmpcController(cfg.nmpc, self.vehicle)
-        self._sampler = WindowSampler(self.controller.N + 1)
         self._warm_up()
         self._init_state()
 
@@ -187,7 +162,7 @@ class ControllerNode(Node):
         self._reference = None         # ('hold', refs) | ('trajectory' | 'goal', samples)
         self._tokens = 2.0
         self._tokens_time = None
-        self._mocap = None             # (stamp_s, position, rotation, v, ω) of the filter
+        self._mocap = MocapStateEstimator(self.config.mocap_filter_cutoff_hz)
         self.refused = dict.fromkeys(REFUSAL_KINDS, 0)
         self._logged = set()
         self.counts = collections.Counter()
@@ -210,6 +185,7 @@ class ControllerNode(Node):
         """Take a validated new config live (ValueError if it needs a rebuild)."""
         if config.nmpc != self.config.nmpc:
             self.controller.update_config(config.nmpc)
+        self._mocap.cutoff_hz = config.mocap_filter_cutoff_hz
         self.config = config
 
     def _now_s(self):
@@ -257,28 +233,8 @@ class ControllerNode(Node):
             return
         if not self._stamp_ok(stamp_s):
             return
-        state = self._filter_mocap(stamp_s, position, rotation)
+        state = self._mocap.update(stamp_s, position, rotation)  # stamps checked: increasing
         self._accept_state(stamp_s, state, received, checked=True)
-
-    def _filter_mocap(self, stamp_s, position, rotation):
-        """Velocity and body rates of a pose stream: finite differences, first-order low-pass.
-
-        ``v_k = v_{k-1} + α ((p_k - p_{k-1}) / dt - v_{k-1})``, ``α = 1 - exp(-2π f_c dt)``,
-        and the same for ``ω = log(r_{k-1}* ⊗ r_k) / dt`` (body frame); zero at the start.
-        """
-        velocity, rates = np.zeros(3), np.zeros(3)
-        if self._mocap is not None:
-            t0, p0, r0, v0, w0 = self._mocap
-            dt = stamp_s - t0
-            alpha = 1.0 - math.exp(-2.0 * math.pi * self.config.mocap_filter_cutoff_hz * dt)
-            if np.dot(r0, rotation) < 0.0:
-                rotation = -rotation
-            raw_v = (position - p0) / dt
-            raw_w = quat_log(quat_multiply(quat_conjugate(r0), rotation)) / dt
-            velocity = v0 + alpha * (raw_v - v0)
-            rates = w0 + alpha * (raw_w - w0)
-        self._mocap = (stamp_s, position, rotation, velocity, rates)
-        return np.concatenate([position, velocity, rotation, rates])
 
     def _stamp_ok(self, stamp_s):
         last = self._last_stamp
@@ -330,7 +286,7 @@ class ControllerNode(Node):
             self._control_step()
 
     def _hold_references(self, state):
-        yaw = conv.yaw_of(state[6:10])
+        yaw = yaw_of(state[6:10])
         v = self.vehicle
         return hover_reference(state[0:3], quat_from_axis_angle([0.0, 0.0, 1.0], yaw),
                                v.mass_kg, v.gravity_m_s2, count=self.controller.N + 1)
@@ -380,17 +336,11 @@ class ControllerNode(Node):
                                          'the current pose)')
             return
         start_s, state, _ = self._latest
-        distance = float(np.linalg.norm(position - state[0:3]))
-        duration = max(self.config.goal_min_duration_s, distance / self.config.goal_speed_m_s)
-        source = Setpoint(state[0:3], conv.yaw_of(state[6:10]), position, conv.yaw_of(rotation),
-                          duration)
-        # Sampled once, densely, then interpolated like a trajectory window (the goal is held
-        # after the move: past the last sample the sampler holds it).
-        span = duration + self.controller.stage_times_s[-1]
-        step = max(GOAL_SAMPLE_DT_S, span / GOAL_MAX_SAMPLES)
-        times = np.arange(0.0, span + step, step)
-        samples = sample_reference(source, times, self.vehicle)
-        self._reference = ('goal', dataclasses.replace(samples, time_s=times + start_s))
+        cfg = self.config
+        samples, duration = plan_goal(state, start_s, position, rotation, self.vehicle,
+                                      cfg.goal_speed_m_s, cfg.goal_min_duration_s,
+                                      hold_s=self.controller.stage_times_s[-1])
+        self._reference = ('goal', samples)
         self.get_logger().info(f'goal {np.round(position, 3).tolist()}: minimum-jerk move '
                                f'over {duration:.2f} s, then hover')
 
@@ -398,7 +348,7 @@ class ControllerNode(Node):
         kind = self._reference[0]
         if kind == 'hold':
             return self._reference[1]
-        return self._sampler(self._reference[1], stamp_s + self.controller.stage_times_s)
+        return window_references(self._reference[1], stamp_s + self.controller.stage_times_s)
 
     # --- control ----------------------------------------------------------------------------
     def _odometry_age(self):

@@ -115,12 +115,6 @@ def _finite(name, values):
     return ''
 
 
-def yaw_of(rotation):
-    """Heading (rad) of a scalar-first body->world rotation: the angle of body x in the world."""
-    x_axis = rotate(rotation, np.array([1.0, 0.0, 0.0]))
-    return float(math.atan2(x_axis[1], x_axis[0]))
-
-
 # --- odometry --------------------------------------------------------------------------------
 def odometry_to_state(msg, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE):
     """``nav_msgs/Odometry`` -> ``(time_s, x13, '')`` or ``(time_s, None, reason)``.

@@ -35,7 +35,9 @@ import time
 
 import numpy as np
 
-from dq_nmpc_ros.algebra import quat_conjugate, quat_from_matrix, quat_log, quat_multiply, rotate
+from dq_nmpc_ros.algebra import (
+    quat_conjugate, quat_from_matrix, quat_log, quat_multiply, rotate, yaw_of,
+)
 from dq_nmpc_ros.mavlink import frames
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.mavlink.commands import (
@@ -85,12 +87,6 @@ def hold_command(state, hold_position, hold_yaw, mass_kg, gravity_m_s2, rate_lim
     rates = np.clip(HOLD_K_ATTITUDE * error, -np.asarray(rate_limits), np.asarray(rate_limits))
     thrust = mass_kg * float(np.dot(accel, rotate(r, [0.0, 0.0, 1.0])))
     return rates, max(thrust, 0.0)
-
-
-def yaw_of(r):
-    """Heading (rad, ENU, from x towards y) of a body -> world quaternion (4,)."""
-    x_axis = rotate(r, [1.0, 0.0, 0.0])
-    return float(np.arctan2(x_axis[1], x_axis[0]))
 
 
 class Px4Sim:

@@ -1,0 +1,1 @@
+"""State estimation from measurements, without ROS (mocap pose streams -> full state)."""
