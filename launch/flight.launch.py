@@ -4,7 +4,7 @@
 [trajectory:=circle]`` starts the ``sim``, ``reference`` and ``controller`` executables of
 package dq_nmpc_ros with the parameter files ``share/dq_nmpc_ros/config/{sim,reference,
 controller}.yaml``. Needs ``launch`` and ``launch_ros`` (not installed in the pip-only venv;
-there, use ``python -m dq_nmpc_ros.flight`` or ``scripts/run_flight.sh``).
+there, use ``python -m dq_nmpc_ros.tools.flight`` or ``scripts/run_flight.sh``).
 """
 
 import os

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Closed-loop flight with the checkout's venv (created/updated first); prints the tracking and
-# timing summary. Extra args go to `python -m dq_nmpc_ros.flight`.
+# timing summary. Extra args go to `python -m dq_nmpc_ros.tools.flight`.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -13,4 +13,4 @@ if [[ $# -eq 0 ]]; then
     set -- --trajectory circle --duration 20 --v-max 2.0 --controller dq --json out/flight.json
 fi
 cd "$ROOT"
-exec "$PY" -m dq_nmpc_ros.flight "$@"
+exec "$PY" -m dq_nmpc_ros.tools.flight "$@"

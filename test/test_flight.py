@@ -1,4 +1,4 @@
-"""``python -m dq_nmpc_ros.flight``: real closed-loop flights of separate ROS 2 processes.
+"""``python -m dq_nmpc_ros.tools.flight``: real closed-loop flights of separate ROS 2 processes.
 
 The flights run the orchestrator as a subprocess (it starts the recorder, sim or px4_sim +
 px4_bridge, controller and reference as processes of its own) on this test's own
@@ -23,7 +23,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dq_nmpc_ros import flight
+from dq_nmpc_ros.tools.flight import cli, metrics
+from dq_nmpc_ros.tools.flight import plan as flight_plan
+from dq_nmpc_ros.tools.flight import summary as flight_summary
 from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -63,7 +65,7 @@ def run_flight(env, *args, timeout=150.0, interrupt_after=None):
     ``interrupt_after``: a regex; once stdout shows it, send SIGINT to the orchestrator.
     Asserts that no child it started outlives it.
     """
-    argv = [sys.executable, '-m', 'dq_nmpc_ros.flight', *map(str, args)]
+    argv = [sys.executable, '-m', 'dq_nmpc_ros.tools.flight', *map(str, args)]
     process = subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
     out_lines = []
@@ -114,8 +116,8 @@ def _check_bag(bag, topics):
         types = {c.topic: c.msgtype for c in reader.connections}
     for topic in topics:
         assert counts.get('/' + topic, 0) > 0, f'no messages on /{topic} in {bag}: {counts}'
-        assert types['/' + topic] == flight.RECORDED_TOPICS.get(
-            topic, flight.PX4_TOPICS.get(topic))
+        assert types['/' + topic] == flight_plan.RECORDED_TOPICS.get(
+            topic, flight_plan.PX4_TOPICS.get(topic))
     return counts
 
 
@@ -143,7 +145,7 @@ def test_flight_circle(tmp_path, ros_domain_env):
         assert _finite(p50) and _finite(p99) and 0.0 < p50 <= p99, summary
     assert summary['samples'] > 8 * 100  # ground truth at 240 Hz over ~7 s
     assert 'position RMSE (m)' in out and 'control rate (Hz)' in out
-    _check_bag(bag, flight.RECORDED_TOPICS)
+    _check_bag(bag, flight_plan.RECORDED_TOPICS)
 
 
 @pytest.mark.ros
@@ -175,7 +177,7 @@ def test_bad_params_file_fails_with_the_node_log(tmp_path, ros_domain_env):
         ros_domain_env, '--trajectory', 'hover', '--duration', 5, '--params', params,
         '--json', summary_path, '--bag', tmp_path / 'bag', '--domain-id',
         _domain(ros_domain_env), timeout=90.0)
-    assert code == flight.EXIT_FAILED, f'{out}\n{err}'
+    assert code == cli.EXIT_FAILED, f'{out}\n{err}'
     assert 'controller did not come up' in err, err
     assert 'horizon_steps' in err and 'refusing to start' in err, err  # the log's tail
     assert not summary_path.exists()
@@ -188,7 +190,7 @@ def test_sigint_stops_every_process(tmp_path, ros_domain_env):
         ros_domain_env, '--trajectory', 'hover', '--duration', 60, '--json', summary_path,
         '--bag', tmp_path / 'bag', '--domain-id', _domain(ros_domain_env),
         interrupt_after=r'flight: flying hover', timeout=90.0)
-    assert code == flight.EXIT_INTERRUPTED, f'{out}\n{err}'
+    assert code == cli.EXIT_INTERRUPTED, f'{out}\n{err}'
     assert 'interrupted' in err
     names = {name for name, _ in _PID_LINE.findall(out)}
     assert names >= {'recorder', 'sim', 'controller', 'reference'}, out
@@ -225,9 +227,9 @@ def test_soak_60_s(tmp_path, ros_domain_env):
 
 # --- offline: options, command lines, metrics ------------------------------------------------
 def _plan(*argv):
-    args = flight.build_parser().parse_args(list(argv))
-    flight.check_args(args)
-    return flight.Plan(args)
+    args = cli.build_parser().parse_args(list(argv))
+    cli.check_args(args)
+    return flight_plan.Plan(args)
 
 
 def _pairs(argv, flag):
@@ -235,20 +237,20 @@ def _pairs(argv, flag):
 
 
 def test_usage_errors_exit_2(tmp_path, capsys):
-    assert flight.main(['--trajectory', 'circle']) == flight.EXIT_USAGE
+    assert cli.main(['--trajectory', 'circle']) == cli.EXIT_USAGE
     assert '--duration is required' in capsys.readouterr().err
     missing = tmp_path / 'missing.yaml'
-    assert flight.main(['--duration', '5', '--params', str(missing)]) == flight.EXIT_USAGE
+    assert cli.main(['--duration', '5', '--params', str(missing)]) == cli.EXIT_USAGE
     assert str(missing) in capsys.readouterr().err
     (tmp_path / 'bag').mkdir()
-    assert flight.main(['--duration', '5', '--bag', str(tmp_path / 'bag')]) == \
-        flight.EXIT_USAGE
+    assert cli.main(['--duration', '5', '--bag', str(tmp_path / 'bag')]) == \
+        cli.EXIT_USAGE
     assert 'already exists' in capsys.readouterr().err
-    assert flight.main(['--duration', '5', '--rate', '0']) == flight.EXIT_USAGE
+    assert cli.main(['--duration', '5', '--rate', '0']) == cli.EXIT_USAGE
     assert '--rate' in capsys.readouterr().err
     bad = tmp_path / 'bad.yaml'
     bad.write_text('reference: [unclosed\n')
-    assert flight.main(['--duration', '5', '--params', str(bad)]) == flight.EXIT_USAGE
+    assert cli.main(['--duration', '5', '--params', str(bad)]) == cli.EXIT_USAGE
     assert 'invalid YAML' in capsys.readouterr().err
 
 
@@ -352,7 +354,7 @@ def test_tracking_metrics_from_a_real_bag(tmp_path):
     bag = tmp_path / 'bag'
     write_bag(bag, messages)
 
-    data = flight.FlightData(bag, 'sim/ground_truth', 'paper_quad')
+    data = metrics.FlightData(bag, 'sim/ground_truth', 'paper_quad')
     pos_err, ori_err = data.tracking_errors(t0 + 0.5, t0 + 2.0)
     assert pos_err.size > 300
     np.testing.assert_allclose(pos_err, 0.1, atol=2e-3)  # window interpolation error only
@@ -360,13 +362,13 @@ def test_tracking_metrics_from_a_real_bag(tmp_path):
     assert data.input_rate_hz(t0, t0 + 2.0) == pytest.approx(240.0, rel=1e-6)
     statuses = data.statuses('controller', key='solve_ms_p50')
     assert len(statuses) == 4
-    percentiles = flight._window_percentiles(statuses, 'solve_ms_p50', 'solve_ms_p99')
+    percentiles = metrics.window_percentiles(statuses, 'solve_ms_p50', 'solve_ms_p99')
     assert percentiles['p50'] == pytest.approx(2.5)
     assert 4.0 < percentiles['p99'] <= 5.0
     # 90 ticks per 0.5 s window where 200 Hz would give 100: 10 missed per interval.
-    ticks, missed, source = flight.missed_ticks(statuses, 200.0)
+    ticks, missed, source = metrics.missed_ticks(statuses, 200.0)
     assert (ticks, missed, source) == (270, 30, 'estimated')
-    ticks, missed, _ = flight.missed_ticks(statuses, 180.0)
+    ticks, missed, _ = metrics.missed_ticks(statuses, 180.0)
     assert missed == 0
 
 
@@ -375,10 +377,10 @@ def test_summary_table_and_json_values():
                'pos_rmse_m': 0.01, 'ori_rmse_rad': float('nan'), 'control_rate_hz': 199.0,
                'latency_ms': {'p50': 1.0, 'p99': 3.0}, 'step_ms': {'p50': 0.5, 'p99': 2.0},
                'bag': 'out/bag'}
-    table = flight.format_summary(summary)
+    table = flight_summary.format_summary(summary)
     assert 'position RMSE (m)' in table and '0.01' in table and 'n/a' in table
     assert 'speed probe' not in table
-    assert 'machine speed probe (ms)  21.5' in flight.format_summary({**summary,
+    assert 'machine speed probe (ms)  21.5' in flight_summary.format_summary({**summary,
                                                                      'speed_probe_ms': 21.5})
-    assert flight._nan_to_none(summary)['ori_rmse_rad'] is None
-    json.dumps(flight._nan_to_none(summary), allow_nan=False)
+    assert flight_summary.nan_to_none(summary)['ori_rmse_rad'] is None
+    json.dumps(flight_summary.nan_to_none(summary), allow_nan=False)

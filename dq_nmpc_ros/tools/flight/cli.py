@@ -1,0 +1,147 @@
+"""``python -m dq_nmpc_ros.tools.flight``: options, checks, the run and its exit code.
+
+Exit codes: 0 success; 1 a node did not come up or died, or the flight failed (the message
+shows the tail of the node's log); 2 bad options or files; 130 interrupted.
+"""
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from dq_nmpc_ros.common.config_io import read_yaml
+from dq_nmpc_ros.tools.flight.errors import FlightError, Interrupted
+from dq_nmpc_ros.tools.flight.plan import TRAJECTORIES, Plan
+from dq_nmpc_ros.tools.flight.run import Flight
+from dq_nmpc_ros.tools.flight.soak import soak
+from dq_nmpc_ros.tools.flight.summary import format_summary, nan_to_none
+
+CONTROLLERS = ('dq', 'baseline')
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def build_parser():
+    """Command-line options of ``python -m dq_nmpc_ros.tools.flight``."""
+    parser = argparse.ArgumentParser(
+        prog='python -m dq_nmpc_ros.tools.flight',
+        description='Fly sim (or px4_sim + px4_bridge), reference and controller as ROS 2 '
+                    'processes; record a bag; print the tracking and timing summary.')
+    parser.add_argument('--trajectory', choices=TRAJECTORIES, default='circle',
+                        help='reference trajectory (default circle)')
+    parser.add_argument('--duration', type=float, default=None,
+                        help='flight time (s) from the reference start; needed unless --soak')
+    parser.add_argument('--controller', choices=CONTROLLERS, default=None,
+                        help='NMPC type (default: the parameter files\')')
+    parser.add_argument('--rate', type=float, default=None, metavar='HZ',
+                        help='controller timer mode at HZ (default: odometry-triggered, '
+                             'with the rate cap)')
+    parser.add_argument('--params', default=None, metavar='FILE',
+                        help='ROS parameter file applied to every node after the shipped one')
+    parser.add_argument('--bag', default=None, metavar='DIR',
+                        help='bag folder to create (default out/flight-<time>/bag)')
+    parser.add_argument('--json', default=None, metavar='FILE', help='write the summary here')
+    parser.add_argument('--px4', action='store_true',
+                        help='fly through px4_bridge and the PX4-like MAVLink vehicle px4_sim')
+    parser.add_argument('--soak', type=float, default=None, metavar='S',
+                        help='soak for S seconds, cycling through the trajectories')
+    parser.add_argument('--vehicle', default=None, metavar='NAME',
+                        help='vehicle (shipped name or YAML file) for every process')
+    parser.add_argument('--v-max', type=float, default=None, metavar='V',
+                        help='circle speed / Lissajous peak speed (m/s)')
+    parser.add_argument('--seed', type=int, default=None, help='plant noise seed')
+    parser.add_argument('--skip', type=float, default=1.0, metavar='S',
+                        help='seconds after each reference start left out of the metrics')
+    parser.add_argument('--domain-id', type=int, default=None, metavar='N',
+                        help='ROS_DOMAIN_ID of the flight (default: a random one in 1..100)')
+    parser.add_argument('--ready-timeout', type=float, default=60.0, metavar='S',
+                        help='how long each process may take to come up (s)')
+    return parser
+
+
+def check_args(args):
+    """Raise ValueError naming a bad option value (``args`` from :func:`build_parser`)."""
+    if args.soak is None:
+        if args.duration is None:
+            raise ValueError('--duration is required (or --soak)')
+        if not (math.isfinite(args.duration) and args.duration > args.skip):
+            raise ValueError(f'--duration must be a finite number > --skip ({args.skip} s), '
+                             f'got {args.duration}')
+    elif not (math.isfinite(args.soak) and args.soak >= 15.0):
+        raise ValueError(f'--soak must be >= 15 s, got {args.soak}')
+    if not (math.isfinite(args.skip) and args.skip >= 0.0):
+        raise ValueError(f'--skip must be >= 0 s, got {args.skip}')
+    if args.rate is not None and not (math.isfinite(args.rate) and 1.0 <= args.rate <= 1000.0):
+        raise ValueError(f'--rate must be in [1, 1000] Hz, got {args.rate}')
+    if args.v_max is not None and not (math.isfinite(args.v_max) and args.v_max > 0.0):
+        raise ValueError(f'--v-max must be a positive speed (m/s), got {args.v_max}')
+    if not (math.isfinite(args.ready_timeout) and args.ready_timeout > 0.0):
+        raise ValueError(f'--ready-timeout must be positive, got {args.ready_timeout}')
+    if args.domain_id is not None and not 0 <= args.domain_id <= 101:
+        raise ValueError(f'--domain-id must be in [0, 101], got {args.domain_id}')
+    if args.params is not None:
+        read_yaml(args.params)  # ValueError: missing file, bad YAML, not a mapping
+    if args.bag is not None and Path(args.bag).exists():
+        raise ValueError(f'--bag folder already exists: {args.bag}')
+
+
+def install_signal_handlers():
+    """Make SIGINT and SIGTERM raise :class:`Interrupted` (main thread only).
+
+    Returns the previous handlers ({signal: handler}).
+    """
+    def handler(signum, frame):
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+    return previous
+
+
+def main(argv=None):
+    """Run a flight (or a soak) per ``argv``; print its summary; return the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        check_args(args)
+        plan = Plan(args)
+    except (ValueError, FileNotFoundError) as error:
+        print(f'flight: {error}', file=sys.stderr)
+        return EXIT_USAGE
+    flight = Flight(plan)
+    code = EXIT_OK
+    summary = None
+    previous = install_signal_handlers()
+    try:
+        try:
+            summary = soak(flight) if args.soak is not None else flight.fly()
+        except FlightError as error:
+            print(f'flight: FAILED: {error}', file=sys.stderr)
+            code = EXIT_FAILED
+        except Interrupted as signame:
+            print(f'flight: interrupted ({signame}); stopping every process', file=sys.stderr)
+            code = EXIT_INTERRUPTED
+    finally:
+        for sig in previous:
+            signal.signal(sig, signal.SIG_IGN)  # the clean-up must not be interrupted
+        try:
+            flight.stop()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    if summary is not None:
+        # Read after the processes stopped: how fast this machine runs one thread (timings and
+        # rates above scale with it; 18-20 ms on the README's VM type at its fastest).
+        from dq_nmpc_ros.experiments.common import speed_probe_ms
+        summary['speed_probe_ms'] = speed_probe_ms()
+        print(format_summary(summary), flush=True)
+        if args.json:
+            path = Path(args.json)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(nan_to_none(summary), indent=2) + '\n')
+    return code

@@ -1,0 +1,200 @@
+"""What a flight starts (:class:`Plan`): argv lists, parameters, topics and paths."""
+
+import dataclasses
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from dq_nmpc_ros.common.config_io import unflatten
+from dq_nmpc_ros.mavlink.config import BridgeConfig
+from dq_nmpc_ros.ros.node_config import ControllerNodeConfig
+from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES
+from dq_nmpc_ros.tools.flight.params import (
+    P_BRIDGE_URL, P_CONTROLLER_TYPE, P_INITIAL_POSITION, P_INITIAL_YAW, P_SEED, P_TIMER_RATE,
+    P_TRAJECTORY, P_TRIGGER, P_V_MAX, P_VEHICLE, node_parameters, reference_start, ros_args,
+    user_block,
+)
+
+TRAJECTORIES = ('hover', 'circle', 'lissajous')
+#: Trajectories a soak cycles through, in order.
+SOAK_CYCLE = ('circle', 'lissajous', 'hover')
+#: Longest soak segment (s) between reference restarts.
+SOAK_SEGMENT_MAX_S = 60.0
+#: No new transition + segment when less than this (s) of the soak is left.
+SOAK_MIN_TAIL_S = 20.0
+#: Topics recorded in every flight, with their types.
+RECORDED_TOPICS = {
+    'odom': 'nav_msgs/msg/Odometry',
+    'sim/ground_truth': 'nav_msgs/msg/Odometry',
+    'reference/trajectory': 'trajectory_msgs/msg/MultiDOFJointTrajectory',
+    'cmd/rates_thrust': 'geometry_msgs/msg/TwistStamped',
+    'cmd/wrench': 'geometry_msgs/msg/WrenchStamped',
+    'diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+}
+#: Extra topics recorded with ``--px4``.
+PX4_TOPICS = {'px4/odom': 'nav_msgs/msg/Odometry',
+              'px4/battery': 'sensor_msgs/msg/BatteryState'}
+#: Node names (the blocks of the parameter files) and their ready lines.
+NODES = {'sim': 'sim ready', 'reference': 'reference ready', 'controller': 'controller ready',
+         'px4_bridge': 'px4_bridge ready'}
+BRIDGE_NODE = 'px4_bridge'
+#: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
+PX4_TELEMETRY_RATE_HZ = 100.0
+
+
+def node_argv(executable, *tail):
+    """``[python, -m, module, *tail]`` of an executable of :data:`EXECUTABLE_MODULES`."""
+    return [sys.executable, '-m', EXECUTABLE_MODULES[executable], *tail]
+
+
+def free_udp_port():
+    """A UDP port on 127.0.0.1 that is free right now (``int``)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(('127.0.0.1', 0))
+        return sock.getsockname()[1]
+
+
+class Plan:
+    """What to start for the options ``args``: argv lists, parameters, topics and paths.
+
+    Attributes: ``vehicle`` (name or file), ``controller_type``, ``truth_topic``
+    (``sim/ground_truth``, or ``px4/odom`` with ``--px4``), ``topics`` ({topic: type}),
+    ``bag`` and ``log_dir`` (Paths: ``out/flight-<time>/{bag,logs}``, or ``--bag`` DIR and
+    ``DIR-logs`` next to it), ``bridge_params`` (flat, with ``--px4``).
+    """
+
+    def __init__(self, args, now=None):
+        self.args = args
+        self.params = args.params
+        stamp = time.strftime('%Y%m%d-%H%M%S', time.localtime(now))
+        if args.bag is None:
+            run_dir = (Path('out') / f'flight-{stamp}').absolute()
+            while run_dir.exists():
+                run_dir = run_dir.with_name(run_dir.name + '-1')
+            self.bag = run_dir / 'bag'
+            self.log_dir = run_dir / 'logs'
+        else:
+            self.bag = Path(args.bag)
+            self.log_dir = self.bag.with_name(self.bag.name + '-logs')
+            if self.log_dir.exists():
+                self.log_dir = Path(tempfile.mkdtemp(prefix=f'{self.log_dir.name}-',
+                                                     dir=self.log_dir.parent))
+        # The controller's effective parameters over its config type's defaults (one place);
+        # not validated here: the node refuses bad ones itself (exit 1 with its log).
+        controller = {**ControllerNodeConfig().to_flat(),
+                      **node_parameters('controller', self.params)}
+        self.vehicle = args.vehicle or str(controller[P_VEHICLE])
+        self.controller_type = args.controller or str(controller[P_CONTROLLER_TYPE])
+        self.truth_topic = 'px4/odom' if args.px4 else 'sim/ground_truth'
+        self.input_topic = 'px4/odom' if args.px4 else 'odom'
+        if args.rate is not None:
+            self.trigger, self.timer_rate_hz = 'timer', float(args.rate)
+        else:
+            self.trigger = str(controller[P_TRIGGER])
+            self.timer_rate_hz = float(controller[P_TIMER_RATE])
+        self.rate_cap_hz = float(controller['rate_cap_hz'])
+        self.goal_speed_m_s = float(controller['goal_speed_m_s'])
+        self.goal_min_duration_s = float(controller['goal_min_duration_s'])
+        self.topics = dict(RECORDED_TOPICS, **(PX4_TOPICS if args.px4 else {}))
+        self.bridge_params = {**BridgeConfig().to_flat(),
+                              **node_parameters(BRIDGE_NODE, self.params)} if args.px4 else {}
+        self.port = free_udp_port() if args.px4 else None
+        self.first_trajectory = SOAK_CYCLE[0] if args.soak is not None else args.trajectory
+        self.start_position, self.start_yaw = reference_start(
+            self.reference_parameters(self.first_trajectory))
+
+    def reference_overrides(self, trajectory, extra=None):
+        """``-p`` overrides of the reference node for ``trajectory`` (+ ``extra``)."""
+        overrides = {P_TRAJECTORY: trajectory, P_VEHICLE: self.vehicle}
+        if self.args.v_max is not None:
+            overrides[P_V_MAX] = float(self.args.v_max)
+        overrides.update(extra or {})
+        return overrides
+
+    def reference_parameters(self, trajectory, extra=None):
+        """Effective flat parameters of the reference node for ``trajectory``."""
+        return node_parameters('reference', self.params,
+                               self.reference_overrides(trajectory, extra))
+
+    def recorder_argv(self):
+        """Command line of the bag recorder."""
+        types = [f'{topic}={typename}' for topic, typename in self.topics.items()]
+        return node_argv('bag', 'record', str(self.bag), '--topics', *self.topics,
+                          '--types', *types)
+
+    def vehicle_processes(self):
+        """``[(name, argv, ready regex)]`` of the vehicle: sim, or px4_sim and px4_bridge."""
+        if not self.args.px4:
+            overrides = {P_VEHICLE: self.vehicle}
+            user_sim = user_block(self.params, 'sim')
+            if P_INITIAL_POSITION not in user_sim:
+                overrides[P_INITIAL_POSITION] = [float(v) for v in self.start_position]
+                overrides[P_INITIAL_YAW] = float(self.start_yaw)
+            if self.args.seed is not None:
+                overrides[P_SEED] = int(self.args.seed)
+            return [('sim', node_argv('sim', *ros_args('sim', self.params, overrides)),
+                     NODES['sim'])]
+        px4_argv = ['--url', f'udpout:127.0.0.1:{self.port}', '--vehicle', self.vehicle,
+                    '--telemetry-rate', repr(PX4_TELEMETRY_RATE_HZ),
+                    '--initial-position', *(repr(float(v)) for v in self.start_position)]
+        if self.params is not None:
+            px4_argv += self._px4_sim_params()
+        if self.args.seed is not None:
+            px4_argv += ['--seed', str(self.args.seed)]
+        bridge_overrides = {P_BRIDGE_URL: f'udpin:127.0.0.1:{self.port}', P_VEHICLE: self.vehicle}
+        return [('px4_sim', node_argv('px4_sim', *px4_argv), r'^px4_sim: '),
+                (BRIDGE_NODE, node_argv('px4_bridge', *ros_args(
+                    BRIDGE_NODE, self.params, bridge_overrides)), NODES[BRIDGE_NODE])]
+
+    def _px4_sim_params(self):
+        """``--bridge-params`` / ``--sim-params`` options giving px4_sim the user's values.
+
+        px4_sim reads whole blocks (a BridgeConfig, a PlantConfig), so it gets files written
+        to the log folder: the shipped block updated with the user's, keeping only the
+        fields of those configs.
+        """
+        import yaml
+
+        from dq_nmpc_ros.mavlink.config import BridgeConfig
+        from dq_nmpc_ros.simulation.config import PlantConfig
+
+        options = []
+        for node, option, config_type, section in (
+                (BRIDGE_NODE, '--bridge-params', BridgeConfig, None),
+                ('sim', '--sim-params', PlantConfig, 'plant')):
+            user = user_block(self.params, node)
+            if section is not None:
+                user = {k[len(section) + 1:]: v for k, v in user.items()
+                        if k.startswith(section + '.')}
+            if not user:
+                continue
+            flat = node_parameters(node, None)
+            if section is not None:
+                flat = {k[len(section) + 1:]: v for k, v in flat.items()
+                        if k.startswith(section + '.')}
+            flat.update(user)
+            fields = {f.name for f in dataclasses.fields(config_type)}
+            block = unflatten({k: v for k, v in flat.items() if k.split('.')[0] in fields})
+            if section is not None:
+                block = {section: block}
+            path = self.log_dir / f'px4_sim-{node}.yaml'
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(yaml.safe_dump({node: {'ros__parameters': block}}))
+            options += [option, str(path)]
+        return options
+
+    def controller_argv(self):
+        """Command line of the controller node."""
+        overrides = {P_VEHICLE: self.vehicle, P_CONTROLLER_TYPE: self.controller_type}
+        if self.args.rate is not None:
+            overrides[P_TRIGGER] = 'timer'
+            overrides[P_TIMER_RATE] = float(self.args.rate)
+        remaps = {'odom': 'px4/odom'} if self.args.px4 else None
+        return node_argv('controller', *ros_args('controller', self.params, overrides, remaps))
+
+    def reference_argv(self, trajectory, extra=None):
+        """Command line of the reference node flying ``trajectory`` (``extra``: overrides)."""
+        return node_argv('reference', *ros_args(
+            'reference', self.params, self.reference_overrides(trajectory, extra)))

@@ -1,0 +1,249 @@
+"""One flight (:class:`Flight`): start the processes, wait for them, fly, analyse the bag.
+
+Processes are stopped in reverse start order, also on an error; a process that exits during
+the flight is a :class:`~dq_nmpc_ros.tools.flight.errors.FlightError` (with its log's tail).
+"""
+
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from dq_nmpc_ros.ros.processes import ProcessGroup, ros_environment
+from dq_nmpc_ros.simulation.metrics import rmse
+from dq_nmpc_ros.tools.flight.errors import FlightError
+from dq_nmpc_ros.tools.flight.metrics import (
+    D_LATENCY_P50, D_LATENCY_P99, D_RATE, D_STEP_P50, D_STEP_P99, FlightData, link_summary,
+    median, missed_ticks, window_percentiles,
+)
+from dq_nmpc_ros.tools.flight.monitor import Monitor
+from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
+
+def log_tail(process, lines=20):
+    """The last ``lines`` lines of a :class:`NodeProcess`'s log (``str``)."""
+    return '\n'.join(process.log_text().splitlines()[-lines:])
+
+
+class Flight:
+    """One run: the processes, the monitor, the timeline. Use :meth:`fly` or :meth:`soak`."""
+
+    def __init__(self, plan, out=sys.stdout):
+        self.plan = plan
+        self.args = plan.args
+        self.out = out
+        self.group = ProcessGroup(env=ros_environment(plan.args.domain_id), log_dir=plan.log_dir)
+        self.monitor = None
+        self.reference = None
+        self.segments = []  # (trajectory, start time s, end time s)
+        self._stopped = set()  # processes stopped on purpose (replaced reference nodes)
+
+    def say(self, text):
+        """A progress line on ``out``."""
+        print(f'flight: {text}', file=self.out, flush=True)
+
+    def check_alive(self):
+        """Raise FlightError if a started process has exited."""
+        for process in self.group.processes:
+            if process.returncode is not None and process not in self._stopped:
+                raise FlightError(
+                    f'{process.name} exited with code {process.returncode} during the flight; '
+                    f'log {process.log_path}:\n{log_tail(process)}')
+
+    def start(self, name, argv, ready):
+        """Start ``argv`` as ``name`` and wait for its ``ready`` line (FlightError if not)."""
+        return self.start_all([(name, argv, ready)])[0]
+
+    def start_all(self, entries):
+        """Start ``[(name, argv, ready regex)]`` together, then wait for every ready line.
+
+        Returns the :class:`NodeProcess` list. FlightError (with the log's tail) if one exits
+        first or is not ready within ``--ready-timeout`` s.
+        """
+        self.check_alive()
+        processes = [(self.group.start(argv, name=name), ready) for name, argv, ready in entries]
+        pending = list(processes)
+        deadline = time.monotonic() + self.args.ready_timeout
+        while pending:
+            for process, ready in list(pending):
+                try:
+                    process.wait_for_line(ready, timeout=0.0)
+                except TimeoutError as error:
+                    if time.monotonic() > deadline:
+                        raise FlightError(f'{process.name} did not come up within '
+                                          f'{self.args.ready_timeout:g} s: {error}') from error
+                    continue
+                except RuntimeError as error:
+                    raise FlightError(f'{process.name} did not come up: {error}') from error
+                pending.remove((process, ready))
+                self.say(f'{process.name} up (pid {process.pid})')
+            if pending:
+                time.sleep(0.05)
+        return [process for process, _ in processes]
+
+    def sleep(self, seconds):
+        """Wait ``seconds`` s, checking every 0.1 s that all processes still run."""
+        deadline = time.monotonic() + seconds
+        while True:
+            self.check_alive()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return
+            time.sleep(min(remaining, 0.1))
+
+    def bring_up(self):
+        """Start recorder, vehicle and controller; arm through the bridge with --px4."""
+        env = self.group.env
+        for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                    'FASTRTPS_DEFAULT_PROFILES_FILE'):
+            os.environ[key] = env[key]
+        for key in ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS'):
+            os.environ.pop(key, None)
+        if os.environ.get('RMW_IMPLEMENTATION') not in (None, 'rmw_fastrtps_cpp'):
+            os.environ.pop('RMW_IMPLEMENTATION')
+        self.say(f'ROS_DOMAIN_ID {self.group.domain_id}, logs in {self.plan.log_dir}')
+        vehicle = self.plan.vehicle_processes()
+        self.start_all([('recorder', self.plan.recorder_argv(), r'^recording to '), *vehicle,
+                        ('controller', self.plan.controller_argv(), NODES['controller'])])
+        self.monitor = Monitor(self.plan.truth_topic)
+        if not self.monitor.wait_for(lambda: self.monitor.setpoints > 0, 20.0,
+                                     self.check_alive):
+            raise FlightError('the controller publishes no setpoints on cmd/rates_thrust '
+                              f'(no odometry from {self.plan.truth_topic}?); log '
+                              f'{self.group.processes[-1].log_path}')
+        if self.args.px4:
+            self.engage_px4()
+
+    def engage_px4(self):
+        """Stream, then OFFBOARD and arm through the bridge's services; FlightError if refused."""
+        from std_srvs.srv import SetBool, Trigger
+
+        stream_s = float(self.plan.bridge_params['pre_offboard_stream_s']) + 0.5
+        self.say(f'streaming setpoints for {stream_s:.1f} s before OFFBOARD')
+        self.monitor.wait_for(lambda: False, stream_s, self.check_alive)
+        for service, srv_type, request in (
+                ('offboard', Trigger, Trigger.Request()),
+                ('arm', SetBool, SetBool.Request(data=True))):
+            name = f'/{BRIDGE_NODE}/{service}'
+            response = self.monitor.call(srv_type, name, request, check=self.check_alive)
+            if not response.success:
+                raise FlightError(f'{name} refused: {response.message}')
+            self.say(f'{name}: {response.message or "ok"}')
+
+    def start_reference(self, trajectory, extra=None, label=None):
+        """Start a reference node for ``trajectory``; stop the previous one once it is up.
+
+        Returns the wall-clock time (s) at which it came up.
+        """
+        old = self.reference
+        process = self.start('reference', self.plan.reference_argv(trajectory, extra),
+                             NODES['reference'])
+        started = time.time()
+        self.reference = process
+        if old is not None:
+            self._stopped.add(old)
+            old.stop()
+        self.segments.append((label or trajectory, started, None))
+        return started
+
+    def stop_reference(self):
+        """Stop the current reference node on purpose (not a failure), if there is one."""
+        old, self.reference = self.reference, None
+        if old is not None:
+            self._stopped.add(old)
+            old.stop()
+
+    def end_segment(self):
+        """Close the current segment at the present time."""
+        if self.segments and self.segments[-1][2] is None:
+            label, start, _ = self.segments[-1]
+            self.segments[-1] = (label, start, time.time())
+
+    def rss_mb(self):
+        """``{process name: RSS MiB}`` of every running child (with its own children)."""
+        import psutil
+
+        sizes = {}
+        for process in self.group.processes:
+            if not process.running() or process in self._stopped:
+                continue
+            key = 'reference' if process is self.reference else process.name
+            try:
+                root = psutil.Process(process.pid)
+                members = [root, *root.children(recursive=True)]
+                sizes[key] = sum(m.memory_info().rss for m in members) / 2 ** 20
+            except psutil.Error:
+                continue
+        return sizes
+
+    def stop(self):
+        """Stop the monitor and every process (reverse start order); returns exit codes."""
+        if self.monitor is not None:
+            self.monitor.close()
+        return self.group.stop_all()
+
+    def fly(self):
+        """Fly ``--trajectory`` for ``--duration`` s; returns the summary dict."""
+        args = self.args
+        self.bring_up()
+        started = self.start_reference(args.trajectory)
+        self.say(f'flying {args.trajectory} for {args.duration:g} s')
+        self.sleep(args.duration)
+        self.end_segment()
+        ended = time.time()
+        self.stop()
+        self.say(f'analysing {self.plan.bag}')
+        data = FlightData(self.plan.bag, self.plan.truth_topic, self.plan.vehicle,
+                          self.plan.input_topic)
+        origin = data.first_reference_after(started - 2.0) or started
+        t_from = origin + args.skip
+        pos_err, ori_err = data.tracking_errors(t_from, ended)
+        if not pos_err.size:
+            raise FlightError(f'no {self.plan.truth_topic} samples with a reference in the bag '
+                              f'{self.plan.bag}')
+        controller = data.statuses('controller', t_from, ended, key=D_STEP_P50)
+        expected = self.expected_rate_hz(data, t_from, ended)
+        ticks, missed, missed_source = missed_ticks(controller, expected)
+        summary = {
+            'controller': self.plan.controller_type,
+            'trajectory': args.trajectory,
+            'duration_s': float(args.duration),
+            'pos_rmse_m': rmse(pos_err),
+            'ori_rmse_rad': rmse(ori_err),
+            'pos_max_m': float(np.max(pos_err)),
+            'control_rate_hz': data.control_rate_hz(t_from, ended),
+            'controller_rate_hz': median(controller, D_RATE),
+            'latency_ms': window_percentiles(controller, D_LATENCY_P50, D_LATENCY_P99),
+            'step_ms': window_percentiles(controller, D_STEP_P50, D_STEP_P99),
+            'mode': self.plan.trigger,
+            'expected_rate_hz': expected,
+            'ticks': ticks,
+            'missed_ticks': missed,
+            'missed_ticks_source': missed_source,
+            'samples': int(pos_err.size),
+            'truth_topic': self.plan.truth_topic,
+            'vehicle': self.plan.vehicle,
+            'bag': str(self.plan.bag),
+            'logs': str(self.plan.log_dir),
+        }
+        if args.rate is not None:
+            summary['rate_set_hz'] = float(args.rate)
+        if summary['control_rate_hz'] < 0.95 * expected:
+            print(f'flight: warning: control rate {summary["control_rate_hz"]:.1f} Hz is below '
+                  f'95 % of the {expected:.1f} Hz the loop should hold (a busy CPU?)',
+                  file=sys.stderr, flush=True)
+        if args.px4:
+            summary['link'] = link_summary(data, t_from, ended)
+        return summary
+
+    def expected_rate_hz(self, data, t_from, t_to):
+        """The control rate (Hz) the loop should hold in [t_from, t_to].
+
+        The timer rate in timer mode, else min(odometry rate seen in the bag, rate cap).
+        """
+        if self.plan.trigger == 'timer':
+            return self.plan.timer_rate_hz
+        odometry = data.input_rate_hz(t_from, t_to)
+        return min(odometry, self.plan.rate_cap_hz) if math.isfinite(odometry) else \
+            self.plan.rate_cap_hz

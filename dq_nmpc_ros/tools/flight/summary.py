@@ -1,0 +1,62 @@
+"""A flight's summary dict -> text table and JSON-safe values."""
+
+import math
+
+def nan_to_none(value):
+    """``value`` (nested dicts/lists) with non-finite floats as None, for JSON."""
+    if isinstance(value, dict):
+        return {k: nan_to_none(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [nan_to_none(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _fmt(value, digits=4):
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return 'n/a'
+    if isinstance(value, float):
+        return f'{value:.{digits}g}'
+    return str(value)
+
+
+def format_summary(summary):
+    """The summary dict as an aligned text table (``str``)."""
+    rows = []
+    if 'rss_mb' in summary:
+        rows += [('soak duration (s)', _fmt(summary['duration_s'])),
+                 ('controller', summary['controller']),
+                 ('position RMSE (m)', _fmt(summary['pos_rmse_m'])),
+                 ('orientation RMSE (rad)', _fmt(summary['ori_rmse_rad'])),
+                 ('ticks / missed', f'{summary["ticks"]} / {summary["missed_ticks"]}'),
+                 ('step_ms p50 / p99', f'{_fmt(summary["step_ms"]["p50"])} / '
+                                       f'{_fmt(summary["step_ms"]["p99"])}'),
+                 ('RSS total start / end (MiB)', f'{_fmt(summary["rss_mb"]["start"])} / '
+                                                 f'{_fmt(summary["rss_mb"]["end"])}')]
+        for name, entry in summary['rss_mb']['per_process'].items():
+            rows.append((f'  RSS {name} (MiB)', f'{_fmt(entry["start"])} / {_fmt(entry["end"])}'))
+        for window in summary['step_ms_windows']:
+            rows.append((f'  step_ms {window["start_s"]:.0f}-{window["end_s"]:.0f} s',
+                         f'{_fmt(window["p50"])} / {_fmt(window["p99"])}'))
+    else:
+        rows += [('controller', summary['controller']),
+                 ('trajectory', summary['trajectory']),
+                 ('duration (s)', _fmt(summary['duration_s'])),
+                 ('position RMSE (m)', _fmt(summary['pos_rmse_m'])),
+                 ('orientation RMSE (rad)', _fmt(summary['ori_rmse_rad'])),
+                 ('control rate (Hz)', _fmt(summary['control_rate_hz'])),
+                 ('latency p50 / p99 (ms)', f'{_fmt(summary["latency_ms"]["p50"])} / '
+                                            f'{_fmt(summary["latency_ms"]["p99"])}'),
+                 ('step_ms p50 / p99 (ms)', f'{_fmt(summary["step_ms"]["p50"])} / '
+                                            f'{_fmt(summary["step_ms"]["p99"])}')]
+    if 'link' in summary:
+        link = summary['link']
+        rows += [('link setpoint rate (Hz)', _fmt(link['setpoint_rate_hz'])),
+                 ('link thrust clamps', _fmt(link['thrust_clamps'])),
+                 ('link offboard / armed', f'{link["offboard"]} / {link["armed"]}')]
+    if 'speed_probe_ms' in summary:
+        rows.append(('machine speed probe (ms)', _fmt(summary['speed_probe_ms'])))
+    rows.append(('bag', summary['bag']))
+    width = max(len(label) for label, _ in rows)
+    return '\n'.join(f'{label:<{width}}  {value}' for label, value in rows)
