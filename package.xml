@@ -26,10 +26,9 @@
   <!-- Not in rosdep (install with pip from requirements.txt):
        casadi (python3-casadi), pymavlink (python3-pymavlink), rosbags. -->
 
-  <test_depend>ament_flake8</test_depend>
-  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
-  <!-- Not in rosdep: hypothesis (python3-hypothesis on some distributions), ruff. -->
+  <!-- Not in rosdep: hypothesis (python3-hypothesis on some distributions), ruff (style is
+       checked by test/test_style.py, not by ament_flake8/ament_pep257). -->
 
   <export>
     <build_type>ament_python</build_type>

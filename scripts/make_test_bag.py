@@ -42,12 +42,14 @@ CHECKOUT = Path(__file__).resolve().parent.parent
 if str(CHECKOUT) not in sys.path:
     sys.path.insert(0, str(CHECKOUT))
 
-from dq_nmpc_ros.tools.bag import read_bag, write_bag  # noqa: E402
+from dq_nmpc_ros.tools.bag_files import read_bag, write_bag  # noqa: E402
+from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE  # noqa: E402
 from dq_nmpc_ros.controllers.config import ControllerConfig  # noqa: E402
 from dq_nmpc_ros.controllers.nmpc import NmpcController  # noqa: E402
+from dq_nmpc_ros.controllers.ocp import window_references  # noqa: E402
 from dq_nmpc_ros.common.paths import config_file  # noqa: E402
 from dq_nmpc_ros.ros import conversions as conv  # noqa: E402
-from dq_nmpc_ros.ros.controller_node import ControllerNode, WindowSampler  # noqa: E402
+from dq_nmpc_ros.ros.controller_node import ControllerNode  # noqa: E402
 from dq_nmpc_ros.simulation import Plant  # noqa: E402
 from dq_nmpc_ros.simulation.config import PlantConfig  # noqa: E402
 from dq_nmpc_ros.trajectories.flatness import sample_reference  # noqa: E402
@@ -88,17 +90,16 @@ class OfflineController:
 
     The same steps as :class:`~dq_nmpc_ros.ros.controller_node.ControllerNode`: its warm-up
     solve (then reset), references from the latest ``reference/trajectory`` window through
-    :class:`~dq_nmpc_ros.ros.controller_node.WindowSampler` at the odometry stamp plus the
+    :func:`~dq_nmpc_ros.controllers.ocp.window_references` at the odometry stamp plus the
     stage times, ``NmpcController.step(state, refs, stamp)``, and
     :func:`~dq_nmpc_ros.ros.conversions.command_to_twist` stamped with the odometry stamp.
     Raises ValueError for a message the node would refuse, or odometry before any window.
     """
 
-    def __init__(self, nmpc_config, vehicle, quaternion_tolerance=0.05):
+    def __init__(self, nmpc_config, vehicle, quaternion_tolerance=QUATERNION_NORM_TOLERANCE):
         self.vehicle = vehicle
         self.tolerance = quaternion_tolerance
         self.controller = NmpcController(nmpc_config, vehicle)
-        self.sampler = WindowSampler(self.controller.N + 1)
         ControllerNode._warm_up(types.SimpleNamespace(vehicle=vehicle,
                                                       controller=self.controller))
         self.samples = None
@@ -118,7 +119,7 @@ class OfflineController:
             raise ValueError(f'odometry refused: {reason}')
         if self.samples is None:
             raise ValueError(f'odometry at {stamp_s:.3f} s before any reference window')
-        refs = self.sampler(self.samples, stamp_s + self.controller.stage_times_s)
+        refs = window_references(self.samples, stamp_s + self.controller.stage_times_s)
         command = self.controller.step(state, refs, stamp_s)
         return command, conv.command_to_twist(command, stamp_s, BODY_FRAME)
 

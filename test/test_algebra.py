@@ -22,7 +22,8 @@ from dq_nmpc_ros.algebra import (
     dq_dual_number_conjugate, dq_error, dq_exp, dq_from_pose, dq_log, dq_multiply, dq_norm,
     dq_rotation, dq_translation, pure, quat_conjugate, quat_exp, quat_from_axis_angle,
     quat_from_matrix, quat_log, quat_multiply, quat_norm, quat_slerp, quat_to_matrix, rotate,
-    rotate_inverse, twist_from_velocities, twist_to_velocities, vector_part,
+    rotate_inverse, rotation_between, twist_from_velocities, twist_to_velocities, vector_part,
+    yaw_of,
 )
 
 PROPERTY = settings(derandomize=True, max_examples=100, deadline=None, database=None)
@@ -52,7 +53,7 @@ unit_dual_quaternions = st.builds(dq_from_pose, positions, unit_quaternions)
 
 def rotation_angle(a, b):
     """Angle (rad) of the rotation from unit quaternion a to b, the short way."""
-    return float(np.linalg.norm(quat_log(quat_multiply(quat_conjugate(a), b))))
+    return float(np.linalg.norm(rotation_between(a, b)))
 
 
 def assert_same_rotation(a, b, atol=1e-10):
@@ -193,6 +194,26 @@ def test_vector_helpers():
     np.testing.assert_allclose(cross([1.0, 2.0, 3.0], [-4.0, 5.0, 0.5]),
                                np.cross([1.0, 2.0, 3.0], [-4.0, 5.0, 0.5]), atol=TOL)
     assert float(quat_norm([1.0, 2.0, 2.0, 4.0])) == 5.0
+
+
+@PROPERTY
+@given(unit_quaternions, rotation_vectors())
+def test_rotation_between_is_the_body_frame_rotation_vector(a, phi):
+    # b = a ⊗ exp(φ): rotating a by φ about its own (body) axes gives b, and nothing else.
+    b = quat_multiply(a, quat_exp(phi))
+    np.testing.assert_allclose(rotation_between(a, b), phi, atol=1e-9)
+    np.testing.assert_allclose(rotation_between(a, -b), phi, atol=1e-9)  # sign-blind
+    x, y = ca.SX.sym('x', 4), ca.SX.sym('y', 4)
+    symbolic = ca.Function('f', [x, y], [rotation_between(x, y)])
+    np.testing.assert_allclose(np.asarray(symbolic(a, b)).ravel(), phi, atol=1e-9)
+
+
+@pytest.mark.parametrize('yaw', [0.0, 1.0, -2.5, np.pi])
+def test_yaw_of_is_the_heading_and_ignores_roll_and_pitch(yaw):
+    level = quat_from_axis_angle([0.0, 0.0, 1.0], yaw)
+    tilted = quat_multiply(level, quat_from_axis_angle([0.0, 1.0, 0.0], 0.5))
+    assert abs(np.angle(np.exp(1j * (yaw_of(level) - yaw)))) < 1e-12
+    assert abs(np.angle(np.exp(1j * (yaw_of(tilted) - yaw)))) < 1e-12
 
 
 # ---------------------------------------------------------------- dual quaternions
@@ -349,6 +370,7 @@ _PUBLIC_FUNCTIONS = [
     ('quat_log', qm.quat_log, ('quat',)),
     ('quat_log_long_way', lambda q: qm.quat_log(q, short_way=False), ('quat',)),
     ('quat_exp', qm.quat_exp, ('vec3',)),
+    ('rotation_between', qm.rotation_between, ('quat', 'quat')),
     ('primary', dqm.primary, ('dq',)),
     ('dual', dqm.dual, ('dq',)),
     ('dq_from_parts', dqm.dq_from_parts, ('quat', 'quat')),
@@ -370,7 +392,8 @@ _PUBLIC_FUNCTIONS = [
 
 def test_public_function_list_is_complete():
     """Every exported symbolic-capable algebra function appears in the comparison below."""
-    numeric_only = {'quat_from_axis_angle', 'quat_to_matrix', 'quat_from_matrix', 'quat_slerp'}
+    numeric_only = {'quat_from_axis_angle', 'quat_to_matrix', 'quat_from_matrix', 'quat_slerp',
+                    'yaw_of'}
     exported = set(dqm.__all__) | {
         name for name in dir(qm) if not name.startswith('_') and callable(getattr(qm, name))
         and getattr(getattr(qm, name), '__module__', '') == qm.__name__}

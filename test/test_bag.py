@@ -10,7 +10,7 @@ import time
 import pytest
 from rclpy.serialization import deserialize_message
 
-from dq_nmpc_ros.tools.bag import bag_info, read_bag, read_raw, write_bag
+from dq_nmpc_ros.tools.bag_files import bag_info, read_bag, read_raw, write_bag
 from dq_nmpc_ros.ros.processes import NodeProcess
 
 ODOM_TYPE = 'nav_msgs/msg/Odometry'

@@ -39,7 +39,7 @@ import pytest
 from geometry_msgs.msg import TwistStamped
 from ros_helpers import Probe, node_argv
 
-from dq_nmpc_ros.tools.bag import bag_info, read_bag, read_raw
+from dq_nmpc_ros.tools.bag_files import bag_info, read_bag, read_raw
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import NodeProcess, ProcessGroup
 

@@ -65,7 +65,7 @@ def test_regulation_in_a_process_pool(tmp_path):
          '--duration', '5', '--jobs', '2', '--seed', '3', '--json', str(path), '--plot',
          str(plot)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert 'regulation [' in result.stderr  # the progress bar
+    assert 'regulation: 100%' in result.stderr and '4/4' in result.stderr  # the progress bar
     assert 'DQ-NMPC' in result.stdout and 'Baseline' in result.stdout
     out = json.loads(path.read_text())
     assert set(out['controllers']) == {'dq', 'baseline'}
@@ -188,10 +188,11 @@ def test_common_helpers():
     text = common.to_json({'a': float('nan'), 'b': [1, float('inf')], 'c': True})
     assert json.loads(text) == {'a': None, 'b': [1, None], 'c': True}
     stream = io.StringIO()
-    progress = common.Progress(3, 'x', stream=stream)
+    progress = common.progress_bar(3, 'x', stream=stream)
     progress.update(2)
     progress.close()
     assert '2/3' in stream.getvalue() and stream.getvalue().endswith('\n')
+    assert stream.getvalue().count('\r') <= 2  # not a terminal: no redraw per item
     assert common.run_trials(abs, [-3, 2, -1], jobs=1) == [3, 2, 1]
     table = common.format_table(['a', 'bb'], [[1.23456, 'x'], [float('nan'), None]])
     assert '1.235' in table and table.count('\n') == 3

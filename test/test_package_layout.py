@@ -1,5 +1,6 @@
 """Packaging: setup.py declarations, package.xml, and a real colcon build of the checkout."""
 
+import ast
 import json
 import os
 import subprocess
@@ -155,3 +156,132 @@ def test_package_xml_parses_cleanly_with_catkin_pkg():
     assert warnings == []
     assert parsed.package_format == 3 and parsed.name == PACKAGE
     assert [license_ for license_ in parsed.licenses] == ['Apache-2.0']
+
+
+# --- import rules of the source tree (ast only: nothing is imported) ----------------------------
+SOURCE = CHECKOUT / PACKAGE
+#: Top-level modules that only the ROS layer (ros/) and the tools (tools/) may import.
+ROS_MODULES = {'rclpy', 'std_msgs', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'diagnostic_msgs',
+               'visualization_msgs', 'rosgraph_msgs', 'lifecycle_msgs', 'builtin_interfaces',
+               'rcl_interfaces', 'trajectory_msgs', 'std_srvs', 'ament_index_python'}
+ROS_LAYERS = ('ros', 'tools')
+
+
+def _module_name(path):
+    parts = list(path.relative_to(CHECKOUT).with_suffix('').parts)
+    if parts[-1] == '__init__':
+        parts.pop()
+    return '.'.join(parts)
+
+
+def _source_modules(root=SOURCE):
+    """{module name: ast} of every .py file of the package."""
+    return {_module_name(path): ast.parse(path.read_text(), str(path))
+            for path in sorted(root.rglob('*.py'))}
+
+
+def _imports(name, tree, is_package):
+    """Every module named by an import in ``tree`` (top-level and inside functions)."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = name.split('.')[:len(name.split('.')) + (1 if is_package else 0)
+                                       - node.level]
+                module = '.'.join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module
+            found.append(module)
+            found += [f'{module}.{alias.name}' for alias in node.names]
+    return found
+
+
+def _is_ros_module(module):
+    top = module.split('.')[0]
+    return top in ROS_MODULES or top.startswith('rosidl_')
+
+
+def ros_import_violations(modules):
+    """``[(module, imported ROS module)]`` outside dq_nmpc_ros/ros/ and dq_nmpc_ros/tools/."""
+    layers = {f'{PACKAGE}.{layer}' for layer in ROS_LAYERS}
+    violations = []
+    for name, tree in modules.items():
+        if '.'.join(name.split('.')[:2]) in layers:
+            continue
+        for module in _imports(name, tree, False):
+            if _is_ros_module(module):
+                violations.append((name, module))
+    return violations
+
+
+def import_cycles(modules):
+    """Cycles (lists of module names) of the package's import graph (Tarjan's SCCs).
+
+    An edge ``a -> b`` for every import in ``a`` of a package module ``b`` (``from p import
+    m`` counts ``p.m`` if it is a module, else ``p``), at any depth of the file. A package's
+    ``__init__`` imported by its own submodule is a cycle too.
+    """
+    graph = {}
+    for name, tree in modules.items():
+        is_package = (SOURCE / Path(*name.split('.')[1:]) / '__init__.py').is_file()
+        targets = {m for m in _imports(name, tree, is_package) if m in modules and m != name}
+        graph[name] = sorted(targets)
+    index, low, stack, on_stack, cycles = {}, {}, [], set(), []
+
+    def visit(node):
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for succ in graph[node]:
+            if succ not in index:
+                visit(succ)
+                low[node] = min(low[node], low[succ])
+            elif succ in on_stack:
+                low[node] = min(low[node], index[succ])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                on_stack.discard(member)
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for node in graph:
+        if node not in index:
+            visit(node)
+    return cycles
+
+
+def test_rclpy_and_message_packages_only_in_ros_and_tools():
+    modules = _source_modules()
+    assert f'{PACKAGE}.ros.controller_node' in modules and f'{PACKAGE}.algebra' in modules
+    assert ros_import_violations(modules) == []
+    # The ROS layer itself does import them (the check sees imports at any depth).
+    layer = {n: t for n, t in modules.items() if n.startswith(f'{PACKAGE}.ros.')}
+    assert any(_is_ros_module(m) for n, t in layer.items() for m in _imports(n, t, False))
+
+
+def test_ros_import_check_catches_a_core_module_importing_rclpy(tmp_path):
+    tree = ast.parse('def f():\n    from geometry_msgs.msg import Pose\n    import rclpy\n')
+    found = ros_import_violations({f'{PACKAGE}.controllers.x': tree,
+                                   f'{PACKAGE}.ros.y': tree, f'{PACKAGE}.tools.z': tree})
+    assert found == [(f'{PACKAGE}.controllers.x', 'geometry_msgs.msg'),
+                     (f'{PACKAGE}.controllers.x', 'geometry_msgs.msg.Pose'),
+                     (f'{PACKAGE}.controllers.x', 'rclpy')]
+
+
+def test_no_import_cycles():
+    assert import_cycles(_source_modules()) == []
+
+
+def test_import_cycle_check_finds_a_two_module_cycle():
+    a = ast.parse(f'from {PACKAGE}.b import thing\n')
+    b = ast.parse(f'def f():\n    from {PACKAGE} import a\n')
+    c = ast.parse(f'import {PACKAGE}.a\n')
+    assert import_cycles({f'{PACKAGE}.a': a, f'{PACKAGE}.b': b, f'{PACKAGE}.c': c,
+                          PACKAGE: ast.parse('')}) == [[f'{PACKAGE}.a', f'{PACKAGE}.b']]

@@ -148,6 +148,15 @@ def quat_log(q, short_way=True):
     return ops.stack([factor * q[1], factor * q[2], factor * q[3]])
 
 
+def rotation_between(a, b):
+    """Rotation vector (3,) rad taking attitude ``a`` to ``b``: ``log(a* ⊗ b)``, short way.
+
+    ``a``, ``b`` (4,) unit, body -> world; the result is in ``a``'s body frame, ``|φ| <= π``
+    (its norm is the angle between the attitudes). numpy or CasADi.
+    """
+    return quat_log(quat_multiply(quat_conjugate(a), b))
+
+
 def quat_exp(phi):
     """Unit quaternion of a rotation vector ``φ = θ n`` (rad), shape (3,) -> (4,).
 

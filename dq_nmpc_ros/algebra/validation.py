@@ -4,6 +4,16 @@ import numpy as np
 
 DEFAULT_UNIT_TOLERANCE = 1e-6
 
+QUATERNION_NORM_TOLERANCE = 0.05
+"""How far ``|q|`` of a measured or commanded attitude may be from 1 (then normalized).
+
+One value for the ROS conversions, the nodes' ``quaternion_tolerance`` default and the NMPC's
+own state/reference check, so nothing the nodes accept is refused by the controller. Why 0.05:
+honest encoders (float32 messages, drivers normalizing in single precision) are off by ~1e-7,
+so 5 % leaves a wide margin for them while an input off by more is a corrupted or
+unnormalized message, not rounding.
+"""
+
 
 def as_finite_vector(value, size, name):
     """Return ``value`` as a float64 array of shape (size,), or raise ValueError.

@@ -3,7 +3,7 @@
 ``NmpcController.step`` never raises on bad numbers. Its policy, per call:
 
 1. An invalid state (wrong shape, NaN/inf, quaternion norm off by more than
-   ``QUATERNION_TOLERANCE``) is not solved: status ``invalid_state`` and the
+   ``QUATERNION_NORM_TOLERANCE``) is not solved: status ``invalid_state`` and the
    fallback command below.
 2. Otherwise the iterate is warm-started (shifted by the elapsed time), the
    measured state becomes the initial-state constraint, and one RTI step runs,
@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
+from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.ocp import make_ocp
@@ -31,7 +32,6 @@ from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE
 from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
 from dq_nmpc_ros.vehicles.dynamics import NE_STATE_SIZE
 
-QUATERNION_TOLERANCE = 0.1
 STATUS_INVALID_STATE = 'invalid_state'
 STATUS_INVALID_REFERENCE = 'invalid_reference'
 #: Gains of the safe level command: rates = -gain * tilt vector, torque PD on the tilt.
@@ -149,7 +149,7 @@ class NmpcController:
         if x.shape != (NE_STATE_SIZE,) or not np.all(np.isfinite(x)):
             return None
         norm = np.linalg.norm(x[6:10])
-        if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
             return None
         x = x.copy()
         x[6:10] /= norm
@@ -163,7 +163,7 @@ class NmpcController:
         if refs.shape != (self.N + 1, REFERENCE_SIZE) or not np.all(np.isfinite(refs)):
             return None
         norms = np.linalg.norm(refs[:, 6:10], axis=1)
-        if np.any(np.abs(norms - 1.0) > QUATERNION_TOLERANCE):
+        if np.any(np.abs(norms - 1.0) > QUATERNION_NORM_TOLERANCE):
             return None
         refs = refs.copy()
         refs[:, 6:10] /= norms[:, None]

@@ -10,9 +10,7 @@ import math
 
 import numpy as np
 
-from dq_nmpc_ros.algebra import (
-    as_finite_vector, as_unit_quaternion, quat_conjugate, quat_log, quat_multiply,
-)
+from dq_nmpc_ros.algebra import as_finite_vector, as_unit_quaternion, rotation_between
 
 
 class MocapStateEstimator:
@@ -48,7 +46,7 @@ class MocapStateEstimator:
             if np.dot(r0, rotation) < 0.0:
                 rotation = -rotation
             raw_v = (position - p0) / dt
-            raw_w = quat_log(quat_multiply(quat_conjugate(r0), rotation)) / dt
+            raw_w = rotation_between(r0, rotation) / dt
             velocity = v0 + alpha * (raw_v - v0)
             rates = w0 + alpha * (raw_w - w0)
         self._last = (float(stamp_s), position, rotation, velocity, rates)

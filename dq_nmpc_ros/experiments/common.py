@@ -2,7 +2,7 @@
 
 - :func:`write_json`: strict JSON (non-finite floats become ``null``, numpy types become
   Python numbers).
-- :class:`Progress`: a one-line carriage-return progress bar on stderr (no dependency).
+- :func:`progress_bar`: a tqdm progress bar on stderr (sparse when not a terminal).
 - :func:`run_trials`: map a top-level worker over picklable tasks, in this process
   (``jobs <= 1``) or in a spawn-safe ``ProcessPoolExecutor``. Workers build each
   controller once (:func:`get_controller` caches them per process) and reuse it.
@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.trajectories.base import TrajectorySource
@@ -152,37 +153,16 @@ def write_json(path, data):
 
 
 # --- progress and the process pool ------------------------------------------------------
-class Progress:
-    """A carriage-return progress line on stderr: ``label [#####.....] done/total  elapsed``."""
+def progress_bar(total, label='', stream=None):
+    """A :class:`tqdm.tqdm` bar for ``total`` items on ``stream`` (default stderr).
 
-    def __init__(self, total, label='', stream=None, width=30):
-        self.total = max(int(total), 0)
-        self.label = label
-        self.stream = sys.stderr if stream is None else stream
-        self.width = width
-        self.done = 0
-        self.start = time.perf_counter()
-        self._draw()
-
-    def _draw(self):
-        if not self.total:
-            return
-        filled = int(self.width * self.done / self.total)
-        elapsed = time.perf_counter() - self.start
-        self.stream.write(f'\r{self.label} [{"#" * filled}{"." * (self.width - filled)}] '
-                          f'{self.done}/{self.total}  {elapsed:6.1f} s')
-        self.stream.flush()
-
-    def update(self, count=1):
-        """Advance by ``count`` finished items."""
-        self.done = min(self.done + count, self.total)
-        self._draw()
-
-    def close(self):
-        """End the line."""
-        if self.total:
-            self.stream.write('\n')
-            self.stream.flush()
+    On a terminal it redraws in place; elsewhere (CI, a log file) it writes in ASCII at most
+    every 30 s, so a log gets a few lines instead of one per item. Nothing for ``total <= 0``.
+    """
+    stream = sys.stderr if stream is None else stream
+    tty = bool(getattr(stream, 'isatty', lambda: False)())
+    return tqdm(total=total, desc=label, file=stream, ascii=not tty,
+                mininterval=0.1 if tty else 30.0, disable=total <= 0)
 
 
 def run_trials(worker, tasks, jobs=1, label=''):
@@ -196,7 +176,7 @@ def run_trials(worker, tasks, jobs=1, label=''):
     tasks = list(tasks)
     if jobs is None or jobs < 1:
         raise ValueError(f'jobs must be >= 1, got {jobs}')
-    progress = Progress(len(tasks), label)
+    progress = progress_bar(len(tasks), label)
     results = [None] * len(tasks)
     try:
         if jobs == 1 or len(tasks) <= 1:

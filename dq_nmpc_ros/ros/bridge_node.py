@@ -59,6 +59,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import BatteryState
 from std_srvs.srv import SetBool, Trigger
 
+from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
 from dq_nmpc_ros.common.config_io import require, require_finite
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODES
@@ -92,7 +93,7 @@ class BridgeNodeConfig(BridgeConfig):
     diagnostics_rate_hz: float = 1.0
     frame_id: str = 'world'
     child_frame_id: str = 'base_link'
-    quaternion_tolerance: float = conv.DEFAULT_QUATERNION_TOLERANCE
+    quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE
 
     def validate(self):
         """BridgeConfig's checks, then the node's own; ValueError naming the value."""

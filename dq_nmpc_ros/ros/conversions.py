@@ -42,10 +42,9 @@ from nav_msgs.msg import Odometry, Path
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from dq_nmpc_ros.algebra import rotate, rotate_inverse
+from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
 from dq_nmpc_ros.trajectories.flatness import ReferenceSamples, feedforward_inputs
 
-#: Default tolerance on |q| - 1 before a quaternion is refused (within it: normalized).
-DEFAULT_QUATERNION_TOLERANCE = 0.05
 #: The single joint of a reference trajectory: the body frame.
 JOINT_NAME = 'base_link'
 _NS = 1_000_000_000
@@ -116,7 +115,7 @@ def _finite(name, values):
 
 
 # --- odometry --------------------------------------------------------------------------------
-def odometry_to_state(msg, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE):
+def odometry_to_state(msg, quaternion_tolerance=QUATERNION_NORM_TOLERANCE):
     """``nav_msgs/Odometry`` -> ``(time_s, x13, '')`` or ``(time_s, None, reason)``.
 
     ``time_s``: ``header.stamp`` in seconds. ``x13``: ``(p, v_world, r, ω)``; the message's
@@ -157,7 +156,7 @@ def state_to_odometry(time_s, state, frame_id='world', child_frame_id='base_link
     return msg
 
 
-def pose_stamped_to_pose(msg, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE):
+def pose_stamped_to_pose(msg, quaternion_tolerance=QUATERNION_NORM_TOLERANCE):
     """``geometry_msgs/PoseStamped`` -> ``(time_s, position (3,), rotation (4,), '')``.
 
     Refused: ``(time_s, None, None, reason)``.
@@ -225,7 +224,7 @@ def _twist_or_zero(items, what, index, notes):
     return vector_from_ros(items[0].linear), vector_from_ros(items[0].angular), ''
 
 
-def trajectory_to_samples(msg, vehicle, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE,
+def trajectory_to_samples(msg, vehicle, quaternion_tolerance=QUATERNION_NORM_TOLERANCE,
                           joint_name=JOINT_NAME):
     """``MultiDOFJointTrajectory`` -> ``(ReferenceSamples, note)`` or ``(None, reason)``.
 

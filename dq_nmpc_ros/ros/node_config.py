@@ -11,6 +11,7 @@ declared in the parameter descriptors (the configs' ``validate()`` checks everyt
 
 import dataclasses
 
+from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS, ControllerConfig
 from dq_nmpc_ros.simulation.config import PlantConfig
@@ -63,7 +64,7 @@ class ControllerNodeConfig(ConfigBase):
     odom_queue_depth: int = 1
     warm_start_reset_gap_s: float = 0.5
     max_odom_age_s: float = 0.5
-    quaternion_tolerance: float = 0.05
+    quaternion_tolerance: float = QUATERNION_NORM_TOLERANCE
     use_mocap_pose: bool = False
     mocap_filter_cutoff_hz: float = 20.0
     publish_wrench: bool = True

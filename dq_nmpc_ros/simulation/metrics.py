@@ -11,12 +11,12 @@
 
 import numpy as np
 
-from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
+from dq_nmpc_ros.algebra.quaternion import rotation_between
 
 
 def orientation_errors(reference_rotations, rotations):
     """Rotation angles (K,) rad between reference and actual attitudes, (K, 4) each."""
-    return np.array([np.linalg.norm(quat_log(quat_multiply(quat_conjugate(rd), r)))
+    return np.array([np.linalg.norm(rotation_between(rd, r))
                      for rd, r in zip(reference_rotations, rotations)])
 
 

@@ -35,9 +35,7 @@ import time
 
 import numpy as np
 
-from dq_nmpc_ros.algebra import (
-    quat_conjugate, quat_from_matrix, quat_log, quat_multiply, rotate, yaw_of,
-)
+from dq_nmpc_ros.algebra import quat_from_matrix, rotate, rotation_between, yaw_of
 from dq_nmpc_ros.mavlink import frames
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.mavlink.commands import (
@@ -83,7 +81,7 @@ def hold_command(state, hold_position, hold_yaw, mass_kg, gravity_m_s2, rate_lim
     y_axis /= np.linalg.norm(y_axis)
     x_axis = np.cross(y_axis, z_axis)
     q_desired = quat_from_matrix(np.column_stack([x_axis, y_axis, z_axis]))
-    error = quat_log(quat_multiply(quat_conjugate(r), q_desired))
+    error = rotation_between(r, q_desired)
     rates = np.clip(HOLD_K_ATTITUDE * error, -np.asarray(rate_limits), np.asarray(rate_limits))
     thrust = mass_kg * float(np.dot(accel, rotate(r, [0.0, 0.0, 1.0])))
     return rates, max(thrust, 0.0)

@@ -41,10 +41,10 @@ class FlightData:
     def __init__(self, bag, truth_topic, vehicle, input_topic='odom'):
         from rclpy.serialization import deserialize_message
 
-        from dq_nmpc_ros.tools.bag import full_topic, message_class, read_raw
         from dq_nmpc_ros.ros.conversions import (
             odometry_to_state, stamp_to_seconds, trajectory_to_samples,
         )
+        from dq_nmpc_ros.tools.bag_files import full_topic, message_class, read_raw
         from dq_nmpc_ros.vehicles import load_vehicle
 
         vehicle_config = load_vehicle(vehicle)
