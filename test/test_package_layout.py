@@ -2,6 +2,7 @@
 
 import ast
 import json
+import re
 import os
 import subprocess
 import sys
@@ -285,3 +286,40 @@ def test_import_cycle_check_finds_a_two_module_cycle():
     c = ast.parse(f'import {PACKAGE}.a\n')
     assert import_cycles({f'{PACKAGE}.a': a, f'{PACKAGE}.b': b, f'{PACKAGE}.c': c,
                           PACKAGE: ast.parse('')}) == [[f'{PACKAGE}.a', f'{PACKAGE}.b']]
+
+
+def _contributing_layout():
+    """{folder: its text} of CONTRIBUTING.md's layout block: package folders as ``'algebra'``,
+    top-level folders as ``'config/'``."""
+    text = (CHECKOUT / 'CONTRIBUTING.md').read_text()
+    block = text.split('```\ndq_nmpc_ros/\n', 1)[1].split('```', 1)[0]
+    entries, current = {}, None
+    for line in block.splitlines():
+        indent = len(line) - len(line.lstrip())
+        first = line.split()[0] if line.strip() else ''
+        if first.endswith('/') and indent in (0, 2):
+            current = first if indent == 0 else first.rstrip('/')
+            entries[current] = line[indent + len(first):]
+        elif current is not None:
+            entries[current] += ' ' + line.strip()
+    return entries
+
+
+def test_contributing_layout_matches_the_tree():
+    entries = _contributing_layout()
+    packages = sorted(p.name for p in SOURCE.iterdir()
+                      if p.is_dir() and (p / '__init__.py').is_file())
+    assert sorted(k for k in entries if not k.endswith('/')) == packages
+    for package in packages:
+        words = set(re.findall(r'[A-Za-z_][A-Za-z0-9_]*', entries[package]))
+        for path in sorted((SOURCE / package).rglob('*.py')):
+            if path.stem in ('__init__', '__main__'):
+                continue
+            assert path.stem in words, f'CONTRIBUTING.md layout misses {path}'
+        for sub in (SOURCE / package).iterdir():
+            if sub.is_dir() and (sub / '__init__.py').is_file():
+                assert f'{sub.name}/' in entries[package], f'CONTRIBUTING.md misses {sub}'
+    for folder in ('config/', 'launch/', 'scripts/', 'test/'):
+        assert folder in entries and (CHECKOUT / folder).is_dir()
+    scripts = set(re.findall(r'[\w.]+\.(?:sh|py)', entries['scripts/']))
+    assert scripts == {p.name for p in (CHECKOUT / 'scripts').iterdir() if p.is_file()}

@@ -44,6 +44,9 @@ field under its dotted name (``url``, ``thrust_map.model``, ...; ``config/bridge
 the node's own (``vehicle``, ``use_wrench``, ...), declared through
 :class:`~dq_nmpc_ros.ros.params.ConfigParameters`. All are read-only after start-up (the
 link is opened once); bad values make the node refuse to start with the reason.
+
+Length (over 450 lines): topics, services, mode handling and diagnostics share one
+MavlinkLink and its state; the MAVLink logic itself is in :mod:`dq_nmpc_ros.mavlink`.
 """
 
 import dataclasses

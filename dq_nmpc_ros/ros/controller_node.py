@@ -45,6 +45,10 @@ Behaviour:
   bounds retune live (``NmpcController.update_config``, next solve, no rebuild).
 
 The log line ``controller ready`` appears once the solver is built and has solved once.
+
+Length (over 450 lines): the callbacks, timers, refusal counters and diagnostics all share the
+one node's state; the pure logic is in the core (estimation.mocap, trajectories.goal,
+controllers.ocp.window_references, controllers.nmpc).
 """
 
 import collections
