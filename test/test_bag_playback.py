@@ -6,8 +6,8 @@ setpoints ``test/data/controller_setpoints.json`` (the bag replayed through the 
 conversions and core, offline, by the same script).
 
 - Offline (no ROS processes): the bag holds what the script says, and replaying it through
-  the core today still gives the committed expectation (bit for bit: same code, same inputs;
-  if this fails the core or config/controller.yaml changed: re-run
+  the core today still gives the committed expectation to :data:`OFFLINE_TOLERANCE_ULPS`
+  (if this fails the core or config/controller.yaml changed: re-run
   ``scripts/make_test_bag.py --record-expectation``).
 - ``python -m dq_nmpc_ros.bag play`` (``--rate 0.25``: odometry every 40 ms of wall time, so
   no message arrives while a solve still runs) into a controller process (odometry
@@ -48,6 +48,15 @@ BAG = DATA / 'circle_bag'
 EXPECTATION = DATA / 'controller_setpoints.json'
 SCRIPT = Path(__file__).resolve().parent.parent / 'scripts' / 'make_test_bag.py'
 TOLERANCE = 1e-6
+#: Offline replay vs the committed expectation: ulps of each quantity's scale (its largest
+#: |value| in the expectation: rates 1.2 rad/s, acceleration 10.8 m/s²). Not bit for bit: the
+#: expectation was recorded on one CPU, and the replay runs BLAS kernels (OpenBLAS picks them
+#: per CPU) and CasADi C built with -march=native, which round differently on another CPU
+#: (AMD EPYC: 7.2e-14 rad/s, 326 ulps of the rate scale). Measured over 16 builds here
+#: (OPENBLAS_CORETYPE Prescott..SapphireRapids x generated C at -O3 -march=native or -O0):
+#: at most 363 ulps. 4096 ulps is eleven times that, and a 0.01 % change of one twist weight
+#: in config/controller.yaml moves the setpoints by 4e-7 rad/s (1.8e9 ulps).
+OFFLINE_TOLERANCE_ULPS = 4096
 PLAY_RATE = 0.25
 #: The fresh recording plays the committed bag this slowly (odometry 30 ms apart) and is
 #: replayed at rate 1, so its recorded spacing leaves room for every solve.
@@ -168,21 +177,29 @@ def test_committed_bag_content():
 
 def test_expectation_is_the_offline_replay_of_the_bag():
     script = _script()
-    replayed = script.replay_bag(BAG)
-    assert script.max_difference(replayed, _expected()) == 0.0, (
-        'the committed expectation is stale: run scripts/make_test_bag.py --record-expectation')
+    replayed, expected = script.replay_bag(BAG), _expected()
+    assert [s['stamp_ns'] for s in replayed] == [s['stamp_ns'] for s in expected]
+    got = np.array([_values(s) for s in replayed])
+    want = np.array([_values(s) for s in expected])
+    ulp = np.spacing(np.max(np.abs(want), axis=0))  # per quantity: three rates, acceleration
+    ulps = np.max(np.abs(got - want), axis=0) / ulp
+    assert np.all(ulps <= OFFLINE_TOLERANCE_ULPS), (
+        f'max |replay - expected| = {ulps} ulps of scale (rates x, y, z; acceleration): the '
+        'committed expectation is stale: run scripts/make_test_bag.py --record-expectation')
 
 
 def test_script_is_deterministic(tmp_path):
     script = _script()
     messages_a, flown_a = script.fly(duration_s=0.5, seed=3)
     messages_b, flown_b = script.fly(duration_s=0.5, seed=3)
+    # Bit for bit is right here: both flights run the same binaries in this one process.
     assert script.max_difference(flown_a, flown_b) == 0.0
     _, flown_c = script.fly(duration_s=0.5, seed=4)
     assert script.max_difference(flown_a, flown_c) > 1e-4  # the seed matters: noise is real
     assert script.main(['--out', str(tmp_path / 'bag'), '--expectation',
                         str(tmp_path / 'sp.json'), '--duration', '0.5', '--seed', '3']) == 0
     written = json.loads((tmp_path / 'sp.json').read_text())['setpoints']
+    # Same process and binaries, and JSON's shortest repr round-trips float64 exactly.
     assert script.max_difference(written, flown_a) == 0.0
     odom_count = sum(1 for m in messages_a if m[0] == '/odom')
     assert bag_info(tmp_path / 'bag')['topics']['/odom']['count'] == odom_count == 50
