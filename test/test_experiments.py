@@ -8,9 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.algebra import quat_exp
+from dq_nmpc_ros.experiments import common, regulation, robustness, sqp_iterations
 from dq_nmpc_ros.experiments.__main__ import main, run_command
 
 CHECKOUT = Path(__file__).resolve().parent.parent
@@ -73,7 +75,12 @@ def test_regulation_in_a_process_pool(tmp_path):
         for key in ('trials', 'converged', 'final_pos_err_m', 'final_ori_err_rad',
                     'settling_time_s', 'kkt'):
             assert key in summary
-        assert summary['trials'] == 2 and 0 <= summary['converged'] <= 2
+        # The counts agree with the per-trial list of failures.
+        assert summary['trials'] == 2
+        assert summary['converged'] + len(summary['not_converged']) == 2
+        assert summary['diverged'] <= len(summary['not_converged'])
+        assert sorted(t['index'] for t in summary['not_converged']) == \
+            sorted({t['index'] for t in summary['not_converged']})
         assert set(summary['kkt']) == {'stationarity', 'equality', 'inequality',
                                        'complementarity'}
         # From up to 6.9 m and π rad, 5 s of control must bring the vehicle close.
@@ -81,8 +88,45 @@ def test_regulation_in_a_process_pool(tmp_path):
         assert 0.0 <= summary['final_ori_err_rad']['max'] < 0.5
         if summary['converged']:
             assert 0.0 <= summary['settling_time_s']['max'] <= 4.0
+        if summary['converged'] == 2:  # converged: inside 5 cm and 0.05 rad at the end
+            assert summary['final_pos_err_m']['max'] < regulation.POSITION_TOLERANCE_M
+            assert summary['final_ori_err_rad']['max'] < regulation.ANGLE_TOLERANCE_RAD
+    # The paper's claim (DQ-NMPC converges from every pose); these two settle in about 2 s.
+    assert out['controllers']['dq']['converged'] == 2, out['controllers']['dq']['not_converged']
     assert plot.stat().st_size > 1000
     assert (tmp_path / 'regulation_kkt.png').stat().st_size > 1000
+
+
+def _regulation_task(controller, position, angle, duration_s, index=0):
+    axis = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5])
+    return {'controller': controller, 'index': index, 'position': np.asarray(position, float),
+            'rotation': quat_exp(axis * angle), 'angle': angle, 'duration_s': duration_s,
+            'control_rate_hz': 50.0, 'input_mode': 'wrench', 'seed': index,
+            'line_search': True}
+
+
+@pytest.mark.parametrize('controller', ['dq', 'baseline'])
+def test_regulation_trial_outcomes(controller):
+    """Both outcomes of the convergence criterion, and a summary that counts them."""
+    # Small offsets (seeded draw: within 0.3 m and 0.3 rad): both controllers settle in 1.1 s.
+    rng = np.random.default_rng(11)
+    small = [regulation._trial(_regulation_task(controller, rng.uniform(-0.3, 0.3, 3),
+                                                float(rng.uniform(0.0, 0.3)), 3.0, index))
+             for index in range(2)]
+    for trial in small:
+        assert trial['converged'] and not trial['diverged'], trial['final_pos_err_m']
+        assert trial['final_pos_err_m'] < regulation.POSITION_TOLERANCE_M
+        assert trial['final_ori_err_rad'] < regulation.ANGLE_TOLERANCE_RAD
+        assert 0.0 <= trial['settling_time_s'] <= 3.0 - regulation.HOLD_S
+    # 4.1 m and 1 rad away with 0.5 s to go (settling from there takes about 2 s): still far
+    # off at the end, so not converged (nor diverged), and listed as such.
+    far = regulation._trial(_regulation_task(controller, (4.0, 0.0, 1.0), 1.0, 0.5, index=7))
+    assert not far['converged'] and not far['diverged'] and far['final_pos_err_m'] > 1.0
+    assert math.isnan(far['settling_time_s'])
+    summary = regulation.summarize([*small, far])
+    assert (summary['trials'], summary['converged'], summary['diverged']) == (3, 2, 0)
+    assert [t['index'] for t in summary['not_converged']] == [7]
+    assert summary['settling_time_s']['count'] == 2
 
 
 def test_sqp_iterations_keys(tmp_path):
@@ -91,14 +135,37 @@ def test_sqp_iterations_keys(tmp_path):
     for controller in ('dq', 'baseline'):
         entry = out[controller]['hpipm']
         assert 'mean' in entry and 'std' in entry
-        assert entry['trials'] == 1 and 0 <= entry['converged'] <= 1
+        assert entry['trials'] == 1 and sum(entry['statuses'].values()) == 1
+        assert entry['converged'] == entry['statuses'].get('ok', 0)
         assert all(1 <= n <= 6 for n in entry['iterations'])
         assert entry['median_all_capped'] == entry['iterations'][0]  # one pose
         if entry['converged']:
             assert 1 <= entry['mean'] <= 6
+        else:  # >= 3 m and >= 120° away: 6 iterations are not enough, and it says so
+            assert entry['mean'] is None
+            assert entry['statuses'] in ({'max_iter': 1}, {'qp_failed': 1}, {'nonfinite': 1})
+            if 'max_iter' in entry['statuses']:
+                assert entry['iterations'] == [6]
     distance = out['settings']['initial_distance_m'][0]
     angle = out['settings']['initial_angle_rad'][0]
     assert distance >= 3.0 and math.radians(120.0) <= angle <= math.pi
+
+
+@pytest.mark.parametrize('controller', ['dq', 'baseline'])
+def test_sqp_iterations_solve_reports_convergence_truthfully(controller):
+    """A small offset converges below the tolerance; a large one capped at 2 iterations does
+    not, and says so."""
+    def task(position, angle, max_iterations):
+        t = _regulation_task(controller, position, angle, 0.0)
+        return {**t, 'qp_solver': 'hpipm', 'max_iterations': max_iterations,
+                'tolerance': 1e-4}
+
+    easy = sqp_iterations._solve(task((0.2, -0.1, 0.3), 0.2, 50))
+    assert easy['converged'] and easy['status'] == 'ok', easy
+    assert 1 <= easy['iterations'] < 50 and max(easy['kkt'].values()) < 1e-4
+    hard = sqp_iterations._solve(task((3.0, -2.0, 3.0), 3.0, 2))
+    assert not hard['converged'] and hard['status'] == 'max_iter', hard
+    assert hard['iterations'] == 2 and max(hard['kkt'].values()) >= 1e-4
 
 
 def test_robustness_keys_and_sanity(tmp_path):
@@ -121,15 +188,34 @@ def test_robustness_keys_and_sanity(tmp_path):
         light = [e for e in ideal if e['controller'] == controller]
         assert heavy[0]['pos_rmse_m']['mean'] > light[0]['pos_rmse_m']['mean']
     assert out['paper_input_mode'] == 'rates_thrust'
-    assert out['paper']['ideal']['dq']['pos_rmse_m'] == [0.039, 0.005]
+    # The table puts each measured row beside the paper's row of the same scenario, with
+    # DQ-NMPC and the baseline in their own columns (ours from this run, the paper's from the
+    # JSON's 'paper' block).
+    rows = robustness.table_rows(out, 'rates_thrust')
+    for name in ('ideal', 'mass'):
+        labels = [row[0] for row in rows]
+        ours, paper = rows[labels.index(robustness.SCENARIO_LABELS[name] + ' (here)'):][:2]
+        assert paper[0].strip() == 'paper', rows
+        for column, controller in ((1, 'dq'), (2, 'baseline')):
+            mine = robustness.entry(out, name, controller, 'rates_thrust')
+            assert ours[column] == common.mean_std(mine['pos_rmse_m'])
+            assert paper[column] == '%.3f ± %.3f' % tuple(
+                out['paper'][name][controller]['pos_rmse_m'])
 
 
 def test_aggressive_reports_both_outcomes(tmp_path):
     out = _run(tmp_path, ['aggressive', '--duration', '2', '--plot', tmp_path / 'agg.png'])
     assert set(out['controllers']) == {'dq', 'baseline'}
     for flight in out['controllers'].values():
-        assert sum(flight['statuses'].values()) >= 1
-        assert flight['diverged'] in (True, False)
+        # 2 s of the 4 s start ramp (reference up to 4.6 m/s): every step solved, the whole
+        # run flown, not diverged, and the reported outcome says exactly that.
+        assert flight['statuses'] == {'ok': 200}
+        assert flight['diverged'] is False and flight['diverged_at_s'] is None
+        assert flight['flown_s'] == pytest.approx(1.99)
+        assert flight['converged'] is True and flight['inside_arena'] is True
+        assert flight['pos_rmse_m'] < 0.05
+        assert flight['max_speed_m_s'] == pytest.approx(flight['reference_max_speed_m_s'],
+                                                        rel=0.1)
         assert 0.0 <= flight['max_speed_m_s'] < 20.0
         assert flight['reference_max_speed_m_s'] <= 13.7
     assert (tmp_path / 'agg.png').stat().st_size > 1000
