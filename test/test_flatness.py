@@ -122,10 +122,11 @@ def test_fallback_case_has_the_analytic_attitude():
 
 @pytest.mark.parametrize('yaw', [0.0, 0.7, -2.5])
 def test_hover_gives_yaw_rotation_and_weight_thrust(yaw):
-    ref = reference_at(Hover((1.0, 2.0, 3.0), yaw), 5.0, HEAVY)
+    vehicle = HEAVY.replace(gravity_m_s2=9.80665)  # the vehicle's own g, not a constant
+    ref = reference_at(Hover((1.0, 2.0, 3.0), yaw), 5.0, vehicle)
     expected = quat_from_axis_angle(E_Z, yaw)
     assert abs(np.dot(ref.rotation, expected)) == pytest.approx(1.0)
-    assert ref.thrust_n == pytest.approx(HEAVY.mass_kg * HEAVY.gravity_m_s2)
+    assert ref.thrust_n == pytest.approx(1.5 * 9.80665, rel=1e-12)
     assert not np.any(ref.body_rates) and not np.any(ref.angular_acceleration)
     assert not np.any(ref.torque_n_m)
     if yaw == 0.0:
@@ -179,7 +180,7 @@ def test_interpolation_is_exact_at_samples_and_holds_the_ends():
     source = paper_trajectory('lissajous')
     times = np.linspace(1.0, 4.0, 31)
     samples = sample_reference(source, times, VEHICLE)
-    again = samples.interpolate(times)
+    again = samples.interpolate(times)  # bit for bit: same process, at the sample times
     for name in ('time_s', 'position', 'velocity', 'acceleration', 'rotation', 'body_rates',
                  'angular_acceleration', 'thrust_n', 'torque_n_m'):
         np.testing.assert_array_equal(getattr(again, name), getattr(samples, name))

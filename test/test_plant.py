@@ -277,7 +277,7 @@ def test_noise_is_reproducible_by_seed():
     first = _measurements(_plant(PlantConfig(seed=3, **NOISE)), 20)
     again = _measurements(_plant(PlantConfig(seed=3, **NOISE)), 20)
     other = _measurements(_plant(PlantConfig(seed=4, **NOISE)), 20)
-    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(first, again)  # bit for bit: same process, same binaries
     assert not np.allclose(first, other)
     override_plant = Plant(VEHICLE, PlantConfig(seed=4, **NOISE), seed=3)
     override_plant.reset(hover_state(START))

@@ -41,6 +41,12 @@ def test_odometry_round_trip_with_rep105_body_twist():
     time_s, back, reason = conv.odometry_to_state(msg)
     assert reason == '' and time_s == pytest.approx(12.25)
     assert back == pytest.approx(x)
+    # Four distinct components (YAW_90 has x = y = 0, so it cannot tell x from y).
+    r = quat_from_axis_angle(np.array([1.0, 2.0, 3.0]) / math.sqrt(14.0), 0.7)
+    msg = conv.state_to_odometry(0.0, _state(rotation=r))
+    q = msg.pose.pose.orientation
+    assert (q.x, q.y, q.z, q.w) == pytest.approx((r[1], r[2], r[3], r[0]))
+    assert conv.odometry_to_state(msg)[1][6:10] == pytest.approx(r)
 
 
 def test_odometry_twist_is_rotated_to_world():
@@ -134,6 +140,11 @@ def test_trajectory_round_trip_recomputes_thrust_and_torque():
     # Not in the message: recomputed from the accelerations with the vehicle.
     assert back.thrust_n == pytest.approx(samples.thrust_n, rel=1e-9)
     assert back.torque_n_m == pytest.approx(samples.torque_n_m, abs=1e-9)
+    # With the receiving vehicle's own mass and g (f = m |a + g e_z|), not the sender's.
+    other = VEHICLE.replace(mass_kg=1.3, gravity_m_s2=9.80665)
+    thrust = conv.trajectory_to_samples(msg, other)[0].thrust_n
+    assert thrust == pytest.approx(1.3 * np.linalg.norm(
+        samples.acceleration + [0.0, 0.0, 9.80665], axis=1), rel=1e-9)
 
 
 def _point(t, position=(0.0, 0.0, 1.0), rotation=(1.0, 0.0, 0.0, 0.0), velocities=1,
