@@ -90,6 +90,14 @@ def test_default_controller_uses_the_direct_binding(library):
     assert controller.last_command.stats.status == 'ok'
 
 
+def test_hpipm_return_code_reaches_the_caller(library):
+    """HPIPM's own status, not only the binding's checks: one iteration is not enough."""
+    controller = next(_flown_qps(ControllerConfig(qp_max_iter=1), 'lissajous', 20))
+    assert isinstance(controller.solver.qp, DirectHpipmQp)
+    solution = controller.solver.qp.solve(controller.solver.lin_call.outputs)
+    assert not solution.success and solution.message == 'MAX_ITER'
+
+
 def test_bad_qp_data_fails_cleanly(library):
     config = ControllerConfig()
     controller = next(_flown_qps(config, 'lissajous', 20))
