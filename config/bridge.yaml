@@ -13,7 +13,8 @@ px4_bridge:
     link_loss_timeout_s: 3.0
     # Controller silent this long => stop forwarding (PX4 then falls back after COM_OF_LOSS_T).
     setpoint_timeout_s: 0.2
-    # PX4 accepts OFFBOARD only after a > 2 Hz setpoint stream.
+    # The bridge's own policy: ask for OFFBOARD only after >= 1 s of a > 2 Hz stream
+    # (PX4 itself needs only a setpoint within COM_OF_LOSS_T).
     pre_offboard_stream_s: 1.0
     # Vision odometry into EKF2: 30-50 Hz.
     odometry_rate_hz: 30.0
@@ -28,5 +29,21 @@ px4_bridge:
       max_normalized: 1.0
     # MAVLink 2 signing: 32 raw bytes or 64 hex characters; '' = off.
     signing_key_file: ''
-    command_ack_timeout_s: 1.0
+    # Command protocol: retransmit (confirmation + 1) after each ack timeout, up to
+    # command_retransmissions times; IN_PROGRESS waits command_in_progress_timeout_s for the
+    # final ACK; TEMPORARILY_REJECTED is sent afresh after command_retry_delay_s, up to
+    # command_rejected_retries times.
+    command_ack_timeout_s: 0.5
+    command_retransmissions: 3
+    command_in_progress_timeout_s: 5.0
+    command_retry_delay_s: 0.3
+    command_rejected_retries: 2
+    # MAVLink TIMESYNC (PX4's filter): our requests; the autopilot's are always answered with
+    # the ROS clock, the time base of the ODOMETRY stamps sent to EKF2.
+    timesync:
+      rate_hz: 10.0
+      convergence_samples: 500
+      max_rtt_s: 0.01
+      max_deviation_s: 0.1
+      max_high_deviation: 10
     statustext_history: 50

@@ -1,5 +1,9 @@
-"""px4_sim as a real subprocess on a free loopback port, driven by a MavlinkLink."""
+"""px4_sim as a real subprocess on a free loopback port, driven by a MavlinkLink.
 
+``Px4SimProcess`` (also used by test_px4_protocols.py) starts it with extra options and stops it.
+"""
+
+import json
 import os
 import signal
 import socket
@@ -43,34 +47,60 @@ def stream_for(link, seconds, **setpoint):
     poll_until(link, lambda: False, timeout=seconds, stream=True, **setpoint)
 
 
+class Px4SimProcess:
+    """px4_sim as a subprocess sending to ``udpout:127.0.0.1:port``; :meth:`stop` ends it."""
+
+    def __init__(self, port, *extra):
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        self.process = subprocess.Popen(
+            [sys.executable, '-m', 'dq_nmpc_ros.tools.px4_sim', '--url',
+             f'udpout:127.0.0.1:{port}', '--duration', '120', '--telemetry-rate', '50',
+             '--initial-position', '0', '0', '2', *extra],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.stdout = self.stderr = ''
+
+    def stop(self):
+        """SIGTERM (then SIGKILL); returns the exit code. Output in stdout / stderr."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=5)
+        self.stdout, self.stderr = self.process.communicate()
+        return self.process.returncode
+
+    def status(self):
+        """The status dict px4_sim printed at exit (after :meth:`stop`)."""
+        line = next(line for line in self.stdout.splitlines()
+                    if line.startswith('px4_sim status: '))
+        return json.loads(line[len('px4_sim status: '):])
+
+
+def start_linked(port_for_sim, link, *extra):
+    """Start px4_sim sending to ``port_for_sim``; wait for its heartbeat on ``link``."""
+    sim = Px4SimProcess(port_for_sim, *extra)
+    if not poll_until(link, lambda: link.state.heartbeat_count >= 1, timeout=20.0):
+        sim.stop()
+        pytest.fail(f'no heartbeat from px4_sim; rc={sim.process.returncode}\n'
+                    f'{sim.stdout}\n{sim.stderr}')
+    return sim
+
+
 @pytest.fixture
 def sim():
     """(link, process): px4_sim sending to a link listening on a free loopback port."""
     port = free_udp_port()
-    link = MavlinkLink(BridgeConfig(url=f'udpin:127.0.0.1:{port}', command_ack_timeout_s=2.0))
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    process = subprocess.Popen(
-        [sys.executable, '-m', 'dq_nmpc_ros.tools.px4_sim', '--url', f'udpout:127.0.0.1:{port}',
-         '--duration', '120', '--telemetry-rate', '50', '--initial-position', '0', '0', '2'],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    link = MavlinkLink(BridgeConfig(url=f'udpin:127.0.0.1:{port}', command_ack_timeout_s=1.0))
+    process = None
     try:
-        ok = poll_until(link, lambda: link.state.heartbeat_count >= 1, timeout=20.0)
-        if not ok:
-            process.kill()
-            out, err = process.communicate(timeout=5)
-            pytest.fail(f'no heartbeat from px4_sim; rc={process.returncode}\n{out}\n{err}')
-        yield link, process
+        process = start_linked(port, link)
+        yield link, process.process
     finally:
-        if process.poll() is None:
-            process.send_signal(signal.SIGTERM)
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait(timeout=5)
-        process.communicate()
+        code = None if process is None else process.stop()
         link.close()
-    assert process.returncode == 0, f'px4_sim exited with {process.returncode}'
+    assert code == 0, f'px4_sim exited with {code}'
 
 
 def test_heartbeat_mode_and_commands(sim):
@@ -79,9 +109,11 @@ def test_heartbeat_mode_and_commands(sim):
     assert state.autopilot == mavlink2.MAV_AUTOPILOT_PX4
     assert state.vehicle_type == mavlink2.MAV_TYPE_QUADROTOR
     assert state.main_mode == PX4_MAIN_MODE_POSCTL and not state.armed
-    # The autopilot itself refuses OFFBOARD without a setpoint stream.
+    # The autopilot itself refuses OFFBOARD without an offboard setpoint within COM_OF_LOSS_T,
+    # as PX4's commander does (TEMPORARILY_REJECTED; the link retries twice, then reports it).
     result = link.send_command(mavlink2.MAV_CMD_DO_SET_MODE, (1, PX4_MAIN_MODE_OFFBOARD))
-    assert result.result == mavlink2.MAV_RESULT_DENIED and not result.accepted
+    assert result.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED and not result.accepted
+    assert 'after 2 retries' in result.message
     assert poll_until(link, lambda: any('Offboard' in s.text for s in link.statustexts))
     # An unknown command is unsupported.
     result = link.send_command(mavlink2.MAV_CMD_NAV_TAKEOFF)
@@ -153,7 +185,8 @@ def test_sim_params_vehicle_and_argument_checks(tmp_path):
         assert sim.plant.config.mass_factor == 1.1
         assert sim.vehicle.name == 'paper_quad'
         assert list(sim.hold_position) == [1.0, 2.0, 3.0]
-        assert sim.thrust_map.to_newtons(HOVER) == pytest.approx(sim.vehicle.hover_thrust_n)
+        # px4_sim's own motors (thrust-to-weight 2, calibrated THR_MDL_FAC): 0.5 holds m g.
+        assert sim.thrust.to_newtons(HOVER) == pytest.approx(sim.vehicle.hover_thrust_n)
     finally:
         sim.close()
     assert px4_sim.main(['--telemetry-rate', '10', '--duration', '0.1']) == 2

@@ -4,6 +4,7 @@ import dataclasses
 
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 from dq_nmpc_ros.mavlink.thrust_map import ThrustMapConfig
+from dq_nmpc_ros.mavlink.timesync import TimesyncConfig
 
 #: URL schemes :class:`dq_nmpc_ros.mavlink.link.MavlinkLink` accepts.
 URL_SCHEMES = ('serial', 'udpin', 'udpout', 'tcp')
@@ -34,7 +35,8 @@ class BridgeConfig(ConfigBase):
     link_loss_timeout_s: float = 3.0
     #: No controller command for this long => the bridge stops forwarding setpoints.
     setpoint_timeout_s: float = 0.2
-    #: Setpoints are streamed at least this long (> 2 Hz) before OFFBOARD is requested.
+    #: The bridge's own conservative policy: setpoints stream at least this long (> 2 Hz)
+    #: before it asks for OFFBOARD (PX4 itself only needs one within COM_OF_LOSS_T).
     pre_offboard_stream_s: float = 1.0
     #: Rate of ODOMETRY (vision) forwarded to PX4's EKF2, in [30, 50] Hz.
     odometry_rate_hz: float = 30.0
@@ -42,8 +44,17 @@ class BridgeConfig(ConfigBase):
     thrust_map: ThrustMapConfig = dataclasses.field(default_factory=ThrustMapConfig)
     #: MAVLink 2 signing key file (32 raw bytes or 64 hex characters); '' = signing off.
     signing_key_file: str = ''
-    #: How long a COMMAND_LONG waits for its COMMAND_ACK.
-    command_ack_timeout_s: float = 1.0
+    #: Command protocol: wait this long for a COMMAND_ACK before each retransmission ...
+    command_ack_timeout_s: float = 0.5
+    #: ... and retransmit (confirmation + 1) at most this many times, then give up.
+    command_retransmissions: int = 3
+    #: After MAV_RESULT_IN_PROGRESS: wait this long (from each such ACK) for the final ACK.
+    command_in_progress_timeout_s: float = 5.0
+    #: After MAV_RESULT_TEMPORARILY_REJECTED: send afresh after this delay, this many times.
+    command_retry_delay_s: float = 0.3
+    command_rejected_retries: int = 2
+    #: MAVLink TIMESYNC with the autopilot (our requests; its requests are always answered).
+    timesync: TimesyncConfig = dataclasses.field(default_factory=TimesyncConfig)
     #: STATUSTEXT messages kept (oldest dropped first).
     statustext_history: int = 50
 
@@ -59,13 +70,17 @@ class BridgeConfig(ConfigBase):
             value = getattr(self, name)
             require(0 <= value <= 255, f'{name} must be in [0, 255], got {value}')
         for name in ('heartbeat_rate_hz', 'link_loss_timeout_s', 'setpoint_timeout_s',
-                     'pre_offboard_stream_s', 'odometry_rate_hz', 'command_ack_timeout_s'):
+                     'pre_offboard_stream_s', 'odometry_rate_hz', 'command_ack_timeout_s',
+                     'command_in_progress_timeout_s', 'command_retry_delay_s'):
             value = getattr(self, name)
             require_finite(name, value)
             require(value > 0.0, f'{name} must be positive, got {value}')
         require(self.pre_offboard_stream_s >= 1.0,
-                f'pre_offboard_stream_s must be >= 1 s (PX4 needs a stream first), '
-                f'got {self.pre_offboard_stream_s}')
+                f'pre_offboard_stream_s must be >= 1 s (the bridge asks for OFFBOARD only '
+                f'after a steady stream), got {self.pre_offboard_stream_s}')
+        for name in ('command_retransmissions', 'command_rejected_retries'):
+            value = getattr(self, name)
+            require(0 <= value <= 20, f'{name} must be in [0, 20], got {value}')
         require(30.0 <= self.odometry_rate_hz <= 50.0,
                 f'odometry_rate_hz must be in [30, 50] Hz (EKF2 vision), got '
                 f'{self.odometry_rate_hz}')

@@ -18,11 +18,12 @@ from dq_nmpc_ros.algebra import as_finite_vector
 from dq_nmpc_ros.mavlink import frames
 from dq_nmpc_ros.mavlink.commands import (
     ARM_FORCE_MAGIC, PX4_MAIN_MODE_OFFBOARD, TYPE_MASK_RATES_THRUST, CommandResult,
-    PendingCommand, px4_main_mode,
+    CommandSender, PendingCommand, px4_main_mode,
 )
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
 from dq_nmpc_ros.mavlink.signing import load_signing_key, refuse_unsigned
+from dq_nmpc_ros.mavlink.timesync import TimesyncEstimator, timesync_answer
 from dq_nmpc_ros.mavlink.telemetry import (
     STATE_FIELDS, STREAM_MIN_RATE_HZ, Attitude, Battery, LinkCounters, LocalPosition, Odometry,
     SetpointStream, StatusText, VehicleState, state_fields_finite, unit_or_none,
@@ -34,14 +35,27 @@ _UINT16_MAX = 65535
 class MavlinkLink:
     """Companion-computer end of a MAVLink 2 link to a PX4 autopilot.
 
-    ``MavlinkLink(config: BridgeConfig, clock=time.monotonic)``. Not thread-safe:
-    call every method from one thread. ``clock`` returns seconds; tests may pass
-    their own. Use as a context manager or call :meth:`close`.
+    ``MavlinkLink(config: BridgeConfig, clock=time.monotonic, time_base_ns=time.time_ns)``.
+    Not thread-safe: call every method from one thread. ``clock`` returns seconds (timeouts,
+    rates); tests may pass their own. ``time_base_ns`` (int ns) is the clock the link answers
+    TIMESYNC requests with, so it is the time base the autopilot converts ODOMETRY
+    ``time_usec`` from: stamp ODOMETRY in it (the bridge passes its ROS clock). Use as a
+    context manager or call :meth:`close`.
+
+    TIMESYNC runs both ways (:mod:`~dq_nmpc_ros.mavlink.timesync`): requests from the
+    autopilot are answered at once; our own requests at ``timesync.rate_hz`` feed
+    :attr:`timesync`, whose offset is ``time_base - autopilot boot clock``.
+    NAMED_VALUE_INT / NAMED_VALUE_FLOAT from the autopilot land in :attr:`named_values`
+    (name -> value).
     """
 
-    def __init__(self, config=None, clock=time.monotonic):
+    def __init__(self, config=None, clock=time.monotonic, time_base_ns=time.time_ns):
         self.config = config if config is not None else BridgeConfig()
         self.clock = clock
+        self.time_base_ns = time_base_ns
+        self.timesync = TimesyncEstimator(self.config.timesync)
+        self.named_values = {}
+        self.commands = CommandSender(self.config, self._transmit_command)
         self.connection = open_connection(self.config.url, self.config.source_system,
                                           self.config.source_component)
         self.mav = self.connection.mav
@@ -53,9 +67,9 @@ class MavlinkLink:
         self.battery = None
         self.statustexts = collections.deque(maxlen=self.config.statustext_history)
         self.stream = SetpointStream()
-        self._pending = {}
         self._started_s = self.clock()
         self._next_heartbeat_s = self._started_s
+        self._next_timesync_s = self._started_s
         self._closed = False
         if self.config.signing_key_file:
             self.setup_signing(load_signing_key(self.config.signing_key_file))
@@ -166,17 +180,24 @@ class MavlinkLink:
         return state
 
     def _on_command_ack(self, msg, now):
-        pending = self._pending.get(msg.command)
-        if pending is None or pending.done:
+        return self.commands.on_ack(msg.command, msg.result, msg.progress, now)
+
+    def _on_timesync(self, msg, now):
+        """Answer the autopilot's request; feed an answer to ours to the estimator."""
+        now_ns = self.time_base_ns()
+        answer = timesync_answer(msg.tc1, msg.ts1, now_ns)
+        if answer is not None:
+            self.mav.timesync_send(*answer)
+            self.counters.timesync_answered += 1
             return None
-        if msg.result == mavlink2.MAV_RESULT_IN_PROGRESS:
-            return None
-        accepted = msg.result == mavlink2.MAV_RESULT_ACCEPTED
-        name = mavlink2.enums['MAV_RESULT'].get(msg.result)
-        text = name.name if name is not None else f'MAV_RESULT {msg.result}'
-        pending.result = CommandResult(msg.command, accepted, msg.result, text)
-        del self._pending[msg.command]
-        return pending.result
+        return self.timesync if self.timesync.on_answer(msg.tc1, msg.ts1, now_ns) else None
+
+    def _on_named_value(self, msg, now):
+        name = msg.name
+        if isinstance(name, (bytes, bytearray)):
+            name = name.decode('ascii', errors='replace')
+        self.named_values[name.rstrip('\x00')] = msg.value
+        return None
 
     def _on_attitude_quaternion(self, msg, now):
         q = unit_or_none([msg.q1, msg.q2, msg.q3, msg.q4])
@@ -230,12 +251,15 @@ class MavlinkLink:
         'ODOMETRY': _on_odometry,
         'SYS_STATUS': _on_sys_status,
         'STATUSTEXT': _on_statustext,
+        'TIMESYNC': _on_timesync,
+        'NAMED_VALUE_INT': _on_named_value,
+        'NAMED_VALUE_FLOAT': _on_named_value,
     }
 
     # -- periodic work -----------------------------------------------------------------------
 
     def tick(self, now=None):
-        """Send the companion heartbeat when due, update link loss, expire command waits."""
+        """Heartbeat and TIMESYNC requests when due, link loss, the command protocol."""
         now = self.clock() if now is None else now
         if now >= self._next_heartbeat_s:
             self.send_heartbeat()
@@ -246,13 +270,11 @@ class MavlinkLink:
             alive = now - last <= self.config.link_loss_timeout_s
             self.state.connected = alive
             self.state.link_lost = not alive
-        for command, pending in list(self._pending.items()):
-            if now >= pending.deadline_s:
-                pending.result = CommandResult(
-                    command, False, None,
-                    f'no COMMAND_ACK for command {command} within '
-                    f'{pending.deadline_s - pending.sent_s:.3g} s')
-                del self._pending[command]
+        rate = self.config.timesync.rate_hz
+        if rate > 0.0 and now >= self._next_timesync_s:
+            self.mav.timesync_send(0, self.timesync.request(self.time_base_ns()))
+            self._next_timesync_s = max(self._next_timesync_s + 1.0 / rate, now)
+        self.commands.tick(now)
 
     # -- sending -----------------------------------------------------------------------------
 
@@ -291,7 +313,8 @@ class MavlinkLink:
 
         Position (3,) m world ENU, quaternion (4,) body FLU -> world ENU,
         velocity (3,) m/s world ENU, body rates (3,) rad/s FLU, ``time_usec``
-        int µs. Sent with ``frame_id`` MAV_FRAME_LOCAL_NED, ``child_frame_id``
+        int µs in :attr:`time_base_ns`'s clock (the autopilot converts it with its own
+        TIMESYNC estimate). Sent with ``frame_id`` MAV_FRAME_LOCAL_NED, ``child_frame_id``
         MAV_FRAME_BODY_FRD and ``estimator_type`` VISION: per the MAVLink spec the
         twist is in the child frame, so the velocity is sent in **body FRD**.
         Covariances (21,) upper-triangular; default unknown (first element NaN).
@@ -317,29 +340,27 @@ class MavlinkLink:
     # -- commands ----------------------------------------------------------------------------
 
     def send_command(self, command, params=(), wait=True, timeout_s=None):
-        """Send COMMAND_LONG ``command`` with up to 7 ``params``; await its COMMAND_ACK.
+        """Send COMMAND_LONG ``command`` with up to 7 ``params`` by the command protocol.
 
-        ``wait=True``: block (polling the link) until the ACK or the timeout
-        (``command_ack_timeout_s``), return a :class:`CommandResult`.
-        ``wait=False``: return a :class:`PendingCommand` that later :meth:`poll`
-        calls complete. A new command with the same id supersedes a pending one.
+        Retransmitted (confirmation + 1) every ``timeout_s`` (default
+        ``command_ack_timeout_s``) without an ACK, IN_PROGRESS and TEMPORARILY_REJECTED
+        handled as :class:`~dq_nmpc_ros.mavlink.commands.CommandSender` describes.
+        ``wait=True``: block (polling the link) until done, return a :class:`CommandResult`.
+        ``wait=False``: return a :class:`PendingCommand` that later :meth:`poll` calls
+        complete. A new command with the same id supersedes a pending one.
         """
         params = [float(p) for p in params] + [0.0] * (7 - len(params))
         if len(params) != 7 or not all(math.isfinite(p) for p in params):
             raise ValueError(f'COMMAND_LONG needs up to 7 finite params, got {params}')
-        timeout_s = self.config.command_ack_timeout_s if timeout_s is None else timeout_s
-        now = self.clock()
-        old = self._pending.pop(command, None)
-        if old is not None:
-            old.result = CommandResult(command, False, None, 'superseded by a new command')
-        pending = PendingCommand(command, now, now + timeout_s)
-        self._pending[command] = pending
-        self.mav.command_long_send(self.config.target_system, self.config.target_component,
-                                   command, 0, *params)
-        self.counters.commands_sent += 1
+        pending = self.commands.start(command, params, self.clock(), timeout_s)
         if not wait:
             return pending
         return self.wait_for(pending)
+
+    def _transmit_command(self, command, confirmation, params):
+        self.mav.command_long_send(self.config.target_system, self.config.target_component,
+                                   command, confirmation, *params)
+        self.counters.commands_sent += 1
 
     def wait_for(self, pending):
         """Poll until ``pending`` completes (ACK or timeout) -> its CommandResult."""

@@ -113,6 +113,7 @@ class LinkCounters:
     setpoints_sent: int = 0
     odometry_sent: int = 0
     commands_sent: int = 0
+    timesync_answered: int = 0
 
 
 class SetpointStream:

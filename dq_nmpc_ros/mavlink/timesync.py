@@ -28,7 +28,7 @@ import collections
 import dataclasses
 import math
 
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 
 #: PX4's filter gains (Timesync.hpp): initial and final alpha (offset) and beta (skew).
 ALPHA_INITIAL, ALPHA_FINAL = 0.05, 0.003

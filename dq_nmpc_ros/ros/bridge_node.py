@@ -12,10 +12,13 @@ Topics (relative names; ROS frames world ENU, body FLU, REP 103/105):
   come from ``cmd/rates_thrust``, and a wrench older than ``setpoint_timeout_s`` blocks
   forwarding;
 - subscribes ``odom`` (nav_msgs/Odometry, only if ``forward_odometry``): mocap/vision
-  odometry forwarded to EKF2 as ODOMETRY (VISION) decimated to ``odometry_rate_hz``;
+  odometry forwarded to EKF2 as ODOMETRY (VISION) decimated to ``odometry_rate_hz``, stamped
+  with the message's ROS time: the link answers PX4's TIMESYNC requests with the ROS clock, so
+  PX4's own (converged) estimate converts the stamps, as PX4 main does;
 - publishes ``px4/odom`` (nav_msgs/Odometry, PX4's estimate in ENU/FLU, twist in the child
   frame: ``twist.linear`` body FLU velocity m/s, ``twist.angular`` body FLU rates rad/s),
-  stamped with PX4's measurement time mapped to the node clock (a one-way time sync);
+  stamped with PX4's measurement time mapped to the node clock (the link's TIMESYNC estimate
+  once converged, a one-way sync before);
 - publishes ``px4/battery`` (sensor_msgs/BatteryState) from SYS_STATUS;
 - publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray): link up/down, mode, armed,
   setpoint rate, thrust clamps and the link counters, at ``diagnostics_rate_hz`` and at
@@ -183,7 +186,9 @@ class BridgeNode(Node):
             'setpoint', 'wrench', 'stale', 'clamp', 'odometry')}
         self._log_throttles['telemetry'] = LogThrottle(10.0)
         try:
-            self.link = MavlinkLink(config.link_config)
+            # TIMESYNC is answered with the ROS clock: the ODOMETRY stamps' time base.
+            self.link = MavlinkLink(config.link_config,
+                                    time_base_ns=lambda: self.get_clock().now().nanoseconds)
         except (OSError, RuntimeError, ValueError) as error:
             raise ParameterError(f'{node_name}: cannot open {config.url!r}: {error}') \
                 from error
@@ -415,7 +420,8 @@ class BridgeNode(Node):
     def _stamp_from_px4(self, px4_time_s):
         """PX4's ODOMETRY ``time_usec`` (its boot clock, s) -> a ROS stamp (s, node clock).
 
-        One-way time sync: the offset ROS - PX4 is the smallest ``receipt - px4_time``
+        With a converged TIMESYNC estimate: PX4 time + offset (never later than the receipt).
+        Before it, a one-way time sync: the offset ROS - PX4 is the smallest ``receipt - px4_time``
         seen (the least-delayed message), allowed to grow by :data:`CLOCK_DRIFT` (100 ppm)
         and never more than :data:`MAX_TELEMETRY_DELAY_S` below the receipt; a PX4 clock
         that runs backwards (reboot) resets it. So messages that arrive in a burst keep
@@ -423,6 +429,8 @@ class BridgeNode(Node):
         no stamp is later than its receipt.
         """
         now = self.get_clock().now().nanoseconds * 1e-9
+        if self.link.timesync.converged:  # two-way: ROS clock - PX4 boot clock
+            return min(px4_time_s + self.link.timesync.offset_s, now)
         candidate = now - px4_time_s
         last = self._px4_sync
         if last is None or px4_time_s < last[1] - 0.5:
@@ -468,6 +476,7 @@ class BridgeNode(Node):
         }
         values.update(self.counts)
         values.update({f'link_{k}': v for k, v in vars(self.link.counters).items()})
+        values.update({k: ('' if v is None else v) for k, v in self.link.timesync.status().items()})
         return values
 
     def _publish_diagnostics(self):

@@ -17,7 +17,7 @@ With ``thr_mdl_fac == motor_curve_factor`` (a calibrated PX4) thrust is linear i
 import dataclasses
 import math
 
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 
 
 @dataclasses.dataclass(frozen=True)

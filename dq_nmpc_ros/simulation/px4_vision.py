@@ -36,7 +36,7 @@ import math
 import numpy as np
 
 from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply, rotate
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 from dq_nmpc_ros.mavlink import frames
 
 #: MAVLink MAV_FRAME / MAV_ESTIMATOR_TYPE values used here.

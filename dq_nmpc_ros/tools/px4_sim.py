@@ -1,33 +1,40 @@
 """A PX4-like autopilot on MAVLink around the simulator's plant (a plain process, no ROS).
 
 ``python -m dq_nmpc_ros.tools.px4_sim --url udpout:127.0.0.1:14540 [--vehicle FILE]
-[--sim-params FILE] [--duration S] [--telemetry-rate HZ]``
+[--params config/px4_sim.yaml] [--sim-params FILE] [--duration S] [--telemetry-rate HZ]``
 
-It speaks PX4's side of the offboard API well enough to test the bridge:
+It follows PX4's rules (PX4 main) where the offboard API meets them:
 
-- HEARTBEAT at 1 Hz (and at once on a mode or arming change) as
-  MAV_TYPE_QUADROTOR / MAV_AUTOPILOT_PX4, system 1 component 1, ``custom_mode``
-  with the PX4 main mode in bits 16-23 (POSCTL until OFFBOARD is granted);
-- COMMAND_LONG -> COMMAND_ACK: MAV_CMD_COMPONENT_ARM_DISARM (400) arms and
-  disarms; MAV_CMD_DO_SET_MODE (176) grants POSCTL (3) always and OFFBOARD (6)
-  only after a SET_ATTITUDE_TARGET stream faster than 2 Hz for >= 1 s
-  (MAV_RESULT_DENIED otherwise); anything else is MAV_RESULT_UNSUPPORTED;
-- SET_ATTITUDE_TARGET with ``type_mask`` 128 (body rates FRD, normalized
-  thrust) drives the plant in OFFBOARD, through the inverse thrust map;
-- ODOMETRY (LOCAL_NED / BODY_FRD, velocity in body FRD) and ATTITUDE_QUATERNION of
-  the plant's true state at ``--telemetry-rate`` (50-100 Hz), LOCAL_POSITION_NED
-  with them, SYS_STATUS at 1 Hz;
-- the ``COM_OF_LOSS_T``-like failsafe: setpoints silent for ``--offboard-loss-timeout``
-  (1 s) in OFFBOARD -> POSCTL with a position hold, and a STATUSTEXT;
-- an RC override for tests (``--rc-override-after S``): S seconds after OFFBOARD is first
-  granted, the pilot's mode switch takes the vehicle to POSCTL (position hold) once, with a
-  STATUSTEXT, as PX4 does when RC overrides offboard.
+- HEARTBEAT at 1 Hz (and at once on a mode or arming change) as MAV_TYPE_QUADROTOR /
+  MAV_AUTOPILOT_PX4, system 1 component 1, the PX4 main mode in ``custom_mode`` bits 16-23;
+- COMMAND_LONG -> COMMAND_ACK (every copy, so retransmissions are answered):
+  MAV_CMD_COMPONENT_ARM_DISARM (400) and MAV_CMD_DO_SET_MODE (176): POSCTL always, OFFBOARD
+  when it is *available* as in PX4's ``offboardCheck.cpp``: an offboard setpoint arrived within
+  ``COM_OF_LOSS_T`` (body rates need no estimate). There is no "stream first" rule: one
+  setpoint, then OFFBOARD, then arm works, as PX4's offboard examples do. A refused mode or
+  arming is MAV_RESULT_TEMPORARILY_REJECTED (PX4's commander), anything else UNSUPPORTED.
+  ``command_script`` makes it answer IN_PROGRESS / TEMPORARILY_REJECTED / nothing for tests;
+- SET_ATTITUDE_TARGET with ``type_mask`` 128 (body rates FRD, normalized thrust) drives the
+  plant in OFFBOARD through px4_sim's own motors (:mod:`~dq_nmpc_ros.simulation.px4_thrust`,
+  PX4's THR_MDL_FAC curve), not through the bridge's thrust map;
+- ODOMETRY from the companion goes through EKF2's external-vision checks and fusion
+  (:mod:`~dq_nmpc_ros.simulation.px4_vision`); the telemetry (ODOMETRY LOCAL_NED/BODY_FRD,
+  ATTITUDE_QUATERNION, LOCAL_POSITION_NED at the telemetry rate, SYS_STATUS at 1 Hz) reports
+  the *estimate*, and the position hold flies on it;
+- TIMESYNC: every request is answered with px4_sim's boot clock, and px4_sim sends its own
+  requests; its converged estimate turns ODOMETRY ``time_usec`` (the companion's clock) into
+  its own, else the receipt time is used (PX4's ``sync_stamp``);
+- NAMED_VALUE_INT / NAMED_VALUE_FLOAT at ``status_rate_hz``: EV rejections, TIMESYNC and
+  command counters (:data:`~dq_nmpc_ros.tools.px4_sim_telemetry.NAMED_STATUS`); the same
+  status is printed as one JSON line at exit;
+- COM_OF_LOSS_T failsafe: no setpoint for ``com_of_loss_t`` in OFFBOARD -> POSCTL hold and a
+  STATUSTEXT; ``--rc-override-after S`` simulates the pilot's mode switch once.
 
-Disarmed, the plant is frozen (resting where it is; there is no ground model).
-Armed outside OFFBOARD, a small PD position/attitude hold keeps it where it was.
+Disarmed, the plant is frozen (there is no ground model). Armed outside OFFBOARD, a small PD
+position/attitude hold keeps it where it was.
 """
 
-import argparse
+import json
 import select
 import signal
 import sys
@@ -37,14 +44,15 @@ import numpy as np
 
 from dq_nmpc_ros.algebra import quat_conjugate, quat_from_matrix, quat_log, quat_multiply, rotate
 from dq_nmpc_ros.mavlink import frames
-from dq_nmpc_ros.mavlink.config import BridgeConfig
-from dq_nmpc_ros.mavlink.commands import (
-    PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL, TYPE_MASK_RATES_THRUST, px4_custom_mode,
-)
+from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL
 from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
-from dq_nmpc_ros.mavlink.telemetry import STREAM_MIN_RATE_HZ, SetpointStream
-from dq_nmpc_ros.mavlink.thrust_map import ThrustMap
-from dq_nmpc_ros.common.paths import config_file
+from dq_nmpc_ros.mavlink.timesync import TimesyncEstimator, timesync_answer
+from dq_nmpc_ros.simulation.px4_thrust import Px4Thrust
+from dq_nmpc_ros.simulation.px4_vision import VisionFusion, VisionSample, yaw_of
+from dq_nmpc_ros.tools.px4_sim_config import (
+    Px4SimConfig, build_parser, config_from_args, parse_command_script,
+)
+from dq_nmpc_ros.tools.px4_sim_telemetry import Px4Telemetry
 from dq_nmpc_ros.vehicles import load_vehicle
 
 #: Bits of SET_ATTITUDE_TARGET.type_mask that make a setpoint unusable here.
@@ -52,20 +60,21 @@ _IGNORED_RATES_OR_THRUST = (mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGN
                             | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                             | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
                             | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+_TYPE_MASK_ATTITUDE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 #: Position-hold gains: position (1/s²), velocity (1/s), attitude (rad/s per rad).
 HOLD_KP, HOLD_KD, HOLD_K_ATTITUDE = 4.0, 4.0, 6.0
 #: Position hold tilt limit (rad).
 HOLD_MAX_TILT_RAD = 0.5
-#: Simulated-battery SYS_STATUS values.
-BATTERY_MV, BATTERY_PCT = 16200, 95
+#: A scripted IN_PROGRESS command completes this long after its first ACK (s).
+IN_PROGRESS_DELAY_S = 0.3
 
 
 def hold_command(state, hold_position, hold_yaw, mass_kg, gravity_m_s2, rate_limits):
-    """Position + yaw hold: NE state (13,) ENU/FLU -> (body rates (3,) rad/s FLU, thrust N).
+    """Position + yaw hold: state (13,) ENU/FLU -> (body rates (3,) rad/s FLU, thrust N).
 
-    A PD law on position gives the desired acceleration; the thrust direction
-    follows it (tilt limited), the yaw is held, and the rate command is
-    proportional to the attitude error (body rotation vector).
+    A PD law on position gives the desired acceleration; the thrust direction follows it
+    (tilt limited), the yaw is held, and the rate command is proportional to the attitude
+    error (body rotation vector).
     """
     p, v, r = state[0:3], state[3:6], state[6:10]
     accel = HOLD_KP * (np.asarray(hold_position) - p) - HOLD_KD * v
@@ -87,52 +96,52 @@ def hold_command(state, hold_position, hold_yaw, mass_kg, gravity_m_s2, rate_lim
     return rates, max(thrust, 0.0)
 
 
-def yaw_of(r):
-    """Heading (rad, ENU, from x towards y) of a body -> world quaternion (4,)."""
-    x_axis = rotate(r, [1.0, 0.0, 0.0])
-    return float(np.arctan2(x_axis[1], x_axis[0]))
-
-
-class Px4Sim:
+class Px4Sim(Px4Telemetry):
     """PX4's MAVLink behaviour around a :class:`dq_nmpc_ros.simulation.plant.Plant`.
 
-    ``Px4Sim(url, vehicle, plant, thrust_map, telemetry_rate_hz, offboard_loss_timeout_s,
-    system_id, component_id)``; :meth:`step` runs one loop iteration at
-    wall-clock time ``now`` (s, monotonic).
+    ``Px4Sim(url, vehicle, plant, config=Px4SimConfig(), system_id=1, component_id=1,
+    rc_override_after_s=None, clock=time.monotonic)``; :meth:`step` runs one loop iteration
+    at ``now`` (s of ``clock``). px4_sim's boot clock starts at construction.
     """
 
-    def __init__(self, url, vehicle, plant, thrust_map, telemetry_rate_hz=50.0,
-                 offboard_loss_timeout_s=1.0, system_id=1, component_id=1, stream_s=1.0,
-                 rc_override_after_s=None):
+    def __init__(self, url, vehicle, plant, config=None, system_id=1, component_id=1,
+                 rc_override_after_s=None, clock=time.monotonic):
+        self.config = config = config if config is not None else Px4SimConfig()
         self.vehicle = vehicle
         self.plant = plant
-        self.thrust_map = thrust_map
-        self.telemetry_period_s = 1.0 / telemetry_rate_hz
-        self.offboard_loss_timeout_s = offboard_loss_timeout_s
-        self.stream_s = stream_s
+        self.clock = clock
+        self.thrust = Px4Thrust(config.thrust, vehicle.mass_kg, vehicle.gravity_m_s2)
+        self.vision = VisionFusion(config.ev)
+        self.timesync = TimesyncEstimator(config.timesync)
+        self.script = parse_command_script(config.command_script)
         self.system_id = system_id
         self.conn = open_connection(url, system_id, component_id)
         self.mav = self.conn.mav
         self.armed = False
         self.main_mode = PX4_MAIN_MODE_POSCTL
-        self.stream = SetpointStream()
+        self.last_setpoint_s = None
         self.setpoint = None  # (rates FLU (3,), thrust N)
-        self.hold_position = np.asarray(plant.state[0:3], dtype=float).copy()
-        self.hold_yaw = yaw_of(plant.state[6:10])
-        self.started_s = time.monotonic()
+        self.started_s = self.clock()
+        self.hold_position = np.zeros(3)
+        self.hold_yaw = 0.0
+        self.capture_hold()
         self.last_advance_s = None
-        self.next_heartbeat_s = 0.0
-        self.next_telemetry_s = 0.0
-        self.next_status_s = 0.0
-        self.ignored = 0
-        self.reported = None
         self.unsimulated_s = 0.0
+        self.counts = {'setpoints_ignored': 0, 'commands_received': 0, 'max_confirmation': 0,
+                       'commands_unanswered': 0, 'malformed': 0}
+        self.delayed = []  # (due s, COMMAND_LONG) of scripted IN_PROGRESS commands
         self.rc_override_after_s = rc_override_after_s
-        self.rc_override_at_s = None  # monotonic time of the pending override
+        self.rc_override_at_s = None  # time of the pending override
+        self.init_output()
 
     def close(self):
         """Close the port."""
         self.conn.close()
+
+    def boot_ns(self, now=None):
+        """px4_sim's boot clock (int ns since start) at ``now`` (default: the clock now)."""
+        now = self.clock() if now is None else now
+        return int((now - self.started_s) * 1e9)
 
     # -- MAVLink in --------------------------------------------------------------------------
 
@@ -144,71 +153,141 @@ class Px4Sim:
             return
         for msg in messages:
             kind = msg.get_type()
-            if kind == 'COMMAND_LONG' and msg.target_system in (0, self.system_id):
+            targeted = getattr(msg, 'target_system', 0) in (0, self.system_id)
+            if kind == 'COMMAND_LONG' and targeted:
                 self.on_command(msg, now)
-            elif kind == 'SET_ATTITUDE_TARGET' and msg.target_system in (0, self.system_id):
+            elif kind == 'SET_ATTITUDE_TARGET' and targeted:
                 self.on_setpoint(msg, now)
+            elif kind == 'TIMESYNC':
+                self.on_timesync(msg)
+            elif kind == 'ODOMETRY':
+                self.on_odometry(msg)
             elif kind == 'BAD_DATA':
-                self.ignored += 1
+                self.counts['malformed'] += 1
 
     def on_setpoint(self, msg, now):
-        """Rates + thrust setpoint (type_mask 128); other masks are ignored."""
-        if not msg.type_mask & TYPE_MASK_RATES_THRUST or msg.type_mask & _IGNORED_RATES_OR_THRUST:
-            self.ignored += 1
+        """Rates + thrust setpoint (type_mask 128): the offboard signal; other masks ignored."""
+        if not msg.type_mask & _TYPE_MASK_ATTITUDE_IGNORE or \
+                msg.type_mask & _IGNORED_RATES_OR_THRUST:
+            self.counts['setpoints_ignored'] += 1
             return
         try:
-            rates_flu = frames.frd_to_flu([msg.body_roll_rate, msg.body_pitch_rate,
-                                           msg.body_yaw_rate])
-            thrust_n = self.thrust_map.to_newtons(msg.thrust)
+            rates_flu = frames.frd_to_flu(np.array(
+                [msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float))
+            thrust_n = self.thrust.to_newtons(msg.thrust)
         except ValueError:
-            self.ignored += 1
+            self.counts['setpoints_ignored'] += 1
+            return
+        if not np.all(np.isfinite(rates_flu)):
+            self.counts['setpoints_ignored'] += 1
             return
         self.setpoint = (rates_flu, thrust_n)
-        self.stream.record(now)
+        self.last_setpoint_s = now
+
+    def on_timesync(self, msg):
+        """Answer a request with the boot clock; use an answer to our own request."""
+        now_ns = self.boot_ns()
+        answer = timesync_answer(msg.tc1, msg.ts1, now_ns)
+        if answer is not None:
+            self.mav.timesync_send(*answer)
+        else:
+            self.timesync.on_answer(msg.tc1, msg.ts1, now_ns)
+
+    def on_odometry(self, msg):
+        """Companion ODOMETRY -> EKF2's EV checks (stamp through PX4's sync_stamp)."""
+        local_ns = self.timesync.sync_stamp(int(msg.time_usec) * 1000, self.boot_ns())
+        self.vision.submit(VisionSample(
+            local_ns * 1e-9, msg.frame_id, msg.child_frame_id, msg.estimator_type,
+            msg.quality, (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz),
+            tuple(msg.pose_covariance), tuple(msg.velocity_covariance)))
 
     def on_command(self, msg, now):
-        """COMMAND_LONG -> state change and COMMAND_ACK."""
-        result = mavlink2.MAV_RESULT_UNSUPPORTED
+        """COMMAND_LONG -> (scripted answer or) state change and COMMAND_ACK."""
+        self.counts['commands_received'] += 1
+        self.counts['max_confirmation'] = max(self.counts['max_confirmation'],
+                                              int(msg.confirmation))
+        answers = self.script.get(msg.command)
+        if answers:
+            answer = answers.pop(0)
+            if answer == 'DROP':
+                self.counts['commands_unanswered'] += 1
+                return
+            if answer == 'IN_PROGRESS':
+                self.ack(msg, mavlink2.MAV_RESULT_IN_PROGRESS, progress=50)
+                self.delayed.append((now + IN_PROGRESS_DELAY_S, msg))
+                return
+            if answer != 'ACCEPTED':
+                self.ack(msg, getattr(mavlink2, f'MAV_RESULT_{answer}'))
+                return
+        self.ack(msg, self.execute(msg, now))
+
+    def ack(self, msg, result, progress=0):
+        """COMMAND_ACK of ``msg`` to its sender."""
+        self.mav.command_ack_send(msg.command, result, progress, 0, msg.get_srcSystem(),
+                                  msg.get_srcComponent())
+
+    def run_delayed(self, now):
+        """Finish scripted IN_PROGRESS commands that are due."""
+        due = [item for item in self.delayed if item[0] <= now]
+        self.delayed = [item for item in self.delayed if item[0] > now]
+        for _, msg in due:
+            self.ack(msg, self.execute(msg, now))
+
+    def offboard_available(self, now):
+        """PX4's offboardCheck: a (body-rate) setpoint within COM_OF_LOSS_T."""
+        last = self.last_setpoint_s
+        return last is not None and now - last < self.config.com_of_loss_t
+
+    def execute(self, msg, now):
+        """Carry out a COMMAND_LONG -> MAV_RESULT."""
         if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = msg.param1 > 0.5
+            arm = int(round(msg.param1))
+            if arm not in (0, 1):
+                return mavlink2.MAV_RESULT_UNSUPPORTED
+            if arm and self.main_mode == PX4_MAIN_MODE_OFFBOARD and \
+                    not self.offboard_available(now):
+                self.statustext(mavlink2.MAV_SEVERITY_CRITICAL,
+                                'Arming denied: offboard signal lost')
+                return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
             if arm and not self.armed:
                 self.capture_hold()
                 self.last_advance_s = now
-            self.armed = arm
-            result = mavlink2.MAV_RESULT_ACCEPTED
-        elif msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
-            custom = int(msg.param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            self.armed = bool(arm)
+            return mavlink2.MAV_RESULT_ACCEPTED
+        if msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
+            if not int(msg.param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return mavlink2.MAV_RESULT_UNSUPPORTED
             mode = int(msg.param2)
-            if not custom:
-                result = mavlink2.MAV_RESULT_UNSUPPORTED
-            elif mode == PX4_MAIN_MODE_OFFBOARD:
-                if self.stream.ready(now, self.stream_s):
-                    self.main_mode = mode
-                    result = mavlink2.MAV_RESULT_ACCEPTED
-                    if self.rc_override_after_s is not None:
-                        self.rc_override_at_s = now + self.rc_override_after_s
-                        self.rc_override_after_s = None  # once
-                else:
-                    result = mavlink2.MAV_RESULT_DENIED
+            if mode == PX4_MAIN_MODE_OFFBOARD:
+                if not self.offboard_available(now):
                     self.statustext(mavlink2.MAV_SEVERITY_CRITICAL,
-                                    f'Switching to Offboard is currently not available '
-                                    f'(stream {self.stream.rate_hz(now):.1f} Hz, need > '
-                                    f'{STREAM_MIN_RATE_HZ} Hz)')
-            elif mode == PX4_MAIN_MODE_POSCTL:
+                                    'Switching to Offboard is currently not available')
+                    return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+                if self.main_mode != mode and self.rc_override_after_s is not None:
+                    self.rc_override_at_s = now + self.rc_override_after_s
+                    self.rc_override_after_s = None  # once
+                self.main_mode = mode
+                return mavlink2.MAV_RESULT_ACCEPTED
+            if mode == PX4_MAIN_MODE_POSCTL:
                 if self.main_mode != mode:
                     self.capture_hold()
                 self.main_mode = mode
-                result = mavlink2.MAV_RESULT_ACCEPTED
-        self.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                  msg.get_srcComponent())
+                return mavlink2.MAV_RESULT_ACCEPTED
+        return mavlink2.MAV_RESULT_UNSUPPORTED
 
     # -- behaviour ---------------------------------------------------------------------------
 
+    def estimate(self):
+        """EKF2's estimate (13,) ENU/FLU: the true state through the EV offsets."""
+        state = np.array(self.plant.state, dtype=float)
+        state[6:10] = state[6:10] / np.linalg.norm(state[6:10])
+        return self.vision.estimate(state)
+
     def capture_hold(self):
-        """Hold the current position and heading."""
-        state = np.asarray(self.plant.state, dtype=float)
-        self.hold_position = state[0:3].copy()
-        self.hold_yaw = yaw_of(state[6:10])
+        """Hold the estimated position and heading."""
+        estimate = self.estimate()
+        self.hold_position = estimate[0:3].copy()
+        self.hold_yaw = yaw_of(estimate[6:10])
 
     def statustext(self, severity, text):
         """Send a STATUSTEXT (at most 50 characters)."""
@@ -216,15 +295,13 @@ class Px4Sim:
 
     def check_offboard_loss(self, now):
         """COM_OF_LOSS_T: no setpoint for the timeout in OFFBOARD -> POSCTL hold."""
-        if self.main_mode != PX4_MAIN_MODE_OFFBOARD:
+        if self.main_mode != PX4_MAIN_MODE_OFFBOARD or self.offboard_available(now):
             return
-        last = self.stream.last_s
-        if last is None or now - last > self.offboard_loss_timeout_s:
-            self.main_mode = PX4_MAIN_MODE_POSCTL
-            self.capture_hold()
-            self.setpoint = None
-            self.statustext(mavlink2.MAV_SEVERITY_WARNING,
-                            'Failsafe: offboard control lost, Position mode')
+        self.main_mode = PX4_MAIN_MODE_POSCTL
+        self.capture_hold()
+        self.setpoint = None
+        self.statustext(mavlink2.MAV_SEVERITY_WARNING,
+                        'Failsafe: offboard control lost, Position mode')
 
     def check_rc_override(self, now):
         """The simulated RC mode switch: OFFBOARD -> POSCTL hold when its time comes."""
@@ -241,19 +318,19 @@ class Px4Sim:
         if self.main_mode == PX4_MAIN_MODE_OFFBOARD and self.setpoint is not None:
             rates, thrust = self.setpoint
         else:
-            rates, thrust = hold_command(np.asarray(self.plant.state, dtype=float),
-                                         self.hold_position, self.hold_yaw,
+            rates, thrust = hold_command(self.estimate(), self.hold_position, self.hold_yaw,
                                          self.vehicle.mass_kg, self.vehicle.gravity_m_s2,
                                          self.vehicle.body_rate_max_rad_s)
         self.plant.command_rates_thrust(np.asarray(rates, dtype=float), float(thrust))
 
     def advance(self, now):
-        """Integrate the plant up to ``now`` (armed only; at most 50 ms per call)."""
-        if not self.armed:
+        """Integrate the plant up to ``now`` (armed only; at most 50 ms per call); fuse EV."""
+        boot_s = self.boot_ns(now) * 1e-9
+        self.vision.record_truth(boot_s, self.plant.state)
+        self.vision.update(boot_s)
+        if not self.armed or self.last_advance_s is None:
             self.last_advance_s = now
             return
-        if self.last_advance_s is None:
-            self.last_advance_s = now
         self.unsimulated_s += max(min(now - self.last_advance_s, 0.05), 0.0)
         self.last_advance_s = now
         steps = int(self.unsimulated_s / self.plant.dt)
@@ -262,64 +339,14 @@ class Px4Sim:
             self.plant.advance(steps * self.plant.dt)
             self.unsimulated_s -= steps * self.plant.dt
 
-    # -- MAVLink out -------------------------------------------------------------------------
-
-    def base_mode(self):
-        """HEARTBEAT base_mode flags for the current mode and arming state."""
-        flags = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                 | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED)
-        if self.main_mode == PX4_MAIN_MODE_OFFBOARD:
-            flags |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
-        else:
-            flags |= (mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-                      | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED)
-        if self.armed:
-            flags |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-        return flags
-
-    def send_heartbeat(self):
-        """PX4 HEARTBEAT: quadrotor, MAV_AUTOPILOT_PX4, main mode in custom_mode bits 16-23."""
-        status = mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY
-        self.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
-                                self.base_mode(), px4_custom_mode(self.main_mode), status)
-
-    def send_telemetry(self, now):
-        """ODOMETRY, ATTITUDE_QUATERNION and LOCAL_POSITION_NED of the true plant state."""
-        state = np.asarray(self.plant.state, dtype=float)
-        p, v, r, omega = state[0:3], state[3:6], state[6:10], state[10:13]
-        position, q, velocity_body, rates = frames.odometry_to_ned_frd(
-            p, r / np.linalg.norm(r), v, omega)
-        time_boot_ms = int((now - self.started_s) * 1000.0) & 0xFFFFFFFF
-        unknown = [float('nan')] + [0.0] * 20
-        self.mav.odometry_send(int((now - self.started_s) * 1e6), mavlink2.MAV_FRAME_LOCAL_NED,
-                               mavlink2.MAV_FRAME_BODY_FRD, *position.tolist(), q.tolist(),
-                               *velocity_body.tolist(), *rates.tolist(), unknown, unknown)
-        self.mav.attitude_quaternion_send(time_boot_ms, *q.tolist(), *rates.tolist())
-        velocity_ned = frames.enu_to_ned(v)
-        self.mav.local_position_ned_send(time_boot_ms, *position.tolist(),
-                                         *velocity_ned.tolist())
-
-    def send_status(self):
-        """SYS_STATUS with a constant simulated battery."""
-        self.mav.sys_status_send(0, 0, 0, 0, BATTERY_MV, -1, BATTERY_PCT, 0, 0, 0, 0, 0, 0)
-
     def step(self, now):
-        """One loop iteration at monotonic time ``now`` (s)."""
+        """One loop iteration at ``now`` (s of the clock)."""
         self.handle_messages(now)
+        self.run_delayed(now)
         self.check_offboard_loss(now)
         self.check_rc_override(now)
         self.advance(now)
-        reported = (self.armed, self.main_mode)
-        if now >= self.next_heartbeat_s or reported != self.reported:
-            self.send_heartbeat()  # 1 Hz, and at once on a mode or arming change
-            self.reported = reported
-            self.next_heartbeat_s = now + 1.0
-        if now >= self.next_status_s:
-            self.send_status()
-            self.next_status_s = now + 1.0
-        if now >= self.next_telemetry_s:
-            self.send_telemetry(now)
-            self.next_telemetry_s = max(self.next_telemetry_s + self.telemetry_period_s, now)
+        self.send_due(now)
 
     def wait(self, timeout_s):
         """Sleep up to ``timeout_s``, waking early on incoming bytes."""
@@ -329,67 +356,18 @@ class Px4Sim:
             time.sleep(max(timeout_s, 0.0))
 
 
-def build_parser():
-    """Command-line options of ``python -m dq_nmpc_ros.tools.px4_sim``."""
-    parser = argparse.ArgumentParser(prog='python -m dq_nmpc_ros.tools.px4_sim',
-                                     description='PX4-like MAVLink autopilot around the plant.')
-    parser.add_argument('--url', default='udpout:127.0.0.1:14540',
-                        help='MAVLink URL (udpout:H:P, udpin:H:P, tcp:H:P, serial:DEV:BAUD)')
-    parser.add_argument('--vehicle', default='px4_1500g',
-                        help='vehicle YAML file or shipped vehicle name')
-    parser.add_argument('--sim-params', default='',
-                        help='sim parameter file with a "sim: ros__parameters" block')
-    parser.add_argument('--bridge-params', default='',
-                        help='bridge parameter file (thrust map); default config/bridge.yaml')
-    parser.add_argument('--duration', type=float, default=0.0,
-                        help='stop after this many seconds (0 = run until SIGINT/SIGTERM)')
-    parser.add_argument('--telemetry-rate', type=float, default=50.0,
-                        help='ODOMETRY/ATTITUDE_QUATERNION rate, 50-100 Hz')
-    parser.add_argument('--offboard-loss-timeout', type=float, default=1.0,
-                        help='COM_OF_LOSS_T: setpoint silence (s) that ends OFFBOARD')
-    parser.add_argument('--rc-override-after', type=float, default=None, metavar='S',
-                        help='simulate an RC override: S s after OFFBOARD is first granted, '
-                             'switch to POSCTL (once)')
-    parser.add_argument('--loop-rate', type=float, default=250.0,
-                        help='simulation/IO loop rate (Hz)')
-    parser.add_argument('--initial-position', type=float, nargs=3, default=(0.0, 0.0, 0.0),
-                        metavar=('X', 'Y', 'Z'), help='start position, m world ENU')
-    parser.add_argument('--system-id', type=int, default=1)
-    parser.add_argument('--seed', type=int, default=0)
-    return parser
-
-
-def _check_args(args):
-    if not 50.0 <= args.telemetry_rate <= 100.0:
-        raise ValueError(f'--telemetry-rate must be in [50, 100] Hz, got {args.telemetry_rate}')
-    if args.offboard_loss_timeout <= 0.0:
-        raise ValueError(f'--offboard-loss-timeout must be positive, got '
-                         f'{args.offboard_loss_timeout}')
-    if args.loop_rate < args.telemetry_rate:
-        raise ValueError(f'--loop-rate ({args.loop_rate}) must be >= --telemetry-rate')
-    if args.rc_override_after is not None and not args.rc_override_after >= 0.0:
-        raise ValueError(f'--rc-override-after must be >= 0, got {args.rc_override_after}')
-    if args.duration < 0.0:
-        raise ValueError(f'--duration must be >= 0, got {args.duration}')
-
-
 def make_sim(args):
-    """Build the :class:`Px4Sim` of parsed ``args``."""
+    """Build the :class:`Px4Sim` of parsed ``args`` (ValueError for bad values)."""
     from dq_nmpc_ros.simulation import Plant, PlantConfig, hover_state
 
-    _check_args(args)
+    config = config_from_args(args)
     vehicle = load_vehicle(args.vehicle)
     plant_config = PlantConfig()
     if args.sim_params:
         plant_config = PlantConfig.from_yaml(args.sim_params, node='sim', section='plant')
-    bridge_path = args.bridge_params or config_file('bridge.yaml')
-    bridge = BridgeConfig.from_yaml(bridge_path, node='px4_bridge')
     plant = Plant(vehicle, plant_config, seed=args.seed)
     plant.reset(hover_state(args.initial_position))
-    thrust_map = ThrustMap(bridge.thrust_map, vehicle.mass_kg, vehicle.gravity_m_s2)
-    return Px4Sim(args.url, vehicle, plant, thrust_map, args.telemetry_rate,
-                  args.offboard_loss_timeout, system_id=args.system_id,
-                  stream_s=bridge.pre_offboard_stream_s,
+    return Px4Sim(args.url, vehicle, plant, config, system_id=args.system_id,
                   rc_override_after_s=args.rc_override_after)
 
 
@@ -419,6 +397,7 @@ def main(argv=None):
             sim.step(now)
             sim.wait(now + period - time.monotonic())
     finally:
+        print(f'px4_sim status: {json.dumps(sim.status())}', flush=True)
         sim.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
