@@ -13,7 +13,8 @@ from dq_nmpc_ros.mavlink.connection import mavlink2
 #: Simulated-battery SYS_STATUS values.
 BATTERY_MV, BATTERY_PCT = 16200, 95
 #: Status keys -> NAMED_VALUE names (at most 10 characters). Ints go out as NAMED_VALUE_INT,
-#: floats (and None) as NAMED_VALUE_FLOAT (NaN for None).
+#: floats (and None) as NAMED_VALUE_FLOAT (NaN for None). The TIMESYNC offset is not among
+#: them: float32 cannot hold an epoch offset; it is in the exit status line.
 NAMED_STATUS = {
     'ev_received': 'EV_RECV', 'ev_fused': 'EV_FUSED', 'ev_resets': 'EV_RESETS',
     'ev_frame': 'EV_R_FRAME', 'ev_estimator_type': 'EV_R_TYPE', 'ev_quality': 'EV_R_QUAL',
@@ -22,7 +23,7 @@ NAMED_STATUS = {
     'ev_offset_x_m': 'EV_OFF_X', 'ev_offset_y_m': 'EV_OFF_Y', 'ev_offset_z_m': 'EV_OFF_Z',
     'ev_offset_yaw_rad': 'EV_OFF_YAW',
     'timesync_samples': 'TS_SAMPLES', 'timesync_converged': 'TS_CONV',
-    'timesync_offset_s': 'TS_OFFSET', 'timesync_high_rtt': 'TS_HIGHRTT',
+    'timesync_high_rtt': 'TS_HIGHRTT',
     'commands_received': 'CMD_RX', 'max_confirmation': 'CMD_CONF',
     'commands_unanswered': 'CMD_NOACK', 'setpoints_ignored': 'SP_IGNORED',
 }
