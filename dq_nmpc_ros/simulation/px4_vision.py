@@ -35,7 +35,7 @@ import math
 
 import numpy as np
 
-from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply, rotate
+from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply, yaw_of
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 from dq_nmpc_ros.mavlink import frames
 
@@ -106,12 +106,6 @@ class VisionSample:
     velocity: tuple
     pose_covariance: tuple
     velocity_covariance: tuple
-
-
-def yaw_of(r):
-    """Heading (rad, ENU, from x towards y) of a body -> world quaternion (4,)."""
-    x_axis = rotate(r, [1.0, 0.0, 0.0])
-    return float(np.arctan2(x_axis[1], x_axis[0]))
 
 
 def _wrap(angle):

@@ -42,13 +42,15 @@ import time
 
 import numpy as np
 
-from dq_nmpc_ros.algebra import quat_conjugate, quat_from_matrix, quat_log, quat_multiply, rotate
+from dq_nmpc_ros.algebra import (
+    quat_conjugate, quat_from_matrix, quat_log, quat_multiply, rotate, yaw_of,
+)
 from dq_nmpc_ros.mavlink import frames
 from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL
 from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
 from dq_nmpc_ros.mavlink.timesync import TimesyncEstimator, timesync_answer
 from dq_nmpc_ros.simulation.px4_thrust import Px4Thrust
-from dq_nmpc_ros.simulation.px4_vision import VisionFusion, VisionSample, yaw_of
+from dq_nmpc_ros.simulation.px4_vision import VisionFusion, VisionSample
 from dq_nmpc_ros.tools.px4_sim_config import (
     Px4SimConfig, build_parser, config_from_args, parse_command_script,
 )
