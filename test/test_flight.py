@@ -299,9 +299,8 @@ def test_px4_command_lines(tmp_path):
     assert 'v_max_m_s:=1.5' in _pairs(plan.reference_argv('lissajous'), '-p')
     assert _pairs(sim, '--seed') == ['3'] and not _pairs(sim, '--sim-params')
     # The user's thrust map goes to the bridge only: px4_sim has its own motors.
-    assert 'thrust_map.hover_thrust_normalized:=0.45' in _pairs(bridge, '-p') or \
-        '--params-file' in bridge
-    assert not _pairs(sim, '--bridge-params')
+    assert str(params) in _pairs(bridge, '--params-file')
+    assert not _pairs(sim, '--bridge-params') and not _pairs(sim, '--params')
     assert plan.truth_topic == 'px4/odom' and 'px4/odom' in plan.topics
 
 
