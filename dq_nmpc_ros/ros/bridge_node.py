@@ -476,7 +476,8 @@ class BridgeNode(Node):
         }
         values.update(self.counts)
         values.update({f'link_{k}': v for k, v in vars(self.link.counters).items()})
-        values.update({k: ('' if v is None else v) for k, v in self.link.timesync.status().items()})
+        timesync = self.link.timesync.status()
+        values.update({k: ('' if v is None else v) for k, v in timesync.items()})
         return values
 
     def _publish_diagnostics(self):

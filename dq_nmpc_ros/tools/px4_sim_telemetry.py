@@ -98,8 +98,10 @@ class Px4Telemetry:
                 self.mav.named_value_float_send(time_boot_ms, name.encode(), number)
 
     def send_due(self, now):
-        """Send whatever is due at ``now``: heartbeat (and at once on a change), telemetry,
-        SYS_STATUS, named values and TIMESYNC requests."""
+        """Send what is due at ``now``: heartbeat, telemetry, status, TIMESYNC requests.
+
+        The heartbeat also goes out at once on a mode or arming change.
+        """
         reported = (self.armed, self.main_mode)
         if now >= self.next_heartbeat_s or reported != self.reported:
             self.send_heartbeat()
