@@ -210,8 +210,9 @@ def test_vision_odometry_becomes_the_estimate(linked):
     link, sim, _ = linked()
     assert poll_until(link, lambda: link.odometry is not None)
     start = link.odometry.position_enu.copy()
-    for _ in range(40):  # 30 Hz for 1.3 s
-        _ev(link, start + [0.3, 0.0, 0.0], time.time_ns())
+    for _ in range(40):  # 30 Hz for 1.3 s, as the bridge sends it (LOCAL_NED, BODY_FRD, VISION)
+        link.send_odometry(start + [0.3, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0] * 3, [0.0] * 3,
+                           time_usec=time.time_ns() // 1000)
         poll_until(link, lambda: False, timeout=0.033)
     poll_until(link, lambda: False, timeout=0.2)
     np.testing.assert_allclose(link.odometry.position_enu, start + [0.3, 0.0, 0.0], atol=0.03)
