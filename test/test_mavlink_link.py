@@ -62,10 +62,11 @@ def pair():
     """(link listening on a free port, autopilot-side peer connected to it, clock=None)."""
     made = []
 
-    def make(clock=None, peer_sysid=1, **changes):
+    def make(clock=None, peer_sysid=1, time_base_ns=time.time_ns, **changes):
         port = free_udp_port()
         config = BridgeConfig(url=f'udpin:127.0.0.1:{port}', **changes)
-        link = MavlinkLink(config) if clock is None else MavlinkLink(config, clock=clock)
+        link = MavlinkLink(config, clock=time.monotonic if clock is None else clock,
+                           time_base_ns=time_base_ns)
         peer = open_connection(f'udpout:127.0.0.1:{port}', peer_sysid, 1)
         made.extend([link, peer])
         px4_heartbeat(peer)  # tells the link where the autopilot is
@@ -505,3 +506,50 @@ def test_serial_link_over_a_pseudo_terminal():
         link.close()
         os.close(master)
         os.close(slave)
+
+
+# -- TIMESYNC and the command protocol against a raw peer --------------------------------------
+
+def test_timesync_requests_are_answered_with_the_time_base(pair):
+    link, peer = pair(time_base_ns=lambda: 123_456_789_000)
+    peer.mav.timesync_send(0, 42)  # a request: tc1 = 0
+    deadline = time.monotonic() + 2.0
+    answer, requests = None, []
+    while (answer is None or not requests) and time.monotonic() < deadline:
+        link.poll()
+        msg = peer.recv_match(type='TIMESYNC', blocking=True, timeout=0.05)
+        if msg is not None and msg.tc1 != 0:
+            answer = msg
+        elif msg is not None:
+            requests.append(msg)
+    assert answer is not None and (answer.tc1, answer.ts1) == (123_456_789_000, 42)
+    assert link.counters.timesync_answered == 1
+    # The link's own requests (10 Hz) carry the time base in ts1 and tc1 = 0.
+    assert requests and requests[0].ts1 == 123_456_789_000
+
+
+def test_commands_are_retransmitted_with_an_incrementing_confirmation(pair):
+    link, peer = pair(command_ack_timeout_s=0.1, command_retransmissions=2)
+    pending = link.arm(wait=False)
+    confirmations = []
+    deadline = time.monotonic() + 3.0
+    while not pending.done and time.monotonic() < deadline:
+        link.poll()
+        msg = peer.recv_match(type='COMMAND_LONG', blocking=True, timeout=0.01)
+        if msg is not None:
+            confirmations.append(msg.confirmation)
+            if msg.confirmation == 1:  # answer the second transmission only
+                peer.mav.command_ack_send(msg.command, mavlink2.MAV_RESULT_ACCEPTED)
+    assert pending.done and pending.result.accepted, pending
+    assert confirmations[:2] == [0, 1]
+    # Unanswered: confirmations 0, 1, 2, then it gives up.
+    pending = link.disarm(wait=False)
+    confirmations = []
+    deadline = time.monotonic() + 3.0
+    while not pending.done and time.monotonic() < deadline:
+        link.poll()
+        msg = peer.recv_match(type='COMMAND_LONG', blocking=True, timeout=0.01)
+        if msg is not None:
+            confirmations.append(msg.confirmation)
+    assert confirmations == [0, 1, 2] and not pending.result.accepted
+    assert 'after 3 transmissions' in pending.result.message
