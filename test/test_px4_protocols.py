@@ -121,6 +121,12 @@ def test_independent_client_one_setpoint_offboard_arm_and_fly():
 
 def test_offboard_is_refused_once_the_setpoint_is_older_than_com_of_loss_t(linked):
     link, sim, _ = linked('--offboard-loss-timeout', '0.5', command_rejected_retries=0)
+    # PX4 drops a setpoint with any non-finite field (q too): no offboard signal.
+    link.mav.set_attitude_target_send(0, 1, 1, 128, [math.nan, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                      HOVER)
+    result = link.send_command(mavlink2.MAV_CMD_DO_SET_MODE, (1, PX4_MAIN_MODE_OFFBOARD))
+    assert result.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    _wait_named(link, 'SP_IGNORED', lambda v: v == 1)
     link.send_rates_thrust([0.0, 0.0, 0.0], HOVER)
     poll_until(link, lambda: False, timeout=0.7)  # one setpoint, then > COM_OF_LOSS_T
     result = link.send_command(mavlink2.MAV_CMD_DO_SET_MODE, (1, PX4_MAIN_MODE_OFFBOARD))

@@ -154,23 +154,37 @@ class Px4Sim(Px4Telemetry):
         except OSError:
             return
         for msg in messages:
-            kind = msg.get_type()
-            targeted = getattr(msg, 'target_system', 0) in (0, self.system_id)
-            if kind == 'COMMAND_LONG' and targeted:
-                self.on_command(msg, now)
-            elif kind == 'SET_ATTITUDE_TARGET' and targeted:
-                self.on_setpoint(msg, now)
-            elif kind == 'TIMESYNC':
-                self.on_timesync(msg)
-            elif kind == 'ODOMETRY':
-                self.on_odometry(msg)
-            elif kind == 'BAD_DATA':
+            try:
+                self.handle(msg, now)
+            except (TypeError, ValueError, OverflowError):  # a bad field never stops px4_sim
                 self.counts['malformed'] += 1
 
+    def handle(self, msg, now):
+        """Dispatch one parsed message."""
+        kind = msg.get_type()
+        targeted = getattr(msg, 'target_system', 0) in (0, self.system_id)
+        if kind == 'COMMAND_LONG' and targeted:
+            self.on_command(msg, now)
+        elif kind == 'SET_ATTITUDE_TARGET' and targeted:
+            self.on_setpoint(msg, now)
+        elif kind == 'TIMESYNC':
+            self.on_timesync(msg)
+        elif kind == 'ODOMETRY':
+            self.on_odometry(msg)
+        elif kind == 'BAD_DATA':
+            self.counts['malformed'] += 1
+
     def on_setpoint(self, msg, now):
-        """Rates + thrust setpoint (type_mask 128): the offboard signal; other masks ignored."""
+        """Rates + thrust setpoint (type_mask 128): the offboard signal; others ignored.
+
+        As PX4's receiver, a message with any non-finite field (q included) is dropped. px4_sim
+        flies body rates only: attitude setpoints (which PX4 would fly) are ignored and counted.
+        """
+        values = list(msg.q) + [msg.thrust, msg.body_roll_rate, msg.body_pitch_rate,
+                                msg.body_yaw_rate]
         if not msg.type_mask & _TYPE_MASK_ATTITUDE_IGNORE or \
-                msg.type_mask & _IGNORED_RATES_OR_THRUST:
+                msg.type_mask & _IGNORED_RATES_OR_THRUST or \
+                not all(np.isfinite(values)):
             self.counts['setpoints_ignored'] += 1
             return
         try:
@@ -178,9 +192,6 @@ class Px4Sim(Px4Telemetry):
                 [msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float))
             thrust_n = self.thrust.to_newtons(msg.thrust)
         except ValueError:
-            self.counts['setpoints_ignored'] += 1
-            return
-        if not np.all(np.isfinite(rates_flu)):
             self.counts['setpoints_ignored'] += 1
             return
         self.setpoint = (rates_flu, thrust_n)
