@@ -50,6 +50,13 @@ def test_bridge_forwards_mocap_that_px4_sim_fuses(tmp_path, ros_domain_env):
             peer.wait_for(lambda: peer.diag('timesync_converged') == 'True', 10,
                           "the bridge's TIMESYNC with px4_sim")
             forwarded = int(peer.diag('odometry_forwarded'))
+            # px4/odom stamps now come from the two-way offset (a sanity check: the one-way
+            # sync before convergence would also pass it).
+            time.sleep(0.3)
+            with peer.lock:
+                stamp_s = conv.stamp_to_seconds(peer.odom.header.stamp)
+            age = peer.node.get_clock().now().nanoseconds * 1e-9 - stamp_s
+            assert 0.0 <= age < 0.1, age
         finally:
             peer.close()
         assert sim.stop() == 0

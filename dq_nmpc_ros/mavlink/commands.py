@@ -135,6 +135,8 @@ class CommandSender:
         text = result_name(result)
         if pending.rejections:
             text += f' (after {pending.rejections} retries)'
+        if pending.progress is not None:
+            text += f' (after IN_PROGRESS, progress {pending.progress})'
         return self._finish(pending, result == mavlink2.MAV_RESULT_ACCEPTED, result, text)
 
     def tick(self, now):
