@@ -552,4 +552,5 @@ def test_commands_are_retransmitted_with_an_incrementing_confirmation(pair):
         if msg is not None:
             confirmations.append(msg.confirmation)
     assert confirmations == [0, 1, 2] and not pending.result.accepted
+    assert (link.counters.commands_sent, link.counters.commands_retransmitted) == (2, 3)
     assert 'after 3 transmissions' in pending.result.message

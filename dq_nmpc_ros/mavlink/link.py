@@ -360,7 +360,10 @@ class MavlinkLink:
     def _transmit_command(self, command, confirmation, params):
         self.mav.command_long_send(self.config.target_system, self.config.target_component,
                                    command, confirmation, *params)
-        self.counters.commands_sent += 1
+        if confirmation:
+            self.counters.commands_retransmitted += 1
+        else:
+            self.counters.commands_sent += 1
 
     def wait_for(self, pending):
         """Poll until ``pending`` completes (ACK or timeout) -> its CommandResult."""

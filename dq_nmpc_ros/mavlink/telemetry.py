@@ -112,7 +112,10 @@ class LinkCounters:
     heartbeats_sent: int = 0
     setpoints_sent: int = 0
     odometry_sent: int = 0
+    #: COMMAND_LONGs sent with confirmation 0 (new commands, retries after a rejection) ...
     commands_sent: int = 0
+    #: ... and retransmissions (confirmation > 0) of unanswered ones.
+    commands_retransmitted: int = 0
     timesync_answered: int = 0
 
 
