@@ -191,5 +191,15 @@ def test_sim_params_vehicle_and_argument_checks(tmp_path):
         sim.close()
     assert px4_sim.main(['--telemetry-rate', '10', '--duration', '0.1']) == 2
     assert px4_sim.main(['--url', 'bogus', '--duration', '0.1']) == 2
+    assert px4_sim.main(['--command-script', '400=BOGUS', '--duration', '0.1']) == 2
+    bad = tmp_path / 'px4_sim.yaml'
+    bad.write_text('com_of_loss_t: -1.0\n')
+    assert px4_sim.main(['--params', str(bad), '--duration', '0.1']) == 2
+    from dq_nmpc_ros.tools.px4_sim_config import parse_command_script
+    assert parse_command_script('400=in_progress, DROP;176=TEMPORARILY_REJECTED') == {
+        400: ['IN_PROGRESS', 'DROP'], 176: ['TEMPORARILY_REJECTED']}
+    for text in ('400', 'x=DROP', '400=NOPE', '400='):
+        with pytest.raises(ValueError, match='command_script'):
+            parse_command_script(text)
     assert px4_sim.main(['--url', f'udpout:127.0.0.1:{free_udp_port()}',
                          '--duration', '0.2']) == 0
