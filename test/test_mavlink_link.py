@@ -528,9 +528,8 @@ def test_timesync_requests_are_answered_with_the_time_base(pair):
     assert requests and requests[0].ts1 == 123_456_789_000
 
 
-def test_commands_are_retransmitted_with_an_incrementing_confirmation(pair):
-    link, peer = pair(command_ack_timeout_s=0.1, command_retransmissions=2)
-    pending = link.arm(wait=False)
+def _confirmations(link, peer, pending, answer_confirmation=None):
+    """Poll until ``pending`` is done; the peer ACKs the copy with ``answer_confirmation``."""
     confirmations = []
     deadline = time.monotonic() + 3.0
     while not pending.done and time.monotonic() < deadline:
@@ -538,19 +537,19 @@ def test_commands_are_retransmitted_with_an_incrementing_confirmation(pair):
         msg = peer.recv_match(type='COMMAND_LONG', blocking=True, timeout=0.01)
         if msg is not None:
             confirmations.append(msg.confirmation)
-            if msg.confirmation == 1:  # answer the second transmission only
+            if msg.confirmation == answer_confirmation:
                 peer.mav.command_ack_send(msg.command, mavlink2.MAV_RESULT_ACCEPTED)
+    return confirmations
+
+
+def test_commands_are_retransmitted_with_an_incrementing_confirmation(pair):
+    link, peer = pair(command_ack_timeout_s=0.1, command_retransmissions=2)
+    pending = link.arm(wait=False)
+    confirmations = _confirmations(link, peer, pending, answer_confirmation=1)
     assert pending.done and pending.result.accepted, pending
     assert confirmations[:2] == [0, 1]
     # Unanswered: confirmations 0, 1, 2, then it gives up.
     pending = link.disarm(wait=False)
-    confirmations = []
-    deadline = time.monotonic() + 3.0
-    while not pending.done and time.monotonic() < deadline:
-        link.poll()
-        msg = peer.recv_match(type='COMMAND_LONG', blocking=True, timeout=0.01)
-        if msg is not None:
-            confirmations.append(msg.confirmation)
-    assert confirmations == [0, 1, 2] and not pending.result.accepted
+    assert _confirmations(link, peer, pending) == [0, 1, 2]
+    assert not pending.result.accepted and 'after 3 transmissions' in pending.result.message
     assert (link.counters.commands_sent, link.counters.commands_retransmitted) == (2, 3)
-    assert 'after 3 transmissions' in pending.result.message
