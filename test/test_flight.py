@@ -298,11 +298,9 @@ def test_px4_command_lines(tmp_path):
     assert sim[start:start + 3] == ['0.0', '0.0', '1.5']  # the Lissajous start
     assert 'v_max_m_s:=1.5' in _pairs(plan.reference_argv('lissajous'), '-p')
     assert _pairs(sim, '--seed') == ['3'] and not _pairs(sim, '--sim-params')
-    # px4_sim gets the shipped bridge block with the user's values, without node-only keys.
-    from dq_nmpc_ros.mavlink.config import BridgeConfig
-    bridge_config = BridgeConfig.from_yaml(_pairs(sim, '--bridge-params')[0], node='px4_bridge')
-    assert bridge_config.thrust_map.hover_thrust_normalized == 0.45
-    assert bridge_config.pre_offboard_stream_s == 1.0
+    # The user's thrust map goes to the bridge only: px4_sim has its own motors.
+    assert str(params) in _pairs(bridge, '--params-file')
+    assert not _pairs(sim, '--bridge-params') and not _pairs(sim, '--params')
     assert plan.truth_topic == 'px4/odom' and 'px4/odom' in plan.topics
 
 

@@ -149,21 +149,19 @@ class Plan:
                     BRIDGE_NODE, self.params, bridge_overrides)), NODES[BRIDGE_NODE])]
 
     def _px4_sim_params(self):
-        """``--bridge-params`` / ``--sim-params`` options giving px4_sim the user's values.
+        """``--sim-params`` option giving px4_sim the user's plant values.
 
-        px4_sim reads whole blocks (a BridgeConfig, a PlantConfig), so it gets files written
-        to the log folder: the shipped block updated with the user's, keeping only the
-        fields of those configs.
+        px4_sim reads a whole PlantConfig block, so it gets a file written to the log folder:
+        the shipped block updated with the user's, keeping only that config's fields. It does
+        not get the bridge's thrust map: px4_sim has its own motors, so a wrong map shows.
         """
         import yaml
 
-        from dq_nmpc_ros.mavlink.config import BridgeConfig
         from dq_nmpc_ros.simulation.config import PlantConfig
 
         options = []
         for node, option, config_type, section in (
-                (BRIDGE_NODE, '--bridge-params', BridgeConfig, None),
-                ('sim', '--sim-params', PlantConfig, 'plant')):
+                ('sim', '--sim-params', PlantConfig, 'plant'),):
             user = user_block(self.params, node)
             if section is not None:
                 user = {k[len(section) + 1:]: v for k, v in user.items()
