@@ -13,7 +13,7 @@ from dq_nmpc_ros.algebra.quaternion import (
     quat_conjugate, quat_multiply, short_way_sign, vector_part,
 )
 from dq_nmpc_ros.controllers.ocp import OcpDefinition, split_reference
-from dq_nmpc_ros.vehicles.dynamics import newton_euler_dynamics
+from dq_nmpc_ros.vehicles.dynamics import disturbance_loads, newton_euler_dynamics
 
 
 def attitude_error(r_desired, r):
@@ -31,10 +31,11 @@ class BaselineOcp(OcpDefinition):
     unit_quaternion_slice = slice(6, 10)
     sign_slice = slice(6, 10)
 
-    def continuous_dynamics(self, x, u):
-        """Eqs. 1-2, (13,), (4,) -> (13,)."""
+    def continuous_dynamics(self, x, u, disturbance=None):
+        """Eqs. 1-2 with the optional disturbance (6,) (force world N, torque body N·m)."""
         v = self.vehicle
-        return newton_euler_dynamics(x, u, v.mass_kg, self.inertia, v.gravity_m_s2)
+        return newton_euler_dynamics(x, u, v.mass_kg, self.inertia, v.gravity_m_s2,
+                                     **disturbance_loads(disturbance))
 
     def from_ne_state(self, x_ne):
         """The measured state is already (p, v, r, ω)."""

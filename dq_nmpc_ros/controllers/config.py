@@ -3,6 +3,7 @@
 import dataclasses
 
 from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.estimation.disturbance import DisturbanceConfig
 
 CONTROLLER_TYPES = ('dq', 'baseline')
 QP_SOLVERS = ('hpipm', 'daqp', 'qrqp', 'osqp')
@@ -137,6 +138,8 @@ class ControllerConfig(ConfigBase):
     #: Weights of each formulation.
     dq: DqWeights = dataclasses.field(default_factory=DqWeights)
     baseline: BaselineWeights = dataclasses.field(default_factory=BaselineWeights)
+    #: The external force/torque estimator whose estimate both OCPs predict with.
+    disturbance: DisturbanceConfig = dataclasses.field(default_factory=DisturbanceConfig)
 
     def validate(self):
         """Raise ValueError for an invalid option, naming it."""

@@ -10,7 +10,9 @@ import numpy as np
 from dq_nmpc_ros.algebra.backend import ops_for
 from dq_nmpc_ros.algebra.dual_quaternion import dq_error, dq_from_pose, dq_log
 from dq_nmpc_ros.controllers.ocp import OcpDefinition, split_reference
-from dq_nmpc_ros.vehicles.dynamics import dq_dynamics, dq_to_ne_state, ne_to_dq_state
+from dq_nmpc_ros.vehicles.dynamics import (
+    disturbance_loads, dq_dynamics, dq_to_ne_state, ne_to_dq_state,
+)
 
 
 class DqOcp(OcpDefinition):
@@ -22,10 +24,11 @@ class DqOcp(OcpDefinition):
     unit_quaternion_slice = slice(0, 4)
     sign_slice = slice(0, 8)
 
-    def continuous_dynamics(self, x, u):
-        """Eq. 7, (14,), (4,) -> (14,)."""
+    def continuous_dynamics(self, x, u, disturbance=None):
+        """Eq. 7, (14,), (4,) -> (14,); the disturbance (6,) as a dual force and torque."""
         v = self.vehicle
-        return dq_dynamics(x, u, v.mass_kg, self.inertia, v.gravity_m_s2)
+        return dq_dynamics(x, u, v.mass_kg, self.inertia, v.gravity_m_s2,
+                           **disturbance_loads(disturbance))
 
     def from_ne_state(self, x_ne):
         """(p, v, r, ω) -> (q̂, ω, v_b)."""

@@ -20,7 +20,10 @@ band violations) and complementarity (multiplier times slack, slacks capped at
 ``qp_inf`` as the QP solver sees them).
 
 Weights enter as inputs (square roots of the diagonals), so retuning them never
-rebuilds or recompiles anything.
+rebuilds or recompiles anything. So does the disturbance (``disturbance``, (9, N): per
+stage the external force, world N, torque, body N·m, and linear drag, body N·s/m, that
+the dynamics predict with (:func:`~dq_nmpc_ros.vehicles.dynamics.disturbance_loads`) and
+the cost's reference is adjusted to (:mod:`~dq_nmpc_ros.controllers.offset_free`).
 """
 
 import casadi as ca
@@ -28,9 +31,12 @@ import numpy as np
 
 from dq_nmpc_ros.controllers.codegen import compile_function
 from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE
+from dq_nmpc_ros.controllers.offset_free import offset_free_reference
+from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE, rk4_step
 
 #: Inputs and outputs of the linearization function, in order.
-INPUTS = ('w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds', 'lam_a', 'lam_x')
+INPUTS = ('w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds', 'lam_a', 'lam_x',
+          'disturbance')
 OUTPUTS = ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx', 'cost', 'kkt', 'gaps', 'jac_x', 'jac_u')
 
 
@@ -75,20 +81,24 @@ class Linearization:
         u = ca.SX.sym('u', self.nu)
         x_next = ca.SX.sym('x_next', self.nx)
         ref = ca.SX.sym('ref', REFERENCE_SIZE)
+        disturbance = ca.SX.sym('disturbance', DISTURBANCE_SIZE)
         sqrt_w = ca.SX.sym('sqrt_w', self.stage_weight_size)
         sqrt_wn = ca.SX.sym('sqrt_wn', self.terminal_weight_size)
         z = ca.vertcat(x, u)
-        x_plus = ocp.discrete_dynamics(x, u)
-        residual = self._residual(ocp.stage_error(x, u, ref), sqrt_w, x)
+        x_plus = rk4_step(lambda x_, u_: ocp.continuous_dynamics(x_, u_, disturbance), x, u,
+                          ocp.step_s, ocp.config.integrator_substeps)  # TODO after layout-1
+        ref_d = offset_free_reference(ref, disturbance)
+        residual = self._residual(ocp.stage_error(x, u, ref_d), sqrt_w, x)
         jac = ca.jacobian(residual, z)
         norm_value = ocp.unit_norm_residual(x) - 1.0
-        stage = ca.Function('stage', [x, u, x_next, ref, sqrt_w], [
+        stage = ca.Function('stage', [x, u, x_next, ref, sqrt_w, disturbance], [
             x_plus - x_next, ca.jacobian(x_plus, x), ca.jacobian(x_plus, u),
             ca.mtimes(jac.T, jac), ca.mtimes(jac.T, residual), norm_value,
             ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual)])
-        residual_n = self._residual(ocp.terminal_error(x, ref), sqrt_wn, x)
+        residual_n = self._residual(ocp.terminal_error(x, offset_free_reference(ref, disturbance)),
+                                    sqrt_wn, x)
         jac_n = ca.jacobian(residual_n, x)
-        terminal = ca.Function('terminal', [x, ref, sqrt_wn], [
+        terminal = ca.Function('terminal', [x, ref, sqrt_wn, disturbance], [
             ca.mtimes(jac_n.T, jac_n), ca.mtimes(jac_n.T, residual_n), norm_value,
             ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual_n)])
         return stage, terminal
@@ -105,14 +115,16 @@ class Linearization:
         n_rows = N * nx + N * nh
         lam_a = ca.MX.sym('lam_a', n_rows)
         lam_x = ca.MX.sym('lam_x', self.nw)
+        disturbance = ca.MX.sym('disturbance', DISTURBANCE_SIZE, N)
 
         z = ca.reshape(w[0:N * nz], nz, N)
         xs, us = z[0:nx, :], z[nx:nz, :]
         x_last = w[N * nz:]
         x_next = ca.horzcat(xs[:, 1:], x_last)
         gaps, jac_x, jac_u, hess, grad, h, jac_h, costs = stage.map(N)(
-            xs, us, x_next, refs[:, 0:N], sqrt_w)
-        hess_n, grad_n, h_n, jac_h_n, cost_n = terminal(x_last, refs[:, N], sqrt_wn)
+            xs, us, x_next, refs[:, 0:N], sqrt_w, disturbance)
+        hess_n, grad_n, h_n, jac_h_n, cost_n = terminal(x_last, refs[:, N], sqrt_wn,
+                                                        disturbance[:, N - 1])
 
         hessian = ca.diagcat(*[hess[:, k * nz:(k + 1) * nz] for k in range(N)], hess_n)
         gradient = ca.vertcat(ca.vec(grad), grad_n)
@@ -150,7 +162,7 @@ class Linearization:
         kkt = self._kkt(gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps)
         return ca.Function(
             f'lin_{self.ocp.name}_n{N}_{self.unit_norm}',
-            [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds, lam_a, lam_x],
+            [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds, lam_a, lam_x, disturbance],
             [hessian, gradient, a_matrix, lba, uba, lower_w, upper_w, cost, kkt, gaps, jac_x,
              jac_u], list(INPUTS), list(OUTPUTS))
 

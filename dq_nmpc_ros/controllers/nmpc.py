@@ -16,6 +16,13 @@
 
 Commands: thrust (N) and torque (N·m) at node 0; body rates (rad/s, FLU) of the
 prediction at node 1, as rate-MPC stacks send PX4; all clipped to the bounds.
+
+Disturbance (``config.disturbance``): with ``enabled``, each step first feeds the
+measured state and the previous command (the one applied since) to a
+:class:`~dq_nmpc_ros.estimation.disturbance.DisturbanceEstimator` (held while the safe
+command is active), and both OCPs predict with its bounded estimate, constant over the
+horizon. Disabled, the OCP's disturbance parameters stay zero: the solves are those of
+a controller without an estimator. Steps without ``time_s`` do not update the estimate.
 """
 
 import dataclasses
@@ -28,7 +35,8 @@ from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE, make_ocp
 from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
-from dq_nmpc_ros.vehicles.dynamics import NE_STATE_SIZE
+from dq_nmpc_ros.estimation.disturbance import DisturbanceEstimator
+from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE, NE_STATE_SIZE
 
 QUATERNION_TOLERANCE = 0.1
 STATUS_INVALID_STATE = 'invalid_state'
@@ -51,6 +59,11 @@ class ControlCommand:
     stats: SolveStats
     #: Predicted Newton-Euler states (N+1, 13) of the solution the command came from.
     predicted_states: np.ndarray = None
+    #: The disturbance estimate the solve used: force (3,) N world ENU, torque (3,) N·m body,
+    #: linear drag (3,) N·s/m body axes.
+    disturbance_force_n: np.ndarray = None
+    disturbance_torque_n_m: np.ndarray = None
+    disturbance_drag_n_s_m: np.ndarray = None
 
 
 def _advance(rows, steps):
@@ -81,6 +94,11 @@ class NmpcController:
             ca.Function('to_ne', [x], [self.ocp.to_ne_state(x)]).map(self.N + 1))
         self.lbu, self.ubu = self.ocp.input_bounds()
         self.rate_limit = np.asarray(vehicle.body_rate_max_rad_s)
+        self.estimator = DisturbanceEstimator(config.disturbance, vehicle)
+        # Per-stage disturbance parameters (9, N) of the OCP, column-major: one row per stage.
+        self._disturbance = self.solver.lin_call.inputs['disturbance'].reshape(
+            self.N, DISTURBANCE_SIZE)
+        self._estimate = np.zeros(DISTURBANCE_SIZE)
         self.reset()
 
     def reset(self):
@@ -89,6 +107,13 @@ class NmpcController:
         self.failures = 0
         self.last_time_s = None
         self.last_command = None
+        self.reset_disturbance()
+
+    def reset_disturbance(self):
+        """Zero the disturbance estimate and the OCP's disturbance parameters."""
+        self.estimator.reset()
+        self._disturbance[:] = 0.0
+        self._estimate = np.zeros(DISTURBANCE_SIZE)
 
     def update_config(self, config):
         """Take new weights/bounds-free settings live; ValueError if a rebuild is needed."""
@@ -98,7 +123,11 @@ class NmpcController:
                                  f'{getattr(self.config, name)!r} -> {getattr(config, name)!r}')
         self.solver.set_weights(config)
         self.solver.config = config
+        self.estimator.set_config(config.disturbance)
+        enabled_changed = config.disturbance.enabled != self.config.disturbance.enabled
         self.config = config
+        if enabled_changed:
+            self.reset_disturbance()
 
     # --- the control step -----------------------------------------------------------------
     def step(self, x_ne, refs, time_s=None):
@@ -117,6 +146,8 @@ class NmpcController:
                 self._shift(time_s)
                 self.last_time_s = time_s if time_s is not None else self.last_time_s
             return self._fallback(SolveStats(status=status), x_ne)
+        if self.config.disturbance.enabled:
+            self._update_disturbance(x_ne, time_s)
         x0 = self.to_ocp_state(x_ne)
         solver = self.solver
         iterations = 1
@@ -134,6 +165,23 @@ class NmpcController:
             return self._fallback(stats, x_ne)
         self.failures = 0
         return self._command(stats)
+
+    def _update_disturbance(self, x_ne, time_s):
+        """Feed the estimator; the OCP predicts with its (clamped, finite) estimate."""
+        if time_s is None:
+            return
+        last = self.last_command
+        self.estimator.update(
+            time_s, x_ne, None if last is None else last.thrust_n,
+            None if last is None else last.torque_n_m, hold=last is not None and last.safe)
+        self._estimate = self.estimator.parameters()
+        self._disturbance[:] = self._estimate
+
+    @property
+    def disturbance_estimate(self):
+        """The estimate the OCP predicts with (9,): force N world, torque N·m body, drag
+        N·s/m body axes (zeros while disabled)."""
+        return self._estimate.copy()
 
     def to_ocp_state(self, x_ne):
         """Measured Newton-Euler state (13,) -> this controller's OCP state (nx,), a copy."""
@@ -195,6 +243,13 @@ class NmpcController:
         self._to_ne.inputs['i0'][:] = xs.reshape(-1)
         return self._to_ne()['o0'].reshape(self.N + 1, -1).copy()
 
+    def _with_estimate(self, stats):
+        force, torque, drag = self._estimate[0:3], self._estimate[3:6], self._estimate[6:9]
+        stats.disturbance_force_n, stats.disturbance_torque_n_m = force, torque
+        stats.disturbance_drag_n_s_m = drag
+        return {'disturbance_force_n': force, 'disturbance_torque_n_m': torque,
+                'disturbance_drag_n_s_m': drag}
+
     def _command(self, stats, safe=False):
         xs, us = self.solver.trajectory
         u0 = np.clip(us[0], self.lbu, self.ubu)
@@ -203,7 +258,7 @@ class NmpcController:
             status=stats.status, thrust_n=float(u0[0]), torque_n_m=u0[1:4].copy(),
             body_rates_rad_s=rates.copy(),
             collective_acceleration_m_s2=float(u0[0]) / self.vehicle.mass_kg, safe=safe,
-            stats=stats, predicted_states=self.predicted_states())
+            stats=stats, predicted_states=self.predicted_states(), **self._with_estimate(stats))
         self.last_command = command
         return command
 
@@ -229,6 +284,6 @@ class NmpcController:
         command = ControlCommand(
             status=stats.status, thrust_n=thrust, torque_n_m=torque, body_rates_rad_s=rates,
             collective_acceleration_m_s2=thrust / v.mass_kg, safe=True, stats=stats,
-            predicted_states=None)
+            predicted_states=None, **self._with_estimate(stats))
         self.last_command = command
         return command

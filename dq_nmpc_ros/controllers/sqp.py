@@ -45,6 +45,11 @@ class SolveStats:
     qp_ms: float = 0.0
     step_ms: float = 0.0
     qp_message: str = ''
+    #: The disturbance estimate the solve predicted with (set by NmpcController): force
+    #: (3,) N world, torque (3,) N·m body, drag (3,) N·s/m; zeros when it is disabled.
+    disturbance_force_n: object = (0.0, 0.0, 0.0)
+    disturbance_torque_n_m: object = (0.0, 0.0, 0.0)
+    disturbance_drag_n_s_m: object = (0.0, 0.0, 0.0)
 
     @property
     def kkt_max(self):

@@ -4,7 +4,8 @@ Integrates the Newton-Euler model (:mod:`dq_nmpc_ros.vehicles.dynamics`) with
 RK4 at ``PlantConfig.rate_hz``. One step, built once as a CasADi function and
 accumulated over the steps of an ``advance`` (one call per control period):
 
-1. rates_thrust mode: the rate PID turns the body-rate setpoint into a torque;
+1. rates_thrust mode: the rate PID, tuned for the nominal (model) inertia, turns the
+   body-rate setpoint into a torque;
    wrench mode: the commanded torque is used as is. Both are clipped to the
    vehicle's bounds (thrust too).
 2. The applied wrench follows the command through a first-order motor lag.
@@ -18,9 +19,7 @@ import collections
 import casadi as ca
 import numpy as np
 
-from dq_nmpc_ros.algebra.quaternion import (
-    cross, quat_exp, quat_multiply, rotate, rotate_inverse,
-)
+from dq_nmpc_ros.algebra.quaternion import cross, quat_exp, quat_multiply
 from dq_nmpc_ros.simulation.config import PlantConfig
 from dq_nmpc_ros.vehicles.dynamics import (
     NE_STATE_SIZE, angular_acceleration, newton_euler_dynamics, rk4_step,
@@ -75,7 +74,9 @@ class Plant:
         thrust, rate_setpoint, torque_command, rate_mode = (
             command[0], command[1:4], command[4:7], command[7])
         rates = x[10:13]
-        inertia = ca.DM(self.inertia)
+        # The rate loop is tuned for the nominal vehicle (a real autopilot knows the model,
+        # not the flying vehicle): its inertia is the model's, not the scaled plant's.
+        inertia = ca.DM(self.model_vehicle.inertia_matrix)
         torque_max = ca.DM(self.torque_max)
         # PX4-like rate PID (kd acts on the measured angular acceleration of the last step).
         error = rate_setpoint - rates
@@ -99,9 +100,8 @@ class Plant:
         drag = ca.DM(self.drag)
 
         def dynamics(state, u):
-            drag_world = rotate(state[6:10], -drag * rotate_inverse(state[6:10], state[3:6]))
             return newton_euler_dynamics(state, u, v.mass_kg, self.inertia, v.gravity_m_s2,
-                                         force_world=force + drag_world, moment_body=moment)
+                                         force_world=force, moment_body=moment, drag_body=drag)
 
         x_next = rk4_step(dynamics, x, applied_next, self.dt)
         r = x_next[6:10]

@@ -33,11 +33,18 @@ def angular_acceleration(body_rates, torque, inertia):
     return ops.solve(inertia, torque - cross(body_rates, j_omega))
 
 
-def dq_dynamics(x, u, mass, inertia, gravity):
+def dq_dynamics(x, u, mass, inertia, gravity, force_world=None, moment_body=None,
+                drag_body=None, thrust_error=None):
     """Dual-quaternion dynamics of eq. 7: ``(½ q̂ ⊠ ω̂, f̂ + û)``, (14,), (4,) -> (14,).
 
-    Primary twist: ``ω̇ = J⁻¹(τ - ω × Jω)``. Dual twist (eq. 5-6):
-    ``v̇_b = v_b × ω + (f/m) e_z - r* g r``.
+    Primary twist: ``ω̇ = J⁻¹(τ + τ_e - ω × Jω)``. Dual twist (eq. 5-6):
+    ``v̇_b = v_b × ω + (f/m) e_z - r* g r + (r* F_e r - D v_b + c f e_z) / m``: the
+    optional external force ``force_world`` (3,) N (world) enters the dual part rotated
+    into the body frame, with the linear drag ``drag_body`` (3,) N·s/m (body axes,
+    diagonal D) and the fractional thrust error ``thrust_error`` c (the motors give
+    ``(1 + c) f``);
+    the external torque ``moment_body`` (3,) N·m (body) enters the primary part. They are
+    added last, so zeros leave every other term's arithmetic unchanged.
     """
     ops = ops_for(x, u)
     x, u = ops.asvec(x), ops.asvec(u)
@@ -45,24 +52,42 @@ def dq_dynamics(x, u, mass, inertia, gravity):
     thrust, torque = u[0], u[1:4]
     twist_dq = ops.concat([pure(omega), pure(v_body)])
     q_dot = 0.5 * dq_multiply(q, twist_dq)
+    if moment_body is not None:
+        torque = torque + ops.asvec(moment_body)
     omega_dot = angular_acceleration(omega, torque, inertia)
     gravity_body = rotate_inverse(q[0:4], ops.stack([0.0, 0.0, -gravity]))
     v_body_dot = (cross(v_body, omega) + gravity_body
                   + ops.stack([0.0, 0.0, thrust / mass]))
+    if force_world is not None:
+        load = rotate_inverse(q[0:4], ops.asvec(force_world))
+        if drag_body is not None:
+            load = load - ops.asvec(drag_body) * v_body
+        if thrust_error is not None:
+            load = load + ops.stack([0.0, 0.0, thrust_error * thrust])
+        v_body_dot = v_body_dot + load / mass
     return ops.concat([q_dot, omega_dot, v_body_dot])
 
 
-def newton_euler_dynamics(x, u, mass, inertia, gravity, force_world=None, moment_body=None):
+def newton_euler_dynamics(x, u, mass, inertia, gravity, force_world=None, moment_body=None,
+                          drag_body=None, thrust_error=None):
     """Classical dynamics of eqs. 1-2, (13,), (4,) -> (13,).
 
-    ``force_world`` (3,) N and ``moment_body`` (3,) N·m are optional extra
-    loads (disturbances, drag) that only the simulator's plant uses.
+    ``force_world`` (3,) N (world), ``moment_body`` (3,) N·m (body), the linear drag
+    ``drag_body`` (3,) N·s/m (body axes: ``-R D R* v``) and the fractional thrust error
+    ``thrust_error`` (``c f R e_z``) are optional extra loads: the plant's disturbances
+    and drag, the NMPC's disturbance estimate.
     """
     ops = ops_for(x, u)
     x, u = ops.asvec(x), ops.asvec(u)
     v, r, omega = x[3:6], x[6:10], x[10:13]
     thrust, torque = u[0], u[1:4]
     accel = rotate(r, ops.stack([0.0, 0.0, thrust / mass])) + ops.stack([0.0, 0.0, -gravity])
+    if drag_body is not None:
+        drag_world = rotate(r, -ops.asvec(drag_body) * rotate_inverse(r, v))
+        force_world = drag_world if force_world is None else ops.asvec(force_world) + drag_world
+    if thrust_error is not None:
+        extra = rotate(r, ops.stack([0.0, 0.0, thrust_error * thrust]))
+        force_world = extra if force_world is None else ops.asvec(force_world) + extra
     if force_world is not None:
         accel = accel + ops.asvec(force_world) / mass
     if moment_body is not None:
@@ -70,6 +95,20 @@ def newton_euler_dynamics(x, u, mass, inertia, gravity, force_world=None, moment
     r_dot = 0.5 * quat_multiply(r, pure(omega))
     omega_dot = angular_acceleration(omega, torque, inertia)
     return ops.concat([v, accel, r_dot, omega_dot])
+
+
+#: Size of a disturbance vector: force (3, world N), torque (3, body N·m), linear drag
+#: (3, body N·s/m), fractional thrust error (1).
+DISTURBANCE_SIZE = 10
+
+
+def disturbance_loads(disturbance):
+    """Keyword loads of a disturbance (10,): force (world N), torque (body N·m), linear drag
+    (body N·s/m), thrust error (1); None: none."""
+    if disturbance is None:
+        return {}
+    return {'force_world': disturbance[0:3], 'moment_body': disturbance[3:6],
+            'drag_body': disturbance[6:9], 'thrust_error': disturbance[9]}
 
 
 def rk4_step(dynamics, x, u, dt, substeps=1):

@@ -1,0 +1,1 @@
+"""State estimation in the pure core: the disturbance observer (and the mocap estimator)."""
