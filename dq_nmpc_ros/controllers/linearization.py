@@ -30,9 +30,9 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.controllers.codegen import compile_function
-from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE
+from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE
 from dq_nmpc_ros.controllers.offset_free import offset_free_reference
-from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE, rk4_step
+from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE
 
 #: Inputs and outputs of the linearization function, in order.
 INPUTS = ('w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds', 'lam_a', 'lam_x',
@@ -85,8 +85,7 @@ class Linearization:
         sqrt_w = ca.SX.sym('sqrt_w', self.stage_weight_size)
         sqrt_wn = ca.SX.sym('sqrt_wn', self.terminal_weight_size)
         z = ca.vertcat(x, u)
-        x_plus = rk4_step(lambda x_, u_: ocp.continuous_dynamics(x_, u_, disturbance), x, u,
-                          ocp.step_s, ocp.config.integrator_substeps)  # TODO after layout-1
+        x_plus = ocp.discrete_dynamics(x, u, disturbance)
         ref_d = offset_free_reference(ref, disturbance)
         residual = self._residual(ocp.stage_error(x, u, ref_d), sqrt_w, x)
         jac = ca.jacobian(residual, z)

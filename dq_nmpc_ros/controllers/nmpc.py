@@ -33,7 +33,8 @@ import numpy as np
 from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
-from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE, make_ocp
+from dq_nmpc_ros.controllers.ocp import make_ocp
+from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE
 from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
 from dq_nmpc_ros.estimation.disturbance import DisturbanceEstimator
 from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE, NE_STATE_SIZE
@@ -95,7 +96,7 @@ class NmpcController:
         self.lbu, self.ubu = self.ocp.input_bounds()
         self.rate_limit = np.asarray(vehicle.body_rate_max_rad_s)
         self.estimator = DisturbanceEstimator(config.disturbance, vehicle)
-        # Per-stage disturbance parameters (9, N) of the OCP, column-major: one row per stage.
+        # Per-stage disturbance parameters (10, N) of the OCP, column-major: a row per stage.
         self._disturbance = self.solver.lin_call.inputs['disturbance'].reshape(
             self.N, DISTURBANCE_SIZE)
         self._estimate = np.zeros(DISTURBANCE_SIZE)
@@ -179,8 +180,10 @@ class NmpcController:
 
     @property
     def disturbance_estimate(self):
-        """The estimate the OCP predicts with (9,): force N world, torque N·m body, drag
-        N·s/m body axes (zeros while disabled)."""
+        """The estimate the OCP predicts with (10,), zeros while disabled.
+
+        Force N world, torque N·m body, drag N·s/m body axes, fractional thrust error.
+        """
         return self._estimate.copy()
 
     def to_ocp_state(self, x_ne):

@@ -19,7 +19,7 @@ Symbolic and numeric alike (:func:`~dq_nmpc_ros.algebra.backend.ops_for`).
 
 from dq_nmpc_ros.algebra.backend import ops_for
 from dq_nmpc_ros.algebra.quaternion import cross, quat_multiply, rotate, rotate_inverse
-from dq_nmpc_ros.controllers.ocp import split_reference
+from dq_nmpc_ros.controllers.ocp_definition import split_reference
 
 
 def offset_free_reference(ref, disturbance):

@@ -1,1 +1,2 @@
-"""State estimation in the pure core: the disturbance observer (and the mocap estimator)."""
+"""State estimation from measurements, without ROS: mocap pose streams -> full state
+(mocap.py); external force, torque, drag and thrust error -> the NMPC (disturbance.py)."""

@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 
 #: Samples closer than this (s) carry no usable finite difference: skipped, not rejected.
 MIN_DT_S = 1.0e-4

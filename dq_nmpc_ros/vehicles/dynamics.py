@@ -103,8 +103,10 @@ DISTURBANCE_SIZE = 10
 
 
 def disturbance_loads(disturbance):
-    """Keyword loads of a disturbance (10,): force (world N), torque (body N·m), linear drag
-    (body N·s/m), thrust error (1); None: none."""
+    """Keyword loads of a disturbance (10,); None: none.
+
+    Force (world N), torque (body N·m), linear drag (body N·s/m), fractional thrust error.
+    """
     if disturbance is None:
         return {}
     return {'force_world': disturbance[0:3], 'moment_body': disturbance[3:6],
