@@ -1,2 +1,1 @@
-"""State estimation from measurements, without ROS: mocap pose streams -> full state
-(mocap.py); external force, torque, drag and thrust error -> the NMPC (disturbance.py)."""
+"""State estimation without ROS: mocap pose -> full state; the NMPC's disturbance estimate."""
