@@ -26,6 +26,7 @@ a controller without an estimator. Steps without ``time_s`` do not update the es
 """
 
 import dataclasses
+import time
 
 import casadi as ca
 import numpy as np
@@ -100,6 +101,7 @@ class NmpcController:
         self._disturbance = self.solver.lin_call.inputs['disturbance'].reshape(
             self.N, DISTURBANCE_SIZE)
         self._estimate = np.zeros(DISTURBANCE_SIZE)
+        self._estimator_ms = 0.0
         self.reset()
 
     def reset(self):
@@ -148,7 +150,9 @@ class NmpcController:
                 self.last_time_s = time_s if time_s is not None else self.last_time_s
             return self._fallback(SolveStats(status=status), x_ne)
         if self.config.disturbance.enabled:
+            started = time.perf_counter()
             self._update_disturbance(x_ne, time_s)
+            self._estimator_ms = (time.perf_counter() - started) * 1e3
         x0 = self.to_ocp_state(x_ne)
         solver = self.solver
         iterations = 1
@@ -250,6 +254,7 @@ class NmpcController:
         force, torque, drag = self._estimate[0:3], self._estimate[3:6], self._estimate[6:9]
         stats.disturbance_force_n, stats.disturbance_torque_n_m = force, torque
         stats.disturbance_drag_n_s_m = drag
+        stats.estimator_ms, self._estimator_ms = self._estimator_ms, 0.0
         return {'disturbance_force_n': force, 'disturbance_torque_n_m': torque,
                 'disturbance_drag_n_s_m': drag}
 

@@ -50,6 +50,8 @@ class SolveStats:
     disturbance_force_n: object = (0.0, 0.0, 0.0)
     disturbance_torque_n_m: object = (0.0, 0.0, 0.0)
     disturbance_drag_n_s_m: object = (0.0, 0.0, 0.0)
+    #: Wall time of the estimator's update plus writing the OCP's parameters (ms).
+    estimator_ms: float = 0.0
 
     @property
     def kkt_max(self):

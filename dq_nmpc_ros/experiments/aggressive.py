@@ -27,6 +27,8 @@ def add_arguments(parser):
     parser.add_argument('--duration', type=common.positive_float, default=12.0,
                         help='s (default %(default)s: the 4 s ramp and about 3 periods)')
     parser.add_argument('--input-mode', choices=common.INPUT_MODES, default='rates_thrust')
+    parser.add_argument('--estimator', choices=common.ESTIMATOR_CHOICES, default='on',
+                        help='the disturbance estimator (default %(default)s)')
     common.add_common_arguments(parser)
 
 
@@ -34,7 +36,7 @@ def _flight(task):
     """Worker: one controller's flight (top level, for the process pool)."""
     from dq_nmpc_ros.trajectories.flatness import sample_reference
     source = common.CachedSource(paper_trajectory('aggressive'))
-    config = common.controller_config(task['controller'])
+    config = common.controller_config(task['controller'], estimator=task['estimator'])
     result = common.fly(config, source, common.ideal_plant_config(task['input_mode'],
                                                                   seed=task['seed']),
                         task['duration_s'])
@@ -54,6 +56,7 @@ def _flight(task):
     thrust_max = common.vehicle().thrust_max_n
     return {
         'controller': task['controller'], 'input_mode': task['input_mode'],
+        'estimator': task['estimator'],
         'pos_rmse_m': metrics['pos_rmse_m'], 'ori_rmse_rad': metrics['ori_rmse_rad'],
         'max_pos_err_m': float(np.max(result.position_errors)) if len(t) else float('nan'),
         'max_ori_err_rad': float(np.max(result.orientation_errors)) if len(t) else float('nan'),
@@ -82,11 +85,13 @@ def _flight(task):
 def run(args):
     """Fly both controllers."""
     tasks = [{'controller': c, 'input_mode': args.input_mode, 'seed': args.seed,
-              'duration_s': args.duration} for c in common.CONTROLLERS]
+              'duration_s': args.duration, 'estimator': args.estimator}
+             for c in common.CONTROLLERS]
     flights = common.run_trials(_flight, tasks, args.jobs, label=NAME)
     series = {f['controller']: f.pop('series') for f in flights}
     return {'controllers': {f['controller']: f for f in flights},
             'settings': {'duration_s': args.duration, 'input_mode': args.input_mode,
+                         'estimator': args.estimator,
                          'v_max_m_s': PAPER_AGGRESSIVE_V_MAX_M_S, 'arena_m': PAPER_ARENA_M},
             '_series': series}
 

@@ -35,6 +35,8 @@ from dq_nmpc_ros.vehicles.config import load_vehicle
 #: The vehicle of every experiment (the paper's, config/vehicles/paper_quad.yaml).
 VEHICLE_NAME = 'paper_quad'
 CONTROLLERS = ('dq', 'baseline')
+#: The disturbance estimator's switch in the experiments (``--estimator``).
+ESTIMATOR_CHOICES = ('off', 'on')
 #: Display names.
 LABELS = {'dq': 'DQ-NMPC', 'baseline': 'Baseline'}
 
@@ -50,18 +52,25 @@ def vehicle():
     return _VEHICLES[VEHICLE_NAME]
 
 
-def controller_config(controller_type, **options):
+def controller_config(controller_type, estimator=None, **options):
     """``ControllerConfig`` defaults for ``controller_type``, with solver ``options`` replaced.
 
     Only solver options (horizon, QP solver, SQP switches) may be passed; the
     weights are always the defaults (ValueError if a weight set is passed).
+    ``estimator``: 'on' / 'off' switches the disturbance estimator (None: the default,
+    the estimator's tuning is always the default).
     """
     if controller_type not in CONTROLLERS:
         raise ValueError(f'controller must be one of {CONTROLLERS}, got {controller_type!r}')
     for name in options:
-        if name in ('dq', 'baseline'):
+        if name in ('dq', 'baseline', 'disturbance'):
             raise ValueError(f'experiments use the default weights; got an override of {name!r}')
-    return ControllerConfig(controller_type=controller_type, **options)
+    config = ControllerConfig(controller_type=controller_type, **options)
+    if estimator is not None:
+        if estimator not in ESTIMATOR_CHOICES:
+            raise ValueError(f'estimator must be one of {ESTIMATOR_CHOICES}, got {estimator!r}')
+        config = config.replace(disturbance__enabled=estimator == 'on')
+    return config
 
 
 def get_controller(config):

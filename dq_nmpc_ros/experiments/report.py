@@ -357,7 +357,7 @@ def _sqp_section(lines, r, command, figures, out):
 
 
 def _robustness_section(lines, r, command, figures, out):
-    from dq_nmpc_ros.experiments.robustness import HEADERS, entry, table_rows
+    from dq_nmpc_ros.experiments.robustness import HEADERS, entry, estimator_lines, table_rows
     st = r['settings']
     lines += ['## Robustness (Table 3)', '']
     _command_block(lines, command)
@@ -369,6 +369,10 @@ def _robustness_section(lines, r, command, figures, out):
         f'{st["scheme"]}. Drag: the model has none; the plant gets a nominal linear drag '
         f'{list(st["nominal_drag_n_s_m"])} N·s/m scaled by 1.78 (the paper gives no '
         'coefficients). Force (5, 5, 0) N world; moment (0.0141, 0.0141, 0) N·m body. '
+        'Inertia: the plant\'s rate loop is tuned for the nominal inertia, as an autopilot is. '
+        'Estimator off/on: the disturbance estimator (dq_nmpc_ros/estimation/disturbance.py) '
+        'and the offset-free reference; the estimate error column is the steady-state error '
+        'of the force (world) / torque (body) estimate against the injected one. '
         f'Rate of change: {r["du_definition"]}; it grows with the flight length, so compare its '
         'ratios, not its values, with the paper. RMSE: mean ± std over both trajectories '
         'and all seeds (the paper pools them the same way, as far as it says).',
@@ -400,6 +404,7 @@ def _robustness_section(lines, r, command, figures, out):
                 diffs.append(f'{SCENARIO_LABELS[name]}: the lower position RMSE belongs to '
                              f'{"DQ-NMPC" if here_pos else "the baseline"} here, to '
                              f'{"DQ-NMPC" if paper_pos else "the baseline"} in the paper')
+        lines += estimator_lines(r, mode, names)
         lines += [f'DQ-NMPC has the lower orientation RMSE in {agree_ori} of {len(names)} '
                   f'scenarios (paper: all of them); the ordering of the position RMSE matches '
                   f'the paper in {agree_pos} of {len(names)}.', '']

@@ -23,6 +23,12 @@ over ``t >= 1 s``. Rate of change: the **sum** over the metric window of
 Input modes: the paper says both methods send thrust and body-rate commands to
 a low-level rate controller, so ``rates_thrust`` is the paper's mode; ``wrench``
 is run as well.
+
+Estimator (``--estimator off|on|both``): each flight runs with the disturbance
+estimator off or on (every ``scenarios`` entry has ``estimator``). In the force and
+moment rows the estimate's steady-state error is recorded: the norm of the mean force
+(world) / torque (body) estimate over the second half of the flight minus the injected
+force / moment (``force_error_n``, ``torque_error_n_m``).
 """
 
 import numpy as np
@@ -71,6 +77,21 @@ PAPER_TABLE3 = {
                             'du': (50.01, 21.56)}},
 }
 _SOURCES = {}
+_KEYS = ('scenario', 'trajectory', 'controller', 'input_mode', 'seed', 'estimator')
+
+
+def _estimate_errors(result, scenario):
+    """Steady-state errors of the force/torque estimates vs the injected ones (N, N·m)."""
+    out = {}
+    if result.disturbance is None or len(result.disturbance) < 2:
+        return out
+    late = result.disturbance[len(result.disturbance) // 2:]
+    for key, name, rows in (('external_force_n', 'force_error_n', slice(0, 3)),
+                            ('external_moment_n_m', 'torque_error_n_m', slice(3, 6))):
+        if key in scenario:
+            error = np.mean(late[:, rows], axis=0) - np.asarray(scenario[key])
+            out[name] = float(np.linalg.norm(error))
+    return out
 
 
 def add_arguments(parser):
@@ -83,6 +104,8 @@ def add_arguments(parser):
                         default=list(TRAJECTORIES))
     parser.add_argument('--input-modes', nargs='+', choices=common.INPUT_MODES,
                         default=list(common.INPUT_MODES))
+    parser.add_argument('--estimator', choices=(*common.ESTIMATOR_CHOICES, 'both'),
+                        default='both', help='the disturbance estimator (default %(default)s)')
     common.add_common_arguments(parser)
 
 
@@ -98,8 +121,7 @@ def _flight(task):
     try:
         return _fly(task)
     except Exception as error:  # noqa: BLE001 - one broken flight must not sink the table
-        out = {key: task[key] for key in ('scenario', 'trajectory', 'controller', 'input_mode',
-                                          'seed')}
+        out = {key: task[key] for key in _KEYS}
         nan = float('nan')
         out.update({'pos_rmse_m': nan, 'ori_rmse_rad': nan, 'du': [nan, nan],
                     'converged': False, 'diverged': True,
@@ -117,11 +139,11 @@ def _fly(task):
                                 quat_exp(rng.uniform(-START_ANGLE_RAD, START_ANGLE_RAD, 3)))
     plant = common.ideal_plant_config(task['input_mode'], seed=task['seed'], **NOISE,
                                       **SCENARIOS[task['scenario']])
-    config = common.controller_config(task['controller'])
+    config = common.controller_config(task['controller'], estimator=task['estimator'])
     result = common.fly(config, source, plant, task['duration_s'], initial_state=start)
     metrics = result.metrics(after_s=common.METRICS_AFTER_S)
-    out = {key: task[key] for key in ('scenario', 'trajectory', 'controller', 'input_mode',
-                                      'seed')}
+    out = {key: task[key] for key in _KEYS}
+    out.update(_estimate_errors(result, SCENARIOS[task['scenario']]))
     out.update({'pos_rmse_m': metrics['pos_rmse_m'], 'ori_rmse_rad': metrics['ori_rmse_rad'],
                 'du': metrics['du_rate'], 'converged': metrics['converged'],
                 'diverged': bool(result.diverged),
@@ -138,41 +160,57 @@ def _aggregate(flights, **key):
     pos = common.summary([f['pos_rmse_m'] for f in flights])
     ori = common.summary([f['ori_rmse_rad'] for f in flights])
     du = np.mean([f['du'] for f in flights], axis=0) if flights else [np.nan, np.nan]
-    return dict(key, pos_rmse_m={'mean': pos['mean'], 'std': pos['std']},
-                ori_rmse_rad={'mean': ori['mean'], 'std': ori['std']},
-                du=[float(du[0]), float(du[1])], flights=len(flights),
-                converged=sum(f['converged'] for f in flights),
-                diverged=sum(f['diverged'] for f in flights))
+    out = dict(key, pos_rmse_m={'mean': pos['mean'], 'std': pos['std']},
+               ori_rmse_rad={'mean': ori['mean'], 'std': ori['std']},
+               du=[float(du[0]), float(du[1])], flights=len(flights),
+               converged=sum(f['converged'] for f in flights),
+               diverged=sum(f['diverged'] for f in flights))
+    for name in ('force_error_n', 'torque_error_n_m'):
+        values = [f[name] for f in flights if name in f]
+        if values:
+            error = common.summary(values)
+            out[name] = {'mean': error['mean'], 'std': error['std']}
+    return out
+
+
+def _estimators(choice):
+    return list(common.ESTIMATOR_CHOICES) if choice == 'both' else [choice]
 
 
 def run(args):
-    """Fly every (scenario, trajectory, controller, input mode, seed) and aggregate."""
+    """Fly every (scenario, trajectory, controller, input mode, estimator, seed), aggregate."""
     tasks = []
+    estimators = _estimators(getattr(args, 'estimator', 'both'))
     for mode in args.input_modes:
         for scenario in args.scenarios:
             for trajectory in args.trajectories:
                 for controller in common.CONTROLLERS:
-                    for s in range(args.seeds):
-                        tasks.append({
-                            'scenario': scenario, 'trajectory': trajectory,
-                            'controller': controller, 'input_mode': mode,
-                            'seed': args.seed * 1000 + s, 'duration_s': args.duration,
-                            'keep_series': (s == 0 and scenario == 'ideal'
-                                            and trajectory == 'lissajous')})
+                    for estimator in estimators:
+                        for s in range(args.seeds):
+                            tasks.append({
+                                'scenario': scenario, 'trajectory': trajectory,
+                                'controller': controller, 'input_mode': mode,
+                                'estimator': estimator,
+                                'seed': args.seed * 1000 + s, 'duration_s': args.duration,
+                                'keep_series': (s == 0 and scenario == 'ideal'
+                                                and trajectory == 'lissajous')})
     flights = common.run_trials(_flight, tasks, args.jobs, label=NAME)
     entries = []
     for mode in args.input_modes:
         for scenario in args.scenarios:
             for controller in common.CONTROLLERS:
-                mine = [f for f in flights if f['input_mode'] == mode
-                        and f['scenario'] == scenario and f['controller'] == controller]
-                for trajectory in args.trajectories:
-                    entries.append(_aggregate([f for f in mine if f['trajectory'] == trajectory],
-                                              name=scenario, trajectory=trajectory,
-                                              controller=controller, input_mode=mode))
-                entries.append(_aggregate(mine, name=scenario, trajectory='both',
-                                          controller=controller, input_mode=mode))
-    series = {f'{f["controller"]} {f["input_mode"]}': f.pop('series')
+                for estimator in estimators:
+                    mine = [f for f in flights if f['input_mode'] == mode
+                            and f['scenario'] == scenario and f['controller'] == controller
+                            and f['estimator'] == estimator]
+                    key = {'name': scenario, 'controller': controller, 'input_mode': mode,
+                           'estimator': estimator}
+                    for trajectory in args.trajectories:
+                        entries.append(_aggregate(
+                            [f for f in mine if f['trajectory'] == trajectory],
+                            trajectory=trajectory, **key))
+                    entries.append(_aggregate(mine, trajectory='both', **key))
+    series = {f'{f["controller"]} {f["input_mode"]} {f["estimator"]}': f.pop('series')
               for f in flights if 'series' in f}
     return {
         'scenarios': entries,
@@ -181,6 +219,7 @@ def run(args):
         'paper_input_mode': PAPER_INPUT_MODE,
         'du_definition': 'sum over control steps (t >= 1 s) of |Δf| (N) and |Δω_cmd| (rad/s)',
         'settings': {'seeds': args.seeds, 'duration_s': args.duration,
+                     'estimators': estimators,
                      'v_max_m_s': PAPER_ROBUSTNESS_V_MAX_M_S, 'noise': NOISE,
                      'start_offset_m': START_OFFSET_M, 'start_angle_rad': START_ANGLE_RAD,
                      'nominal_drag_n_s_m': NOMINAL_DRAG_N_S_M, 'control_rate_hz': 100.0,
@@ -191,37 +230,106 @@ def run(args):
     }
 
 
-def entry(result, name, controller, mode, trajectory='both'):
-    """The aggregated entry of one scenario/controller/mode (None if absent)."""
+def entry(result, name, controller, mode, trajectory='both', estimator='off'):
+    """The aggregated entry of one scenario/controller/mode/estimator (None if absent).
+
+    Entries without an ``estimator`` key (JSON from before the estimator) count as 'off'.
+    """
     for e in result['scenarios']:
-        if (e['name'], e['controller'], e['input_mode'], e['trajectory']) == (
-                name, controller, mode, trajectory):
+        if (e['name'], e['controller'], e['input_mode'], e['trajectory'],
+                e.get('estimator', 'off')) == (name, controller, mode, trajectory, estimator):
             return e
     return None
 
 
+#: Column order of Table 3 here: (controller, estimator).
+COLUMNS = (('dq', 'off'), ('dq', 'on'), ('baseline', 'off'), ('baseline', 'on'))
+
+
+def _estimate_error(entries):
+    parts = []
+    for e in entries:
+        if e is None:
+            continue
+        for name, unit, digits in (('force_error_n', 'N', 2), ('torque_error_n_m', 'N·m', 4)):
+            if name in e and e[name]['mean'] is not None and e['estimator'] == 'on':
+                parts.append(f'{common.LABELS[e["controller"]]} {e[name]["mean"]:.{digits}f} '
+                             f'{unit}')
+    return ', '.join(parts) or '-'
+
+
 def table_rows(result, mode, paper=True):
-    """Rows (lists of str) of the Table 3 layout for one input mode, paper rows interleaved."""
+    """Rows (lists of str) of the Table 3 layout for one input mode, paper rows interleaved.
+
+    Per metric four columns: DQ-NMPC and the baseline, each with the estimator off, on.
+    """
     rows = []
     names = list(dict.fromkeys(e['name'] for e in result['scenarios']))
     for name in names:
-        dq, base = entry(result, name, 'dq', mode), entry(result, name, 'baseline', mode)
-        if dq is None or base is None:
+        cells = [entry(result, name, c, mode, estimator=est) for c, est in COLUMNS]
+        if all(e is None for e in cells):
             continue
-        rows.append([SCENARIO_LABELS[name] + ' (here)', common.mean_std(dq['pos_rmse_m']),
-                     common.mean_std(base['pos_rmse_m']), common.mean_std(dq['ori_rmse_rad']),
-                     common.mean_std(base['ori_rmse_rad']), _du(dq['du']), _du(base['du']),
-                     f'{dq["converged"]}/{dq["flights"]}, {base["converged"]}/{base["flights"]}'])
+        row = [SCENARIO_LABELS[name] + ' (here)']
+        row += [common.mean_std(e['pos_rmse_m']) if e else '-' for e in cells]
+        row += [common.mean_std(e['ori_rmse_rad']) if e else '-' for e in cells]
+        row += [_du(e['du']) if e else '-' for e in cells]
+        row += [_estimate_error(cells),
+                ', '.join(f'{e["converged"]}/{e["flights"]}' if e else '-' for e in cells)]
+        rows.append(row)
         if paper:
             p = PAPER_TABLE3[name]
-            rows.append(['    paper', _pm(p['dq']['pos']), _pm(p['baseline']['pos']),
-                         _pm(p['dq']['ori']), _pm(p['baseline']['ori']), _du(p['dq']['du']),
-                         _du(p['baseline']['du']), '-'])
+            rows.append(['    paper', _pm(p['dq']['pos']), '-', _pm(p['baseline']['pos']), '-',
+                         _pm(p['dq']['ori']), '-', _pm(p['baseline']['ori']), '-',
+                         _du(p['dq']['du']), '-', _du(p['baseline']['du']), '-', '-', '-'])
     return rows
 
 
-HEADERS = ['scenario', 'pos RMSE DQ', 'pos RMSE base', 'ori RMSE DQ', 'ori RMSE base',
-           'du DQ (f, ω)', 'du base (f, ω)', 'converged DQ, base']
+HEADERS = ['scenario', 'pos DQ off', 'pos DQ on', 'pos base off', 'pos base on',
+           'ori DQ off', 'ori DQ on', 'ori base off', 'ori base on',
+           'du DQ off', 'du DQ on', 'du base off', 'du base on',
+           'estimate error (on, steady state)', 'converged (DQ off, on, base off, on)']
+
+
+#: Issue 12's targets: DQ-NMPC with the estimator on the Lissajous (rates_thrust).
+ESTIMATOR_TARGET_M = 0.03
+ESTIMATOR_TARGET_ROWS = ('ideal', 'drag', 'mass', 'force', 'moment')
+ESTIMATOR_IDEAL_RATIO = 1.1
+
+
+def estimator_lines(r, mode, names):
+    """The estimator's effect and issue 12's targets, computed from the entries."""
+    lines = []
+    for controller in ('dq', 'baseline'):
+        parts = []
+        for name in names:
+            off, on = (entry(r, name, controller, mode, estimator=e) for e in ('off', 'on'))
+            if off and on and off['pos_rmse_m']['mean'] and on['pos_rmse_m']['mean']:
+                parts.append(f'{SCENARIO_LABELS[name]} {off["pos_rmse_m"]["mean"]:.3f} -> '
+                             f'{on["pos_rmse_m"]["mean"]:.3f} m')
+        if parts:
+            lines.append(f'- {common.LABELS[controller]}, estimator off -> on (position RMSE, '
+                         f'both trajectories): ' + '; '.join(parts) + '.')
+    if mode != r['paper_input_mode']:
+        return lines + ([''] if lines else [])
+    checks = []
+    for name in ESTIMATOR_TARGET_ROWS:
+        on = entry(r, name, 'dq', mode, trajectory='lissajous', estimator='on')
+        if on is None or on['pos_rmse_m']['mean'] is None:
+            continue
+        value = on['pos_rmse_m']['mean']
+        checks.append(f'{SCENARIO_LABELS[name]} {value:.3f} m '
+                      f'({"met" if value <= ESTIMATOR_TARGET_M else "**not met**"})')
+    off = entry(r, 'ideal', 'dq', mode, trajectory='lissajous', estimator='off')
+    on = entry(r, 'ideal', 'dq', mode, trajectory='lissajous', estimator='on')
+    if checks:
+        lines.append(f'- Issue 12 target, DQ-NMPC with the estimator on the Lissajous, position '
+                     f'RMSE <= {ESTIMATOR_TARGET_M} m: ' + '; '.join(checks) + '.')
+    if off and on and off['pos_rmse_m']['mean'] and on['pos_rmse_m']['mean']:
+        ratio = on['pos_rmse_m']['mean'] / off['pos_rmse_m']['mean']
+        lines.append(f'- Ideal row with / without the estimator (DQ-NMPC, Lissajous): '
+                     f'{ratio:.2f}x (target <= {ESTIMATOR_IDEAL_RATIO}x: '
+                     f'{"met" if ratio <= ESTIMATOR_IDEAL_RATIO else "**not met**"}).')
+    return lines + ([''] if lines else [])
 
 
 def _pm(pair):
@@ -240,7 +348,8 @@ def table(result):
     for mode in modes:
         note = ' (the paper\'s mode)' if mode == PAPER_INPUT_MODE else ''
         title = (f'robustness, input mode {mode}{note}: circle + Lissajous at 4.68 m/s, '
-                 f'{result["settings"]["seeds"]} seeds each, RMSE mean ± std over flights; '
+                 f'{result["settings"]["seeds"]} seeds each, RMSE (m, rad) mean ± std over '
+                 f'flights, estimator off/on; '
                  f'du = {result["du_definition"]}, mean over flights')
         parts.append(common.format_table(HEADERS, table_rows(result, mode), title))
     return '\n\n'.join(parts)
@@ -251,8 +360,9 @@ def plot(result, path):
     plt = common.pyplot()
     figure, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     for label, series in sorted(result['_series'].items()):
-        controller, mode = label.split()
-        name = f'{common.LABELS[controller]} ({mode})'
+        controller, mode, *estimator = label.split()
+        name = f'{common.LABELS[controller]} ({mode}{", estimator " if estimator else ""}' \
+               f'{" ".join(estimator)})'
         axes[0].plot(series['t'], series['pos_err'], label=name, lw=0.9)
         axes[1].plot(series['t'], series['ori_err'], label=name, lw=0.9)
     axes[0].set_ylabel('‖p_d − p‖ (m)')

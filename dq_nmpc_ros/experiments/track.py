@@ -27,6 +27,8 @@ def add_arguments(parser):
                         help='flight time (s), default %(default)s')
     parser.add_argument('--input-mode', choices=common.INPUT_MODES, default='rates_thrust')
     parser.add_argument('--control-rate-hz', type=common.positive_float, default=100.0)
+    parser.add_argument('--estimator', choices=common.ESTIMATOR_CHOICES, default='on',
+                        help='the disturbance estimator (default %(default)s)')
     parser.add_argument('--after', type=float, default=common.METRICS_AFTER_S,
                         help='metrics over t >= AFTER s (default %(default)s)')
     common.add_common_arguments(parser, jobs=False, plot=True)
@@ -36,7 +38,7 @@ def run(args):
     """Fly and return the metrics dict (issue 3's keys plus details)."""
     source = paper_trajectory(args.trajectory, v_max=args.v_max)
     v_max = peak_speed(source)
-    config = common.controller_config(args.controller)
+    config = common.controller_config(args.controller, estimator=args.estimator)
     plant = common.ideal_plant_config(args.input_mode, seed=args.seed)
     result = common.fly(config, common.CachedSource(source), plant, args.duration,
                         args.control_rate_hz)
@@ -45,6 +47,8 @@ def run(args):
         'controller': args.controller, 'trajectory': args.trajectory,
         'v_max': float(v_max) if v_max is not None else None,
         'input_mode': args.input_mode, 'duration_s': args.duration,
+        'estimator': args.estimator, 'estimator_ms': metrics['estimator_ms'],
+        'disturbance': _final_estimate(result),
         'control_rate_hz': args.control_rate_hz, 'metrics_after_s': args.after,
         'pos_rmse_m': metrics['pos_rmse_m'], 'ori_rmse_rad': metrics['ori_rmse_rad'],
         'du_rate': metrics['du_rate'], 'step_ms': metrics['step_ms'],
@@ -57,6 +61,15 @@ def run(args):
         '_series': {'t': result.time_s, 'pos_err': result.position_errors,
                     'ori_err': result.orientation_errors},
     }
+
+
+def _final_estimate(result):
+    """The last disturbance estimate of a flight, as JSON-friendly lists (None if none)."""
+    if result.disturbance is None or not len(result.disturbance):
+        return None
+    last = result.disturbance[-1]
+    return {'force_n': last[0:3].tolist(), 'torque_n_m': last[3:6].tolist(),
+            'drag_n_s_m': last[6:9].tolist(), 'thrust_error': float(last[9])}
 
 
 def peak_speed(source):
@@ -80,7 +93,8 @@ def table(result):
                      mean_pm(paper['ori']), ', '.join(str(v) for v in paper['du']), '-', '-',
                      '-'])
     title = (f'track: {common.LABELS[result["controller"]]} on {result["trajectory"]} '
-             f'(v_max {result["v_max"]} m/s, {result["input_mode"]}, '
+             f'(v_max {result["v_max"]} m/s, {result["input_mode"]}, estimator '
+             f'{result["estimator"]}, '
              f'{result["flown_s"]:.2f} s flown, metrics after {result["metrics_after_s"]} s; '
              f'du = summed |Δf| N, |Δω| rad/s)')
     return common.format_table(['', 'pos RMSE m', 'ori RMSE rad', 'du (f, ω)', 'step p50 ms',

@@ -39,6 +39,10 @@ class ClosedLoopResult:
     sqp_iterations: np.ndarray
     statuses: list
     diverged: bool
+    #: The disturbance estimator's time per step (ms) and its estimate per step (K, 10):
+    #: force N world, torque N·m body, drag N·s/m, thrust error.
+    estimator_ms: np.ndarray = None
+    disturbance: np.ndarray = None
 
     @property
     def position_errors(self):
@@ -64,6 +68,8 @@ class ClosedLoopResult:
             'step_ms': percentiles(self.step_ms),
             'linearization_ms': percentiles(self.linearization_ms),
             'qp_ms': percentiles(self.qp_ms),
+            'estimator_ms': percentiles(self.estimator_ms if self.estimator_ms is not None
+                                        else []),
             'solver_ok_fraction': float(np.mean(ok)) if ok else float('nan'),
             'converged': bool(not self.diverged and np.all(ok)),
         }
@@ -88,7 +94,7 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
     steps = int(round(duration_s * control_rate_hz))
     wrench_mode = plant.config.input_mode == 'wrench'
     log = {key: [] for key in ('t', 'x', 'p_ref', 'r_ref', 'f', 'w', 'tau', 'ms', 'lin', 'qp',
-                               'kkt', 'it', 'status')}
+                               'kkt', 'it', 'status', 'est_ms', 'dist')}
     diverged = False
     for k in range(steps):
         t = k * period
@@ -110,6 +116,8 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
         log['ms'].append(stats.step_ms)
         log['lin'].append(stats.linearization_ms)
         log['qp'].append(stats.qp_ms)
+        log['est_ms'].append(stats.estimator_ms)
+        log['dist'].append(controller.disturbance_estimate)
         log['kkt'].append(stats.kkt_max)
         log['it'].append(stats.sqp_iterations)
         log['status'].append('safe' if command.safe else stats.status)
@@ -129,5 +137,6 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
         thrust_n=np.asarray(log['f']), body_rates_cmd=np.asarray(log['w']),
         torque_cmd=np.asarray(log['tau']), step_ms=np.asarray(log['ms']),
         linearization_ms=np.asarray(log['lin']), qp_ms=np.asarray(log['qp']),
+        estimator_ms=np.asarray(log['est_ms']), disturbance=np.asarray(log['dist']),
         kkt=np.asarray(log['kkt']), sqp_iterations=np.asarray(log['it']),
         statuses=log['status'], diverged=diverged)
