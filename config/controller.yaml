@@ -53,6 +53,20 @@ controller:
         input: [1.5, 104.0, 104.0, 5860.0]
         terminal_pose: [5.0, 5.0, 200.0, 800.0, 800.0, 2000.0]
         terminal_twist: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+      disturbance:                  # external force/torque/drag/thrust-error estimator
+        enabled: true               # false: predict with zero disturbance (as before)
+        force_time_constant_s: 0.2  # filter time constants (s)
+        torque_time_constant_s: 0.2
+        drag_time_constant_s: 0.2   # learning time constants (s)
+        thrust_time_constant_s: 0.1
+        force_limit_weight_fraction: 0.8   # |F| <= this * m g
+        torque_limit_fraction: 0.3         # |tau_i| <= this * torque_max_i
+        drag_max_n_s_m: 2.0
+        thrust_error_max: 0.5
+        estimate_torque: true
+        estimate_drag: true
+        estimate_thrust: true
+        reset_gap_s: 0.5            # a longer gap between states resets the estimate
       baseline:
         position: [200.0, 200.0, 500.0]
         velocity: [1.0, 1.0, 1.0]

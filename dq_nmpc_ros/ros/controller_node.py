@@ -65,6 +65,7 @@ from dq_nmpc_ros.controllers.ocp import hover_reference, window_references
 from dq_nmpc_ros.estimation.mocap import MocapStateEstimator
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
+from dq_nmpc_ros.ros.disturbance_topic import DisturbancePublisher, disturbance_diagnostics
 from dq_nmpc_ros.ros.node_config import (
     CONTROLLER_RANGES, CONTROLLER_READ_ONLY, ControllerNodeConfig,
 )
@@ -117,6 +118,8 @@ class ControllerNode(Node):
         self.pub_path = self.create_publisher(Path, qos.TOPIC_PREDICTED_PATH, qos.DEFAULT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, qos.TOPIC_DIAGNOSTICS,
                                               qos.DEFAULT_QOS)
+        self.pub_disturbance = DisturbancePublisher(self, qos.SENSOR_QOS,
+                                                    cfg.predicted_path_rate_hz, cfg.body_frame)
         if cfg.use_mocap_pose:
             self.create_subscription(PoseStamped, qos.TOPIC_MOCAP_POSE, self._on_mocap_pose,
                                      qos.LATEST_SENSOR_QOS)
@@ -403,6 +406,7 @@ class ControllerNode(Node):
         if cfg.publish_wrench:
             self.pub_wrench.publish(conv.command_to_wrench(command, stamp_s, cfg.body_frame))
         published = time.perf_counter()
+        self.pub_disturbance.maybe_publish(self.controller, state, stamp_s)
         self._record(command, (published - received) * 1e3)
         self._check_deadline((published - started) * 1e3)
         if cfg.publish_predicted_path and command.predicted_states is not None:
@@ -512,6 +516,7 @@ class ControllerNode(Node):
             'references_filled': self.counts['reference_filled'],
         }
         values.update({f'refused_{kind}': count for kind, count in self.refused.items()})
+        values.update(disturbance_diagnostics(self.controller))
         return values
 
     def _count_missed_ticks(self):

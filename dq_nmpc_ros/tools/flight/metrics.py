@@ -214,3 +214,20 @@ def link_summary(data, t_from, t_to):
             'thrust_clamps': int(clamps) if math.isfinite(clamps) else None,
             'offboard': _as_bool(last.get(D_LINK_OFFBOARD)),
             'armed': _as_bool(last.get(D_LINK_ARMED))}
+
+
+#: Diagnostics keys of the controller's disturbance estimate (ros/disturbance_topic.py).
+D_DISTURBANCE = {'force_n': 'disturbance_force_n', 'torque_n_m': 'disturbance_torque_n_m'}
+
+
+def disturbance_summary(data, t_from, t_to):
+    """The last disturbance estimate in [t_from, t_to], or None without the controller's keys.
+
+    ``{'force_n': [x, y, z] (world ENU, N), 'torque_n_m': [x, y, z] (body FLU, N·m)}``.
+    """
+    statuses = data.statuses('controller', t_from, t_to, key=D_DISTURBANCE['force_n'] + '_x')
+    if not statuses:
+        return None
+    last = statuses[-1][1]
+    return {name: [_float(last, f'{key}_{axis}') for axis in 'xyz']
+            for name, key in D_DISTURBANCE.items()}

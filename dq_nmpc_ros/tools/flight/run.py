@@ -15,8 +15,8 @@ from dq_nmpc_ros.ros.processes import ProcessGroup, ros_environment
 from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
-    D_LATENCY_P50, D_LATENCY_P99, D_RATE, D_STEP_P50, D_STEP_P99, FlightData, link_summary,
-    median, missed_ticks, window_percentiles,
+    D_LATENCY_P50, D_LATENCY_P99, D_RATE, D_STEP_P50, D_STEP_P99, FlightData,
+    disturbance_summary, link_summary, median, missed_ticks, window_percentiles,
 )
 from dq_nmpc_ros.tools.flight.monitor import Monitor
 from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
@@ -233,6 +233,7 @@ class Flight:
             print(f'flight: warning: control rate {summary["control_rate_hz"]:.1f} Hz is below '
                   f'95 % of the {expected:.1f} Hz the loop should hold (a busy CPU?)',
                   file=sys.stderr, flush=True)
+        summary['disturbance'] = disturbance_summary(data, t_from, ended)
         if args.px4:
             summary['link'] = link_summary(data, t_from, ended)
         return summary
