@@ -1,0 +1,217 @@
+"""The disturbance estimator (estimation/disturbance.py) and the offset-free NMPC around it.
+
+Real parts only: the estimator fed by the offline plant (simulation/plant.py), the compiled
+NMPC flying that plant in closed loop.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from dq_nmpc_ros.controllers.config import ControllerConfig
+from dq_nmpc_ros.controllers.nmpc import NmpcController
+from dq_nmpc_ros.controllers.ocp import hover_reference
+from dq_nmpc_ros.controllers.offset_free import offset_free_reference
+from dq_nmpc_ros.estimation.disturbance import DisturbanceConfig, DisturbanceEstimator
+from dq_nmpc_ros.simulation import hover_state
+from dq_nmpc_ros.simulation.closed_loop import run_closed_loop
+from dq_nmpc_ros.simulation.config import PlantConfig
+from dq_nmpc_ros.simulation.plant import Plant
+from dq_nmpc_ros.trajectories.sources import Hover
+from dq_nmpc_ros.vehicles import load_vehicle
+from dq_nmpc_ros.vehicles.dynamics import dq_dynamics, newton_euler_dynamics, ne_to_dq_state
+
+VEHICLE = load_vehicle('paper_quad')
+PERIOD_S = 0.01
+FORCE_N = np.array([1.0, -0.6, 0.4])
+MOMENT_N_M = np.array([0.001, -0.0008, 0.0005])
+#: Constant force/torque only (the drag and thrust-error channels confound a constant z
+#: force with a constant hover thrust; they have their own checks below).
+CONSTANT_ONLY = DisturbanceConfig(estimate_drag=False, estimate_thrust=False)
+
+
+def _open_loop(config, plant_config, seconds, thrust_n=None, torque=(0.0, 0.0, 0.0)):
+    """Feed the estimator the plant's measurements under a constant wrench command."""
+    plant = Plant(VEHICLE, plant_config)
+    plant.reset(hover_state((0.0, 0.0, 1.0)))
+    estimator = DisturbanceEstimator(config, VEHICLE)
+    thrust = VEHICLE.hover_thrust_n if thrust_n is None else thrust_n
+    previous = None
+    for k in range(int(round(seconds / PERIOD_S))):
+        time_s, state = plant.measured_state()
+        estimator.update(time_s, state, *(previous or (None, None)))
+        plant.command_wrench(thrust, torque)
+        previous = (thrust, np.asarray(torque))
+        plant.advance(PERIOD_S)
+    return estimator
+
+
+def test_converges_to_a_constant_force_and_torque_on_the_plant():
+    plant = PlantConfig(input_mode='wrench', motor_time_constant_s=0.0,
+                        external_force_n=tuple(FORCE_N), external_moment_n_m=tuple(MOMENT_N_M),
+                        velocity_noise_m_s=0.005, rate_noise_rad_s=0.005)
+    estimator = _open_loop(CONSTANT_ONLY, plant, 2.0)
+    # 2 s = 10 time constants; the residual is the noise through the filter (~0.03 N).
+    np.testing.assert_allclose(estimator.force_world_n, FORCE_N, atol=0.1)
+    np.testing.assert_allclose(estimator.torque_body_n_m, MOMENT_N_M, atol=2e-4)
+    assert estimator.counters() == {'rejected': 0, 'held': 0, 'resets': 0, 'clamps': 0}
+
+
+def test_explains_the_thrust_shortfall_of_a_heavier_vehicle():
+    # +20 % mass: the model's thrust gives 1/1.2 of the acceleration, an apparent force
+    # -f/6 along the thrust axis. The estimator splits it into a thrust error c (< 0) and a
+    # constant force; the split is biased (the two filters run in parallel), the sum at
+    # the mean thrust is what the prediction needs.
+    plant = Plant(VEHICLE, PlantConfig(input_mode='wrench', motor_time_constant_s=0.0,
+                                       mass_factor=1.2))
+    plant.reset(hover_state((0.0, 0.0, 1.0)))
+    estimator = DisturbanceEstimator(DisturbanceConfig(estimate_drag=False), VEHICLE)
+    previous = (None, None)
+    for k in range(400):
+        time_s, state = plant.measured_state()
+        estimator.update(time_s, state, *previous)
+        thrust = 1.2 * VEHICLE.hover_thrust_n * (1.0 + 0.2 * math.sin(2.0 * math.pi * k / 100))
+        plant.command_wrench(thrust, np.zeros(3))
+        previous = (thrust, np.zeros(3))
+        plant.advance(PERIOD_S)
+    mean_thrust = 1.2 * VEHICLE.hover_thrust_n
+    explained = estimator.force_world_n[2] + estimator.thrust_error * mean_thrust
+    assert explained == pytest.approx(-mean_thrust / 6.0, rel=0.1)
+    assert -0.5 < estimator.thrust_error < -0.03
+
+
+def test_bounded_under_nan_absurd_input_saturation_and_silence():
+    config = DisturbanceConfig()
+    estimator = DisturbanceEstimator(config, VEHICLE)
+    state = hover_state((0.0, 0.0, 1.0))
+    hover = VEHICLE.hover_thrust_n
+    assert not estimator.update(0.0, state, None, None)
+    assert estimator.update(0.01, state, hover, np.zeros(3))
+    before = estimator.parameters()
+    # NaN / inf / wrong size: rejected, the estimate held.
+    for bad_state in (np.full(13, np.nan), np.r_[state[:3], np.inf, state[4:]], state[:5]):
+        assert not estimator.update(0.02, bad_state, hover, np.zeros(3))
+    assert not estimator.update(0.02, state, float('nan'), np.zeros(3))
+    assert not estimator.update(float('nan'), state, hover, np.zeros(3))
+    assert estimator.rejected == 5
+    np.testing.assert_array_equal(estimator.parameters(), before)
+    # Absurd but finite: a 1e6 m/s velocity jump and a 1e6 rad/s rate jump -> the clamps.
+    absurd = state.copy()
+    absurd[3:6] = 1e6
+    absurd[10:13] = 1e6
+    estimator.update(0.03, absurd, hover, np.zeros(3))
+    assert np.all(np.isfinite(estimator.parameters()))
+    assert np.linalg.norm(estimator.force_world_n) <= 0.8 * VEHICLE.mass_kg * 9.81 + 1e-9
+    assert np.all(np.abs(estimator.torque_body_n_m)
+                  <= 0.3 * np.asarray(VEHICLE.torque_max_n_m) + 1e-12)
+    assert estimator.clamps > 0
+    # Saturated thrust and the safe command: held.
+    held = estimator.parameters()
+    assert not estimator.update(0.04, state, VEHICLE.thrust_max_n, np.zeros(3))
+    assert not estimator.update(0.05, state, hover, np.zeros(3), hold=True)
+    assert estimator.held == 2
+    np.testing.assert_array_equal(estimator.parameters(), held)
+    # Silence longer than reset_gap_s: reset to zero.
+    assert not estimator.update(0.05 + config.reset_gap_s + 0.1, state, hover, np.zeros(3))
+    assert estimator.resets == 1
+    np.testing.assert_array_equal(estimator.parameters(), np.zeros(10))
+
+
+@pytest.mark.parametrize('changes, field', [
+    ({'force_time_constant_s': 0.0}, 'force_time_constant_s'),
+    ({'torque_time_constant_s': float('nan')}, 'torque_time_constant_s'),
+    ({'force_limit_weight_fraction': 1.5}, 'force_limit_weight_fraction'),
+    ({'torque_limit_fraction': -0.1}, 'torque_limit_fraction'),
+    ({'reset_gap_s': -1.0}, 'reset_gap_s'),
+    ({'thrust_error_max': 1.0}, 'thrust_error_max'),
+])
+def test_invalid_disturbance_config_is_refused_naming_the_field(changes, field):
+    with pytest.raises(ValueError, match=field):
+        DisturbanceConfig(**changes)
+    with pytest.raises(ValueError, match=field):
+        ControllerConfig().replace(**{f'disturbance__{k}': v for k, v in changes.items()})
+
+
+def test_zero_disturbance_leaves_models_and_reference_bit_for_bit():
+    rng = np.random.default_rng(3)
+    x_ne = hover_state((0.3, -0.2, 1.1))
+    x_ne[3:6] = rng.normal(size=3)
+    x_ne[10:13] = rng.normal(size=3)
+    u = np.array([11.0, 0.01, -0.02, 0.003])
+    zero = np.zeros(10)
+    loads = {'force_world': zero[0:3], 'moment_body': zero[3:6], 'drag_body': zero[6:9],
+             'thrust_error': 0.0}
+    args = (VEHICLE.mass_kg, VEHICLE.inertia_matrix, VEHICLE.gravity_m_s2)
+    np.testing.assert_array_equal(newton_euler_dynamics(x_ne, u, *args, **loads),
+                                  newton_euler_dynamics(x_ne, u, *args))
+    x_dq = ne_to_dq_state(x_ne)
+    np.testing.assert_array_equal(dq_dynamics(x_dq, u, *args, **loads),
+                                  dq_dynamics(x_dq, u, *args))
+    ref = hover_reference((1.0, 2.0, 1.5), count=1)[0]
+    np.testing.assert_array_equal(offset_free_reference(ref, zero), ref)
+    # A force along -z (pushing down) needs more thrust, level attitude.
+    pushed = offset_free_reference(ref, np.r_[0.0, 0.0, -2.0, np.zeros(7)])
+    assert pushed[13] == pytest.approx(ref[13] + 2.0)
+    np.testing.assert_allclose(pushed[6:10], ref[6:10], atol=1e-12)
+
+
+# --- closed loop ------------------------------------------------------------------------------
+@pytest.fixture(scope='module')
+def dq_controller():
+    return NmpcController(ControllerConfig(), VEHICLE)
+
+
+def _fly(controller, plant_config, seconds=4.0):
+    """Hover at (0, 0, 1) m on the plant, the controller at 100 Hz."""
+    return run_closed_loop(controller, Hover((0.0, 0.0, 1.0), 0.0), Plant(VEHICLE, plant_config),
+                           seconds, initial_state=hover_state((0.0, 0.0, 1.0)))
+
+
+def _final_offset(result, seconds=1.0):
+    late = result.time_s >= result.time_s[-1] - seconds
+    return float(np.mean(result.position_errors[late]))
+
+
+def test_closed_loop_removes_the_steady_offset_of_a_constant_force(dq_controller):
+    plant = PlantConfig(input_mode='rates_thrust', motor_time_constant_s=0.0,
+                        external_force_n=(2.0, -1.5, 1.0))
+    config = dq_controller.config
+    try:
+        dq_controller.update_config(config.replace(disturbance__enabled=False))
+        off = _fly(dq_controller, plant)
+        dq_controller.update_config(config.replace(disturbance__enabled=True))
+        on = _fly(dq_controller, plant)
+    finally:
+        dq_controller.update_config(config)
+    assert _final_offset(off) > 0.05          # today: a steady offset of ~0.1-0.2 m
+    assert _final_offset(on) < 0.01           # offset-free
+    last = on.disturbance[-1]
+    np.testing.assert_allclose(last[0:2], (2.0, -1.5), atol=0.25)
+    # Along z a constant force and the thrust error look alike in hover: their sum counts.
+    thrust = float(np.mean(on.thrust_n[-100:]))
+    assert last[2] + last[9] * thrust == pytest.approx(1.0, abs=0.25)
+
+
+def test_enabled_false_is_bit_for_bit_the_controller_without_estimate(dq_controller):
+    plant = PlantConfig(input_mode='rates_thrust', motor_time_constant_s=0.0,
+                        external_force_n=(1.0, 0.5, 0.0), velocity_noise_m_s=0.01)
+    config = dq_controller.config
+    try:
+        dq_controller.update_config(config.replace(disturbance__enabled=False))
+        first = _fly(dq_controller, plant, 1.5)
+        # Fly with the estimator, then switch it off live: the estimate resets and the
+        # parameters go back to exact zeros, so the next flight repeats the first exactly.
+        dq_controller.update_config(config.replace(disturbance__enabled=True))
+        _fly(dq_controller, plant, 1.5)
+        assert np.any(dq_controller.disturbance_estimate != 0.0)
+        dq_controller.update_config(config.replace(disturbance__enabled=False))
+        assert np.all(dq_controller.disturbance_estimate == 0.0)
+        second = _fly(dq_controller, plant, 1.5)
+    finally:
+        dq_controller.update_config(config)
+    np.testing.assert_array_equal(first.states, second.states)
+    np.testing.assert_array_equal(first.thrust_n, second.thrust_n)
+    np.testing.assert_array_equal(first.body_rates_cmd, second.body_rates_cmd)
+    assert np.all(first.disturbance == 0.0)
+    assert np.all(dq_controller.solver.lin_call.inputs['disturbance'] == 0.0)
