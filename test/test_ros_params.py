@@ -5,7 +5,7 @@ import signal
 import numpy as np
 import pytest
 import yaml
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from ros_helpers import Probe, node_argv, write_params
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -15,6 +15,7 @@ from dq_nmpc_ros.controllers.ocp import pack_reference
 from dq_nmpc_ros.common.paths import config_file
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
+from dq_nmpc_ros.ros.disturbance_topic import TOPIC_DISTURBANCE_ESTIMATE
 from dq_nmpc_ros.ros.node_config import ControllerNodeConfig, SimNodeConfig
 from dq_nmpc_ros.ros.processes import NodeProcess, ProcessGroup
 from dq_nmpc_ros.trajectories import ReferenceSamples
@@ -122,7 +123,12 @@ def test_live_retune_and_refused_changes(ros_domain_env, tmp_path):
     with ProcessGroup(env=ros_domain_env, log_dir=tmp_path) as group, \
             Probe(ros_domain_env) as probe:
         cmds = probe.record(qos.TOPIC_CMD_RATES_THRUST, TwistStamped, qos.SENSOR_QOS)
-        controller = group.start(node_argv('controller'), name='controller',
+        estimates = probe.record(TOPIC_DISTURBANCE_ESTIMATE, WrenchStamped, qos.SENSOR_QOS)
+        # The input is frozen while the command climbs: a disturbance estimator would (rightly)
+        # see a missing acceleration and wind up, so it starts off and is switched on below.
+        controller = group.start(node_argv('controller',
+                                           overrides={'nmpc.disturbance.enabled': False}),
+                                 name='controller',
                                  ready_pattern='controller ready',
                                  timeout_ready=READY_TIMEOUT_S)
         feed = FrozenInput(probe, vehicle)
@@ -155,6 +161,8 @@ def test_live_retune_and_refused_changes(ros_domain_env, tmp_path):
             'nmpc.dq.twist': ([1.0, 1.0], 'needs 6 numbers'),
             'nmpc.sqp_tol': ('tight', 'must be a number'),
             'odom_timeout_s': (-1.0, 'out of range'),
+            'nmpc.disturbance.force_time_constant_s': (0.0, 'force_time_constant_s must be in'),
+            'nmpc.disturbance.force_limit_weight_fraction': (2.0, 'must be in (0, 1]'),
         }
         for name, (value, reason) in refused.items():
             result = probe.set_parameters('controller', {name: value})[0]
@@ -176,6 +184,21 @@ def test_live_retune_and_refused_changes(ros_domain_env, tmp_path):
         for twist in flipped:
             assert twist.linear.z == pytest.approx(still, abs=1e-5)
             assert conv.vector_from_ros(twist.angular) == pytest.approx(rates, abs=1e-5)
+        # The estimate is published in the body frame: zero while off; switched on live it
+        # sees the frozen state's missing acceleration; switched off live it resets to zero.
+        assert estimates, 'no disturbance/estimate messages'
+        assert estimates[-1][1].header.frame_id == 'base_link'
+        assert not np.any(conv.vector_from_ros(estimates[-1][1].wrench.force))
+        for enabled in (True, False):
+            result = probe.set_parameters('controller', {'nmpc.disturbance.enabled': enabled})
+            assert result[0].successful, result[0].reason
+            switched_at = time.perf_counter()
+            probe.spin_for(1.0, every=feed, period=0.02)
+            late = [m for t, m in estimates if t > switched_at + 0.5]
+            assert late, 'no disturbance/estimate after the switch'
+            force = conv.vector_from_ros(late[-1].wrench.force)
+            assert np.all(np.isfinite(force))
+            assert bool(np.any(force != 0.0)) == enabled, (enabled, force)
         codes = group.stop_all()
     assert codes == {'controller': 0}, codes
 
@@ -197,6 +220,7 @@ def _bad_vehicle(tmp_path, **changes):
     ('controller', {'vehicle': 'inverted_thrust'}, 'thrust_min_n < thrust_max_n'),
     ('controller', {'nmpc': {'horizon_stepz': 10}}, 'unknown parameter'),
     ('controller', {'trigger': 'sometimes'}, 'trigger must be one of'),
+    ('controller', {'nmpc': {'disturbance': {'reset_gap_s': -1.0}}}, 'reset_gap_s must be in'),
     ('sim', {'plant': {'mass_factor': -1.0}}, 'mass_factor must be positive'),
     ('reference', {'publish_rate_hz': 5.0}, 'publish_rate_hz'),
 ])
