@@ -8,9 +8,10 @@ Between two measurements ``k-1, k`` (``dt`` apart), with the command applied in 
   (``R̄ e_z`` the mean of the two measured thrust axes);
 - its prediction: ``F̂ - R_k (D̂ ⊙ v_b)``, ``v_b = R_k* v_k`` the body velocity; the
   prediction error ``e``;
-- ``F̂ += α e`` with ``α = 1 - exp(-dt / force_time_constant_s)``;
-- ``D̂_i += -β (R_k* e)_i v_b,i / (v_b,i² + 1 m²/s²)``, ``β = 1 - exp(-dt /
-  drag_time_constant_s)``, clamped to ``[0, drag_max_n_s_m]`` (body axes);
+- ``F̂ += α e`` with ``α = dt / (force_time_constant_s + dt)`` (a first-order filter);
+- ``D̂_i += -β (R_k* e)_i v_b,i / (v_b,i² + 1 m²/s²)``, ``β = dt / (drag_time_constant_s +
+  dt)``, clamped to ``[0, drag_max_n_s_m]`` (body axes);
+- ``ĉ += β_c (R_k e_z · e) f / (f² + (m g)²)``, clamped to ``±thrust_error_max``;
 - torque (body FLU, N·m): ``τ̂ += α_τ (J (ω_k - ω_{k-1}) / dt + ω̄ × J ω̄ - τ_cmd - τ̂)``.
 
 The first filter is the steady-state Kalman filter of the momentum with a random-walk
@@ -104,10 +105,6 @@ class DisturbanceConfig(ConfigBase):
                 f'disturbance.drag_max_n_s_m must be in [0, 100], got {self.drag_max_n_s_m}')
 
 
-def _finite(values, size):
-    return len(values) == size and all(math.isfinite(v) for v in values)
-
-
 def _rotation_rows(x):
     """Rotation matrix rows of the state's quaternion ``x[6:10]`` (scalar-first, unit)."""
     w, a, b, c = x[6], x[7], x[8], x[9]
@@ -177,29 +174,34 @@ class DisturbanceEstimator:
     def update(self, time_s, state, thrust_n, torque_n_m, hold=False):
         """Take the measured state (13,) at ``time_s`` (s) and the command applied since.
 
-        ``state``: ``(p, v, r, ω)`` world ENU / body FLU (a sequence of floats);
+        ``state``: ``(p, v, r, ω)`` world ENU / body FLU (a numpy array or sequence);
         ``thrust_n`` (N) and ``torque_n_m`` (3,) N·m: the command applied since the
         previous sample (None on the first). Returns True if the estimate moved.
         """
         try:
             t = float(time_s)
-            x = [float(v) for v in state]
+            x = state.tolist() if hasattr(state, 'tolist') else [float(v) for v in state]
             f = float(thrust_n) if thrust_n is not None else 0.0
-            tau = [float(v) for v in torque_n_m] if torque_n_m is not None else [0.0] * 3
+            tau = ([0.0, 0.0, 0.0] if torque_n_m is None else
+                   torque_n_m.tolist() if hasattr(torque_n_m, 'tolist') else
+                   [float(v) for v in torque_n_m])
+            # One sum: non-finite if any entry is (or if huge entries overflow: also refused).
+            finite = len(x) == 13 and len(tau) == 3 and math.isfinite(t + f + sum(x) + sum(tau))
         except (TypeError, ValueError):
+            finite = False
+        if not finite:
             self.rejected += 1
             return False
-        if not (math.isfinite(t) and math.isfinite(f) and _finite(x, 13) and _finite(tau, 3)):
-            self.rejected += 1
-            return False
-        previous, self._previous = self._previous, (t, x)
+        previous = self._previous
+        self._previous = (t, x, _rotation_rows(x))
         if previous is None or thrust_n is None:
             return False
         dt = t - previous[0]
         if dt > self.config.reset_gap_s or dt < 0.0:
             self.resets += 1
+            current = self._previous
             self.reset()
-            self._previous = (t, x)
+            self._previous = current
             return False
         if dt < MIN_DT_S:
             self._previous = previous
@@ -208,84 +210,86 @@ class DisturbanceEstimator:
         if hold or f <= low or f >= high:
             self.held += 1
             return False
-        self._update_force(previous[1], x, f, dt)
+        self._update_force(previous, self._previous, f, dt)
         if self.config.estimate_torque:
             self._update_torque(previous[1], x, tau, dt)
         return True
 
-    def _update_force(self, x0, x1, thrust, dt):
-        rows0, rows = _rotation_rows(x0), _rotation_rows(x1)
-        v = x1[3:6]
-        # Body velocity R* v and the predicted drag force R (-D̂ ⊙ v_b), world.
-        v_body = [rows[0][i] * v[0] + rows[1][i] * v[1] + rows[2][i] * v[2] for i in range(3)]
-        drag_body = [-d * vb for d, vb in zip(self._drag, v_body)]
-        drag_body[2] += self._thrust_error * thrust  # the thrust error acts along body z
+    def _update_force(self, sample0, sample1, thrust, dt):
+        _, x0, r0 = sample0
+        _, x1, r = sample1
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+        vx, vy, vz = x1[3], x1[4], x1[5]
+        # Body velocity R* v; the predicted drag and thrust-error force R (-D̂ ⊙ v_b + ĉ f e_z).
+        bx = r00 * vx + r10 * vy + r20 * vz
+        by = r01 * vx + r11 * vy + r21 * vz
+        bz = r02 * vx + r12 * vy + r22 * vz
+        d = self._drag
+        c = self._thrust_error
+        lx, ly, lz = -d[0] * bx, -d[1] * by, -d[2] * bz + c * thrust
         scale = self.mass / dt
+        half = 0.5 * thrust
         force = self._force
-        error = []
-        for i in range(3):
-            raw = (scale * (x1[3 + i] - x0[3 + i])
-                   - 0.5 * thrust * (rows0[i][2] + rows[i][2]))
-            if i == 2:
-                raw += self.weight
-            predicted = force[i] + (rows[i][0] * drag_body[0] + rows[i][1] * drag_body[1]
-                                    + rows[i][2] * drag_body[2])
-            error.append(raw - predicted)
-        alpha = 1.0 - math.exp(-dt / self.config.force_time_constant_s)
-        for i in range(3):
-            force[i] += alpha * error[i]
-        norm = math.sqrt(force[0] ** 2 + force[1] ** 2 + force[2] ** 2)
+        ex = (scale * (vx - x0[3]) - half * (r0[0][2] + r02)
+              - force[0] - (r00 * lx + r01 * ly + r02 * lz))
+        ey = (scale * (vy - x0[4]) - half * (r0[1][2] + r12)
+              - force[1] - (r10 * lx + r11 * ly + r12 * lz))
+        ez = (scale * (vz - x0[5]) - half * (r0[2][2] + r22) + self.weight
+              - force[2] - (r20 * lx + r21 * ly + r22 * lz))
+        config = self.config
+        alpha = dt / (config.force_time_constant_s + dt)
+        fx, fy, fz = force[0] + alpha * ex, force[1] + alpha * ey, force[2] + alpha * ez
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if not norm <= self.force_limit:  # also NaN/inf (from absurd but finite inputs)
             self.clamps += 1
             shrink = self.force_limit / norm if math.isfinite(norm) else 0.0
-            self._force = [value * shrink for value in force]
-        if self.config.estimate_drag:
-            self._update_drag(rows, error, v_body, dt)
-        if self.config.estimate_thrust:
-            self._update_thrust(rows, error, thrust, dt)
-
-    def _update_thrust(self, rows, error, thrust, dt):
-        beta = 1.0 - math.exp(-dt / self.config.thrust_time_constant_s)
-        along = rows[0][2] * error[0] + rows[1][2] * error[1] + rows[2][2] * error[2]
-        value = self._thrust_error + beta * along * thrust / (thrust * thrust + self.weight ** 2)
-        high = self.config.thrust_error_max
-        if not abs(value) <= high:
-            self.clamps += 1
-            value = math.copysign(high, value) if math.isfinite(value) else 0.0
-        self._thrust_error = value
-
-    def _update_drag(self, rows, error, v_body, dt):
-        beta = 1.0 - math.exp(-dt / self.config.drag_time_constant_s)
-        high = self.config.drag_max_n_s_m
-        for i in range(3):
-            error_body = rows[0][i] * error[0] + rows[1][i] * error[1] + rows[2][i] * error[2]
-            vb = v_body[i]
-            value = self._drag[i] - beta * error_body * vb / (vb * vb + DRAG_SPEED_M_S ** 2)
-            if not value <= high:  # the upper clamp or NaN (0 is the physical lower end)
+            fx, fy, fz = fx * shrink, fy * shrink, fz * shrink
+        self._force = [fx, fy, fz]
+        if config.estimate_drag:
+            # NLMS per body axis on the prediction error in body axes.
+            beta = dt / (config.drag_time_constant_s + dt)
+            high = config.drag_max_n_s_m
+            speed2 = DRAG_SPEED_M_S * DRAG_SPEED_M_S
+            drag = []
+            for value, error, vb in ((d[0], r00 * ex + r10 * ey + r20 * ez, bx),
+                                     (d[1], r01 * ex + r11 * ey + r21 * ez, by),
+                                     (d[2], r02 * ex + r12 * ey + r22 * ez, bz)):
+                value -= beta * error * vb / (vb * vb + speed2)
+                if not value <= high:  # the upper clamp or NaN (0 is the physical lower end)
+                    self.clamps += 1
+                    value = high if math.isfinite(value) else 0.0
+                drag.append(value if value > 0.0 else 0.0)
+            self._drag = drag
+        if config.estimate_thrust:
+            beta = dt / (config.thrust_time_constant_s + dt)
+            along = r02 * ex + r12 * ey + r22 * ez
+            value = c + beta * along * thrust / (thrust * thrust + self.weight * self.weight)
+            high = config.thrust_error_max
+            if not abs(value) <= high:
                 self.clamps += 1
-                value = high if math.isfinite(value) else 0.0
-            value = max(value, 0.0)
-            self._drag[i] = value
+                value = math.copysign(high, value) if math.isfinite(value) else 0.0
+            self._thrust_error = value
 
     def _update_torque(self, x0, x1, torque, dt):
-        j = self.inertia
-        w = [0.5 * (x0[10 + i] + x1[10 + i]) for i in range(3)]
-        jw = [j[i][0] * w[0] + j[i][1] * w[1] + j[i][2] * w[2] for i in range(3)]
-        gyro = (w[1] * jw[2] - w[2] * jw[1], w[2] * jw[0] - w[0] * jw[2],
-                w[0] * jw[1] - w[1] * jw[0])
-        rate = [(x1[10 + i] - x0[10 + i]) / dt for i in range(3)]
-        alpha = 1.0 - math.exp(-dt / self.config.torque_time_constant_s)
-        estimate = self._torque
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self.inertia
+        wx, wy, wz = 0.5 * (x0[10] + x1[10]), 0.5 * (x0[11] + x1[11]), 0.5 * (x0[12] + x1[12])
+        jx = j00 * wx + j01 * wy + j02 * wz
+        jy = j10 * wx + j11 * wy + j12 * wz
+        jz = j20 * wx + j21 * wy + j22 * wz
+        ax, ay, az = (x1[10] - x0[10]) / dt, (x1[11] - x0[11]) / dt, (x1[12] - x0[12]) / dt
+        raw = (j00 * ax + j01 * ay + j02 * az + wy * jz - wz * jy - torque[0],
+               j10 * ax + j11 * ay + j12 * az + wz * jx - wx * jz - torque[1],
+               j20 * ax + j21 * ay + j22 * az + wx * jy - wy * jx - torque[2])
+        alpha = dt / (self.config.torque_time_constant_s + dt)
+        estimate = []
         clamped = False
-        for i in range(3):
-            raw = (j[i][0] * rate[0] + j[i][1] * rate[1] + j[i][2] * rate[2] + gyro[i]
-                   - torque[i])
-            value = estimate[i] + alpha * (raw - estimate[i])
-            limit = self.torque_limit[i]
+        for value, target, limit in zip(self._torque, raw, self.torque_limit):
+            value += alpha * (target - value)
             if not abs(value) <= limit:
                 clamped = True
                 value = math.copysign(limit, value) if not math.isnan(value) else 0.0
-            estimate[i] = value
+            estimate.append(value)
+        self._torque = estimate
         self.clamps += clamped
 
     def counters(self):

@@ -470,9 +470,11 @@ def _timing_section(lines, timing, commands):
         s = r['step_ms']
         rows.append([common.LABELS[r['controller']], r['horizon_steps'], r['qp_solver'],
                      r['steps'], _f(s['p50']), _f(s['p90']), _f(s['p99']), _f(s['max']),
-                     _f(r['linearization_ms']['p50']), _f(r['qp_ms']['p50'])])
+                     _f(r['linearization_ms']['p50']), _f(r['qp_ms']['p50']),
+                     _f(r.get('estimator_us', {}).get('p50'), 1)])
     lines += [common.markdown_table(['', 'N', 'QP', 'steps', 'p50 ms', 'p90 ms', 'p99 ms',
-                                     'max ms', 'linearization p50', 'QP p50'], rows), '']
+                                     'max ms', 'linearization p50', 'QP p50',
+                                     'estimator p50 µs (<= 20)'], rows), '']
     for key, r in timing.items():
         if r['controller'] == 'dq' and r['horizon_steps'] == 20 and r['qp_solver'] == 'hpipm':
             met = (r['step_ms']['p50'] <= 0.5 and r['step_ms']['p99'] <= 1.0)

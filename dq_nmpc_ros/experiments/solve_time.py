@@ -5,7 +5,9 @@ plant (rates_thrust mode) at ``--control-rate-hz``. The first ``--warmup``
 steps (the start-up SQP and the phase ramp) are flown but not timed; the next
 ``--steps`` steps are. Only the controller's own step is timed (its
 ``SolveStats.step_ms``, ``linearization_ms`` and ``qp_ms``, wall clock), not
-the plant or the reference. Timings on a loaded machine are inflated.
+the plant or the reference. The disturbance estimator's update runs before the
+solve and is timed separately (``estimator_us``, µs; issue 12: <= 20 µs at p50).
+Timings on a loaded machine are inflated.
 """
 
 import numpy as np
@@ -55,6 +57,9 @@ def run(args):
         'step_ms': percentiles(step_ms),
         'linearization_ms': percentiles(np.asarray(result.linearization_ms)[timed]),
         'qp_ms': percentiles(np.asarray(result.qp_ms)[timed]),
+        # The disturbance estimator's update (+ writing the OCP's parameters), outside step_ms.
+        'estimator_us': {k: v * 1e3 for k, v in
+                         percentiles(np.asarray(result.estimator_ms)[timed]).items()},
         'rti_steps': int(np.sum(iterations == 1)),
         'statuses': common.status_counts(statuses), 'diverged': bool(result.diverged),
         'pos_rmse_m': result.metrics(after_s=args.warmup / args.control_rate_hz)['pos_rmse_m'],
@@ -68,6 +73,9 @@ def table(result):
     rows = [['step', s['p50'], s['p90'], s['p99'], s['max']],
             ['linearization', lin['p50'], lin['p90'], lin['p99'], lin['max']],
             ['qp', qp['p50'], qp['p90'], qp['p99'], qp['max']]]
+    est = result.get('estimator_us')
+    if est:
+        rows.append(['estimator (µs)', est['p50'], est['p90'], est['p99'], est['max']])
     if (result['controller'] == 'dq' and result['horizon_steps'] == 20
             and result['qp_solver'] == 'hpipm'):
         rows.append(['target (issue 3)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
