@@ -55,6 +55,11 @@ def format_summary(summary):
         rows += [('link setpoint rate (Hz)', _fmt(link['setpoint_rate_hz'])),
                  ('link thrust clamps', _fmt(link['thrust_clamps'])),
                  ('link offboard / armed', f'{link["offboard"]} / {link["armed"]}')]
+    if summary.get('disturbance'):
+        d = summary['disturbance']
+        rows += [('disturbance force (N, world)', ', '.join(_fmt(v, 3) for v in d['force_n'])),
+                 ('disturbance torque (N m, body)',
+                  ', '.join(_fmt(v, 3) for v in d['torque_n_m']))]
     if 'speed_probe_ms' in summary:
         rows.append(('machine speed probe (ms)', _fmt(summary['speed_probe_ms'])))
     rows.append(('bag', summary['bag']))
