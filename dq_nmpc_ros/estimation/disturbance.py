@@ -1,30 +1,42 @@
-"""External force, torque and linear drag from measured states and applied commands.
+"""External force, torque, linear drag and thrust error from measured states and commands.
 
-Method: a discrete **momentum-based disturbance observer** (a first-order filter
-of the momentum residual), with a normalized-LMS estimate of a linear drag on top.
-Between two measurements ``k-1, k`` (``dt`` apart), with the command applied in between:
+Method: a discrete **momentum-based disturbance observer** (a first-order filter of the
+momentum residual), with normalized-LMS estimates of a linear drag and a thrust error on
+top. Between two measurements ``k-1, k`` (``dt`` apart), with the command applied between:
 
 - momentum residual (world ENU, N): ``F_raw = m (v_k - v_{k-1}) / dt - f R̄ e_z + m g e_z``
   (``R̄ e_z`` the mean of the two measured thrust axes);
-- its prediction: ``F̂ - R_k (D̂ ⊙ v_b)``, ``v_b = R_k* v_k`` the body velocity; the
-  prediction error ``e``;
+- its prediction ``F̂ + R_k (-D̂ ⊙ v_b + ĉ f e_z)``, ``v_b = R_k* v_k`` the body velocity;
+  the prediction error ``e``;
 - ``F̂ += α e`` with ``α = dt / (force_time_constant_s + dt)`` (a first-order filter);
 - ``D̂_i += -β (R_k* e)_i v_b,i / (v_b,i² + 1 m²/s²)``, ``β = dt / (drag_time_constant_s +
   dt)``, clamped to ``[0, drag_max_n_s_m]`` (body axes);
 - ``ĉ += β_c (R_k e_z · e) f / (f² + (m g)²)``, clamped to ``±thrust_error_max``;
 - torque (body FLU, N·m): ``τ̂ += α_τ (J (ω_k - ω_{k-1}) / dt + ω̄ × J ω̄ - τ_cmd - τ̂)``.
 
-The first filter is the steady-state Kalman filter of the momentum with a random-walk
-force, its gain set by one time constant instead of covariances (one number to tune, no
-matrix algebra per step). The drag term is there because a force held constant over
-the 1.5 s horizon cannot predict drag, which turns with the velocity: measured on the
-Lissajous at 4.68 m/s with +78 % drag (seed 0, rates_thrust), even the true drag force
-of the current velocity held constant over the horizon leaves 0.041 m RMSE, the true
-drag predicted per stage 0.019 m; the constant-force filter alone 0.054-0.073 m
-(T = 0.03-0.1 s). Both OCPs take ``(F̂, τ̂, D̂)`` as per-stage parameters, so their
-predictions apply the drag to each predicted velocity. Cost: plain Python floats, no
-numpy in :meth:`DisturbanceEstimator.update` (a numpy call costs about 1 µs); the
-numbers are in docs/results.md (``estimator_cost``).
+Why: the first filter is the steady-state Kalman filter of the momentum with a
+random-walk force, its gain set by one time constant instead of covariances (one number
+to tune, no matrix algebra per step; a 7-state Kalman filter costs more than the 20 µs
+budget in Python). Measured on the Lissajous at 4.68 m/s (seed 0, rates_thrust, DQ):
+
+- a force held constant over the 1.5 s horizon cannot predict drag, which turns with the
+  velocity: with +78 % drag, even the true drag of the current velocity held constant
+  leaves 0.041 m RMSE (the true drag per stage: 0.019 m); the force filter alone
+  0.054-0.073 m (T = 0.03-0.1 s); with the drag term 0.029 m;
+- +20 % mass is a thrust shortfall proportional to the thrust: the force filter alone
+  0.030-0.047 m, with the thrust error 0.024 m;
+- the parallel filters split a constant force and a thrust error (or drag) with a bias
+  when the thrust (velocity) varies little; the sum, which the prediction uses, is right;
+- the cost's reference must be made consistent with the force (controllers/offset_free.py):
+  with the force predicted but the flatness reference's thrust and tilt kept, a 7.07 N
+  force still leaves 0.062 m, with the adjusted reference 0.017-0.029 m;
+- in ``rates_thrust`` mode the torque estimate has no effect on the commanded rates (the
+  autopilot's rate loop applies the torque, not the OCP's ``τ``) and winds up to its clamp
+  under a constant moment; it is right in ``wrench`` mode (0.0142 of 0.0141 N·m).
+
+Cost: plain Python floats, no numpy in :meth:`DisturbanceEstimator.update` (a numpy call
+costs about 1 µs): 12-17 µs per update on this 2-core Xeon under load (``solve-time``
+reports it as ``estimator_us``).
 
 Failure behaviour (never raises in the control path):
 
