@@ -39,14 +39,18 @@ class OcpDefinition:
         self.step_s = config.step_s
 
     # --- model -----------------------------------------------------------------
-    def continuous_dynamics(self, x, u):
-        """Time derivative of the state, (nx,), (4,) -> (nx,)."""
+    def continuous_dynamics(self, x, u, disturbance=None):
+        """Time derivative of the state, (nx,), (4,) -> (nx,).
+
+        ``disturbance`` (10,): the estimate the prediction includes (see
+        :func:`~dq_nmpc_ros.vehicles.dynamics.disturbance_loads`); None: none.
+        """
         raise NotImplementedError
 
-    def discrete_dynamics(self, x, u):
-        """RK4 over one shooting interval (eq. 9), (nx,), (4,) -> (nx,)."""
-        return rk4_step(self.continuous_dynamics, x, u, self.step_s,
-                        self.config.integrator_substeps)
+    def discrete_dynamics(self, x, u, disturbance=None):
+        """RK4 over one shooting interval (eq. 9), (nx,), (4,) -> (nx,); disturbance held."""
+        return rk4_step(lambda x_, u_: self.continuous_dynamics(x_, u_, disturbance), x, u,
+                        self.step_s, self.config.integrator_substeps)
 
     def from_ne_state(self, x_ne):
         """Measured Newton-Euler state (13,) -> this OCP's state (nx,)."""

@@ -1,1 +1,1 @@
-"""State estimation from measurements, without ROS (mocap pose streams -> full state)."""
+"""State estimation without ROS: mocap pose -> full state; the NMPC's disturbance estimate."""
