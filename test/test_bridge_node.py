@@ -93,7 +93,7 @@ class RosPeer:
         self.cmd_pub = self.node.create_publisher(TwistStamped, 'cmd/rates_thrust', 10)
         self.node.create_subscription(Odometry, odom_topic, self._on_odom, qos.SENSOR_QOS)
         self.node.create_subscription(BatteryState, 'px4/battery', self._on_battery, 10)
-        self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 10)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
         self.arm_client = self.node.create_client(SetBool, f'{bridge}/arm')
         self.offboard_client = self.node.create_client(Trigger, f'{bridge}/offboard')
         self.SetBool, self.Trigger = SetBool, Trigger
@@ -138,11 +138,12 @@ class RosPeer:
         return records
 
     def _on_diagnostics(self, msg):
-        if not msg.status or not msg.status[0].name.startswith(self.bridge_name):
+        if not msg.status or not msg.status[0].name.lstrip('/').startswith(self.bridge_name):
             return  # another node's diagnostics (the controller's, in the end-to-end test)
         values = {kv.key: kv.value for kv in msg.status[0].values}
         values['_level'] = msg.status[0].level
         values['_message'] = msg.status[0].message
+        values['_hardware_id'] = msg.status[0].hardware_id
         with self.lock:
             self.diagnostics = values
             self.diagnostics_history.append((time.monotonic(), values))
@@ -297,6 +298,7 @@ def test_bridge_with_px4_sim(tmp_path, ros_domain_env, peer_factory):
         peer.wait_for(lambda: peer.diag('link') == 'down', 5, 'link down')
         assert time.monotonic() - cut < 4.0  # link_loss_timeout_s 1.5 + one heartbeat period
         assert peer.diagnostics['_level'] == b'\x02'  # DiagnosticStatus.ERROR
+        assert peer.diagnostics['_hardware_id'] == '/'  # the namespace (none here)
         for response in (peer.arm(True), peer.arm(False), peer.offboard()):
             assert not response.success and 'link lost' in response.message, response
         assert 'link down' in bridge.log_text()

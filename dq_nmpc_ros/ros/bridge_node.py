@@ -17,7 +17,8 @@ Topics (relative names; ROS frames world ENU, body FLU, REP 103/105):
   frame: ``twist.linear`` body FLU velocity m/s, ``twist.angular`` body FLU rates rad/s),
   stamped with PX4's measurement time mapped to the node clock (a one-way time sync);
 - publishes ``px4/battery`` (sensor_msgs/BatteryState) from SYS_STATUS;
-- publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray): link up/down, mode, armed,
+- publishes ``/diagnostics`` (diagnostic_msgs/DiagnosticArray; one status ``<node>: link``,
+  ``hardware_id`` the namespace): link up/down, mode, armed, URL,
   setpoint rate, thrust clamps and the link counters, at ``diagnostics_rate_hz`` and at
   once on a change of link state, mode or arming.
 
@@ -480,9 +481,10 @@ class BridgeNode(Node):
         else:
             level = 'ok'
             message = f'link up, {values["mode"]}, {"armed" if values["armed"] else "disarmed"}'
+        values['url'] = self.config.url
         self.diagnostics_pub.publish(conv.diagnostic_array(
-            self.get_clock().now().nanoseconds * 1e-9, f'{self.get_name()}: MAVLink link',
-            self.config.url, level, message, values))
+            self.get_clock().now().nanoseconds * 1e-9, f'{self.get_fully_qualified_name()}: link',
+            self.get_namespace() or '/', level, message, values))
 
     # -- services ------------------------------------------------------------------------
 

@@ -12,7 +12,8 @@
   keep last 1, volatile. Volatile subscriptions match volatile and transient-local publishers
   alike (a ``ros2 topic pub`` goal with default QoS included); the reference window is
   republished at >= 20 Hz, so a late joiner waits at most one period.
-- :data:`DEFAULT_QOS` (``predicted_path``, ``diagnostics``): reliable, keep last 10.
+- :data:`DEFAULT_QOS` (``predicted_path``, ``reference/path``, ``visualization/markers``,
+  ``/diagnostics``): reliable, keep last 10.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -39,7 +40,7 @@ DEFAULT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=10,
                          durability=DurabilityPolicy.VOLATILE)
 
-#: Topic names (relative, so a namespace separates vehicles).
+#: Topic names (relative, so a namespace separates vehicles; /diagnostics is absolute).
 TOPIC_ODOM = 'odom'
 TOPIC_MOCAP_POSE = 'mocap/pose'
 TOPIC_GROUND_TRUTH = 'sim/ground_truth'
@@ -48,4 +49,8 @@ TOPIC_REFERENCE_POSE = 'reference/pose'
 TOPIC_CMD_RATES_THRUST = 'cmd/rates_thrust'
 TOPIC_CMD_WRENCH = 'cmd/wrench'
 TOPIC_PREDICTED_PATH = 'predicted_path'
-TOPIC_DIAGNOSTICS = 'diagnostics'
+TOPIC_REFERENCE_PATH = 'reference/path'
+TOPIC_MARKERS = 'visualization/markers'
+#: Absolute: diagnostic_aggregator and rqt_robot_monitor read /diagnostics; the statuses'
+#: hardware_id (the namespace) and names keep vehicles apart.
+TOPIC_DIAGNOSTICS = '/diagnostics'
