@@ -36,6 +36,7 @@ setup(
     entry_points={
         'console_scripts': [
             'controller = dq_nmpc_ros.ros.controller_node:main',
+            'controller_lifecycle = dq_nmpc_ros.ros.controller_lifecycle_node:main',
             'sim = dq_nmpc_ros.ros.sim_node:main',
             'reference = dq_nmpc_ros.ros.reference_node:main',
             'px4_bridge = dq_nmpc_ros.ros.bridge_node:main',

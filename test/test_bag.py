@@ -288,7 +288,7 @@ def test_record_a_live_topic_until_sigint(tmp_path, ros_domain_env, storage, rel
             recorder.popen.send_signal(signal.SIGINT)
             assert recorder.wait(timeout=30) == 0, recorder.log_text()
         log = recorder.log_text()
-    assert 'never seen (type unknown)' in log and 'not_published' in log
+    assert 'never seen (no publisher discovered)' in log and 'not_published' in log
 
     with Reader(out) as reader:
         assert {c.topic: c.msgtype for c in reader.connections} == {'/odom': ODOM_TYPE}

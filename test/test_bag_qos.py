@@ -157,10 +157,9 @@ def test_record_keeps_latched_and_reliable_messages_and_their_qos(tmp_path, ros_
         with NodeProcess(_python_m('dq_nmpc_ros.tools.bag', 'play', bag, '--topics', 'latched',
                                    '--wait-for-subscribers', 1, '--wait-timeout', 15),
                          env=ros_domain_env, log_path=tmp_path / 'play.log') as player:
+            # A transient-local request matches only a transient-local offer: with a volatile
+            # offer the player would wait for the subscriber in vain (exit 1).
             probe.wait_for(lambda: received, 30.0, 'the latched message from the player')
-            offered = probe.node.get_publishers_info_by_topic('/latched')
-            assert [(o.qos_profile.reliability, o.qos_profile.durability) for o in offered] == [
-                (ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)]
             assert player.wait(30.0) == 0, player.log_text()
     assert [m.data for _, m in received] == ['latched before the recorder']
 

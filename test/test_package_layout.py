@@ -37,7 +37,7 @@ def setup_info():
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def test_setup_declares_the_five_console_scripts(setup_info):
+def test_setup_declares_the_console_scripts(setup_info):
     scripts = {}
     for line in setup_info['entry_points']['console_scripts']:
         name, target = (part.strip() for part in line.split('='))
@@ -124,7 +124,7 @@ def test_colcon_build_installs_executables_and_share_files(colcon_install):
         assert shebang.startswith('#!') and 'python' in shebang, shebang
     share = prefix / 'share' / PACKAGE
     for relative in ('config/controller.yaml', 'config/vehicles/paper_quad.yaml', 'package.xml',
-                     'launch/flight.launch.py'):
+                     'launch/flight.launch.py', 'launch/px4.launch.py'):
         assert (share / relative).is_file(), relative
     marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
     assert marker.is_file()

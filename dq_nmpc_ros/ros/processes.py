@@ -40,6 +40,7 @@ DOMAIN_ID_MAX = 232
 
 EXECUTABLE_MODULES = {
     'controller': 'dq_nmpc_ros.ros.controller_node',
+    'controller_lifecycle': 'dq_nmpc_ros.ros.controller_lifecycle_node',
     'sim': 'dq_nmpc_ros.ros.sim_node',
     'reference': 'dq_nmpc_ros.ros.reference_node',
     'px4_bridge': 'dq_nmpc_ros.ros.bridge_node',
