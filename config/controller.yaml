@@ -21,6 +21,9 @@ controller:
     publish_predicted_path: true   # predicted_path for RViz, at most predicted_path_rate_hz
     predicted_path_rate_hz: 20.0
     diagnostics_rate_hz: 2.0       # (read-only)
+    # reference/path and visualization/markers for RViz (only with subscribers; read-only)
+    publish_visualization: true
+    visualization_rate_hz: 10.0
     goal_speed_m_s: 0.5            # reference/pose goal: minimum-jerk move over
     goal_min_duration_s: 2.0       #   max(goal_min_duration_s, distance / goal_speed_m_s)
     # --- the NMPC (dq_nmpc_ros.controllers.config.ControllerConfig) ---

@@ -524,9 +524,13 @@ def test_solver_failure_uses_the_failure_policy_and_recovers(rig_factory):
     failing = rig.cmds_after(start)
     values = rig.diag()
     assert int(values['solver_failures']) >= 5 and values['status'] == 'qp_failed', values
-    rig.wait_for(lambda: rig.diags[-1][1].status[0].message.startswith('safe fallback'), 5.0,
+    def solver_status():
+        return conv.find_status(rig.diags[-1][1], ': solver')
+
+    rig.wait_for(lambda: solver_status().message.startswith('safe fallback'), 5.0,
                  'the safe-fallback diagnostics message')
-    assert rig.diags[-1][1].status[0].level == b'\x02'  # DiagnosticStatus.ERROR
+    assert solver_status().level == b'\x02'  # DiagnosticStatus.ERROR, on the solver status
+    assert conv.find_status(rig.diags[-1][1], ': odometry').level == b'\x00'  # odometry: OK
     # The safe command for a level vehicle: hover thrust, zero body rates.
     safe = [m for m in failing if conv.vector_from_ros(m.twist.angular).tolist() == [0, 0, 0]
             and m.twist.linear.z == pytest.approx(VEHICLE.hover_thrust_n / VEHICLE.mass_kg)]
@@ -540,7 +544,8 @@ def test_solver_failure_uses_the_failure_policy_and_recovers(rig_factory):
     after = rig.count('solver_failures')
     rig.spin(0.6)
     assert rig.count('solver_failures') == after
-    assert rig.diags[-1][1].status[0].message.startswith('tracking')
+    assert solver_status().level == b'\x00'  # OK
+    assert conv.find_status(rig.diags[-1][1], ': reference').message.startswith('tracking')
     log = rig.controller.log_text()
     assert log.count('solver failure (qp_failed)') == 1, log
     assert log.count('safe fallback command') == 1, log

@@ -262,6 +262,14 @@ def test_predicted_path_and_diagnostics():
     assert conv.diagnostic_values(msg) == {'rate_hz': '199.512', 'count': '3', 'ok': 'True'}
     with pytest.raises(ValueError, match='bogus'):
         conv.diagnostic_array(1.0, 'c', 'q', 'bogus', '', {})
+    both = conv.diagnostic_statuses(2.0, [
+        conv.diagnostic_status('/uav1/controller: solver', '/uav1', 'ok', 'fine', {'a': 1}),
+        conv.diagnostic_status('/uav1/controller: odometry', '/uav1', 'error', 'lost', {'b': 2})])
+    assert [s.hardware_id for s in both.status] == ['/uav1', '/uav1']
+    assert conv.diagnostic_values(both) == {'a': '1', 'b': '2'}
+    assert conv.diagnostic_values(both, ': odometry') == {'b': '2'}
+    assert conv.find_status(both, ': odometry').level == conv.LEVELS['error']
+    assert conv.find_status(both, ': reference') is None
 
 
 # --- fuzz: never raise, refuse with a reason ----------------------------------------------

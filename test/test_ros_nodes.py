@@ -17,13 +17,14 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from ros_helpers import MachineCheck, Probe, node_argv, stamp_rate_hz
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros.controller_diagnostics import CONCERNS
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import ProcessGroup
 from dq_nmpc_ros.vehicles import load_vehicle
@@ -101,6 +102,12 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
         assert cmds == [], 'the controller published before the first odometry'
         assert diagnostics, 'no diagnostics from the controller'
         assert latest_diagnostics(diagnostics)['status'] == 'no_command'
+        # One status per concern on /diagnostics, each with its level; hardware_id: namespace.
+        statuses = diagnostics[-1][1].status
+        assert [s.name for s in statuses] == [f'/controller: {c}' for c in CONCERNS]
+        assert {s.hardware_id for s in statuses} == {'/'}
+        assert [s.level for s in statuses] == [DiagnosticStatus.STALE, DiagnosticStatus.WARN,
+                                               DiagnosticStatus.STALE, DiagnosticStatus.OK]
 
         group.start(node_argv('sim', overrides={'initial_position': CIRCLE_START}),
                     name='sim', ready_pattern='sim ready')

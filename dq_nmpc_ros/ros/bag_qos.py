@@ -40,7 +40,7 @@ def _time_from_bag(value):
 
 
 def to_bag(profile):
-    """rclpy ``QoSProfile`` -> rosbags ``Qos`` (policies matched by name)."""
+    """Rclpy ``QoSProfile`` -> rosbags ``Qos`` (policies matched by name)."""
     from rosbags.interfaces import (
         Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
     )
@@ -55,7 +55,7 @@ def to_bag(profile):
 
 
 def from_bag(qos):
-    """rosbags ``Qos`` -> rclpy ``QoSProfile`` (history and depth as recorded)."""
+    """Rosbags ``Qos`` -> rclpy ``QoSProfile`` (history and depth as recorded)."""
     history = HistoryPolicy[qos.history.name]
     return QoSProfile(history=history, depth=max(int(qos.depth), 1),
                       reliability=ReliabilityPolicy[qos.reliability.name],

@@ -5,29 +5,28 @@ Published on the absolute ``/diagnostics`` topic (what ``diagnostic_aggregator``
 ``hardware_id`` = the node's namespace (``/`` without one), so that namespaced vehicles stay
 apart, and the name ``<fully qualified node name>: <concern>``:
 
-=====================  ==================================================================
-concern                level (first match)
-=====================  ==================================================================
-``solver``             STALE no command yet; ERROR a safe fallback command in this window;
-                       WARN solver failures in this window; else OK. Keys: status, rates,
-                       latency and solve-time percentiles, iterations, KKT, counters.
-``odometry``           WARN waiting for odometry; ERROR odometry timeout (setpoints
-                       stopped); WARN odometry refused in this window; else OK. Keys: age,
-                       lag, timeouts, refusals per kind.
-``reference``          STALE no odometry yet; WARN a reference or goal refused in this
-                       window; WARN holding the first pose (no reference yet); else OK.
-``disturbance estimate``  from :func:`disturbance_status` (OK "no estimator" when the
-                       controller has none).
-=====================  ==================================================================
+Concerns and their levels (first match):
+
+- ``solver``: OK "inactive" (an inactive lifecycle node); STALE no command yet; ERROR a safe
+  fallback command in this window; WARN solver failures in this window; else OK. Keys:
+  status, rates, latency and solve-time percentiles, iterations, KKT, counters.
+- ``odometry``: WARN waiting for odometry; ERROR odometry timeout (setpoints stopped); WARN
+  odometry refused in this window; else OK. Keys: age, lag, timeouts, refusals per kind.
+- ``reference``: STALE no odometry yet; WARN a reference or goal refused in this window;
+  WARN holding the first pose (no reference yet); else OK "tracking trajectory|goal".
+- ``disturbance estimate``: :func:`disturbance_status` (OK "no disturbance estimator" when
+  the controller's commands carry no estimate).
 
 The window is the time since the previous diagnostics tick; counters are cumulative.
 """
 
 import math
+import time
 
 import numpy as np
 
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import visualization as viz
 
 SOLVER_KEYS = (
     'status', 'safe', 'trigger', 'control_rate_hz', 'setpoints_published', 'target_rate_hz',
@@ -106,12 +105,19 @@ class ControllerDiagnostics:
         """Sum of the increases of counters ``keys`` since the previous call."""
         return sum(int(values[k]) - int(self._previous.get(k, 0)) for k in keys)
 
-    def levels(self, values, has_odometry, timed_out, window_safe, command):
-        """``{concern: (level, message, keys-or-values)}`` for the flat ``values``."""
+    def levels(self, values, has_odometry, timed_out, window_safe, command, active=True):
+        """``{concern: (level, message)}`` for the flat ``values`` (see the module docstring).
+
+        ``has_odometry``: a valid odometry was received; ``timed_out``: odometry timed out;
+        ``window_safe``: a safe command was published in this window; ``command``: the last
+        ControlCommand or None; ``active``: False for an inactive lifecycle node.
+        """
         refused_odometry = self._grew(values, ODOMETRY_KEYS[4:])
         refused_reference = self._grew(values, REFERENCE_KEYS[3:])
         out = {}
-        if command is None:
+        if not active:
+            out['solver'] = ('ok', 'inactive (lifecycle): no setpoints')
+        elif command is None:
             out['solver'] = ('stale', 'no command yet')
         elif window_safe:
             out['solver'] = ('error', 'safe fallback command (solver failures)')
@@ -141,9 +147,9 @@ class ControllerDiagnostics:
         self._previous = dict(values)
         return out
 
-    def statuses(self, values, has_odometry, timed_out, window_safe, command):
-        """The DiagnosticStatus list (order of :data:`CONCERNS`)."""
-        levels = self.levels(values, has_odometry, timed_out, window_safe, command)
+    def statuses(self, values, has_odometry, timed_out, window_safe, command, active=True):
+        """The DiagnosticStatus list (order of :data:`CONCERNS`); arguments of :meth:`levels`."""
+        levels = self.levels(values, has_odometry, timed_out, window_safe, command, active)
         keys = {'solver': SOLVER_KEYS, 'odometry': ODOMETRY_KEYS, 'reference': REFERENCE_KEYS}
         out = []
         for concern in CONCERNS[:3]:
@@ -155,3 +161,117 @@ class ControllerDiagnostics:
         out.append(conv.diagnostic_status(f'{self.node_name}: {CONCERNS[3]}', self.hardware_id,
                                           level, message, disturbance))
         return out
+
+
+def _percentile(values, q):
+    return float(np.percentile(values, q)) if len(values) else float('nan')
+
+
+class ControllerOutputs:
+    """The controller node's off-path outputs, a mixin of ``ControllerCore``.
+
+    The diagnostics values and their timer, and the RViz topics' timer (see
+    :mod:`dq_nmpc_ros.ros.visualization`); both run outside the control callbacks.
+    """
+
+    def target_rate_hz(self):
+        """The rate the controller should achieve (Hz).
+
+        Timer mode: ``timer_rate_hz``. Odometry mode: ``min(rate_cap_hz, odometry rate)``, the
+        odometry rate from the median interval of consecutive accepted stamps.
+        """
+        if self.config.trigger == 'timer':
+            return self.config.timer_rate_hz
+        if not self._stamp_intervals:
+            return self.config.rate_cap_hz
+        interval = float(np.median(self._stamp_intervals))
+        return min(self.config.rate_cap_hz, 1.0 / interval) if interval > 0 else \
+            self.config.rate_cap_hz
+
+    def diagnostics_values(self):
+        """The current diagnostics as one flat dict (split by concern on ``/diagnostics``)."""
+        now = time.monotonic()
+        elapsed = max(now - self._diag_time, 1e-9)
+        window = self._window
+        rate = (self.counts['setpoints'] - self._diag_published) / elapsed
+        step_ms = [w[0] for w in window]
+        latency_ms = [w[1] for w in window]
+        command = self._last_command
+        stats = command.stats if command is not None else None
+        values = {
+            'status': stats.status if stats else 'no_command',
+            'safe': bool(command.safe) if command else False,
+            'trigger': self.config.trigger,
+            'reference': self._reference[0] if self._reference else 'none',
+            'control_rate_hz': rate,
+            'setpoints_published': self.counts['setpoints'],
+            'target_rate_hz': self.target_rate_hz(),
+            'missed_ticks': self.missed_ticks,
+            'missed_deadlines': self.counts['missed_deadlines'],
+            'nonfinite_commands': self.counts['nonfinite_commands'],
+            'solve_ms_p50': _percentile(step_ms, 50),
+            'solve_ms_p99': _percentile(step_ms, 99),
+            'latency_ms_p50': _percentile(latency_ms, 50),
+            'latency_ms_p99': _percentile(latency_ms, 99),
+            'sqp_iterations': stats.sqp_iterations if stats else 0,
+            'qp_iterations': stats.qp_iterations if stats else 0,
+            'kkt_residual': float(stats.kkt_max) if stats else float('nan'),
+            'solver_failures': self.counts['solver_failures'],
+            'safe_commands': self.counts['safe_commands'],
+            'window_failures': sum(1 for w in window if w[3]),
+            'odometry_age_s': self._odometry_age(),
+            'odometry_lag_s': self.odometry_lag_s,
+            'odometry_timed_out': self._timed_out,
+            'odometry_timeouts': self.counts['odometry_timeouts'],
+            'skipped_rate_cap': self.counts['skipped_rate_cap'],
+            'references_received': self.counts['references'],
+            'references_filled': self.counts['reference_filled'],
+        }
+        values.update({f'refused_{kind}': count for kind, count in self.refused.items()})
+        return values
+
+    def _count_missed_ticks(self):
+        """Add this window's shortfall (target rate x duration - setpoints) to missed_ticks.
+
+        Only windows with odometry throughout and no timeout count: a missed tick is a solve
+        the controller should have done but did not (busy CPU, long solves).
+        """
+        elapsed = time.monotonic() - self._diag_time
+        published = self.counts['setpoints'] - self._diag_published
+        if self._diag_had_odometry and not self._timed_out and \
+                self.counts['odometry_timeouts'] == self._diag_timeouts:
+            self.missed_ticks += max(0, int(round(self.target_rate_hz() * elapsed)) - published)
+        self._diag_had_odometry = self._latest is not None
+        self._diag_timeouts = self.counts['odometry_timeouts']
+        self._deadline_ms = 1e3 / self.target_rate_hz()
+
+    def _on_diagnostics(self):
+        self._count_missed_ticks()
+        values = self.diagnostics_values()
+        if not self._active:
+            values['status'] = 'inactive'
+        statuses = self._diagnostics.statuses(
+            values, self._latest is not None, self._timed_out,
+            any(w[2] for w in self._window), self._last_command, self._active)
+        self.pub_diag.publish(conv.diagnostic_statuses(self._now_s(), statuses))
+        self._window = []
+        self._diag_time = time.monotonic()
+        self._diag_published = self.counts['setpoints']
+
+    # --- RViz (off the control path: a timer of its own, only with subscribers) -----------
+    def _on_visualization(self):
+        if self._latest is None or self._last_command is None or not self._active:
+            return
+        stamp_s, state, _ = self._latest
+        cfg = self.config
+        if self.pub_reference_path.get_subscription_count():
+            self.pub_reference_path.publish(viz.reference_path(
+                self._references(stamp_s), stamp_s + self.controller.stage_times_s,
+                cfg.world_frame))
+        if self.pub_markers.get_subscription_count():
+            command = self._last_command
+            estimate = disturbance_estimate(command)
+            weight = self.vehicle.mass_kg * self.vehicle.gravity_m_s2
+            self.pub_markers.publish(viz.command_markers(
+                state, command.thrust_n, None if estimate is None else estimate[0], weight,
+                stamp_s, cfg.world_frame))

@@ -20,10 +20,14 @@ behaviour), driven through the standard lifecycle services (``~/change_state``,
   ``ERROR``: the node goes through ErrorProcessing, ``on_error`` releases everything and
   returns to unconfigured (logged as ``controller error: ...``); the ChangeState call
   answers ``success: false``. The process keeps running and can be configured again.
+- A transition that is not available in the current state (e.g. activate while
+  unconfigured) is refused with ``success: false`` and a warning; rclpy 7.1 would raise it in
+  the executor (for a transition given by id) and end the process.
 """
 
 import sys
 
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from dq_nmpc_ros.ros.controller_node import ControllerCore
@@ -40,11 +44,23 @@ class LifecycleControllerNode(ControllerCore, LifecycleNode):
         self.get_logger().info('controller unconfigured (lifecycle node): waiting for '
                                'configure')
 
+    def _LifecycleNodeMixin__on_change_state(self, request, response):
+        """The ``~/change_state`` service: rclpy's, refusing unavailable transitions."""
+        try:
+            return super()._LifecycleNodeMixin__on_change_state(request, response)
+        except RCLError as error:
+            self.get_logger().warning(
+                f'refused lifecycle transition {request.transition.id} '
+                f'{request.transition.label!r}: not available in this state ({error})')
+            response.success = False
+            return response
+
     def _fail(self, what, error):
         self.get_logger().error(f'controller error: {what} failed: {error}')
         return TransitionCallbackReturn.ERROR
 
     def on_configure(self, state):
+        """Build the solver and the topics; ERROR on any failure."""
         try:
             self._build()
             self._create_interfaces(self.create_lifecycle_publisher)
@@ -54,6 +70,7 @@ class LifecycleControllerNode(ControllerCore, LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state):
+        """Start setpoints (warm start reset); ERROR on a failure."""
         try:
             self.controller.reset()
             result = super().on_activate(state)
@@ -64,6 +81,7 @@ class LifecycleControllerNode(ControllerCore, LifecycleNode):
         return result
 
     def on_deactivate(self, state):
+        """Stop setpoints at once; ERROR on a failure."""
         self._active = False  # first: no solve and no setpoint from here on
         try:
             result = super().on_deactivate(state)
@@ -78,15 +96,18 @@ class LifecycleControllerNode(ControllerCore, LifecycleNode):
         self.controller = None
 
     def on_cleanup(self, state):
+        """Release the topics and the solver."""
         self._release()
         self.get_logger().info('controller cleaned up: unconfigured')
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state):
+        """Release the topics and the solver."""
         self._release()
         return TransitionCallbackReturn.SUCCESS
 
     def on_error(self, state):
+        """Release everything; back to unconfigured."""
         self._release()
         self.get_logger().error('controller error processing done: unconfigured (configure '
                                 'again to retry)')

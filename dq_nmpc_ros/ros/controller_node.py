@@ -10,8 +10,11 @@ Topics (relative names; QoS from :mod:`dq_nmpc_ros.ros.qos`):
 - in ``reference/pose`` (geometry_msgs/PoseStamped, reliable): a goal: minimum-jerk move from
   the current position and yaw to the goal's position and yaw (roll/pitch level), then hover;
 - out ``cmd/rates_thrust`` (TwistStamped, sensor data), ``cmd/wrench`` (WrenchStamped),
-  ``predicted_path`` (nav_msgs/Path), ``diagnostics`` (DiagnosticArray, ~2 Hz). Setpoints are
-  stamped with the stamp of the odometry they were computed from.
+  ``predicted_path`` (nav_msgs/Path); setpoints are stamped with the stamp of the odometry
+  they were computed from. Off the control path: ``/diagnostics`` (DiagnosticArray, ~2 Hz, one
+  status per concern: :mod:`dq_nmpc_ros.ros.controller_diagnostics`), ``reference/path`` and
+  ``visualization/markers`` for RViz (:mod:`dq_nmpc_ros.ros.visualization`).
+- The managed (lifecycle) variant is :mod:`dq_nmpc_ros.ros.controller_lifecycle_node`.
 
 Behaviour:
 
@@ -56,8 +59,10 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
+from rclpy.lifecycle import LifecyclePublisher
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
+from visualization_msgs.msg import MarkerArray
 
 from dq_nmpc_ros.algebra import quat_from_axis_angle, yaw_of
 from dq_nmpc_ros.controllers.nmpc import NmpcController
@@ -65,6 +70,7 @@ from dq_nmpc_ros.controllers.ocp import hover_reference, window_references
 from dq_nmpc_ros.estimation.mocap import MocapStateEstimator
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
+from dq_nmpc_ros.ros.controller_diagnostics import ControllerDiagnostics, ControllerOutputs
 from dq_nmpc_ros.ros.node_config import (
     CONTROLLER_RANGES, CONTROLLER_READ_ONLY, ControllerNodeConfig,
 )
@@ -86,18 +92,26 @@ REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_o
                  'clock_skew', 'invalid_reference', 'invalid_goal')
 
 
-def _percentile(values, q):
-    return float(np.percentile(values, q)) if len(values) else float('nan')
+class ControllerCore(ControllerOutputs):
+    """The controller's behaviour, shared by :class:`ControllerNode` and the lifecycle node.
 
+    A mixin for an rclpy ``Node`` (or ``LifecycleNode``): :meth:`_declare` declares and
+    validates the parameters, :meth:`_build` loads the vehicle and builds, compiles and warms
+    up the solver, :meth:`_create_interfaces` creates the topics and timers (setpoint and RViz
+    publishers from ``make_publisher``), :meth:`_destroy_interfaces` removes them. No solve
+    runs while ``_active`` is False.
+    """
 
-class ControllerNode(Node):
-    """See the module docstring. Raises ValueError (ParameterError) for bad parameters."""
+    _active = True
+    controller = None
 
-    def __init__(self, node_name='controller', **kwargs):
-        super().__init__(node_name, **kwargs)
+    def _declare(self):
         self.params = ConfigParameters(self, ControllerNodeConfig, CONTROLLER_READ_ONLY,
                                        CONTROLLER_RANGES, apply=self._apply_config)
         self.config = self.params.config
+
+    def _build(self):
+        """Vehicle, solver (built and compiled), warm-up solve, state (ParameterError: vehicle)."""
         cfg = self.config
         try:
             self.vehicle = load_vehicle(cfg.vehicle)
@@ -109,39 +123,71 @@ class ControllerNode(Node):
         self.controller = NmpcController(cfg.nmpc, self.vehicle)
         self._warm_up()
         self._init_state()
+        self._diagnostics = ControllerDiagnostics(self.get_fully_qualified_name(),
+                                                  self.get_namespace())
 
-        self.pub_rates = self.create_publisher(TwistStamped, qos.TOPIC_CMD_RATES_THRUST,
-                                               qos.SENSOR_QOS)
-        self.pub_wrench = self.create_publisher(WrenchStamped, qos.TOPIC_CMD_WRENCH,
-                                                qos.SENSOR_QOS)
-        self.pub_path = self.create_publisher(Path, qos.TOPIC_PREDICTED_PATH, qos.DEFAULT_QOS)
+    def _create_interfaces(self, make_publisher):
+        """Publishers, subscriptions and timers.
+
+        ``make_publisher(type, topic, qos)`` makes the setpoint and RViz publishers
+        (``/diagnostics`` is always a plain publisher).
+        """
+        cfg = self.config
+        self.pub_rates = make_publisher(TwistStamped, qos.TOPIC_CMD_RATES_THRUST, qos.SENSOR_QOS)
+        self.pub_wrench = make_publisher(WrenchStamped, qos.TOPIC_CMD_WRENCH, qos.SENSOR_QOS)
+        self.pub_path = make_publisher(Path, qos.TOPIC_PREDICTED_PATH, qos.DEFAULT_QOS)
+        self.pub_reference_path = make_publisher(Path, qos.TOPIC_REFERENCE_PATH,
+                                                 qos.DEFAULT_QOS)
+        self.pub_markers = make_publisher(MarkerArray, qos.TOPIC_MARKERS, qos.DEFAULT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, qos.TOPIC_DIAGNOSTICS,
                                               qos.DEFAULT_QOS)
+        self._publishers = [self.pub_rates, self.pub_wrench, self.pub_path,
+                            self.pub_reference_path, self.pub_markers, self.pub_diag]
         if cfg.use_mocap_pose:
-            self.create_subscription(PoseStamped, qos.TOPIC_MOCAP_POSE, self._on_mocap_pose,
-                                     qos.LATEST_SENSOR_QOS)
+            odometry = self.create_subscription(PoseStamped, qos.TOPIC_MOCAP_POSE,
+                                                self._on_mocap_pose, qos.LATEST_SENSOR_QOS)
         else:
-            self.create_subscription(Odometry, qos.TOPIC_ODOM, self._on_odometry,
-                                     qos.sensor_qos(cfg.odom_queue_depth))
-        self.create_subscription(MultiDOFJointTrajectory, qos.TOPIC_REFERENCE_TRAJECTORY,
-                                 self._on_trajectory, qos.REFERENCE_SUBSCRIPTION_QOS)
-        self.create_subscription(PoseStamped, qos.TOPIC_REFERENCE_POSE, self._on_goal,
-                                 qos.REFERENCE_SUBSCRIPTION_QOS)
+            odometry = self.create_subscription(Odometry, qos.TOPIC_ODOM, self._on_odometry,
+                                                qos.sensor_qos(cfg.odom_queue_depth))
+        self._subscriptions_made = [
+            odometry,
+            self.create_subscription(MultiDOFJointTrajectory, qos.TOPIC_REFERENCE_TRAJECTORY,
+                                     self._on_trajectory, qos.REFERENCE_SUBSCRIPTION_QOS),
+            self.create_subscription(PoseStamped, qos.TOPIC_REFERENCE_POSE, self._on_goal,
+                                     qos.REFERENCE_SUBSCRIPTION_QOS)]
+        self._timers_made = []
         if cfg.trigger == 'timer':
             # Deadline-based: a timer at TIMER_OVERSAMPLING x the rate checks the next deadline,
             # so a tick delayed by the scheduler is made up at the next check (rclpy's own timer
             # drops a late tick); at most TIMER_CATCH_UP periods are made up, one per check.
             self._control_period_s = 1.0 / cfg.timer_rate_hz
             self._next_deadline = None
-            self.create_timer(self._control_period_s / TIMER_OVERSAMPLING,
-                              self._on_control_timer)
-        self.create_timer(1.0 / WATCHDOG_RATE_HZ, self._on_watchdog)
-        self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics)
+            self._timers_made.append(self.create_timer(
+                self._control_period_s / TIMER_OVERSAMPLING, self._on_control_timer))
+        self._timers_made += [
+            self.create_timer(1.0 / WATCHDOG_RATE_HZ, self._on_watchdog),
+            self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics)]
+        if cfg.publish_visualization:
+            self._timers_made.append(self.create_timer(1.0 / cfg.visualization_rate_hz,
+                                                       self._on_visualization))
         self.get_logger().info(
             f'controller ready: {cfg.nmpc.controller_type} NMPC, trigger {cfg.trigger} '
             f'({cfg.timer_rate_hz if cfg.trigger == "timer" else cfg.rate_cap_hz:g} Hz'
             f'{"" if cfg.trigger == "timer" else " cap"}), frames {cfg.world_frame}/'
             f'{cfg.body_frame}')
+
+    def _destroy_interfaces(self):
+        """Remove what :meth:`_create_interfaces` made (idempotent)."""
+        for timer in getattr(self, '_timers_made', ()):
+            self.destroy_timer(timer)
+        for subscription in getattr(self, '_subscriptions_made', ()):
+            self.destroy_subscription(subscription)
+        for publisher in getattr(self, '_publishers', ()):
+            if isinstance(publisher, LifecyclePublisher):
+                self.destroy_lifecycle_publisher(publisher)
+            else:
+                self.destroy_publisher(publisher)
+        self._timers_made, self._subscriptions_made, self._publishers = [], [], []
 
     # --- set-up -----------------------------------------------------------------------------
     def _warm_up(self):
@@ -183,9 +229,10 @@ class ControllerNode(Node):
 
     def _apply_config(self, config):
         """Take a validated new config live (ValueError if it needs a rebuild)."""
-        if config.nmpc != self.config.nmpc:
-            self.controller.update_config(config.nmpc)
-        self._mocap.cutoff_hz = config.mocap_filter_cutoff_hz
+        if self.controller is not None:  # built (a lifecycle node may not be configured)
+            if config.nmpc != self.config.nmpc:
+                self.controller.update_config(config.nmpc)
+            self._mocap.cutoff_hz = config.mocap_filter_cutoff_hz
         self.config = config
 
     def _now_s(self):
@@ -387,6 +434,8 @@ class ControllerNode(Node):
 
     def _control_step(self, started=None):
         """One solve and publish. ``started``: perf_counter of the trigger (default: receipt)."""
+        if not self._active:  # an inactive lifecycle node: no solve, no setpoint
+            return
         stamp_s, state, received = self._latest
         started = received if started is None else started
         command = self.controller.step(state, self._references(stamp_s), stamp_s)
@@ -457,97 +506,16 @@ class ControllerNode(Node):
         self._window.append((command.stats.step_ms, latency_ms, command.safe,
                              command.stats.status != 'ok'))
 
-    # --- diagnostics ------------------------------------------------------------------------
-    def target_rate_hz(self):
-        """The rate the controller should achieve (Hz).
 
-        Timer mode: ``timer_rate_hz``. Odometry mode: ``min(rate_cap_hz, odometry rate)``, the
-        odometry rate from the median interval of consecutive accepted stamps.
-        """
-        if self.config.trigger == 'timer':
-            return self.config.timer_rate_hz
-        if not self._stamp_intervals:
-            return self.config.rate_cap_hz
-        interval = float(np.median(self._stamp_intervals))
-        return min(self.config.rate_cap_hz, 1.0 / interval) if interval > 0 else \
-            self.config.rate_cap_hz
 
-    def diagnostics_values(self):
-        """The current diagnostics as a dict (also published on ``diagnostics``)."""
-        now = time.monotonic()
-        elapsed = max(now - self._diag_time, 1e-9)
-        window = self._window
-        rate = (self.counts['setpoints'] - self._diag_published) / elapsed
-        step_ms = [w[0] for w in window]
-        latency_ms = [w[1] for w in window]
-        command = self._last_command
-        stats = command.stats if command is not None else None
-        values = {
-            'status': stats.status if stats else 'no_command',
-            'safe': bool(command.safe) if command else False,
-            'trigger': self.config.trigger,
-            'reference': self._reference[0] if self._reference else 'none',
-            'control_rate_hz': rate,
-            'setpoints_published': self.counts['setpoints'],
-            'target_rate_hz': self.target_rate_hz(),
-            'missed_ticks': self.missed_ticks,
-            'missed_deadlines': self.counts['missed_deadlines'],
-            'nonfinite_commands': self.counts['nonfinite_commands'],
-            'solve_ms_p50': _percentile(step_ms, 50),
-            'solve_ms_p99': _percentile(step_ms, 99),
-            'latency_ms_p50': _percentile(latency_ms, 50),
-            'latency_ms_p99': _percentile(latency_ms, 99),
-            'sqp_iterations': stats.sqp_iterations if stats else 0,
-            'qp_iterations': stats.qp_iterations if stats else 0,
-            'kkt_residual': float(stats.kkt_max) if stats else float('nan'),
-            'solver_failures': self.counts['solver_failures'],
-            'safe_commands': self.counts['safe_commands'],
-            'window_failures': sum(1 for w in window if w[3]),
-            'odometry_age_s': self._odometry_age(),
-            'odometry_lag_s': self.odometry_lag_s,
-            'odometry_timed_out': self._timed_out,
-            'odometry_timeouts': self.counts['odometry_timeouts'],
-            'skipped_rate_cap': self.counts['skipped_rate_cap'],
-            'references_received': self.counts['references'],
-            'references_filled': self.counts['reference_filled'],
-        }
-        values.update({f'refused_{kind}': count for kind, count in self.refused.items()})
-        return values
+class ControllerNode(ControllerCore, Node):
+    """See the module docstring. Raises ValueError (ParameterError) for bad parameters."""
 
-    def _count_missed_ticks(self):
-        """Add this window's shortfall (target rate x duration - setpoints) to missed_ticks.
-
-        Only windows with odometry throughout and no timeout count: a missed tick is a solve
-        the controller should have done but did not (busy CPU, long solves).
-        """
-        elapsed = time.monotonic() - self._diag_time
-        published = self.counts['setpoints'] - self._diag_published
-        if self._diag_had_odometry and not self._timed_out and \
-                self.counts['odometry_timeouts'] == self._diag_timeouts:
-            self.missed_ticks += max(0, int(round(self.target_rate_hz() * elapsed)) - published)
-        self._diag_had_odometry = self._latest is not None
-        self._diag_timeouts = self.counts['odometry_timeouts']
-        self._deadline_ms = 1e3 / self.target_rate_hz()
-
-    def _on_diagnostics(self):
-        self._count_missed_ticks()
-        values = self.diagnostics_values()
-        if self._latest is None:
-            level, message = 'warn', 'waiting for odometry'
-        elif self._timed_out:
-            level, message = 'warn', 'odometry timeout: setpoints stopped'
-        elif any(w[2] for w in self._window):
-            level, message = 'error', 'safe fallback command (solver failures)'
-        elif values['window_failures']:
-            level, message = 'warn', f'solver failures ({values["status"]})'
-        else:
-            level, message = 'ok', f'tracking {values["reference"]}'
-        self.pub_diag.publish(conv.diagnostic_array(
-            self._now_s(), self.get_fully_qualified_name(), self.vehicle.name, level, message,
-            values))
-        self._window = []
-        self._diag_time = time.monotonic()
-        self._diag_published = self.counts['setpoints']
+    def __init__(self, node_name='controller', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._declare()
+        self._build()
+        self._create_interfaces(self.create_publisher)
 
 
 def main(args=None):

@@ -48,6 +48,9 @@ class ControllerNodeConfig(ConfigBase):
       from a first-order low-pass (``mocap_filter_cutoff_hz``) of finite differences.
     - ``publish_wrench``, ``publish_predicted_path`` (at most ``predicted_path_rate_hz``).
     - ``diagnostics_rate_hz``: diagnostics publish rate (Hz).
+    - ``publish_visualization``, ``visualization_rate_hz``: ``reference/path`` and
+      ``visualization/markers`` for RViz from a timer at this rate (Hz), only while someone
+      subscribes (:mod:`dq_nmpc_ros.ros.visualization`).
     - ``goal_speed_m_s``, ``goal_min_duration_s``: a ``reference/pose`` goal is reached by a
       minimum-jerk move of ``max(goal_min_duration_s, distance / goal_speed_m_s)`` seconds.
     - ``nmpc``: the :class:`ControllerConfig`.
@@ -70,6 +73,8 @@ class ControllerNodeConfig(ConfigBase):
     publish_predicted_path: bool = True
     predicted_path_rate_hz: float = 20.0
     diagnostics_rate_hz: float = 2.0
+    publish_visualization: bool = True
+    visualization_rate_hz: float = 10.0
     goal_speed_m_s: float = 0.5
     goal_min_duration_s: float = 2.0
     nmpc: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
@@ -90,6 +95,7 @@ class ControllerNodeConfig(ConfigBase):
                                 ('mocap_filter_cutoff_hz', 0.1, 1000.0),
                                 ('predicted_path_rate_hz', 0.1, 1000.0),
                                 ('diagnostics_rate_hz', 0.1, 100.0),
+                                ('visualization_rate_hz', 0.1, 100.0),
                                 ('goal_speed_m_s', 0.01, 20.0),
                                 ('goal_min_duration_s', 0.1, 60.0)):
             value = getattr(self, name)
@@ -147,7 +153,7 @@ class SimNodeConfig(ConfigBase):
 #: Parameters fixed for a node's lifetime (need a rebuild, a new timer or new subscriptions).
 CONTROLLER_READ_ONLY = (
     'vehicle', 'world_frame', 'body_frame', 'trigger', 'timer_rate_hz', 'use_mocap_pose',
-    'diagnostics_rate_hz', 'odom_queue_depth',
+    'diagnostics_rate_hz', 'odom_queue_depth', 'publish_visualization', 'visualization_rate_hz',
     *(f'nmpc.{name}' for name in REBUILD_FIELDS),
 )
 SIM_READ_ONLY = ('vehicle', 'odom_rate_hz', 'world_frame', 'body_frame', 'initial_position',
@@ -161,6 +167,7 @@ CONTROLLER_RANGES = {
     'warm_start_reset_gap_s': (0.0, 1e6),
     'quaternion_tolerance': (0.0, 0.5), 'mocap_filter_cutoff_hz': (0.1, 1000.0),
     'predicted_path_rate_hz': (0.1, 1000.0), 'diagnostics_rate_hz': (0.1, 100.0),
+    'visualization_rate_hz': (0.1, 100.0),
     'goal_speed_m_s': (0.01, 20.0), 'goal_min_duration_s': (0.1, 60.0),
     'nmpc.horizon_steps': (2, 200), 'nmpc.horizon_s': (1e-3, 10.0),
     'nmpc.integrator_substeps': (1, 20), 'nmpc.qp_max_iter': (1, 1000),
@@ -187,6 +194,8 @@ DESCRIPTIONS = {
     'use_mocap_pose': 'use mocap/pose (PoseStamped) instead of odom',
     'publish_wrench': 'also publish cmd/wrench (thrust N, torque N m)',
     'publish_predicted_path': 'publish predicted_path (nav_msgs/Path) for RViz',
+    'publish_visualization': 'publish reference/path and visualization/markers for RViz',
+    'visualization_rate_hz': 'rate of reference/path and visualization/markers (Hz)',
     'odom_rate_hz': 'odom and sim/ground_truth publish rate (Hz)',
     'initial_position': 'initial position (m, world ENU)',
     'hold_hover_thrust': 'hold hover thrust until the first command arrives',
