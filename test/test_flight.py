@@ -349,7 +349,8 @@ def test_tracking_metrics_from_a_real_bag(tmp_path):
                   'latency_ms_p99': 0.9, 'control_rate_hz': 180.0,
                   'setpoints_published': 90 * (k + 1)}
         messages.append(('diagnostics', None, int(t * 1e9),
-                         diagnostic_array(t, '/controller', 'quad', 'ok', 'tracking', values)))
+                         diagnostic_array(t, '/controller: solver', '/', 'ok', 'tracking',
+                                          values)))
     messages.sort(key=lambda m: m[2])
     bag = tmp_path / 'bag'
     write_bag(bag, messages)

@@ -10,14 +10,16 @@ import numpy as np
 from dq_nmpc_ros.simulation.metrics import orientation_errors, position_errors
 from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE
 
-# Keys of the controller's diagnostics (dq_nmpc_ros/ros/controller_node.py): percentiles and
-# the rate are per diagnostics window (~0.5 s); the counters are cumulative.
+# Keys of the controller's ``<node>: solver`` status on /diagnostics
+# (dq_nmpc_ros/ros/controller_diagnostics.py): percentiles and the rate are per diagnostics
+# window (~0.5 s); the counters are cumulative.
+CONTROLLER_STATUS = 'controller: solver'
 D_RATE = 'control_rate_hz'
 D_LATENCY_P50, D_LATENCY_P99 = 'latency_ms_p50', 'latency_ms_p99'
 D_STEP_P50, D_STEP_P99 = 'solve_ms_p50', 'solve_ms_p99'
 D_TICKS = 'setpoints_published'
 D_MISSED = 'missed_ticks'
-# Keys of the bridge's diagnostics (dq_nmpc_ros/ros/bridge_node.py).
+# Keys of the bridge's ``<node>: link`` status (dq_nmpc_ros/ros/bridge_node.py).
 D_LINK_RATE, D_LINK_CLAMPS = 'setpoint_rate_hz', 'thrust_clamps'
 D_LINK_OFFBOARD, D_LINK_ARMED = 'offboard', 'armed'
 

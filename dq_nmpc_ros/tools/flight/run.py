@@ -15,8 +15,8 @@ from dq_nmpc_ros.ros.processes import ProcessGroup, ros_environment
 from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
-    D_LATENCY_P50, D_LATENCY_P99, D_RATE, D_STEP_P50, D_STEP_P99, FlightData, link_summary,
-    median, missed_ticks, window_percentiles,
+    CONTROLLER_STATUS, D_LATENCY_P50, D_LATENCY_P99, D_RATE, D_STEP_P50, D_STEP_P99, FlightData,
+    link_summary, median, missed_ticks, window_percentiles,
 )
 from dq_nmpc_ros.tools.flight.monitor import Monitor
 from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
@@ -202,7 +202,7 @@ class Flight:
         if not pos_err.size:
             raise FlightError(f'no {self.plan.truth_topic} samples with a reference in the bag '
                               f'{self.plan.bag}')
-        controller = data.statuses('controller', t_from, ended, key=D_STEP_P50)
+        controller = data.statuses(CONTROLLER_STATUS, t_from, ended, key=D_STEP_P50)
         expected = self.expected_rate_hz(data, t_from, ended)
         ticks, missed, missed_source = missed_ticks(controller, expected)
         summary = {

@@ -16,8 +16,8 @@ import numpy as np
 from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
-    D_LATENCY_P50, D_LATENCY_P99, D_STEP_P50, D_STEP_P99, FlightData, link_summary,
-    missed_ticks, window_percentiles,
+    CONTROLLER_STATUS, D_LATENCY_P50, D_LATENCY_P99, D_STEP_P50, D_STEP_P99, FlightData,
+    link_summary, missed_ticks, window_percentiles,
 )
 from dq_nmpc_ros.tools.flight.params import reference_start
 from dq_nmpc_ros.tools.flight.plan import SOAK_CYCLE, SOAK_MIN_TAIL_S, SOAK_SEGMENT_MAX_S
@@ -68,7 +68,7 @@ def soak(flight):
         segments.append(entry)
     pos_err = np.concatenate(pos_all) if pos_all else np.zeros(0)
     ori_err = np.concatenate(ori_all) if ori_all else np.zeros(0)
-    controller = data.statuses('controller', start, ended, key=D_STEP_P50)
+    controller = data.statuses(CONTROLLER_STATUS, start, ended, key=D_STEP_P50)
     expected = flight.expected_rate_hz(data, start, ended)
     ticks, missed, missed_source = missed_ticks(controller, expected)
     names = sorted(set(rss_start or {}) | set(rss_end))
