@@ -544,8 +544,7 @@ def test_solver_failure_uses_the_failure_policy_and_recovers(rig_factory):
     after = rig.count('solver_failures')
     rig.spin(0.6)
     assert rig.count('solver_failures') == after
-    assert solver_status().level == b'\x00'  # OK
-    assert conv.find_status(rig.diags[-1][1], ': reference').message.startswith('tracking')
+    assert solver_status().level == b'\x00' and solver_status().message.startswith('NMPC at')
     log = rig.controller.log_text()
     assert log.count('solver failure (qp_failed)') == 1, log
     assert log.count('safe fallback command') == 1, log
