@@ -179,6 +179,14 @@ class Probe:
                 raise AssertionError(f'timed out after {timeout} s waiting for {what}')
             self.spin_for(0.02, every, period)
 
+    def spin_until_exit(self, process, timeout):
+        """Spin while ``process`` (a NodeProcess) runs; AssertionError unless it exits 0 in time."""
+        deadline = time.monotonic() + timeout
+        while process.running():
+            assert time.monotonic() < deadline, f'{process.name} did not finish in {timeout} s'
+            self.spin_for(0.1)
+        assert process.returncode == 0, process.log_text()
+
     # --- parameters ---------------------------------------------------------------------
     def _client(self, node_name):
         from rclpy.parameter_client import AsyncParameterClient

@@ -117,11 +117,7 @@ def _play_into_controller(env, bag, log_dir, expected_count, rate=PLAY_RATE):
         player = group.start(_python_m('dq_nmpc_ros.tools.bag', 'play', bag, '--rate', rate,
                                        '--wait-for-subscribers', 2, '--wait-timeout', 15),
                              name='play')
-        deadline = time.monotonic() + 60.0
-        while player.running():
-            assert time.monotonic() < deadline, 'bag play did not finish within 60 s'
-            probe.spin_for(0.1)
-        assert player.returncode == 0, player.log_text()
+        probe.spin_until_exit(player, 60.0)
         deadline = time.monotonic() + 3.0
         while len(records) < expected_count and time.monotonic() < deadline:
             probe.spin_for(0.05)

@@ -184,11 +184,7 @@ def test_clock_playback_into_a_sim_time_controller(tmp_path, ros_domain_env):
         player = group.start(_python_m('dq_nmpc_ros.tools.bag', 'play', bag, '--clock',
                                        '--wait-for-subscribers', 2, '--wait-timeout', 15),
                              name='play')
-        deadline = time.monotonic() + 60.0
-        while player.running():
-            assert time.monotonic() < deadline, 'bag play did not finish within 60 s'
-            probe.spin_for(0.1)
-        assert player.returncode == 0, player.log_text()
+        probe.spin_until_exit(player, 60.0)
         probe.spin_for(0.5)
         assert controller.running(), controller.log_text()
         log = controller.log_text()

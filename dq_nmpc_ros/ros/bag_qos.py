@@ -29,6 +29,11 @@ PLAY_DEPTH = 100
 _NS = 1_000_000_000
 
 
+#: QoS policies (enums matched by member name) and durations of a profile, both sides.
+_POLICIES = ('history', 'reliability', 'durability', 'liveliness')
+_DURATIONS = ('deadline', 'lifespan', 'liveliness_lease_duration')
+
+
 def _time_to_bag(duration):
     from rosbags.interfaces import QosTime
     ns = int(duration.nanoseconds)
@@ -41,30 +46,23 @@ def _time_from_bag(value):
 
 def to_bag(profile):
     """Rclpy ``QoSProfile`` -> rosbags ``Qos`` (policies matched by name)."""
-    from rosbags.interfaces import (
-        Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
-    )
-    return Qos(history=QosHistory[profile.history.name], depth=int(profile.depth),
-               reliability=QosReliability[profile.reliability.name],
-               durability=QosDurability[profile.durability.name],
-               deadline=_time_to_bag(profile.deadline),
-               lifespan=_time_to_bag(profile.lifespan),
-               liveliness=QosLiveliness[profile.liveliness.name],
-               liveliness_lease_duration=_time_to_bag(profile.liveliness_lease_duration),
-               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+    from rosbags import interfaces
+    enums = dict(zip(_POLICIES, (interfaces.QosHistory, interfaces.QosReliability,
+                                 interfaces.QosDurability, interfaces.QosLiveliness)))
+    fields = {name: enums[name][getattr(profile, name).name] for name in _POLICIES}
+    fields.update({name: _time_to_bag(getattr(profile, name)) for name in _DURATIONS})
+    return interfaces.Qos(depth=int(profile.depth), avoid_ros_namespace_conventions=bool(
+        profile.avoid_ros_namespace_conventions), **fields)
 
 
 def from_bag(qos):
-    """Rosbags ``Qos`` -> rclpy ``QoSProfile`` (history and depth as recorded)."""
-    history = HistoryPolicy[qos.history.name]
-    return QoSProfile(history=history, depth=max(int(qos.depth), 1),
-                      reliability=ReliabilityPolicy[qos.reliability.name],
-                      durability=DurabilityPolicy[qos.durability.name],
-                      deadline=_time_from_bag(qos.deadline),
-                      lifespan=_time_from_bag(qos.lifespan),
-                      liveliness=LivelinessPolicy[qos.liveliness.name],
-                      liveliness_lease_duration=_time_from_bag(qos.liveliness_lease_duration),
-                      avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
+    """Rosbags ``Qos`` -> rclpy ``QoSProfile`` (history and depth as recorded, depth >= 1)."""
+    enums = dict(zip(_POLICIES, (HistoryPolicy, ReliabilityPolicy, DurabilityPolicy,
+                                 LivelinessPolicy)))
+    fields = {name: enums[name][getattr(qos, name).name] for name in _POLICIES}
+    fields.update({name: _time_from_bag(getattr(qos, name)) for name in _DURATIONS})
+    return QoSProfile(depth=max(int(qos.depth), 1), avoid_ros_namespace_conventions=bool(
+        qos.avoid_ros_namespace_conventions), **fields)
 
 
 def request_for_offers(offers):

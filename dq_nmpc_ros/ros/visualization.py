@@ -52,30 +52,25 @@ def _point(vector):
     return Point(x=float(vector[0]), y=float(vector[1]), z=float(vector[2]))
 
 
-def arrow_marker(namespace, start, vector, stamp_s, frame_id, color):
-    """An ARROW ``Marker`` from ``start`` (3,) m along ``vector`` (3,) m, in ``frame_id``."""
+def _marker(namespace, stamp_s, frame_id, action):
     marker = Marker()
     marker.header.stamp = conv.seconds_to_stamp(stamp_s)
     marker.header.frame_id = frame_id
     marker.ns = namespace
     marker.id = 0
+    marker.action = action
+    return marker
+
+
+def arrow_marker(namespace, start, vector, stamp_s, frame_id, color):
+    """An ARROW ``Marker`` from ``start`` (3,) m along ``vector`` (3,) m, in ``frame_id``."""
+    marker = _marker(namespace, stamp_s, frame_id, Marker.ADD)
     marker.type = Marker.ARROW
-    marker.action = Marker.ADD
     marker.pose.orientation.w = 1.0
     start = np.asarray(start, dtype=float)
     marker.points = [_point(start), _point(start + np.asarray(vector, dtype=float))]
     marker.scale.x, marker.scale.y, marker.scale.z = ARROW_SCALE
     marker.color.r, marker.color.g, marker.color.b, marker.color.a = color
-    return marker
-
-
-def _deleted(namespace, stamp_s, frame_id):
-    marker = Marker()
-    marker.header.stamp = conv.seconds_to_stamp(stamp_s)
-    marker.header.frame_id = frame_id
-    marker.ns = namespace
-    marker.id = 0
-    marker.action = Marker.DELETE
     return marker
 
 
@@ -93,7 +88,7 @@ def command_markers(state, thrust_n, disturbance_force_n, weight_n, stamp_s,
     thrust = rotate(rotation, np.array([0.0, 0.0, 1.0])) * float(thrust_n) * scale
     markers = [arrow_marker('thrust', position, thrust, stamp_s, frame_id, THRUST_COLOR)]
     if disturbance_force_n is None:
-        markers.append(_deleted('disturbance', stamp_s, frame_id))
+        markers.append(_marker('disturbance', stamp_s, frame_id, Marker.DELETE))
     else:
         markers.append(arrow_marker('disturbance', position,
                                     np.asarray(disturbance_force_n, dtype=float) * scale,
