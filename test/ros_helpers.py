@@ -180,7 +180,7 @@ class Probe:
             self.spin_for(0.02, every, period)
 
     def spin_until_exit(self, process, timeout):
-        """Spin while ``process`` (a NodeProcess) runs; AssertionError unless it exits 0 in time."""
+        """Spin while ``process`` (a NodeProcess) runs; AssertionError unless it exits 0."""
         deadline = time.monotonic() + timeout
         while process.running():
             assert time.monotonic() < deadline, f'{process.name} did not finish in {timeout} s'
