@@ -25,7 +25,7 @@ from ros_helpers import Probe, node_argv
 
 from dq_nmpc_ros.ros import bag_qos, qos
 from dq_nmpc_ros.ros.processes import NodeProcess, ProcessGroup
-from dq_nmpc_ros.tools.bag import BagWriter, read_bag
+from dq_nmpc_ros.tools.bag_files import BagWriter, read_bag
 
 DATA = Path(__file__).resolve().parent / 'data'
 BURST = 500
