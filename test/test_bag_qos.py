@@ -193,5 +193,7 @@ def test_clock_playback_into_a_sim_time_controller(tmp_path, ros_domain_env):
     assert stamps[0] - 100_000_000 <= clock_ns[0] and clock_ns[-1] <= stamps[-1] + 100_000_000
     played = {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
               for _, m in setpoints}
+    print(f'--clock playback: {len(played & set(stamps))} of {len(stamps)} odometry stamps '
+          f'got a setpoint; {len(clock_ns)} /clock messages')
     assert len(played & set(stamps)) >= 0.8 * len(stamps), (len(played), log[-2000:])
     assert 'refused clock skew' not in log
