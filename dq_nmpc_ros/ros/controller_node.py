@@ -49,9 +49,10 @@ Behaviour:
 
 The log line ``controller ready`` appears once the solver is built and has solved once.
 
-Length (over 450 lines): the callbacks, timers, refusal counters and diagnostics all share the
-one node's state; the pure logic is in the core (estimation.mocap, trajectories.goal,
-controllers.ocp.window_references, controllers.nmpc).
+Length (over 450 lines): the callbacks, timers and refusal counters all share the one node's
+state; the pure logic is in the core (estimation.mocap, trajectories.goal,
+controllers.ocp.window_references, controllers.nmpc), the diagnostics and RViz outputs in
+:mod:`dq_nmpc_ros.ros.controller_diagnostics`.
 """
 
 import collections
