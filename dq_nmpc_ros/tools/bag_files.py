@@ -87,8 +87,12 @@ class BagWriter:
         self._connections = {}
         self.counts = {}
 
-    def add_topic(self, topic, typename):
-        """Register ``topic`` (full name) with ``typename``; raises BagError on a type clash."""
+    def add_topic(self, topic, typename, offered_qos=()):
+        """Register ``topic`` (full name) with ``typename``; raises BagError on a type clash.
+
+        ``offered_qos``: the publishers' rclpy QoSProfiles, stored as the topic's
+        ``offered_qos_profiles`` (only when the topic is first added).
+        """
         topic = full_topic(topic)
         known = self._connections.get(topic)
         if known is not None:
@@ -97,10 +101,17 @@ class BagWriter:
             return known
         if typename not in self._typestore.fielddefs:
             raise BagError(f'message type {typename!r} of {topic} is not in the Jazzy typestore')
-        connection = self._writer.add_connection(topic, typename, typestore=self._typestore)
+        from dq_nmpc_ros.ros.bag_qos import to_bag
+        connection = self._writer.add_connection(
+            topic, typename, typestore=self._typestore,
+            offered_qos_profiles=[to_bag(profile) for profile in offered_qos])
         self._connections[topic] = connection
         self.counts[topic] = 0
         return connection
+
+    def has_topic(self, topic):
+        """Whether ``topic`` is registered already."""
+        return full_topic(topic) in self._connections
 
     def write(self, topic, typename, timestamp_ns, data):
         """Append raw CDR ``data`` (bytes) on ``topic`` at ``timestamp_ns`` (int, ns)."""
@@ -198,6 +209,20 @@ def bag_info(path):
                 'start_ns': reader.start_time if count else None,
                 'end_ns': reader.end_time if count else None,
                 'message_count': count, 'topics': topics}
+    finally:
+        reader.close()
+
+
+def recorded_qos(path):
+    """``{topic: [rclpy QoSProfile]}``: each topic's ``offered_qos_profiles`` (may be empty)."""
+    from dq_nmpc_ros.ros.bag_qos import from_bag
+    reader = _open_reader(path)
+    try:
+        out = {}
+        for connection in reader.connections:
+            profiles = getattr(connection.ext, 'offered_qos_profiles', None) or []
+            out.setdefault(connection.topic, []).extend(from_bag(q) for q in profiles)
+        return out
     finally:
         reader.close()
 
