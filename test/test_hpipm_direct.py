@@ -12,10 +12,10 @@ import sys
 import numpy as np
 import pytest
 
-from dq_nmpc_ros.controllers import hpipm_direct
+from dq_nmpc_ros.controllers import hpipm_build, hpipm_direct
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.nmpc import NmpcController
-from dq_nmpc_ros.controllers.qp import DirectHpipmQp, SparseQp
+from dq_nmpc_ros.controllers.qp import DirectHpipmQp, SparseQp, hpipm_options
 from dq_nmpc_ros.simulation import Plant, PlantConfig
 from dq_nmpc_ros.simulation.closed_loop import references_from_samples, sample_reference
 from dq_nmpc_ros.trajectories.sources import paper_trajectory
@@ -142,3 +142,54 @@ def test_falls_back_to_casadi_without_a_compiler(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert 'status ok' in result.stdout
     assert 'no C compiler found for hpipm_direct' in result.stderr
+
+
+def test_build_selection_and_its_reasons(tmp_path, monkeypatch):
+    assert 'aarch64' in hpipm_build.why_not_haswell('aarch64', {'avx2', 'fma'})
+    reason = hpipm_build.why_not_haswell('x86_64', {'pni', 'avx', 'sse4_2'})
+    assert 'lacks avx2, fma' in reason
+    monkeypatch.setenv(hpipm_build.HASWELL_DIR_ENV, str(tmp_path))
+    reason = hpipm_build.why_not_haswell('x86_64', set(hpipm_build.HASWELL_FLAGS))
+    assert 'not installed' in reason and str(tmp_path) in reason
+    chosen = hpipm_build.select('auto')
+    assert chosen.name == 'generic' and 'not installed' in chosen.reason
+    assert hpipm_build.select('generic').reason == 'requested'
+
+
+HASWELL_REASON = hpipm_build.why_not_haswell()
+
+
+@pytest.mark.skipif(bool(HASWELL_REASON), reason=f'no Haswell build here: {HASWELL_REASON}')
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_haswell_and_generic_builds_give_the_same_solutions(name):
+    """The same flight QPs on both builds (two HPIPM versions, two BLASFEO targets).
+
+    Both run the same iterations; only the kernels' rounding differs (FMA, blocking), and the
+    interior point stops at tol_comp = 1e-6, so a difference at the stopping point can reach
+    the QP's own accuracy. Tolerances (relative): step 1e-6 (measured: median 1e-14, max
+    3e-8), its median 1e-10; multipliers 1e-4 (the x_0 ones, an eliminated equality
+    recovered after the interior point differently by the two versions, measured 7e-6).
+    """
+    libraries = {build: hpipm_direct.load_library(build) for build in ('generic', 'x64-haswell')}
+    assert {b: lib.hpipm_build.name for b, lib in libraries.items()} == {
+        'generic': 'generic', 'x64-haswell': 'x64-haswell'}
+    config = ControllerConfig(controller_type=name)
+    options = hpipm_options(config, config.hpipm_mode)
+    step_errors = []
+    for controller in _flown_qps(config, 'lissajous', 300):
+        solver = controller.solver
+        out = solver.lin_call.outputs
+        solutions = []
+        for library in libraries.values():
+            qp = hpipm_direct.DirectHpipm(library, solver.lin, out, config.hpipm_mode, options,
+                                          config.qp_inf)
+            success, iterations, message = qp.solve()
+            assert success, message
+            solutions.append((qp.step.copy(), qp.lam_a.copy(), qp.lam_x.copy(), iterations))
+        (step_g, lam_a_g, lam_x_g, it_g), (step_h, lam_a_h, lam_x_h, it_h) = solutions
+        assert it_g == it_h
+        step_errors.append(_relative(step_h, step_g))
+        assert step_errors[-1] < 1e-6
+        assert _relative(lam_a_h, lam_a_g) < 1e-4 and _relative(lam_x_h, lam_x_g) < 1e-4
+    assert len(step_errors) >= 40
+    assert np.median(step_errors) < 1e-10

@@ -7,9 +7,11 @@ from dq_nmpc_ros.config_io import ConfigBase, require, require_finite
 CONTROLLER_TYPES = ('dq', 'baseline')
 QP_SOLVERS = ('hpipm', 'daqp', 'qrqp', 'osqp')
 HPIPM_INTERFACES = ('direct', 'casadi')
+HPIPM_BUILDS = ('auto', 'x64-haswell', 'generic')
 #: ControllerConfig fields that shape the built (and compiled) problem: fixed at run time.
 REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
-                  'qp_solver', 'hpipm_mode', 'hpipm_interface', 'qp_max_iter', 'qp_inf',
+                  'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build', 'hpipm_mu0',
+                  'hpipm_tol_comp', 'qp_max_iter', 'qp_inf',
                   'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
 
@@ -107,6 +109,16 @@ class ControllerConfig(ConfigBase):
     #: workspace between solves and boxes only bounded variables; falls back to 'casadi'
     #: when it cannot be built) or 'casadi' (CasADi's conic interface).
     hpipm_interface: str = 'direct'
+    #: BLASFEO/HPIPM build of the direct binding: 'auto' (the Haswell build when the CPU has
+    #: AVX2 and FMA and scripts/setup_venv.sh fetched it, else the CasADi wheel's generic
+    #: one, with a log line saying why), 'x64-haswell' (same fallback) or 'generic'.
+    hpipm_build: str = 'auto'
+    #: HPIPM's initial barrier parameter and complementarity tolerance (its exit test in
+    #: 'speed_abs'), for the modes other than the 'robust' retry. Measured on recorded flight
+    #: QPs: HPIPM's defaults (10, 1e-8) take 3 iterations (max 4); 100 and 1e-6 take 2 (max 3),
+    #: with the step within 1e-6 (relative) of a tightly solved QP.
+    hpipm_mu0: float = 100.0
+    hpipm_tol_comp: float = 1.0e-6
     qp_max_iter: int = 50
     qp_inf: float = 1.0e4
     #: 'rti': one Gauss-Newton QP per control step. 'sqp': iterate to the tolerance.
@@ -146,6 +158,8 @@ class ControllerConfig(ConfigBase):
                 f'qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}')
         require(self.hpipm_interface in HPIPM_INTERFACES,
                 f'hpipm_interface must be one of {HPIPM_INTERFACES}, got {self.hpipm_interface!r}')
+        require(self.hpipm_build in HPIPM_BUILDS,
+                f'hpipm_build must be one of {HPIPM_BUILDS}, got {self.hpipm_build!r}')
         require(self.hpipm_mode in ('speed_abs', 'speed', 'balance', 'robust'),
                 f'hpipm_mode must be speed_abs, speed, balance or robust, got {self.hpipm_mode!r}')
         require(self.sqp_mode in ('rti', 'sqp'),
@@ -161,6 +175,9 @@ class ControllerConfig(ConfigBase):
                 f'integrator_substeps must be in [1, 20], got {self.integrator_substeps}')
         require(1 <= self.qp_max_iter <= 1000,
                 f'qp_max_iter must be in [1, 1000], got {self.qp_max_iter}')
+        require(self.hpipm_mu0 > 0.0 and self.hpipm_tol_comp > 0.0,
+                f'hpipm_mu0 and hpipm_tol_comp must be positive, got {self.hpipm_mu0}, '
+                f'{self.hpipm_tol_comp}')
         require(self.qp_inf >= 1.0, f'qp_inf must be >= 1, got {self.qp_inf}')
         require(1 <= self.sqp_max_iter <= 10000,
                 f'sqp_max_iter must be in [1, 10000], got {self.sqp_max_iter}')

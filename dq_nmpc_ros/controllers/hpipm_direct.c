@@ -110,6 +110,9 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
         d_ocp_qp_dim_set_ng(k, ng[k], &s->dim);
         d_ocp_qp_dim_set_ns(k, 0, &s->dim);
     }
+    /* x_0 is fixed: its box is an equality that HPIPM eliminates (no barrier terms on a
+     * zero-width box), as acados does. */
+    d_ocp_qp_dim_set_nbxe(0, nbx[0], &s->dim);
     hpipm_size_t qp_size = d_ocp_qp_memsize(&s->dim);
     hpipm_size_t sol_size = d_ocp_qp_sol_memsize(&s->dim);
     hpipm_size_t arg_size = d_ocp_qp_ipm_arg_memsize(&s->dim);
@@ -121,6 +124,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
         if (nbx[k]) d_ocp_qp_set_idxbx(k, s->idxbx[k], &s->qp);
         if (nbu[k]) d_ocp_qp_set_idxbu(k, s->idxbu[k], &s->qp);
     }
+    if (nbx[0]) d_ocp_qp_set_idxbxe(0, s->idxbx[0], &s->qp);  /* idxbx[0] = 0..nx-1 */
     d_ocp_qp_sol_create(&s->dim, &s->sol, take(&cursor, sol_size));
     d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, take(&cursor, arg_size));
     d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &s->arg);
@@ -172,7 +176,7 @@ static double clip(double v, double limit) {
 }
 
 /* Solve from the linearization outputs; write step (nw), lam_a (na), lam_x (nw) and
- * info[0..5] = status, iterations, res_stat, res_eq, res_ineq, res_comp. */
+ * info[0..1] = status, iterations. */
 void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
               const double *lba, const double *uba, const double *lbx, const double *ubx,
               double *step, double *lam_a, double *lam_x, double *info) {
@@ -223,10 +227,6 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
     d_ocp_qp_ipm_get_iter(&s->ws, &iterations);
     info[0] = status;
     info[1] = iterations;
-    d_ocp_qp_ipm_get_max_res_stat(&s->ws, info + 2);
-    d_ocp_qp_ipm_get_max_res_eq(&s->ws, info + 3);
-    d_ocp_qp_ipm_get_max_res_ineq(&s->ws, info + 4);
-    d_ocp_qp_ipm_get_max_res_comp(&s->ws, info + 5);
 
     memset(lam_a, 0, s->na * sizeof(double));
     memset(lam_x, 0, s->nw * sizeof(double));

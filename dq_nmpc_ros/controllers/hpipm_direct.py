@@ -22,6 +22,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from dq_nmpc_ros.controllers import hpipm_build
 from dq_nmpc_ros.controllers.codegen import compile_c_library
 
 LOG = logging.getLogger(__name__)
@@ -34,28 +35,44 @@ BLOCKS = ('A', 'B', 'b', 'Q', 'S', 'R', 'lbx', 'ubx', 'lbu', 'ubu', 'C', 'D', 'l
 
 _INT_P = np.ctypeslib.ndpointer(dtype=np.intc, flags='C_CONTIGUOUS')
 _DOUBLE_P = np.ctypeslib.ndpointer(dtype=np.float64, flags='C_CONTIGUOUS')
-_library = None
+_libraries = {}
 
 
-def load_library():
-    """The compiled ``hpipm_direct`` library (ctypes.CDLL), or None if it cannot be built."""
-    global _library
-    if _library is not None:
-        return _library or None
-    casadi_dir = Path(ca.__file__).parent
-    include = casadi_dir / 'include'
-    if not (include / 'hpipm_d_ocp_qp_ipm.h').is_file():
-        LOG.warning('HPIPM headers not found in %s; using CasADi\'s conic interface', include)
-        _library = False
+def load_library(requested='auto'):
+    """The compiled ``hpipm_direct`` library (ctypes.CDLL) for the BLASFEO/HPIPM build
+    ``requested`` ('auto', 'x64-haswell', 'generic'; see :mod:`.hpipm_build`), or None if
+    it cannot be built. ``library.hpipm_build`` is the :class:`~.hpipm_build.HpipmBuild`
+    in use. A Haswell build that fails falls back to the generic one, with a log line.
+    """
+    if requested in _libraries:
+        return _libraries[requested]
+    build = hpipm_build.select(requested)
+    library = _build(build)
+    if library is None and build.name != 'generic':
+        build = hpipm_build.generic_build(f'the {build.name} binding failed to build or load')
+        library = _build(build)
+    if library is not None:
+        (LOG.info if build.name != 'generic' or build.reason == 'requested' else LOG.warning)(
+            'HPIPM: BLASFEO build %s (%s)', build.name, build.reason)
+    _libraries[requested] = library
+    return library
+
+
+def _build(build):
+    """Compile and load the binding against ``build`` -> CDLL or None (logged)."""
+    if not (Path(build.include_dirs[0]) / 'hpipm_d_ocp_qp_ipm.h').is_file():
+        LOG.warning('HPIPM headers not found in %s; using CasADi\'s conic interface',
+                    build.include_dirs[0])
         return None
     text = SOURCE.read_text()
-    key = hashlib.sha256((text + ca.__version__ + str(casadi_dir)).encode()).hexdigest()[:20]
-    path = compile_c_library(
-        f'hpipm_direct_{key}', text,
-        ['-O2', f'-I{include}', f'-L{casadi_dir}', '-l:libhpipm.so', '-l:libblasfeo.so',
-         f'-Wl,-rpath,{casadi_dir}'])
+    flags = ['-O2', *build.compile_flags()]
+    key = hashlib.sha256('\n'.join([text, ca.__version__, *flags]).encode()).hexdigest()[:20]
+    path = compile_c_library(f'hpipm_direct_{key}', text, flags)
     if path is None:
-        _library = False
+        return None
+    failure = build.preload()
+    if failure:
+        LOG.warning('HPIPM %s libraries do not load: %s', build.name, failure)
         return None
     library = ctypes.CDLL(str(path))
     library.hd_create.restype = ctypes.c_void_p
@@ -66,7 +83,7 @@ def load_library():
     library.hd_free.restype = None
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
     library.hd_solve.restype = None
-    _library = library
+    library.hpipm_build = build
     return library
 
 
@@ -198,6 +215,7 @@ class DirectHpipm:
 
     def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf):
         self._library = library
+        self.build = library.hpipm_build
         layout = _Layout(linearization)
         self._layout = layout  # the C side keeps pointers into its arrays
         dims = np.array([layout.N, linearization.nw, linearization.sparsity_a.size1(),
@@ -218,7 +236,7 @@ class DirectHpipm:
         self.step = np.zeros(linearization.nw)
         self.lam_a = np.zeros(dims[2])
         self.lam_x = np.zeros(linearization.nw)
-        self.info = np.zeros(6)
+        self.info = np.zeros(2)
         arrays = [lin_outputs[name] for name in ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx')]
         arrays += [self.step, self.lam_a, self.lam_x, self.info]
         for array in arrays:
@@ -233,10 +251,6 @@ class DirectHpipm:
         self._library.hd_solve(*self._arguments)
         status, iterations = int(self.info[0]), int(self.info[1])
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
-
-    def residuals(self):
-        """HPIPM's own max residuals of the last solve: stat, eq, ineq, comp."""
-        return tuple(float(v) for v in self.info[2:6])
 
     def __del__(self):
         handle = getattr(self, '_handle', None)

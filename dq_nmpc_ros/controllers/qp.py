@@ -56,6 +56,8 @@ class _RetriedQp:
 
     primary = None
     retry = None
+    #: The BLASFEO build HPIPM runs on ('x64-haswell', 'generic'), or None (not HPIPM).
+    blasfeo_build = None
 
     def solve(self, out):
         """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution."""
@@ -77,9 +79,11 @@ class SparseQp(_RetriedQp):
         self.lin = linearization
         shared = {name: lin_outputs[key] for name, key in SHARED.items()}
         self.solver = self._conic(config, config.hpipm_mode)
-        self.primary = self.call = BufferedFunction(self.solver, shared)
-        if plugin == 'hpipm' and config.hpipm_mode != 'robust':
-            self.retry = BufferedFunction(self._conic(config, 'robust'), shared)
+        self.primary = BufferedFunction(self.solver, shared)
+        if plugin == 'hpipm':
+            self.blasfeo_build = 'generic'  # CasADi's own HPIPM
+            if config.hpipm_mode != 'robust':
+                self.retry = BufferedFunction(self._conic(config, 'robust'), shared)
 
     def _conic(self, config, hpipm_mode):
         plugin, linearization = self.plugin, self.lin
@@ -87,7 +91,10 @@ class SparseQp(_RetriedQp):
         if plugin == 'hpipm':
             options.update(linearization.structure())
             options['inf'] = config.qp_inf
-            options['hpipm'] = {'mode': hpipm_mode, **hpipm_options(config)}
+            hpipm = hpipm_options(config, hpipm_mode)
+            if 'tol_comp' in hpipm:  # CasADi takes HPIPM's struct field name
+                hpipm['res_m_max'] = hpipm.pop('tol_comp')
+            options['hpipm'] = {'mode': hpipm_mode, **hpipm}
         elif plugin == 'osqp':
             options['osqp'] = {'verbose': False, 'max_iter': 50 * config.qp_max_iter,
                                'eps_abs': 1e-8, 'eps_rel': 1e-8, 'polish': True}
@@ -111,20 +118,27 @@ class SparseQp(_RetriedQp):
                           str(stats.get('return_status', stats.get('unified_return_status', ''))))
 
 
-def hpipm_options(config):
-    """HPIPM options beyond the mode, for both interfaces.
+def hpipm_options(config, mode):
+    """HPIPM options beyond the mode ``mode`` (names of HPIPM's ``d_ocp_qp_ipm_arg_set``).
 
     comp_dual_sol_eq: the fast modes skip the equality multipliers otherwise, and the KKT
-    residuals need them.
+    residuals need them. mu0 and tol_comp (config.hpipm_mu0, hpipm_tol_comp) apply to the
+    fast modes; the 'robust' retry keeps HPIPM's own values (the conservative path).
     """
-    return {'iter_max': config.qp_max_iter, 'comp_dual_sol_eq': 1}
+    options = {'iter_max': config.qp_max_iter, 'comp_dual_sol_eq': 1}
+    if mode != 'robust':
+        options.update(mu0=config.hpipm_mu0, tol_comp=config.hpipm_tol_comp)
+    return options
 
 
 class DirectHpipmQp(_RetriedQp):
     """HPIPM through :mod:`.hpipm_direct`: the same QP, without CasADi's per-call set-up.
 
     Data CasADi's interface would refuse (non-finite numbers, crossed bounds) is refused
-    here before HPIPM sees it.
+    here before HPIPM sees it. 'robust' mode (the retry, or the primary if configured) runs
+    on the generic BLASFEO build: the Haswell build's HPIPM (a newer version) ends in
+    MAX_ITER or MIN_STEP in robust mode on most recorded flight QPs that the generic one
+    solves in 3 iterations.
     """
 
     def __init__(self, linearization, config, lin_outputs, library):
@@ -132,10 +146,14 @@ class DirectHpipmQp(_RetriedQp):
         self.out = lin_outputs
 
         def make(mode):
-            return hpipm_direct.DirectHpipm(library, linearization, lin_outputs, mode,
-                                            hpipm_options(config), config.qp_inf)
+            chosen = library
+            if mode == 'robust' and library.hpipm_build.name != 'generic':
+                chosen = hpipm_direct.load_library('generic') or library
+            return hpipm_direct.DirectHpipm(chosen, linearization, lin_outputs, mode,
+                                            hpipm_options(config, mode), config.qp_inf)
 
         self.primary = make(config.hpipm_mode)
+        self.blasfeo_build = self.primary.build.name
         if config.hpipm_mode != 'robust':
             self.retry = make('robust')
 
@@ -273,7 +291,7 @@ def make_qp(linearization, config, lin_outputs):
     if config.qp_solver == 'daqp':
         return CondensedDaqp(linearization, config)
     if config.qp_solver == 'hpipm' and config.hpipm_interface == 'direct':
-        library = hpipm_direct.load_library()
+        library = hpipm_direct.load_library(config.hpipm_build)
         if library is not None:
             return DirectHpipmQp(linearization, config, lin_outputs, library)
     return SparseQp(linearization, config.qp_solver, config, lin_outputs)

@@ -5,20 +5,25 @@ plant (rates_thrust mode) at ``--control-rate-hz``. The first ``--warmup``
 steps (the start-up SQP and the phase ramp) are flown but not timed; the next
 ``--steps`` steps are. Only the controller's own step is timed (its
 ``SolveStats.step_ms``, ``linearization_ms`` and ``qp_ms``, wall clock), not
-the plant or the reference. Timings on a loaded machine are inflated.
+the plant or the reference. Timings on a loaded machine are inflated. The JSON also
+holds the HPIPM iterations per step (p50, max over the pure RTI steps) and the BLASFEO
+build HPIPM ran on (``--hpipm-build`` chooses it; ``auto`` takes the Haswell build when
+the CPU and the install allow, see :mod:`dq_nmpc_ros.controllers.hpipm_build`).
 """
 
 import numpy as np
 
+from dq_nmpc_ros.controllers import hpipm_build
+from dq_nmpc_ros.controllers.config import HPIPM_BUILDS
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.simulation.metrics import percentiles
 from dq_nmpc_ros.trajectories.sources import PAPER_ROBUSTNESS_V_MAX_M_S, paper_trajectory
 
 NAME = 'solve-time'
 HELP = 'time K consecutive RTI steps in closed loop on the Lissajous at 4.68 m/s'
-#: Issue 3's target for DQ-NMPC at N = 20 with HPIPM (ms).
-TARGET_P50_MS = 0.5
-TARGET_P99_MS = 1.0
+#: Issue 14's target for both controllers at N = 20 with HPIPM (ms).
+TARGET_P50_MS = 0.25
+TARGET_P99_MS = 0.40
 
 
 def add_arguments(parser):
@@ -26,6 +31,8 @@ def add_arguments(parser):
     parser.add_argument('--controller', choices=common.CONTROLLERS, default='dq')
     parser.add_argument('--horizon-steps', type=common.positive_int, default=20)
     parser.add_argument('--qp-solver', choices=('hpipm', 'daqp'), default='hpipm')
+    parser.add_argument('--hpipm-build', choices=HPIPM_BUILDS, default='auto',
+                        help='BLASFEO/HPIPM build of the direct binding (default %(default)s)')
     parser.add_argument('--steps', type=common.positive_int, default=1000,
                         help='timed steps (default %(default)s)')
     parser.add_argument('--warmup', type=int, default=200,
@@ -39,7 +46,7 @@ def run(args):
     if args.warmup < 0:
         raise ValueError(f'--warmup must be >= 0, got {args.warmup}')
     config = common.controller_config(args.controller, horizon_steps=args.horizon_steps,
-                                      qp_solver=args.qp_solver)
+                                      qp_solver=args.qp_solver, hpipm_build=args.hpipm_build)
     source = common.CachedSource(paper_trajectory('lissajous', v_max=PAPER_ROBUSTNESS_V_MAX_M_S))
     total = args.warmup + args.steps
     result = common.fly(config, source, common.ideal_plant_config('rates_thrust', seed=args.seed),
@@ -48,6 +55,8 @@ def run(args):
     step_ms = np.asarray(result.step_ms)[timed]
     iterations = np.asarray(result.sqp_iterations)[timed]
     statuses = result.statuses[timed]
+    qp_iterations = np.asarray(result.qp_iterations)[timed][iterations == 1]
+    qp = common.get_controller(config).solver.qp
     return {
         'controller': args.controller, 'horizon_steps': args.horizon_steps,
         'qp_solver': args.qp_solver, 'steps': int(step_ms.size), 'requested_steps': args.steps,
@@ -56,6 +65,12 @@ def run(args):
         'linearization_ms': percentiles(np.asarray(result.linearization_ms)[timed]),
         'qp_ms': percentiles(np.asarray(result.qp_ms)[timed]),
         'rti_steps': int(np.sum(iterations == 1)),
+        'hpipm_iterations': {'p50': float(np.median(qp_iterations)) if qp_iterations.size
+                             else float('nan'),
+                             'max': int(qp_iterations.max()) if qp_iterations.size else 0},
+        'blasfeo_build': qp.blasfeo_build,
+        'blasfeo_reason': (qp.primary.build.reason if hasattr(qp.primary, 'build')
+                           else hpipm_build.why_not_haswell() or 'casadi interface'),
         'statuses': common.status_counts(statuses), 'diverged': bool(result.diverged),
         'pos_rmse_m': result.metrics(after_s=args.warmup / args.control_rate_hz)['pos_rmse_m'],
         'cpu': common.cpu_model(),
@@ -68,10 +83,12 @@ def table(result):
     rows = [['step', s['p50'], s['p90'], s['p99'], s['max']],
             ['linearization', lin['p50'], lin['p90'], lin['p99'], lin['max']],
             ['qp', qp['p50'], qp['p90'], qp['p99'], qp['max']]]
-    if (result['controller'] == 'dq' and result['horizon_steps'] == 20
-            and result['qp_solver'] == 'hpipm'):
-        rows.append(['target (issue 3)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
+    if result['horizon_steps'] == 20 and result['qp_solver'] == 'hpipm':
+        rows.append(['target (issue 14)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
     title = (f'solve-time: {common.LABELS[result["controller"]]}, N={result["horizon_steps"]}, '
              f'{result["qp_solver"]}, {result["steps"]} timed steps ({result["rti_steps"]} '
-             f'pure RTI), statuses {result["statuses"]}, cpu {result["cpu"]} (ms, wall clock)')
+             f'pure RTI), statuses {result["statuses"]}, HPIPM iterations p50 '
+             f'{result["hpipm_iterations"]["p50"]:g} max {result["hpipm_iterations"]["max"]}, '
+             f'BLASFEO {result["blasfeo_build"]} ({result["blasfeo_reason"]}), cpu '
+             f'{result["cpu"]} (ms, wall clock)')
     return common.format_table(['', 'p50', 'p90', 'p99', 'max'], rows, title)

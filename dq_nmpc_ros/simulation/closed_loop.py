@@ -39,6 +39,8 @@ class ClosedLoopResult:
     sqp_iterations: np.ndarray
     statuses: list
     diverged: bool
+    #: QP solver iterations per step (summed over the SQP iterations of the step).
+    qp_iterations: np.ndarray = None
 
     @property
     def position_errors(self):
@@ -88,7 +90,7 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
     steps = int(round(duration_s * control_rate_hz))
     wrench_mode = plant.config.input_mode == 'wrench'
     log = {key: [] for key in ('t', 'x', 'p_ref', 'r_ref', 'f', 'w', 'tau', 'ms', 'lin', 'qp',
-                               'kkt', 'it', 'status')}
+                               'kkt', 'it', 'qp_it', 'status')}
     diverged = False
     for k in range(steps):
         t = k * period
@@ -112,6 +114,7 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
         log['qp'].append(stats.qp_ms)
         log['kkt'].append(stats.kkt_max)
         log['it'].append(stats.sqp_iterations)
+        log['qp_it'].append(stats.qp_iterations)
         log['status'].append('safe' if command.safe else stats.status)
         try:
             plant.advance(period)
@@ -130,4 +133,4 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
         torque_cmd=np.asarray(log['tau']), step_ms=np.asarray(log['ms']),
         linearization_ms=np.asarray(log['lin']), qp_ms=np.asarray(log['qp']),
         kkt=np.asarray(log['kkt']), sqp_iterations=np.asarray(log['it']),
-        statuses=log['status'], diverged=diverged)
+        statuses=log['status'], diverged=diverged, qp_iterations=np.asarray(log['qp_it']))
