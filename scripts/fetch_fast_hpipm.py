@@ -42,12 +42,15 @@ STAMP = 'SOURCE'
 
 
 def say(message):
+    """One log line on stderr."""
     print(f'fetch_fast_hpipm: {message}', file=sys.stderr)
 
 
 def rename_sonames(data):
-    """``data`` (bytes of an ELF64 little-endian shared library) with RENAMES applied to its
-    ``.dynstr`` section (SONAME and NEEDED entries) -> new bytes. Raises ValueError."""
+    """RENAMES applied to the ``.dynstr`` section (SONAME and NEEDED entries) -> new bytes.
+
+    ``data``: the bytes of an ELF64 little-endian shared library. Raises ValueError.
+    """
     if data[:4] != b'\x7fELF' or data[4] != 2 or data[5] != 1:
         raise ValueError('not a 64-bit little-endian ELF file')
     shoff, = struct.unpack_from('<Q', data, 0x28)

@@ -14,8 +14,12 @@ import numpy as np
 class BufferedFunction:
     """A casadi.Function with persistent numpy input/output arrays."""
 
-    def __init__(self, function, shared_inputs=None):
+    def __init__(self, function, shared_inputs=None, rebind_results=True):
+        """``rebind_results``: bind the result arrays again before every call (needed for
+        conic solvers, which drop them after an evaluation in CasADi 3.8; 7 µs for 12
+        outputs). Compiled (external) and SX functions keep them: pass False."""
         self.function = function
+        self._rebind = rebind_results
         self._buffer, self._trigger = function.buffer()
         shared_inputs = shared_inputs or {}
         self.inputs = {}
@@ -29,6 +33,7 @@ class BufferedFunction:
                                  f'{function.name()} expects {function.nnz_in(i)}')
             self.inputs[name] = array
             self._buffer.set_arg(i, memoryview(array))
+        self._bound = False
         self._result_views = []
         for i, name in enumerate(function.name_out()):
             array = np.zeros(function.nnz_out(i))
@@ -40,10 +45,10 @@ class BufferedFunction:
 
         Raises RuntimeError where CasADi does (e.g. a QP with lower > upper bounds).
         """
-        # Conic solvers drop their result pointers after an evaluation (CasADi 3.8), so the
-        # results are bound again before every call; a few µs.
-        for i, view in enumerate(self._result_views):
-            self._buffer.set_res(i, view)
+        if self._rebind or not self._bound:
+            for i, view in enumerate(self._result_views):
+                self._buffer.set_res(i, view)
+            self._bound = True
         self._trigger()
         return self.outputs
 

@@ -46,7 +46,7 @@ class HpipmBuild:
     reason: str
 
     def compile_flags(self):
-        """gcc flags that compile and link ``hpipm_direct.c`` against this build."""
+        """Gcc flags that compile and link ``hpipm_direct.c`` against this build."""
         return ([f'-I{d}' for d in self.include_dirs] + [f'-L{self.lib_dir}']
                 + [f'-l:{name}' for name in reversed(self.libraries)]
                 + [f'-Wl,-rpath,{self.lib_dir}'])

@@ -175,13 +175,43 @@ static double clip(double v, double limit) {
     return v > limit ? limit : (v < -limit ? -limit : v);
 }
 
+/* 1 if every entry is finite and below ~1e154: v * v * 0 is NaN for inf, NaN and entries
+ * whose square overflows (HPIPM's products would), not folded away without -ffast-math;
+ * the loop vectorizes. */
+static int all_finite(const double *v, int n) {
+    double zero = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) zero += v[i] * v[i] * 0.0;
+    return zero == 0.0;
+}
+
 /* Solve from the linearization outputs; write step (nw), lam_a (na), lam_x (nw) and
- * info[0..1] = status, iterations. */
+ * info[0..1] = status, iterations. Status -1: non-finite QP data, or an initial-state step
+ * beyond inf (the equality cannot be clipped like a bound); -2: crossed or NaN bounds
+ * (HPIPM is not called; the outputs are untouched). */
 void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
               const double *lba, const double *uba, const double *lbx, const double *ubx,
               double *step, double *lam_a, double *lam_x, double *info) {
     int N = s->N, k, i, e, status, iterations;
     double *data = s->data;
+    info[1] = 0;
+    if (!(all_finite(h, s->nnz_h) && all_finite(g, s->nw) && all_finite(a, s->nnz_a) &&
+          all_finite(lba, s->na) && all_finite(uba, s->na))) {
+        info[0] = -1;
+        return;
+    }
+    for (i = 0; i < s->nbx[0]; ++i) {  /* x_0 is w[0..nx-1] */
+        if (!(lbx[i] > -s->inf && lbx[i] < s->inf)) {
+            info[0] = -1;
+            return;
+        }
+    }
+    for (i = 0; i < s->nw; ++i) {
+        if (!(lbx[i] <= ubx[i])) {
+            info[0] = -2;
+            return;
+        }
+    }
     for (e = 0; e < s->nnz_h; ++e) if (s->map_h[e] >= 0) data[s->map_h[e]] = h[e];
     for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
     for (i = 0; i < s->na; ++i) {

@@ -4,8 +4,9 @@ CasADi's ``conic('hpipm')`` allocates and sets up HPIPM's structures on every
 call and boxes every variable (±``qp_inf`` where a bound is infinite); at N = 20
 that set-up is a sixth of the QP time. :class:`DirectHpipm` builds a small C
 library (``hpipm_direct.c``, compiled once with the system compiler and cached
-like the linearization) against the HPIPM and BLASFEO that the CasADi wheel
-ships, creates HPIPM's objects once, boxes only the bounded variables, and
+like the linearization) against a BLASFEO/HPIPM build (the Haswell one when the
+CPU allows, else the CasADi wheel's generic one; :mod:`.hpipm_build`), creates
+HPIPM's objects once (x_0 as an eliminated equality, ``nbxe``), boxes only the bounded variables, and
 reads the linearization's output arrays in place. It solves the same QP as the
 conic interface and returns the multipliers in CasADi's convention; the tests
 compare the two on recorded QPs.
@@ -28,8 +29,9 @@ from dq_nmpc_ros.controllers.codegen import compile_c_library
 LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name('hpipm_direct.c')
 MODES = {'speed_abs': 0, 'speed': 1, 'balance': 2, 'robust': 3}
-#: HPIPM's return codes (hpipm_common.h).
-STATUS_MESSAGES = {0: 'SUCCESS', 1: 'MAX_ITER', 2: 'MIN_STEP', 3: 'NAN_SOL', 4: 'INCONS_EQ'}
+#: HPIPM's return codes (hpipm_common.h), and the binding's own refusals (negative).
+STATUS_MESSAGES = {0: 'SUCCESS', 1: 'MAX_ITER', 2: 'MIN_STEP', 3: 'NAN_SOL', 4: 'INCONS_EQ',
+                   -1: 'non-finite QP data', -2: 'crossed or NaN bounds'}
 #: Per-stage blocks, in the order of hd_create's stage offsets.
 BLOCKS = ('A', 'B', 'b', 'Q', 'S', 'R', 'lbx', 'ubx', 'lbu', 'ubu', 'C', 'D', 'lg', 'ug')
 
@@ -39,9 +41,10 @@ _libraries = {}
 
 
 def load_library(requested='auto'):
-    """The compiled ``hpipm_direct`` library (ctypes.CDLL) for the BLASFEO/HPIPM build
-    ``requested`` ('auto', 'x64-haswell', 'generic'; see :mod:`.hpipm_build`), or None if
-    it cannot be built. ``library.hpipm_build`` is the :class:`~.hpipm_build.HpipmBuild`
+    """The compiled ``hpipm_direct`` library (ctypes.CDLL), or None if it cannot be built.
+
+    ``requested``: the BLASFEO/HPIPM build, 'auto', 'x64-haswell' or 'generic' (see
+    :mod:`.hpipm_build`). ``library.hpipm_build`` is the :class:`~.hpipm_build.HpipmBuild`
     in use. A Haswell build that fails falls back to the generic one, with a log line.
     """
     if requested in _libraries:
@@ -247,7 +250,10 @@ class DirectHpipm:
         self._keep = arrays
 
     def solve(self):
-        """Solve the QP now in the linearization's outputs -> (success, iterations, message)."""
+        """Solve the QP now in the linearization's outputs -> (success, iterations, message).
+
+        Non-finite data or crossed bounds are refused before HPIPM (negative status).
+        """
         self._library.hd_solve(*self._arguments)
         status, iterations = int(self.info[0]), int(self.info[1])
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')

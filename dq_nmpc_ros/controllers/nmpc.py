@@ -77,9 +77,10 @@ class NmpcController:
         x_ne = ca.SX.sym('x_ne', NE_STATE_SIZE)
         x = ca.SX.sym('x', self.ocp.nx)
         self._from_ne = BufferedFunction(
-            ca.Function('from_ne', [x_ne], [self.ocp.from_ne_state(x_ne)]))
+            ca.Function('from_ne', [x_ne], [self.ocp.from_ne_state(x_ne)]), rebind_results=False)
         self._to_ne = BufferedFunction(
-            ca.Function('to_ne', [x], [self.ocp.to_ne_state(x)]).map(self.N + 1))
+            ca.Function('to_ne', [x], [self.ocp.to_ne_state(x)]).map(self.N + 1),
+            rebind_results=False)
         self.lbu, self.ubu = self.ocp.input_bounds()
         self.rate_limit = np.asarray(vehicle.body_rate_max_rad_s)
         self.reset()

@@ -12,7 +12,6 @@ the step with multipliers in CasADi's convention, ``H Δw + g + Aᵀ λ_a + λ_x
 """
 
 import dataclasses
-import math
 
 import casadi as ca
 import numpy as np
@@ -56,12 +55,18 @@ class _RetriedQp:
 
     primary = None
     retry = None
+    #: The primary's twin with HPIPM's own (tight) mu0 and tolerance, for full SQP (or None).
+    precise = None
     #: The BLASFEO build HPIPM runs on ('x64-haswell', 'generic'), or None (not HPIPM).
     blasfeo_build = None
 
-    def solve(self, out):
-        """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution."""
-        solution = self._solve(self.primary)
+    def solve(self, out, precise=False):
+        """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution.
+
+        ``precise``: use the tight twin (full SQP converges to its tolerance only on QPs
+        solved tighter than the RTI's hpipm_tol_comp).
+        """
+        solution = self._solve(self.precise if precise and self.precise else self.primary)
         if not solution.success and self.retry is not None:
             retried = self._solve(self.retry)
             retried.iterations += solution.iterations
@@ -82,16 +87,17 @@ class SparseQp(_RetriedQp):
         self.primary = BufferedFunction(self.solver, shared)
         if plugin == 'hpipm':
             self.blasfeo_build = 'generic'  # CasADi's own HPIPM
+            self.precise = BufferedFunction(self._conic(config, config.hpipm_mode, True), shared)
             if config.hpipm_mode != 'robust':
                 self.retry = BufferedFunction(self._conic(config, 'robust'), shared)
 
-    def _conic(self, config, hpipm_mode):
+    def _conic(self, config, hpipm_mode, precise=False):
         plugin, linearization = self.plugin, self.lin
         options = {'error_on_fail': False}
         if plugin == 'hpipm':
             options.update(linearization.structure())
             options['inf'] = config.qp_inf
-            hpipm = hpipm_options(config, hpipm_mode)
+            hpipm = hpipm_options(config, hpipm_mode, precise)
             if 'tol_comp' in hpipm:  # CasADi takes HPIPM's struct field name
                 hpipm['res_m_max'] = hpipm.pop('tol_comp')
             options['hpipm'] = {'mode': hpipm_mode, **hpipm}
@@ -101,7 +107,7 @@ class SparseQp(_RetriedQp):
         elif plugin == 'qrqp':
             options.update({'print_iter': False, 'print_header': False,
                             'max_iter': config.qp_max_iter * 20})
-        return ca.conic(f'qp_{plugin}_{hpipm_mode}', plugin, {
+        return ca.conic(f'qp_{plugin}_{hpipm_mode}{"_precise" if precise else ""}', plugin, {
             'h': linearization.sparsity_h, 'a': linearization.sparsity_a}, options)
 
     def _solve(self, call):
@@ -118,15 +124,15 @@ class SparseQp(_RetriedQp):
                           str(stats.get('return_status', stats.get('unified_return_status', ''))))
 
 
-def hpipm_options(config, mode):
+def hpipm_options(config, mode, precise=False):
     """HPIPM options beyond the mode ``mode`` (names of HPIPM's ``d_ocp_qp_ipm_arg_set``).
 
     comp_dual_sol_eq: the fast modes skip the equality multipliers otherwise, and the KKT
     residuals need them. mu0 and tol_comp (config.hpipm_mu0, hpipm_tol_comp) apply to the
-    fast modes; the 'robust' retry keeps HPIPM's own values (the conservative path).
+    fast modes; the 'robust' retry and the ``precise`` twin keep HPIPM's own values.
     """
     options = {'iter_max': config.qp_max_iter, 'comp_dual_sol_eq': 1}
-    if mode != 'robust':
+    if mode != 'robust' and not precise:
         options.update(mu0=config.hpipm_mu0, tol_comp=config.hpipm_tol_comp)
     return options
 
@@ -135,7 +141,7 @@ class DirectHpipmQp(_RetriedQp):
     """HPIPM through :mod:`.hpipm_direct`: the same QP, without CasADi's per-call set-up.
 
     Data CasADi's interface would refuse (non-finite numbers, crossed bounds) is refused
-    here before HPIPM sees it. 'robust' mode (the retry, or the primary if configured) runs
+    by the binding before HPIPM sees it. 'robust' mode (the retry, or the primary if configured) runs
     on the generic BLASFEO build: the Haswell build's HPIPM (a newer version) ends in
     MAX_ITER or MIN_STEP in robust mode on most recorded flight QPs that the generic one
     solves in 3 iterations.
@@ -145,29 +151,22 @@ class DirectHpipmQp(_RetriedQp):
         self.lin = linearization
         self.out = lin_outputs
 
-        def make(mode):
+        def make(mode, precise=False):
             chosen = library
             if mode == 'robust' and library.hpipm_build.name != 'generic':
                 chosen = hpipm_direct.load_library('generic') or library
             return hpipm_direct.DirectHpipm(chosen, linearization, lin_outputs, mode,
-                                            hpipm_options(config, mode), config.qp_inf)
+                                            hpipm_options(config, mode, precise),
+                                            config.qp_inf)
 
         self.primary = make(config.hpipm_mode)
+        self.precise = make(config.hpipm_mode, precise=True)
         self.blasfeo_build = self.primary.build.name
         if config.hpipm_mode != 'robust':
             self.retry = make('robust')
 
     def _solve(self, solver):
-        out = self.out
-        # A dot product is finite only if every entry is (or is huge): one cheap test per array.
-        with np.errstate(over='ignore', invalid='ignore'):
-            finite = all(math.isfinite(out[name] @ out[name])
-                         for name in ('H', 'g', 'A', 'lba', 'uba'))
-        if not finite:
-            return _failed(self.lin, 'non-finite QP data')
-        if not np.all(out['lbx'] <= out['ubx']):  # also false for NaN
-            return _failed(self.lin, 'crossed or NaN bounds')
-        success, iterations, message = solver.solve()
+        success, iterations, message = solver.solve()  # refuses non-finite or crossed data
         step = solver.step.copy()
         success = success and bool(np.all(np.isfinite(step)))
         return QpSolution(step, solver.lam_a.copy(), solver.lam_x.copy(), success, iterations,
@@ -214,8 +213,11 @@ class CondensedDaqp:
         offset[N * nz:] = x_offset
         return matrix, offset
 
-    def solve(self, out):
-        """Solve from the linearization's outputs (dict of nonzero arrays) -> QpSolution."""
+    def solve(self, out, precise=False):
+        """Solve from the linearization's outputs (dict of nonzero arrays) -> QpSolution.
+
+        ``precise`` is accepted for the interface; DAQP is always solved to its tolerance.
+        """
         lin = self.lin
         hessian = dense(lin.sparsity_h, out['H'])
         gradient = out['g']

@@ -61,7 +61,7 @@ class SqpSolver:
         self.config = config
         compile_code = config.compile if compile_code is None else compile_code
         self.lin = Linearization(ocp, compile_code=compile_code)
-        self.lin_call = BufferedFunction(self.lin.function)
+        self.lin_call = BufferedFunction(self.lin.function, rebind_results=False)
         self.qp = make_qp(self.lin, config, self.lin_call.outputs)
         inputs = self.lin_call.inputs
         inputs['bounds'][:] = self.lin.bounds_matrix().reshape(-1, order='F')
@@ -133,8 +133,10 @@ class SqpSolver:
         violation = np.sum(np.maximum(lba, 0.0)) + np.sum(np.maximum(-uba, 0.0))
         return float(out['cost'][0]) + penalty * violation
 
-    def iterate(self, x0, refs, stats, damping=0.0, line_search=False):
+    def iterate(self, x0, refs, stats, damping=0.0, line_search=False, precise=False):
         """One Gauss-Newton SQP iteration from the current iterate; updates ``stats``.
+
+        ``precise``: solve the QP to HPIPM's tight default tolerance (full SQP).
 
         Returns the QP solution and the linearization, or None for the QP if it failed.
         """
@@ -146,7 +148,7 @@ class SqpSolver:
         stats.cost = float(out['cost'][0])
         if damping > 0.0:
             out['H'][self._hessian_diagonal] += damping
-        solution = self.qp.solve(out)
+        solution = self.qp.solve(out, precise)
         stats.qp_ms += (time.perf_counter() - t1) * 1e3
         stats.qp_iterations += max(solution.iterations, 0)
         stats.sqp_iterations += 1
@@ -200,7 +202,7 @@ class SqpSolver:
         successes = 0
         self._merit_penalty = MERIT_PENALTY_MIN  # non-decreasing within one solve
         for _ in range(max_iterations):
-            solution, out = self.iterate(x0, refs, stats, damping, line_search)
+            solution, out = self.iterate(x0, refs, stats, damping, line_search, full_sqp)
             if solution is None or not np.all(np.isfinite(self.w)):
                 if solution is not None:
                     stats.status = STATUS_NONFINITE
