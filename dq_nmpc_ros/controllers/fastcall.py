@@ -15,9 +15,12 @@ class BufferedFunction:
     """A casadi.Function with persistent numpy input/output arrays."""
 
     def __init__(self, function, shared_inputs=None, rebind_results=True):
-        """``rebind_results``: bind the result arrays again before every call (needed for
+        """Bind ``function``'s inputs (``shared_inputs`` by name, else new) and outputs.
+
+        ``rebind_results``: bind the result arrays again before every call (needed for
         conic solvers, which drop them after an evaluation in CasADi 3.8; 7 µs for 12
-        outputs). Compiled (external) and SX functions keep them: pass False."""
+        outputs). Compiled (external) and SX functions keep them: pass False.
+        """
         self.function = function
         self._rebind = rebind_results
         self._buffer, self._trigger = function.buffer()

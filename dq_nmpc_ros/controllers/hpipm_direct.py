@@ -6,8 +6,8 @@ that set-up is a sixth of the QP time. :class:`DirectHpipm` builds a small C
 library (``hpipm_direct.c``, compiled once with the system compiler and cached
 like the linearization) against a BLASFEO/HPIPM build (the Haswell one when the
 CPU allows, else the CasADi wheel's generic one; :mod:`.hpipm_build`), creates
-HPIPM's objects once (x_0 as an eliminated equality, ``nbxe``), boxes only the bounded variables, and
-reads the linearization's output arrays in place. It solves the same QP as the
+HPIPM's objects once (x_0 as an eliminated equality, ``nbxe``), boxes only the
+bounded variables, and reads the linearization's output arrays in place. It solves the same QP as the
 conic interface and returns the multipliers in CasADi's convention; the tests
 compare the two on recorded QPs.
 
