@@ -142,9 +142,9 @@ class DirectHpipmQp(_RetriedQp):
 
     Data CasADi's interface would refuse (non-finite numbers, crossed bounds) is refused
     by the binding before HPIPM sees it. 'robust' mode (the retry, or the primary if
-    configured) runs on the generic BLASFEO build: the Haswell build's HPIPM (a newer version) ends in
-    MAX_ITER or MIN_STEP in robust mode on most recorded flight QPs that the generic one
-    solves in 3 iterations.
+    configured) runs on the generic BLASFEO build: the Haswell build's HPIPM (a newer
+    version) ends in MAX_ITER or MIN_STEP in robust mode on most recorded flight QPs that
+    the generic one solves in 3 iterations.
     """
 
     def __init__(self, linearization, config, lin_outputs, library):
