@@ -55,13 +55,16 @@ class ControlCommand:
 
 
 def _advance(rows, steps):
-    """Rows (K, n) sampled on a uniform grid, resampled ``steps`` (a float) grid steps later."""
+    """Rows (K, n) sampled on a uniform grid, resampled ``steps`` (a float) grid steps later.
+
+    Linear interpolation; past the last row it is held.
+    """
     count = len(rows)
     query = np.minimum(np.arange(count) + steps, count - 1)
-    lower = np.minimum(np.floor(query).astype(int), count - 1)
+    lower = query.astype(int)  # query >= 0: truncation is the floor
     upper = np.minimum(lower + 1, count - 1)
     fraction = (query - lower)[:, None]
-    return (1.0 - fraction) * rows[lower] + fraction * rows[upper]
+    return rows[lower] + fraction * (rows[upper] - rows[lower])
 
 
 class NmpcController:
@@ -180,9 +183,15 @@ class NmpcController:
         elapsed = time_s - self.last_time_s
         if not elapsed > 0.0:
             return
-        xs, us = self.solver.trajectory
-        self.solver.w = self.solver.lin.join(_advance(xs, elapsed / self.config.step_s),
-                                             _advance(us, elapsed / self.config.step_s))
+        # One interpolation over the (N+1, nx+nu) stage rows of w, the last row padded with the
+        # last input (held past the end, as the inputs are): the same as advancing the states
+        # and the inputs separately.
+        lin = self.solver.lin
+        stages = np.empty((lin.N + 1) * lin.nz)
+        stages[:lin.nw] = self.solver.w
+        stages[lin.nw:] = self.solver.w[lin.nw - lin.nz:lin.N * lin.nz]
+        advanced = _advance(stages.reshape(lin.N + 1, lin.nz), elapsed / self.config.step_s)
+        self.solver.w = advanced.reshape(-1)[:lin.nw].copy()
 
     def _large_error(self, x_ne, ref):
         position_error = np.linalg.norm(x_ne[0:3] - ref[0:3])

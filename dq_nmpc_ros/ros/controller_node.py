@@ -20,7 +20,11 @@ Behaviour:
   odometry subscription keeps only the newest message, so a message that arrives during a
   solve is replaced by the next one. A token bucket keeps the solve rate, averaged over
   50 ms, at most ``rate_cap_hz``. With ``trigger: timer`` a timer at ``timer_rate_hz``
-  solves with the latest odometry.
+  solves with the latest odometry if it is new since the last solve (else the tick is a
+  ``stale_tick``: no setpoint repeats a stamp); a tick delayed past the next one by the
+  scheduler is counted in ``missed_timer_ticks`` and never replayed.
+- **Publishing**: the setpoint (``cmd/rates_thrust``) first, into a reused message; then the
+  wrench and the bookkeeping; ``predicted_path`` from its own timer (the newest prediction).
 - **Before the first valid odometry** nothing is published. Until a reference arrives the
   node holds the first valid odometry's position and yaw, level and at rest.
 - **Odometry timeout**: no valid odometry for ``odom_timeout_s`` -> no setpoints (logged
@@ -77,9 +81,6 @@ from dq_nmpc_ros.vehicles import load_vehicle
 #: average rate over any such span stays <= rate_cap_hz, while solves lost to a busy CPU or
 #: jittery odometry can be made up right after.
 TOKEN_BUCKET_SPAN_S = 0.05
-#: Timer trigger: deadline checks per control period (see ControllerNode.__init__).
-TIMER_OVERSAMPLING = 3
-TIMER_CATCH_UP = 3
 #: Rate (Hz) of the odometry watchdog that logs timeouts.
 WATCHDOG_RATE_HZ = 20.0
 REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_order_stamp',
@@ -128,13 +129,17 @@ class ControllerNode(Node):
         self.create_subscription(PoseStamped, qos.TOPIC_REFERENCE_POSE, self._on_goal,
                                  qos.REFERENCE_SUBSCRIPTION_QOS)
         if cfg.trigger == 'timer':
-            # Deadline-based: a timer at TIMER_OVERSAMPLING x the rate checks the next deadline,
-            # so a tick delayed by the scheduler is made up at the next check (rclpy's own timer
-            # drops a late tick); at most TIMER_CATCH_UP periods are made up, one per check.
+            # A plain timer: rcl moves a late timer's next call to the next future period, so a
+            # tick the scheduler delayed past its successor is missed (counted), never replayed.
             self._control_period_s = 1.0 / cfg.timer_rate_hz
-            self._next_deadline = None
-            self.create_timer(self._control_period_s / TIMER_OVERSAMPLING,
-                              self._on_control_timer)
+            self._last_tick = None
+            self.create_timer(self._control_period_s, self._on_control_timer)
+        # Messages reused by the control path (filled in place: no allocation per step).
+        self._twist_msg = TwistStamped()
+        self._wrench_msg = WrenchStamped()
+        self._path_msg = Path()
+        self._path_timer = self.create_timer(1.0 / cfg.predicted_path_rate_hz,
+                                             self._on_path_timer)
         self.create_timer(1.0 / WATCHDOG_RATE_HZ, self._on_watchdog)
         self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics)
         self.get_logger().info(
@@ -179,14 +184,20 @@ class ControllerNode(Node):
                                    else self.config.rate_cap_hz)
         self._safe_logged = False
         self._last_command = None
-        self._last_path_mono = -math.inf
+        self._path_pending = None      # (predicted states, stamp_s) not yet published
+        self._last_solved_stamp = None
 
     def _apply_config(self, config):
         """Take a validated new config live (ValueError if it needs a rebuild)."""
         if config.nmpc != self.config.nmpc:
             self.controller.update_config(config.nmpc)
         self._mocap.cutoff_hz = config.mocap_filter_cutoff_hz
+        rate_changed = config.predicted_path_rate_hz != self.config.predicted_path_rate_hz
         self.config = config
+        if rate_changed:
+            self.destroy_timer(self._path_timer)
+            self._path_timer = self.create_timer(1.0 / config.predicted_path_rate_hz,
+                                                 self._on_path_timer)
 
     def _now_s(self):
         return self.get_clock().now().nanoseconds * 1e-9
@@ -357,17 +368,26 @@ class ControllerNode(Node):
         return time.monotonic() - self._last_valid_mono
 
     def _on_control_timer(self):
+        """One tick: solve with the latest odometry, if it is new.
+
+        Ticks the scheduler delayed past the next one are counted in ``missed_timer_ticks``
+        (rcl skips them; they are not replayed). A tick without new odometry since the last
+        solve is counted in ``stale_ticks`` and not solved: its setpoint would repeat the
+        last one's stamp.
+        """
         started = time.perf_counter()
-        if self._next_deadline is None:
-            self._next_deadline = started
-        if started < self._next_deadline:
-            return
-        self._next_deadline = max(self._next_deadline + self._control_period_s,
-                                  started - TIMER_CATCH_UP * self._control_period_s)
+        if self._last_tick is not None:
+            skipped = int((started - self._last_tick) / self._control_period_s + 0.5) - 1
+            if skipped > 0:
+                self.counts['missed_timer_ticks'] += skipped
+        self._last_tick = started
         if self._latest is None:
             return
         if self._odometry_age() > self.config.odom_timeout_s:
             self._declare_timeout()
+            return
+        if self._latest[0] == self._last_solved_stamp:
+            self.counts['stale_ticks'] += 1
             return
         self._control_step(started)
 
@@ -389,29 +409,37 @@ class ControllerNode(Node):
         """One solve and publish. ``started``: perf_counter of the trigger (default: receipt)."""
         stamp_s, state, received = self._latest
         started = received if started is None else started
+        self._last_solved_stamp = stamp_s
         command = self.controller.step(state, self._references(stamp_s), stamp_s)
-        values = np.concatenate([[command.thrust_n, command.collective_acceleration_m_s2],
-                                 command.body_rates_rad_s, command.torque_n_m])
-        if not np.all(np.isfinite(values)):  # the controller guarantees this; never publish NaN
-            self.counts['nonfinite_commands'] += 1
+        rates, torque = command.body_rates_rad_s, command.torque_n_m
+        if not all(map(math.isfinite, (command.thrust_n, command.collective_acceleration_m_s2,
+                                       rates[0], rates[1], rates[2], torque[0], torque[1],
+                                       torque[2]))):
+            self.counts['nonfinite_commands'] += 1  # guaranteed by the controller; never NaN
             return
+        # The setpoint first (the critical path ends at its publish); the rest after.
         # Setpoints carry the stamp of the odometry they were computed from (not now()): a
         # consumer can pair each command with its measurement (bag playback, latency) and
         # judge its age by the measurement's age.
         cfg = self.config
-        self.pub_rates.publish(conv.command_to_twist(command, stamp_s, cfg.body_frame))
-        if cfg.publish_wrench:
-            self.pub_wrench.publish(conv.command_to_wrench(command, stamp_s, cfg.body_frame))
+        self.pub_rates.publish(conv.command_to_twist(command, stamp_s, cfg.body_frame,
+                                                     self._twist_msg))
         published = time.perf_counter()
+        if cfg.publish_wrench:
+            self.pub_wrench.publish(conv.command_to_wrench(command, stamp_s, cfg.body_frame,
+                                                           self._wrench_msg))
         self._record(command, (published - received) * 1e3)
         self._check_deadline((published - started) * 1e3)
         if cfg.publish_predicted_path and command.predicted_states is not None:
-            mono = time.monotonic()
-            if mono - self._last_path_mono >= 1.0 / cfg.predicted_path_rate_hz:
-                self._last_path_mono = mono
-                self.pub_path.publish(conv.predicted_path(
-                    command.predicted_states, stamp_s, self.controller.config.step_s,
-                    cfg.world_frame))
+            self._path_pending = (command.predicted_states, stamp_s)
+
+    def _on_path_timer(self):
+        """The newest prediction on ``predicted_path`` (its own timer: off the control path)."""
+        pending, self._path_pending = self._path_pending, None
+        if pending is not None and self.config.publish_predicted_path:
+            self.pub_path.publish(conv.predicted_path(
+                pending[0], pending[1], self.controller.config.step_s, self.config.world_frame,
+                self._path_msg))
 
     def _check_deadline(self, step_ms):
         """Count a missed deadline (``step_ms``: trigger to publish, ms).
@@ -491,6 +519,8 @@ class ControllerNode(Node):
             'setpoints_published': self.counts['setpoints'],
             'target_rate_hz': self.target_rate_hz(),
             'missed_ticks': self.missed_ticks,
+            'missed_timer_ticks': self.counts['missed_timer_ticks'],
+            'stale_ticks': self.counts['stale_ticks'],
             'missed_deadlines': self.counts['missed_deadlines'],
             'nonfinite_commands': self.counts['nonfinite_commands'],
             'solve_ms_p50': _percentile(step_ms, 50),

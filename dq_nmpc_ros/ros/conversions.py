@@ -57,12 +57,18 @@ def stamp_to_seconds(stamp):
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
 
 
-def seconds_to_stamp(seconds):
-    """Float seconds (>= 0, finite) -> ``builtin_interfaces/Time``; ValueError otherwise."""
+def seconds_to_stamp(seconds, msg=None):
+    """Float seconds (>= 0, finite) -> ``builtin_interfaces/Time``; ValueError otherwise.
+
+    ``msg``: a Time to fill in place (no allocation) instead of a new one.
+    """
     if not math.isfinite(seconds) or seconds < 0.0:
         raise ValueError(f'a stamp needs finite seconds >= 0, got {seconds!r}')
     total = int(round(seconds * _NS))
-    return Time(sec=total // _NS, nanosec=total % _NS)
+    if msg is None:
+        return Time(sec=total // _NS, nanosec=total % _NS)
+    msg.sec, msg.nanosec = divmod(total, _NS)
+    return msg
 
 
 def seconds_to_duration(seconds):
@@ -124,14 +130,15 @@ def odometry_to_state(msg, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE):
     """
     time_s = stamp_to_seconds(msg.header.stamp)
     pose, twist = msg.pose.pose, msg.twist.twist
-    position = vector_from_ros(pose.position)
-    v_body = vector_from_ros(twist.linear)
-    omega = vector_from_ros(twist.angular)
-    for name, values in (('position', position), ('linear velocity', v_body),
-                         ('angular velocity', omega)):
-        reason = _finite(f'odometry {name}', values)
-        if reason:
-            return time_s, None, reason
+    p, linear, angular = pose.position, twist.linear, twist.angular
+    raw = (p.x, p.y, p.z, linear.x, linear.y, linear.z, angular.x, angular.y, angular.z)
+    position, v_body, omega = np.array(raw[0:3]), np.array(raw[3:6]), np.array(raw[6:9])
+    if not all(map(math.isfinite, raw)):  # one cheap test; the reason names the field
+        for name, values in (('position', position), ('linear velocity', v_body),
+                             ('angular velocity', omega)):
+            reason = _finite(f'odometry {name}', values)
+            if reason:
+                return time_s, None, reason
     rotation, reason = checked_quaternion(quaternion_from_ros(pose.orientation),
                                           quaternion_tolerance, 'odometry orientation')
     if rotation is None:
@@ -174,10 +181,13 @@ def pose_stamped_to_pose(msg, quaternion_tolerance=DEFAULT_QUATERNION_TOLERANCE)
     return time_s, position, rotation, ''
 
 
-def pose_to_pose_stamped(time_s, position, rotation, frame_id='world'):
-    """Position (3,) m and scalar-first rotation (4,) -> ``geometry_msgs/PoseStamped``."""
-    msg = PoseStamped()
-    msg.header.stamp = seconds_to_stamp(time_s)
+def pose_to_pose_stamped(time_s, position, rotation, frame_id='world', msg=None):
+    """Position (3,) m and scalar-first rotation (4,) -> ``geometry_msgs/PoseStamped``.
+
+    ``msg``: a PoseStamped to fill in place instead of a new one.
+    """
+    msg = PoseStamped() if msg is None else msg
+    seconds_to_stamp(time_s, msg.header.stamp)
     msg.header.frame_id = frame_id
     vector_to_ros(position, msg.pose.position)
     quaternion_to_ros(rotation, msg.pose.orientation)
@@ -297,10 +307,13 @@ def _trajectory_to_samples(msg, vehicle, tolerance, joint_name):
 
 
 # --- commands --------------------------------------------------------------------------------
-def command_to_twist(command, stamp_s, frame_id='base_link'):
-    """ControlCommand -> ``TwistStamped``: angular = body rates, linear.z = f/m (m/s²)."""
-    msg = TwistStamped()
-    msg.header.stamp = seconds_to_stamp(stamp_s)
+def command_to_twist(command, stamp_s, frame_id='base_link', msg=None):
+    """ControlCommand -> ``TwistStamped``: angular = body rates, linear.z = f/m (m/s²).
+
+    ``msg``: a TwistStamped to fill in place (the control loop reuses one) instead of a new one.
+    """
+    msg = TwistStamped() if msg is None else msg
+    seconds_to_stamp(stamp_s, msg.header.stamp)
     msg.header.frame_id = frame_id
     vector_to_ros(command.body_rates_rad_s, msg.twist.angular)
     msg.twist.linear.x = 0.0
@@ -309,10 +322,13 @@ def command_to_twist(command, stamp_s, frame_id='base_link'):
     return msg
 
 
-def command_to_wrench(command, stamp_s, frame_id='base_link'):
-    """ControlCommand -> ``WrenchStamped``: force.z = thrust (N), torque (N·m), body frame."""
-    msg = WrenchStamped()
-    msg.header.stamp = seconds_to_stamp(stamp_s)
+def command_to_wrench(command, stamp_s, frame_id='base_link', msg=None):
+    """ControlCommand -> ``WrenchStamped``: force.z = thrust (N), torque (N·m), body frame.
+
+    ``msg``: a WrenchStamped to fill in place instead of a new one.
+    """
+    msg = WrenchStamped() if msg is None else msg
+    seconds_to_stamp(stamp_s, msg.header.stamp)
     msg.header.frame_id = frame_id
     msg.wrench.force.z = float(command.thrust_n)
     vector_to_ros(command.torque_n_m, msg.wrench.torque)
@@ -342,14 +358,18 @@ def wrench_to_thrust_torque(msg):
     return thrust, torque, ''
 
 
-def predicted_path(states, stamp_s, step_s, frame_id='world'):
-    """Predicted states (K, 13) -> ``nav_msgs/Path``, pose k stamped ``stamp_s + k step_s``."""
+def predicted_path(states, stamp_s, step_s, frame_id='world', msg=None):
+    """Predicted states (K, 13) -> ``nav_msgs/Path``, pose k stamped ``stamp_s + k step_s``.
+
+    ``msg``: a Path to fill in place (its poses are reused when it has K of them).
+    """
     states = np.asarray(states, dtype=float)
-    msg = Path()
-    msg.header.stamp = seconds_to_stamp(stamp_s)
+    msg = Path() if msg is None else msg
+    seconds_to_stamp(stamp_s, msg.header.stamp)
     msg.header.frame_id = frame_id
-    msg.poses = [pose_to_pose_stamped(stamp_s + k * step_s, x[0:3], x[6:10], frame_id)
-                 for k, x in enumerate(states)]
+    reuse = list(msg.poses) if len(msg.poses) == len(states) else [None] * len(states)
+    msg.poses = [pose_to_pose_stamped(stamp_s + k * step_s, x[0:3], x[6:10], frame_id, pose)
+                 for k, (x, pose) in enumerate(zip(states, reuse))]
     return msg
 
 
