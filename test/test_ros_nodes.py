@@ -201,6 +201,13 @@ def test_timer_trigger_rate_and_odometry_pause(ros_domain_env, tmp_path):
         outage = log[:log.index('odometry resumed')]
         assert outage.count('odometry timeout') == 1, log  # logged once for the outage
         print(f'setpoints stopped {silent_after * 1e3:.0f} ms after the pause')
+        # No tick is solved twice on the same odometry (before the timeout of the pause, ticks
+        # without new odometry are stale ticks, not repeated setpoints).
+        stamps = [conv.stamp_to_seconds(m.header.stamp) for _, m in cmds]
+        assert len(set(stamps)) == len(stamps), f'{len(stamps) - len(set(stamps))} repeated'
+        probe.wait_for(lambda: len(diagnostics) and int(latest_diagnostics(diagnostics).get(
+            'stale_ticks', 0)) > 0, 3.0, 'stale ticks counted in the diagnostics')
+        assert 'missed_timer_ticks' in latest_diagnostics(diagnostics)
         codes = group.stop_all()
     assert set(codes.values()) == {0}, codes
     starved = machine.starved(measured_stamps)

@@ -20,9 +20,10 @@ Behaviour:
   odometry subscription keeps only the newest message, so a message that arrives during a
   solve is replaced by the next one. A token bucket keeps the solve rate, averaged over
   50 ms, at most ``rate_cap_hz``. With ``trigger: timer`` a timer at ``timer_rate_hz``
-  solves with the latest odometry if it is new since the last solve (else the tick is a
-  ``stale_tick``: no setpoint repeats a stamp); a tick delayed past the next one by the
-  scheduler is counted in ``missed_timer_ticks`` and never replayed.
+  solves with the latest odometry if it is new since the last solve (else the tick waits for
+  the next odometry until the next tick, then counts as a ``stale_tick``: no setpoint repeats
+  a stamp); a tick delayed past the next one by the scheduler is counted in
+  ``missed_timer_ticks`` and never replayed.
 - **Publishing**: the setpoint (``cmd/rates_thrust``) first, into a reused message; then the
   wrench and the bookkeeping; ``predicted_path`` from its own timer (the newest prediction).
 - **Before the first valid odometry** nothing is published. Until a reference arrives the
@@ -186,6 +187,7 @@ class ControllerNode(Node):
         self._last_command = None
         self._path_pending = None      # (predicted states, stamp_s) not yet published
         self._last_solved_stamp = None
+        self._tick_pending = False     # timer mode: a tick waiting for new odometry
 
     def _apply_config(self, config):
         """Take a validated new config live (ValueError if it needs a rebuild)."""
@@ -295,6 +297,9 @@ class ControllerNode(Node):
                                    f'{" (warm start reset)" if reset else ""}')
         if self.config.trigger == 'odometry' and self._rate_cap_allows():
             self._control_step()
+        elif self._tick_pending:  # timer mode: a tick that waited for this odometry
+            self._tick_pending = False
+            self._control_step()
 
     def _hold_references(self, state):
         yaw = yaw_of(state[6:10])
@@ -368,12 +373,12 @@ class ControllerNode(Node):
         return time.monotonic() - self._last_valid_mono
 
     def _on_control_timer(self):
-        """One tick: solve with the latest odometry, if it is new.
+        """One tick: solve with the latest odometry, if it is new since the last solve.
 
+        A tick without new odometry waits for it until the next tick (the odometry callback
+        serves it), else it is counted in ``stale_ticks``: a setpoint never repeats a stamp.
         Ticks the scheduler delayed past the next one are counted in ``missed_timer_ticks``
-        (rcl skips them; they are not replayed). A tick without new odometry since the last
-        solve is counted in ``stale_ticks`` and not solved: its setpoint would repeat the
-        last one's stamp.
+        (rcl skips them; they are not replayed).
         """
         started = time.perf_counter()
         if self._last_tick is not None:
@@ -381,13 +386,16 @@ class ControllerNode(Node):
             if skipped > 0:
                 self.counts['missed_timer_ticks'] += skipped
         self._last_tick = started
+        if self._tick_pending:
+            self.counts['stale_ticks'] += 1
+            self._tick_pending = False
         if self._latest is None:
             return
         if self._odometry_age() > self.config.odom_timeout_s:
             self._declare_timeout()
             return
         if self._latest[0] == self._last_solved_stamp:
-            self.counts['stale_ticks'] += 1
+            self._tick_pending = True
             return
         self._control_step(started)
 
