@@ -106,13 +106,15 @@ class NmpcController:
         self.config = config
 
     # --- the control step -----------------------------------------------------------------
-    def step(self, x_ne, refs, time_s=None):
+    def step(self, x_ne, refs, time_s=None, predict=True):
         """Solve for the command.
 
         ``x_ne`` (13,): measured ``(p, v, r, ω)``, world ENU / body FLU.
         ``refs`` (N+1, 17): stage references at ``time_s + stage_times_s``
         (see :func:`~.ocp.pack_reference`). ``time_s``: the state's time, used to
-        shift the warm start; None means no shift.
+        shift the warm start; None means no shift. ``predict``: fill the command's
+        ``predicted_states`` (False saves the conversion; :meth:`predicted_states` gives them
+        until the next step).
         """
         x_ne = self._valid_state(x_ne)
         refs = self._valid_reference(refs)
@@ -121,7 +123,7 @@ class NmpcController:
             if self.solver.w is not None:
                 self._shift(time_s)
                 self.last_time_s = time_s if time_s is not None else self.last_time_s
-            return self._fallback(SolveStats(status=status), x_ne)
+            return self._fallback(SolveStats(status=status), x_ne, predict)
         x0 = self.to_ocp_state(x_ne)
         solver = self.solver
         iterations = 1
@@ -136,9 +138,9 @@ class NmpcController:
         self.last_time_s = time_s
         stats = solver.solve(x0, refs.T, max_iterations=iterations)
         if stats.status != STATUS_OK:
-            return self._fallback(stats, x_ne)
+            return self._fallback(stats, x_ne, predict)
         self.failures = 0
-        return self._command(stats)
+        return self._command(stats, predict=predict)
 
     def to_ocp_state(self, x_ne):
         """Measured Newton-Euler state (13,) -> this controller's OCP state (nx,), a copy."""
@@ -206,7 +208,7 @@ class NmpcController:
         self._to_ne.inputs['i0'][:] = xs.reshape(-1)
         return self._to_ne()['o0'].reshape(self.N + 1, -1).copy()
 
-    def _command(self, stats, safe=False):
+    def _command(self, stats, safe=False, predict=True):
         xs, us = self.solver.trajectory
         u0 = np.clip(us[0], self.lbu, self.ubu)
         rates = np.clip(xs[1][self.ocp.body_rates_slice], -self.rate_limit, self.rate_limit)
@@ -214,14 +216,14 @@ class NmpcController:
             status=stats.status, thrust_n=float(u0[0]), torque_n_m=u0[1:4].copy(),
             body_rates_rad_s=rates.copy(),
             collective_acceleration_m_s2=float(u0[0]) / self.vehicle.mass_kg, safe=safe,
-            stats=stats, predicted_states=self.predicted_states())
+            stats=stats, predicted_states=self.predicted_states() if predict else None)
         self.last_command = command
         return command
 
-    def _fallback(self, stats, x_ne):
+    def _fallback(self, stats, x_ne, predict=True):
         self.failures += 1
         if self.failures < self.config.max_consecutive_failures and self.solver.w is not None:
-            return self._command(stats)
+            return self._command(stats, predict=predict)
         return self.safe_command(stats, x_ne)
 
     def safe_command(self, stats, x_ne=None):

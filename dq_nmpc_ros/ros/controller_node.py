@@ -185,7 +185,7 @@ class ControllerNode(Node):
                                    else self.config.rate_cap_hz)
         self._safe_logged = False
         self._last_command = None
-        self._path_pending = None      # (predicted states, stamp_s) not yet published
+        self._path_pending = None      # stamp (s) of a prediction not yet published
         self._last_solved_stamp = None
         self._tick_pending = False     # timer mode: a tick waiting for new odometry
 
@@ -418,7 +418,8 @@ class ControllerNode(Node):
         stamp_s, state, received = self._latest
         started = received if started is None else started
         self._last_solved_stamp = stamp_s
-        command = self.controller.step(state, self._references(stamp_s), stamp_s)
+        # The prediction is converted only when the path timer publishes it.
+        command = self.controller.step(state, self._references(stamp_s), stamp_s, predict=False)
         rates, torque = command.body_rates_rad_s, command.torque_n_m
         if not all(map(math.isfinite, (command.thrust_n, command.collective_acceleration_m_s2,
                                        rates[0], rates[1], rates[2], torque[0], torque[1],
@@ -438,16 +439,20 @@ class ControllerNode(Node):
                                                            self._wrench_msg))
         self._record(command, (published - received) * 1e3)
         self._check_deadline((published - started) * 1e3)
-        if cfg.publish_predicted_path and command.predicted_states is not None:
-            self._path_pending = (command.predicted_states, stamp_s)
+        # The safe command has no prediction; else the iterate stays until the next step.
+        self._path_pending = None if command.safe else stamp_s
 
     def _on_path_timer(self):
-        """The newest prediction on ``predicted_path`` (its own timer: off the control path)."""
-        pending, self._path_pending = self._path_pending, None
-        if pending is not None and self.config.publish_predicted_path:
+        """The newest prediction on ``predicted_path`` (its own timer: off the control path).
+
+        The controller's iterate is the last step's solution: callbacks never overlap.
+        """
+        stamp_s, self._path_pending = self._path_pending, None
+        if stamp_s is not None and self.config.publish_predicted_path and \
+                self.controller.solver.w is not None:  # (None after a warm-start reset)
             self.pub_path.publish(conv.predicted_path(
-                pending[0], pending[1], self.controller.config.step_s, self.config.world_frame,
-                self._path_msg))
+                self.controller.predicted_states(), stamp_s, self.controller.config.step_s,
+                self.config.world_frame, self._path_msg))
 
     def _check_deadline(self, step_ms):
         """Count a missed deadline (``step_ms``: trigger to publish, ms).
