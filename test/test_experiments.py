@@ -53,6 +53,12 @@ def test_solve_time_keys_and_order(tmp_path):
     # The parts of a step cannot take longer than the step.
     assert out['linearization_ms']['p50'] + out['qp_ms']['p50'] <= s['max']
     assert isinstance(out['cpu'], str) and out['cpu']
+    iterations = out['hpipm_iterations']
+    assert 1 <= iterations['p50'] <= iterations['max'] <= 50
+    assert out['blasfeo_build'] in ('x64-haswell', 'generic') and out['blasfeo_reason']
+    generic = _run(tmp_path, ['solve-time', '--controller', 'baseline', '--steps', '20',
+                              '--warmup', '5', '--hpipm-build', 'generic'])
+    assert generic['blasfeo_build'] == 'generic' and generic['blasfeo_reason'] == 'requested'
 
 
 def test_regulation_in_a_process_pool(tmp_path):

@@ -1,6 +1,5 @@
 """scripts/fetch_fast_hpipm.py: the soname rename and the never-failing download."""
 
-import ctypes
 import importlib.util
 import os
 import shutil
@@ -28,7 +27,11 @@ def test_rename_sonames_gives_a_loadable_library_with_the_new_name(tmp_path):
     assert len(data) == original.stat().st_size
     assert b'\0libdqhpm.so\0' in data and b'\0libhpipm.so\0' not in data
     renamed.write_bytes(data)
-    assert ctypes.CDLL(str(renamed)).forty_two() == 42
+    # Loaded in a child: in this process its soname would shadow the real libdqhpm.so.
+    check = subprocess.run([sys.executable, '-c', 'import ctypes, sys; print(ctypes.CDLL('
+                            'sys.argv[1]).forty_two())', str(renamed)],
+                           capture_output=True, text=True, timeout=60, check=False)
+    assert check.stdout.strip() == '42', check.stderr
     with pytest.raises(ValueError, match='ELF'):
         fetch.rename_sonames(b'not an elf file at all')
 
