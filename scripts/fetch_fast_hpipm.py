@@ -7,7 +7,8 @@ wheel carries no licence files: BLASFEO's and HPIPM's BSD-2-Clause notice is in 
 which are extracted with the libraries; ``blasfeo_target.h`` states TARGET_X64_INTEL_HASWELL).
 It must NOT be installed: it vendors its own casadi and would overwrite CasADi. This script
 downloads it (``pip download --no-deps``, pinned version, checked hash) into a cache folder
-and extracts only ``libblasfeo.so``, ``libhpipm.so`` and their headers into ``<venv>/opt/dq_nmpc_ros/hpipm-x64-haswell``.
+and extracts only ``libblasfeo.so``, ``libhpipm.so`` and their headers into
+``<venv>/opt/dq_nmpc_ros/hpipm-x64-haswell``.
 
 Both libraries' sonames are renamed (``libdqblasf.so``, ``libdqhpm.so``, same length, in
 place in ``.dynstr``): the CasADi wheel's HPIPM also calls itself ``libhpipm.so``, and the
