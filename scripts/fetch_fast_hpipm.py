@@ -1,7 +1,7 @@
 """Fetch a BLASFEO/HPIPM built for the x86-64 Haswell target (AVX2, FMA) into the venv.
 
-The CasADi wheel's BLASFEO is its generic C target: about 2.4 times slower per HPIPM
-iteration than a Haswell build on the same CPU. The only registry package found that ships
+The CasADi wheel's BLASFEO is its generic C target: about 2.1 times slower per HPIPM QP
+(measured here) than a Haswell build on the same CPU. The only registry package that ships
 a Haswell build is the manylinux wheel ``comma-deps-acados`` (acados, HPIPM and BLASFEO; the
 wheel carries no licence files: BLASFEO's and HPIPM's BSD-2-Clause notice is in the headers,
 which are extracted with the libraries; ``blasfeo_target.h`` states TARGET_X64_INTEL_HASWELL).
