@@ -45,6 +45,8 @@ controller:
       unit_norm_weight: 10.0
       unit_norm_band: 0.001
       bound_body_rates: true
+      body_rate_slack_l1: 0.0       # soft body-rate bounds: slack penalty l1 |s| + l2 s^2/2
+      body_rate_slack_l2: 0.0       #   (either > 0; direct HPIPM only; 0, 0 = hard bounds)
       start_sqp_position_m: 1.0
       start_sqp_angle_rad: 1.0
       recovery_sqp_iterations: 10

@@ -193,3 +193,47 @@ def test_haswell_and_generic_builds_give_the_same_solutions(name):
         assert _relative(lam_a_h, lam_a_g) < 1e-4 and _relative(lam_x_h, lam_x_g) < 1e-4
     assert len(step_errors) >= 40
     assert np.median(step_errors) < 1e-10
+
+
+SOFT_BUILDS = ['generic'] + ([] if HASWELL_REASON else ['x64-haswell'])
+
+
+@pytest.mark.parametrize('build', SOFT_BUILDS)
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_soft_body_rate_bounds_keep_an_infeasible_qp_solvable(library, build, name):
+    """Roll rate 30 rad/s: the torque limit cannot bring it under 10 rad/s by node 1, so the
+    hard-bounded QP has no solution; with slacks it has, and the rate bound is exceeded only
+    as far as the dynamics force. Where no bound is active the soft QP is the hard one."""
+    from dq_nmpc_ros.controllers.ocp import hover_reference
+    refs = hover_reference([0.0, 0.0, 1.0], count=21).T
+    results = {}
+    for soft in ((0.0, 0.0), (100.0, 10.0)):
+        config = ControllerConfig(controller_type=name, hpipm_build=build,
+                                  body_rate_slack_l1=soft[0], body_rate_slack_l2=soft[1])
+        controller = NmpcController(config, VEHICLE)
+        assert isinstance(controller.solver.qp, DirectHpipmQp)
+        assert controller.solver.qp.blasfeo_build == build
+        for rate in (30.0, 1.0):
+            x0 = controller.to_ocp_state(np.concatenate(
+                [[0.0, 0.0, 1.0], np.zeros(3), [1.0, 0.0, 0.0, 0.0], [rate, 0.0, 0.0]]))
+            controller.solver.initialize(x0)
+            stats = controller.solver.solve(x0, refs, max_iterations=1)
+            xs, _ = controller.solver.trajectory
+            results[soft, rate] = stats.status, xs[1][controller.ocp.body_rates_slice].copy()
+    assert results[(0.0, 0.0), 30.0][0] == 'qp_failed'
+    status, rates = results[(100.0, 10.0), 30.0]
+    assert status == 'ok'
+    assert 10.5 < rates[0] < 30.0  # beyond the 10 rad/s bound, as the torque limit forces
+    hard, soft = results[(0.0, 0.0), 1.0], results[(100.0, 10.0), 1.0]
+    assert hard[0] == soft[0] == 'ok'
+    np.testing.assert_allclose(soft[1], hard[1], atol=1e-6)
+
+
+def test_soft_body_rate_bounds_through_casadi_are_hard_and_say_so(caplog):
+    config = ControllerConfig(hpipm_interface='casadi', body_rate_slack_l1=100.0)
+    with caplog.at_level('WARNING'):
+        controller = NmpcController(config, VEHICLE)
+    assert type(controller.solver.qp) is SparseQp
+    assert 'soft body-rate bounds need the direct HPIPM binding' in caplog.text
+    with pytest.raises(ValueError, match='body_rate_slack_l1'):
+        ControllerConfig(body_rate_slack_l1=-1.0)

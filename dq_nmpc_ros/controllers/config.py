@@ -11,7 +11,8 @@ HPIPM_BUILDS = ('auto', 'x64-haswell', 'generic')
 #: ControllerConfig fields that shape the built (and compiled) problem: fixed at run time.
 REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
                   'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build', 'hpipm_mu0',
-                  'hpipm_tol_comp', 'qp_max_iter', 'qp_inf',
+                  'hpipm_tol_comp', 'body_rate_slack_l1', 'body_rate_slack_l2', 'qp_max_iter',
+                  'qp_inf',
                   'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
 
@@ -136,6 +137,13 @@ class ControllerConfig(ConfigBase):
     unit_norm_band: float = 1.0e-3
     #: Bound the predicted body rates by the vehicle's body_rate_max_rad_s.
     bound_body_rates: bool = True
+    #: Soft body-rate bounds (either > 0): a slack s per bound at stages 1..N, penalized by
+    #: l1 |s| + l2 s² / 2 (as acados' idxsbx with zl/Zl), so a state whose rates the torque
+    #: limits cannot bring inside the bounds in one stage still has a QP solution. Only the
+    #: direct HPIPM binding (native soft constraints); CasADi's interface keeps them hard
+    #: (logged). 0, 0: hard bounds.
+    body_rate_slack_l1: float = 0.0
+    body_rate_slack_l2: float = 0.0
     #: Full SQP from the current guess whenever the position error exceeds this (m) or the
     #: attitude error exceeds start_sqp_angle_rad; RTI alone diverges from large errors.
     start_sqp_position_m: float = 1.0
@@ -178,6 +186,11 @@ class ControllerConfig(ConfigBase):
         require(self.hpipm_mu0 > 0.0 and self.hpipm_tol_comp > 0.0,
                 f'hpipm_mu0 and hpipm_tol_comp must be positive, got {self.hpipm_mu0}, '
                 f'{self.hpipm_tol_comp}')
+        require_finite('body_rate_slack_l1', self.body_rate_slack_l1)
+        require_finite('body_rate_slack_l2', self.body_rate_slack_l2)
+        require(self.body_rate_slack_l1 >= 0.0 and self.body_rate_slack_l2 >= 0.0,
+                f'body_rate_slack_l1 and body_rate_slack_l2 must be >= 0, got '
+                f'{self.body_rate_slack_l1}, {self.body_rate_slack_l2}')
         require(self.qp_inf >= 1.0, f'qp_inf must be >= 1, got {self.qp_inf}')
         require(1 <= self.sqp_max_iter <= 10000,
                 f'sqp_max_iter must be in [1, 10000], got {self.sqp_max_iter}')

@@ -46,6 +46,8 @@ static void *take(char **cursor, size_t bytes) {
 }
 
 /* dims: N, nw, na, nnz_h, nnz_a, data_size; stage arrays of length N+1.
+ * soft_l1, soft_l2 > 0 (either): the state boxes of stages 1..N (the body rates) are soft,
+ * with slacks penalized by soft_l1 |s| + soft_l2 s^2 / 2 (HPIPM's zl/zu and Zl/Zu).
  * stage_offsets: for each stage the data offsets of A B b Q S R lbx ubx lbu ubu C D lg ug
  * (14 per stage). Returns NULL when memory is short. */
 hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *nbx,
@@ -56,7 +58,8 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                      const int *x_offset, const int *u_offset, const int *gap_row,
                      const int *general_row, const int *box_x, const int *box_u,
                      int mode, int n_options, const char *const *option_names,
-                     const double *option_values, double inf) {
+                     const double *option_values, double inf, double soft_l1,
+                     double soft_l2) {
     int N = dims[0], k, i, total_nbx = 0, total_nbu = 0;
     size_t data_size = (size_t)dims[5];
     hd_solver *s = calloc(1, sizeof(hd_solver));
@@ -102,13 +105,17 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     }
 
     d_ocp_qp_dim_create(N, &s->dim, dim_memory);
+    int soft = soft_l1 > 0.0 || soft_l2 > 0.0;
     for (k = 0; k <= N; ++k) {  /* field setters: unambiguous across HPIPM versions */
         d_ocp_qp_dim_set_nx(k, nx[k], &s->dim);
         d_ocp_qp_dim_set_nu(k, nu[k], &s->dim);
         d_ocp_qp_dim_set_nbx(k, nbx[k], &s->dim);
         d_ocp_qp_dim_set_nbu(k, nbu[k], &s->dim);
         d_ocp_qp_dim_set_ng(k, ng[k], &s->dim);
-        d_ocp_qp_dim_set_ns(k, 0, &s->dim);
+        d_ocp_qp_dim_set_ns(k, soft && k > 0 ? nbx[k] : 0, &s->dim);
+#ifdef HD_HPIPM_NSBX  /* newer HPIPM: soft state boxes are counted by type */
+        d_ocp_qp_dim_set_nsbx(k, soft && k > 0 ? nbx[k] : 0, &s->dim);
+#endif
     }
     /* x_0 is fixed: its box is an equality that HPIPM eliminates (no barrier terms on a
      * zero-width box), as acados does. */
@@ -125,6 +132,32 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
         if (nbu[k]) d_ocp_qp_set_idxbu(k, s->idxbu[k], &s->qp);
     }
     if (nbx[0]) d_ocp_qp_set_idxbxe(0, s->idxbx[0], &s->qp);  /* idxbx[0] = 0..nx-1 */
+    if (soft) {
+        int max_nbx = 0;
+        for (k = 1; k <= N; ++k) max_nbx = nbx[k] > max_nbx ? nbx[k] : max_nbx;
+        int *idxs = calloc((size_t)max_nbx + 1, sizeof(int));
+        double *l1 = calloc((size_t)max_nbx + 1, sizeof(double));
+        double *l2 = calloc((size_t)max_nbx + 1, sizeof(double));
+        double *zero = calloc((size_t)max_nbx + 1, sizeof(double));
+        if (!idxs || !l1 || !l2 || !zero) {
+            free(idxs); free(l1); free(l2); free(zero); free(s->memory); free(block); free(s);
+            return NULL;
+        }
+        for (i = 0; i < max_nbx; ++i) { l1[i] = soft_l1; l2[i] = soft_l2; }
+        for (k = 1; k <= N; ++k) {
+            if (!nbx[k]) continue;
+            /* constraint order within a stage: the input boxes, then the state boxes */
+            for (i = 0; i < nbx[k]; ++i) idxs[i] = nbu[k] + i;
+            d_ocp_qp_set_idxs(k, idxs, &s->qp);
+            d_ocp_qp_set_Zl(k, l2, &s->qp);
+            d_ocp_qp_set_Zu(k, l2, &s->qp);
+            d_ocp_qp_set_zl(k, l1, &s->qp);
+            d_ocp_qp_set_zu(k, l1, &s->qp);
+            d_ocp_qp_set_lls(k, zero, &s->qp);
+            d_ocp_qp_set_lus(k, zero, &s->qp);
+        }
+        free(idxs); free(l1); free(l2); free(zero);
+    }
     d_ocp_qp_sol_create(&s->dim, &s->sol, take(&cursor, sol_size));
     d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, take(&cursor, arg_size));
     d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &s->arg);

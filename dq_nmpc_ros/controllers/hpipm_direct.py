@@ -68,7 +68,8 @@ def _build(build):
                     build.include_dirs[0])
         return None
     text = SOURCE.read_text()
-    flags = ['-O2', *build.compile_flags()]
+    flags = ['-O2', *build.compile_flags(), *(['-DHD_HPIPM_NSBX'] if build.name != 'generic'
+                                              else [])]
     key = hashlib.sha256('\n'.join([text, ca.__version__, *flags]).encode()).hexdigest()[:20]
     path = compile_c_library(f'hpipm_direct_{key}', text, flags)
     if path is None:
@@ -81,6 +82,7 @@ def _build(build):
     library.hd_create.restype = ctypes.c_void_p
     library.hd_create.argtypes = ([_INT_P] * 22 + [ctypes.c_int, ctypes.c_int,
                                                    ctypes.POINTER(ctypes.c_char_p), _DOUBLE_P,
+                                                   ctypes.c_double, ctypes.c_double,
                                                    ctypes.c_double])
     library.hd_free.argtypes = [ctypes.c_void_p]
     library.hd_free.restype = None
@@ -216,7 +218,8 @@ class DirectHpipm:
     arrays it owns (overwritten by the next solve).
     """
 
-    def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf):
+    def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf,
+                 soft_rates=(0.0, 0.0)):
         self._library = library
         self.build = library.hpipm_build
         layout = _Layout(linearization)
@@ -232,7 +235,8 @@ class DirectHpipm:
             layout.map_lb, layout.map_ub, layout.x_offset, layout.u_offset, layout.gap_row,
             layout.general_row, layout.box_x, layout.box_u, MODES[mode], len(options),
             (ctypes.c_char_p * max(len(options), 1))(*[name.encode() for name in options]),
-            np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf))
+            np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf),
+            float(soft_rates[0]), float(soft_rates[1]))
         if not handle:
             raise MemoryError('hpipm_direct: out of memory creating the solver')
         self._handle = ctypes.c_void_p(handle)

@@ -13,12 +13,15 @@ the step with multipliers in CasADi's convention, ``H Δw + g + Aᵀ λ_a + λ_x
 
 import dataclasses
 
+import logging
+
 import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.controllers import hpipm_direct
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 
+LOG = logging.getLogger(__name__)
 #: QP inputs that are outputs of the linearization (same arrays, no copies).
 SHARED = {'h': 'H', 'g': 'g', 'a': 'A', 'lba': 'lba', 'uba': 'uba', 'lbx': 'lbx', 'ubx': 'ubx'}
 
@@ -157,7 +160,9 @@ class DirectHpipmQp(_RetriedQp):
                 chosen = hpipm_direct.load_library('generic') or library
             return hpipm_direct.DirectHpipm(chosen, linearization, lin_outputs, mode,
                                             hpipm_options(config, mode, precise),
-                                            config.qp_inf)
+                                            config.qp_inf, soft_rates)
+
+        soft_rates = (config.body_rate_slack_l1, config.body_rate_slack_l2)
 
         self.primary = make(config.hpipm_mode)
         self.precise = make(config.hpipm_mode, precise=True)
@@ -290,6 +295,15 @@ class CondensedDaqp:
 
 def make_qp(linearization, config, lin_outputs):
     """The QP back end named by ``config.qp_solver``, reading ``lin_outputs`` in place."""
+    backend = _make_qp(linearization, config, lin_outputs)
+    if (config.body_rate_slack_l1 > 0.0 or config.body_rate_slack_l2 > 0.0) and \
+            not isinstance(backend, DirectHpipmQp):
+        LOG.warning('soft body-rate bounds need the direct HPIPM binding; %s keeps them hard',
+                    type(backend).__name__)
+    return backend
+
+
+def _make_qp(linearization, config, lin_outputs):
     if config.qp_solver == 'daqp':
         return CondensedDaqp(linearization, config)
     if config.qp_solver == 'hpipm' and config.hpipm_interface == 'direct':
