@@ -12,10 +12,10 @@ import sys
 import numpy as np
 import pytest
 
-from dq_nmpc_ros.controllers import hpipm_direct
+from dq_nmpc_ros.controllers import hpipm_build, hpipm_direct
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.nmpc import NmpcController
-from dq_nmpc_ros.controllers.qp import DirectHpipmQp, SparseQp
+from dq_nmpc_ros.controllers.qp import DirectHpipmQp, SparseQp, hpipm_options
 from dq_nmpc_ros.simulation import Plant, PlantConfig
 from dq_nmpc_ros.simulation.closed_loop import references_from_samples, sample_reference
 from dq_nmpc_ros.trajectories.sources import paper_trajectory
@@ -150,3 +150,98 @@ def test_falls_back_to_casadi_without_a_compiler(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert 'status ok' in result.stdout
     assert 'no C compiler found for hpipm_direct' in result.stderr
+
+
+def test_build_selection_and_its_reasons(tmp_path, monkeypatch):
+    assert 'aarch64' in hpipm_build.why_not_haswell('aarch64', {'avx2', 'fma'})
+    reason = hpipm_build.why_not_haswell('x86_64', {'pni', 'avx', 'sse4_2'})
+    assert 'lacks avx2, fma' in reason
+    monkeypatch.setenv(hpipm_build.HASWELL_DIR_ENV, str(tmp_path))
+    reason = hpipm_build.why_not_haswell('x86_64', set(hpipm_build.HASWELL_FLAGS))
+    assert 'not installed' in reason and str(tmp_path) in reason
+    chosen = hpipm_build.select('auto')
+    assert chosen.name == 'generic' and 'not installed' in chosen.reason
+    assert hpipm_build.select('generic').reason == 'requested'
+
+
+HASWELL_REASON = hpipm_build.why_not_haswell()
+
+
+@pytest.mark.skipif(bool(HASWELL_REASON), reason=f'no Haswell build here: {HASWELL_REASON}')
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_haswell_and_generic_builds_give_the_same_solutions(name):
+    """The same flight QPs on both builds (two HPIPM versions, two BLASFEO targets).
+
+    Both run the same iterations; only the kernels' rounding differs (FMA, blocking), and the
+    interior point stops at tol_comp = 1e-6, so a difference at the stopping point can reach
+    the QP's own accuracy. Tolerances (relative): step 1e-6 (measured: median 1e-14, max
+    3e-8), its median 1e-10; multipliers 1e-4 (the x_0 ones, an eliminated equality
+    recovered after the interior point differently by the two versions, measured 7e-6).
+    """
+    libraries = {build: hpipm_direct.load_library(build) for build in ('generic', 'x64-haswell')}
+    assert {b: lib.hpipm_build.name for b, lib in libraries.items()} == {
+        'generic': 'generic', 'x64-haswell': 'x64-haswell'}
+    config = ControllerConfig(controller_type=name)
+    options = hpipm_options(config, config.hpipm_mode)
+    step_errors = []
+    for controller in _flown_qps(config, 'lissajous', 300):
+        solver = controller.solver
+        out = solver.lin_call.outputs
+        solutions = []
+        for library in libraries.values():
+            qp = hpipm_direct.DirectHpipm(library, solver.lin, out, config.hpipm_mode, options,
+                                          config.qp_inf)
+            success, iterations, message = qp.solve()
+            assert success, message
+            solutions.append((qp.step.copy(), qp.lam_a.copy(), qp.lam_x.copy(), iterations))
+        (step_g, lam_a_g, lam_x_g, it_g), (step_h, lam_a_h, lam_x_h, it_h) = solutions
+        assert it_g == it_h
+        step_errors.append(_relative(step_h, step_g))
+        assert step_errors[-1] < 1e-6
+        assert _relative(lam_a_h, lam_a_g) < 1e-4 and _relative(lam_x_h, lam_x_g) < 1e-4
+    assert len(step_errors) >= 40
+    assert np.median(step_errors) < 1e-10
+
+
+SOFT_BUILDS = ['generic'] + ([] if HASWELL_REASON else ['x64-haswell'])
+
+
+@pytest.mark.parametrize('build', SOFT_BUILDS)
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_soft_body_rate_bounds_keep_an_infeasible_qp_solvable(library, build, name):
+    """Roll rate 30 rad/s: the torque limit cannot bring it under 10 rad/s by node 1, so the
+    hard-bounded QP has no solution; with slacks it has, and the rate bound is exceeded only
+    as far as the dynamics force. Where no bound is active the soft QP is the hard one."""
+    from dq_nmpc_ros.controllers.ocp import hover_reference
+    refs = hover_reference([0.0, 0.0, 1.0], count=21).T
+    results = {}
+    for soft in ((0.0, 0.0), (100.0, 10.0)):
+        config = ControllerConfig(controller_type=name, hpipm_build=build,
+                                  body_rate_slack_l1=soft[0], body_rate_slack_l2=soft[1])
+        controller = NmpcController(config, VEHICLE)
+        assert isinstance(controller.solver.qp, DirectHpipmQp)
+        assert controller.solver.qp.blasfeo_build == build
+        for rate in (30.0, 1.0):
+            x0 = controller.to_ocp_state(np.concatenate(
+                [[0.0, 0.0, 1.0], np.zeros(3), [1.0, 0.0, 0.0, 0.0], [rate, 0.0, 0.0]]))
+            controller.solver.initialize(x0)
+            stats = controller.solver.solve(x0, refs, max_iterations=1)
+            xs, _ = controller.solver.trajectory
+            results[soft, rate] = stats.status, xs[1][controller.ocp.body_rates_slice].copy()
+    assert results[(0.0, 0.0), 30.0][0] == 'qp_failed'
+    status, rates = results[(100.0, 10.0), 30.0]
+    assert status == 'ok'
+    assert 10.5 < rates[0] < 30.0  # beyond the 10 rad/s bound, as the torque limit forces
+    hard, soft = results[(0.0, 0.0), 1.0], results[(100.0, 10.0), 1.0]
+    assert hard[0] == soft[0] == 'ok'
+    np.testing.assert_allclose(soft[1], hard[1], atol=1e-6)
+
+
+def test_soft_body_rate_bounds_through_casadi_are_hard_and_say_so(caplog):
+    config = ControllerConfig(hpipm_interface='casadi', body_rate_slack_l1=100.0)
+    with caplog.at_level('WARNING'):
+        controller = NmpcController(config, VEHICLE)
+    assert type(controller.solver.qp) is SparseQp
+    assert 'soft body-rate bounds need the direct HPIPM binding' in caplog.text
+    with pytest.raises(ValueError, match='body_rate_slack_l1'):
+        ControllerConfig(body_rate_slack_l1=-1.0)

@@ -4,11 +4,12 @@ CasADi's ``conic('hpipm')`` allocates and sets up HPIPM's structures on every
 call and boxes every variable (±``qp_inf`` where a bound is infinite); at N = 20
 that set-up is a sixth of the QP time. :class:`DirectHpipm` builds a small C
 library (``hpipm_direct.c``, compiled once with the system compiler and cached
-like the linearization) against the HPIPM and BLASFEO that the CasADi wheel
-ships, creates HPIPM's objects once, boxes only the bounded variables, and
-reads the linearization's output arrays in place. It solves the same QP as the
-conic interface and returns the multipliers in CasADi's convention; the tests
-compare the two on recorded QPs.
+like the linearization) against a BLASFEO/HPIPM build (the Haswell one when the
+CPU allows, else the CasADi wheel's generic one; :mod:`.hpipm_build`), creates
+HPIPM's objects once (x_0 as an eliminated equality, ``nbxe``), boxes only the
+bounded variables, and reads the linearization's output arrays in place. It
+solves the same QP as the conic interface and returns the multipliers in CasADi's
+convention; the tests compare the two on recorded QPs.
 
 :func:`load_library` returns None (and logs why) when there is no compiler or
 the headers are missing; the caller then uses CasADi's interface.
@@ -22,51 +23,72 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from dq_nmpc_ros.controllers import hpipm_build
 from dq_nmpc_ros.controllers.codegen import compile_c_library
 
 LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name('hpipm_direct.c')
 MODES = {'speed_abs': 0, 'speed': 1, 'balance': 2, 'robust': 3}
-#: HPIPM's return codes (hpipm_common.h).
-STATUS_MESSAGES = {0: 'SUCCESS', 1: 'MAX_ITER', 2: 'MIN_STEP', 3: 'NAN_SOL', 4: 'INCONS_EQ'}
+#: HPIPM's return codes (hpipm_common.h), and the binding's own refusals (negative).
+STATUS_MESSAGES = {0: 'SUCCESS', 1: 'MAX_ITER', 2: 'MIN_STEP', 3: 'NAN_SOL', 4: 'INCONS_EQ',
+                   -1: 'non-finite QP data', -2: 'crossed or NaN bounds'}
 #: Per-stage blocks, in the order of hd_create's stage offsets.
 BLOCKS = ('A', 'B', 'b', 'Q', 'S', 'R', 'lbx', 'ubx', 'lbu', 'ubu', 'C', 'D', 'lg', 'ug')
 
 _INT_P = np.ctypeslib.ndpointer(dtype=np.intc, flags='C_CONTIGUOUS')
 _DOUBLE_P = np.ctypeslib.ndpointer(dtype=np.float64, flags='C_CONTIGUOUS')
-_library = None
+_libraries = {}
 
 
-def load_library():
-    """The compiled ``hpipm_direct`` library (ctypes.CDLL), or None if it cannot be built."""
-    global _library
-    if _library is not None:
-        return _library or None
-    casadi_dir = Path(ca.__file__).parent
-    include = casadi_dir / 'include'
-    if not (include / 'hpipm_d_ocp_qp_ipm.h').is_file():
-        LOG.warning('HPIPM headers not found in %s; using CasADi\'s conic interface', include)
-        _library = False
+def load_library(requested='auto'):
+    """The compiled ``hpipm_direct`` library (ctypes.CDLL), or None if it cannot be built.
+
+    ``requested``: the BLASFEO/HPIPM build, 'auto', 'x64-haswell' or 'generic' (see
+    :mod:`.hpipm_build`). ``library.hpipm_build`` is the :class:`~.hpipm_build.HpipmBuild`
+    in use. A Haswell build that fails falls back to the generic one, with a log line.
+    """
+    if requested in _libraries:
+        return _libraries[requested]
+    build = hpipm_build.select(requested)
+    library = _build(build)
+    if library is None and build.name != 'generic':
+        build = hpipm_build.generic_build(f'the {build.name} binding failed to build or load')
+        library = _build(build)
+    if library is not None:
+        (LOG.info if build.name != 'generic' or build.reason == 'requested' else LOG.warning)(
+            'HPIPM: BLASFEO build %s (%s)', build.name, build.reason)
+    _libraries[requested] = library
+    return library
+
+
+def _build(build):
+    """Compile and load the binding against ``build`` -> CDLL or None (logged)."""
+    if not (Path(build.include_dirs[0]) / 'hpipm_d_ocp_qp_ipm.h').is_file():
+        LOG.warning('HPIPM headers not found in %s; using CasADi\'s conic interface',
+                    build.include_dirs[0])
         return None
     text = SOURCE.read_text()
-    key = hashlib.sha256((text + ca.__version__ + str(casadi_dir)).encode()).hexdigest()[:20]
-    path = compile_c_library(
-        f'hpipm_direct_{key}', text,
-        ['-O2', f'-I{include}', f'-L{casadi_dir}', '-l:libhpipm.so', '-l:libblasfeo.so',
-         f'-Wl,-rpath,{casadi_dir}'])
+    flags = ['-O2', *build.compile_flags(), *(['-DHD_HPIPM_NSBX'] if build.name != 'generic'
+                                              else [])]
+    key = hashlib.sha256('\n'.join([text, ca.__version__, *flags]).encode()).hexdigest()[:20]
+    path = compile_c_library(f'hpipm_direct_{key}', text, flags)
     if path is None:
-        _library = False
+        return None
+    failure = build.preload()
+    if failure:
+        LOG.warning('HPIPM %s libraries do not load: %s', build.name, failure)
         return None
     library = ctypes.CDLL(str(path))
     library.hd_create.restype = ctypes.c_void_p
     library.hd_create.argtypes = ([_INT_P] * 22 + [ctypes.c_int, ctypes.c_int,
                                                    ctypes.POINTER(ctypes.c_char_p), _DOUBLE_P,
+                                                   ctypes.c_double, ctypes.c_double,
                                                    ctypes.c_double])
     library.hd_free.argtypes = [ctypes.c_void_p]
     library.hd_free.restype = None
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
     library.hd_solve.restype = None
-    _library = library
+    library.hpipm_build = build
     return library
 
 
@@ -196,8 +218,10 @@ class DirectHpipm:
     arrays it owns (overwritten by the next solve).
     """
 
-    def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf):
+    def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf,
+                 soft_rates=(0.0, 0.0)):
         self._library = library
+        self.build = library.hpipm_build
         layout = _Layout(linearization)
         self._layout = layout  # the C side keeps pointers into its arrays
         dims = np.array([layout.N, linearization.nw, linearization.sparsity_a.size1(),
@@ -211,14 +235,15 @@ class DirectHpipm:
             layout.map_lb, layout.map_ub, layout.x_offset, layout.u_offset, layout.gap_row,
             layout.general_row, layout.box_x, layout.box_u, MODES[mode], len(options),
             (ctypes.c_char_p * max(len(options), 1))(*[name.encode() for name in options]),
-            np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf))
+            np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf),
+            float(soft_rates[0]), float(soft_rates[1]))
         if not handle:
             raise MemoryError('hpipm_direct: out of memory creating the solver')
         self._handle = ctypes.c_void_p(handle)
         self.step = np.zeros(linearization.nw)
         self.lam_a = np.zeros(dims[2])
         self.lam_x = np.zeros(linearization.nw)
-        self.info = np.zeros(6)
+        self.info = np.zeros(2)
         arrays = [lin_outputs[name] for name in ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx')]
         arrays += [self.step, self.lam_a, self.lam_x, self.info]
         for array in arrays:
@@ -229,14 +254,13 @@ class DirectHpipm:
         self._keep = arrays
 
     def solve(self):
-        """Solve the QP now in the linearization's outputs -> (success, iterations, message)."""
+        """Solve the QP now in the linearization's outputs -> (success, iterations, message).
+
+        Non-finite data or crossed bounds are refused before HPIPM (negative status).
+        """
         self._library.hd_solve(*self._arguments)
         status, iterations = int(self.info[0]), int(self.info[1])
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
-
-    def residuals(self):
-        """HPIPM's own max residuals of the last solve: stat, eq, ineq, comp."""
-        return tuple(float(v) for v in self.info[2:6])
 
     def __del__(self):
         handle = getattr(self, '_handle', None)

@@ -23,7 +23,13 @@ Behaviour:
   odometry subscription keeps only the newest message, so a message that arrives during a
   solve is replaced by the next one. A token bucket keeps the solve rate, averaged over
   50 ms, at most ``rate_cap_hz``. With ``trigger: timer`` a timer at ``timer_rate_hz``
-  solves with the latest odometry.
+  solves with the latest odometry if it is new since the last solve (else the tick waits for
+  the next odometry until the next tick, then counts as a ``stale_tick``: no setpoint repeats
+  a stamp); a tick delayed past the next one by the scheduler is counted in
+  ``missed_timer_ticks`` and never replayed.
+- **Publishing**: the setpoint (``cmd/rates_thrust``) first, into a reused message; then the
+  wrench, the disturbance estimate and the bookkeeping; ``predicted_path`` from its own timer
+  (the newest prediction).
 - **Before the first valid odometry** nothing is published. Until a reference arrives the
   node holds the first valid odometry's position and yaw, level and at rest.
 - **Odometry timeout**: no valid odometry for ``odom_timeout_s`` -> no setpoints (logged
@@ -89,9 +95,6 @@ from dq_nmpc_ros.vehicles import load_vehicle
 #: average rate over any such span stays <= rate_cap_hz, while solves lost to a busy CPU or
 #: jittery odometry can be made up right after.
 TOKEN_BUCKET_SPAN_S = 0.05
-#: Timer trigger: deadline checks per control period (see ControllerNode.__init__).
-TIMER_OVERSAMPLING = 3
-TIMER_CATCH_UP = 3
 #: Rate (Hz) of the odometry watchdog that logs timeouts.
 WATCHDOG_RATE_HZ = 20.0
 REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_order_stamp',
@@ -166,14 +169,19 @@ class ControllerCore(ControllerOutputs):
                                      qos.REFERENCE_SUBSCRIPTION_QOS)]
         self._timers_made = []
         if cfg.trigger == 'timer':
-            # Deadline-based: a timer at TIMER_OVERSAMPLING x the rate checks the next deadline,
-            # so a tick delayed by the scheduler is made up at the next check (rclpy's own timer
-            # drops a late tick); at most TIMER_CATCH_UP periods are made up, one per check.
+            # A plain timer: rcl moves a late timer's next call to the next future period, so a
+            # tick the scheduler delayed past its successor is missed (counted), never replayed.
             self._control_period_s = 1.0 / cfg.timer_rate_hz
-            self._next_deadline = None
-            self._timers_made.append(self.create_timer(
-                self._control_period_s / TIMER_OVERSAMPLING, self._on_control_timer))
-        self._timers_made += [
+            self._last_tick = None
+            self._timers_made.append(self.create_timer(self._control_period_s,
+                                                       self._on_control_timer))
+        # Messages reused by the control path (filled in place: no allocation per step).
+        self._twist_msg = TwistStamped()
+        self._wrench_msg = WrenchStamped()
+        self._path_msg = Path()
+        self._path_timer = self.create_timer(1.0 / cfg.predicted_path_rate_hz,
+                                             self._on_path_timer)
+        self._timers_made += [self._path_timer,
             self.create_timer(1.0 / WATCHDOG_RATE_HZ, self._on_watchdog),
             self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics)]
         if cfg.publish_visualization:
@@ -234,7 +242,9 @@ class ControllerCore(ControllerOutputs):
                                    else self.config.rate_cap_hz)
         self._safe_logged = False
         self._last_command = None
-        self._last_path_mono = -math.inf
+        self._path_pending = None      # stamp (s) of a prediction not yet published
+        self._last_solved_stamp = None
+        self._tick_pending = False     # timer mode: a tick waiting for new odometry
 
     def _apply_config(self, config):
         """Take a validated new config live (ValueError if it needs a rebuild)."""
@@ -242,7 +252,14 @@ class ControllerCore(ControllerOutputs):
             if config.nmpc != self.config.nmpc:
                 self.controller.update_config(config.nmpc)
             self._mocap.cutoff_hz = config.mocap_filter_cutoff_hz
+        rate_changed = config.predicted_path_rate_hz != self.config.predicted_path_rate_hz
         self.config = config
+        if rate_changed and getattr(self, '_path_timer', None) in self._timers_made:
+            self._timers_made.remove(self._path_timer)
+            self.destroy_timer(self._path_timer)
+            self._path_timer = self.create_timer(1.0 / config.predicted_path_rate_hz,
+                                                 self._on_path_timer)
+            self._timers_made.append(self._path_timer)
 
     def _now_s(self):
         return self.get_clock().now().nanoseconds * 1e-9
@@ -340,6 +357,9 @@ class ControllerCore(ControllerOutputs):
                                    f'{" (warm start reset)" if reset else ""}')
         if self.config.trigger == 'odometry' and self._rate_cap_allows():
             self._control_step()
+        elif self._tick_pending:  # timer mode: a tick that waited for this odometry
+            self._tick_pending = False
+            self._control_step()
 
     def _hold_references(self, state):
         yaw = yaw_of(state[6:10])
@@ -413,17 +433,29 @@ class ControllerCore(ControllerOutputs):
         return time.monotonic() - self._last_valid_mono
 
     def _on_control_timer(self):
+        """One tick: solve with the latest odometry, if it is new since the last solve.
+
+        A tick without new odometry waits for it until the next tick (the odometry callback
+        serves it), else it is counted in ``stale_ticks``: a setpoint never repeats a stamp.
+        Ticks the scheduler delayed past the next one are counted in ``missed_timer_ticks``
+        (rcl skips them; they are not replayed).
+        """
         started = time.perf_counter()
-        if self._next_deadline is None:
-            self._next_deadline = started
-        if started < self._next_deadline:
-            return
-        self._next_deadline = max(self._next_deadline + self._control_period_s,
-                                  started - TIMER_CATCH_UP * self._control_period_s)
+        if self._last_tick is not None:
+            skipped = int((started - self._last_tick) / self._control_period_s + 0.5) - 1
+            if skipped > 0:
+                self.counts['missed_timer_ticks'] += skipped
+        self._last_tick = started
+        if self._tick_pending:
+            self.counts['stale_ticks'] += 1
+            self._tick_pending = False
         if self._latest is None:
             return
         if self._odometry_age() > self.config.odom_timeout_s:
             self._declare_timeout()
+            return
+        if self._latest[0] == self._last_solved_stamp:
+            self._tick_pending = True
             return
         self._control_step(started)
 
@@ -447,30 +479,43 @@ class ControllerCore(ControllerOutputs):
             return
         stamp_s, state, received = self._latest
         started = received if started is None else started
-        command = self.controller.step(state, self._references(stamp_s), stamp_s)
-        values = np.concatenate([[command.thrust_n, command.collective_acceleration_m_s2],
-                                 command.body_rates_rad_s, command.torque_n_m])
-        if not np.all(np.isfinite(values)):  # the controller guarantees this; never publish NaN
-            self.counts['nonfinite_commands'] += 1
+        self._last_solved_stamp = stamp_s
+        # The prediction is converted only when the path timer publishes it.
+        command = self.controller.step(state, self._references(stamp_s), stamp_s, predict=False)
+        rates, torque = command.body_rates_rad_s, command.torque_n_m
+        if not all(map(math.isfinite, (command.thrust_n, command.collective_acceleration_m_s2,
+                                       rates[0], rates[1], rates[2], torque[0], torque[1],
+                                       torque[2]))):
+            self.counts['nonfinite_commands'] += 1  # guaranteed by the controller; never NaN
             return
+        # The setpoint first (the critical path ends at its publish); the rest after.
         # Setpoints carry the stamp of the odometry they were computed from (not now()): a
         # consumer can pair each command with its measurement (bag playback, latency) and
         # judge its age by the measurement's age.
         cfg = self.config
-        self.pub_rates.publish(conv.command_to_twist(command, stamp_s, cfg.body_frame))
-        if cfg.publish_wrench:
-            self.pub_wrench.publish(conv.command_to_wrench(command, stamp_s, cfg.body_frame))
+        self.pub_rates.publish(conv.command_to_twist(command, stamp_s, cfg.body_frame,
+                                                     self._twist_msg))
         published = time.perf_counter()
+        if cfg.publish_wrench:
+            self.pub_wrench.publish(conv.command_to_wrench(command, stamp_s, cfg.body_frame,
+                                                           self._wrench_msg))
         self.pub_disturbance.maybe_publish(self.controller, state, stamp_s)
         self._record(command, (published - received) * 1e3)
         self._check_deadline((published - started) * 1e3)
-        if cfg.publish_predicted_path and command.predicted_states is not None:
-            mono = time.monotonic()
-            if mono - self._last_path_mono >= 1.0 / cfg.predicted_path_rate_hz:
-                self._last_path_mono = mono
-                self.pub_path.publish(conv.predicted_path(
-                    command.predicted_states, stamp_s, self.controller.config.step_s,
-                    cfg.world_frame))
+        # The safe command has no prediction; else the iterate stays until the next step.
+        self._path_pending = None if command.safe else stamp_s
+
+    def _on_path_timer(self):
+        """The newest prediction on ``predicted_path`` (its own timer: off the control path).
+
+        The controller's iterate is the last step's solution: callbacks never overlap.
+        """
+        stamp_s, self._path_pending = self._path_pending, None
+        if stamp_s is not None and self.config.publish_predicted_path and \
+                self.controller.solver.w is not None:  # (None after a warm-start reset)
+            self.pub_path.publish(conv.predicted_path(
+                self.controller.predicted_states(), stamp_s, self.controller.config.step_s,
+                self.config.world_frame, self._path_msg))
 
     def _check_deadline(self, step_ms):
         """Count a missed deadline (``step_ms``: trigger to publish, ms).
