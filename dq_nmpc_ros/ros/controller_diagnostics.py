@@ -31,7 +31,8 @@ from dq_nmpc_ros.ros.disturbance_topic import disturbance_diagnostics
 
 SOLVER_KEYS = (
     'status', 'safe', 'trigger', 'control_rate_hz', 'setpoints_published', 'target_rate_hz',
-    'missed_ticks', 'missed_timer_ticks', 'stale_ticks', 'missed_deadlines', 'nonfinite_commands', 'solve_ms_p50', 'solve_ms_p99',
+    'missed_ticks', 'missed_timer_ticks', 'stale_ticks', 'missed_deadlines',
+    'nonfinite_commands', 'solve_ms_p50', 'solve_ms_p99',
     'latency_ms_p50', 'latency_ms_p99', 'sqp_iterations', 'qp_iterations', 'kkt_residual',
     'solver_failures', 'safe_commands', 'window_failures', 'skipped_rate_cap')
 ODOMETRY_KEYS = (
