@@ -49,8 +49,9 @@ the node's own (``vehicle``, ``use_wrench``, ...), declared through
 :class:`~dq_nmpc_ros.ros.params.ConfigParameters`. All are read-only after start-up (the
 link is opened once); bad values make the node refuse to start with the reason.
 
-Length (over 450 lines): topics, services, mode handling and diagnostics share one
-MavlinkLink and its state; the MAVLink logic itself is in :mod:`dq_nmpc_ros.mavlink`.
+Here: the parameters, the setpoint and odometry forwarding, the poll timer and PX4's
+telemetry on ROS. Link supervision, the link's diagnostics and the services are
+:mod:`dq_nmpc_ros.ros.bridge_session`; the MAVLink logic itself is :mod:`dq_nmpc_ros.mavlink`.
 """
 
 import dataclasses
@@ -69,14 +70,15 @@ from std_srvs.srv import SetBool, Trigger
 from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
 from dq_nmpc_ros.common.config_io import require, require_finite
 from dq_nmpc_ros.mavlink.config import BridgeConfig
-from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODES
 from dq_nmpc_ros.mavlink.link import MavlinkLink
 from dq_nmpc_ros.mavlink.thrust_map import ThrustMap
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
+from dq_nmpc_ros.ros.bridge_session import BridgeSession
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.ros.throttle import LogThrottle
 from dq_nmpc_ros.vehicles import load_vehicle
+
 
 @dataclasses.dataclass(frozen=True)
 class BridgeNodeConfig(BridgeConfig):
@@ -129,41 +131,12 @@ class BridgeNodeConfig(BridgeConfig):
 CLOCK_DRIFT = 1e-4
 MAX_TELEMETRY_DELAY_S = 0.1
 
-#: Ignored MAVLink input (malformed, foreign system) is logged at most this often (s).
-IGNORED_LOG_PERIOD_S = 10.0
-
 #: Topics of PX4's telemetry (relative names).
 TOPIC_PX4_ODOM = 'px4/odom'
 TOPIC_PX4_BATTERY = 'px4/battery'
 
-_MODE_NAMES = {number: name for name, number in PX4_MAIN_MODES.items()}
 
-
-def mode_name(main_mode):
-    """PX4 main mode number -> name (``'OFFBOARD'``), or ``'MODE_<n>'`` if unknown."""
-    return _MODE_NAMES.get(int(main_mode), f'MODE_{int(main_mode)}')
-
-
-# -- the node ----------------------------------------------------------------------------------
-
-class _Completion:
-    """Awaitable that finishes when a :class:`~dq_nmpc_ros.mavlink.commands.PendingCommand` does.
-
-    Inside an rclpy executor task a bare ``yield`` suspends the coroutine until the
-    executor's next wake-up (at the latest the next poll-timer tick), so awaiting this
-    never blocks the executor.
-    """
-
-    def __init__(self, pending):
-        self.pending = pending
-
-    def __await__(self):
-        while not self.pending.done:
-            yield
-        return self.pending.result
-
-
-class BridgeNode(Node):
+class BridgeNode(BridgeSession, Node):
     """ROS 2 node ``px4_bridge`` around one :class:`~dq_nmpc_ros.mavlink.link.MavlinkLink`.
 
     ``BridgeNode(node_name='px4_bridge', **node_kwargs)`` reads its parameters, opens the
@@ -208,14 +181,11 @@ class BridgeNode(Node):
         self._setpoints_stopped = False
         self._last_wrench = None  # (thrust N, received s)
         self._next_odometry_s = 0.0
-        self._link_status = 'waiting'  # waiting | up | down
-        self._mode = None
-        self._armed = None
+        self._init_session()
         self._last_clamps = 0
         self._last_statustext = ''
         self._diagnostics_dirty = True
         self._px4_sync = None  # (offset ROS - PX4 (s), last PX4 time (s), updated (s))
-        self._ignored = {}  # link counter name -> (count seen, time of the last log line)
 
         self.create_subscription(TwistStamped, qos.TOPIC_CMD_RATES_THRUST,
                                  self._on_rates_thrust, qos.SENSOR_QOS)
@@ -341,71 +311,6 @@ class BridgeNode(Node):
         if self._diagnostics_dirty:
             self._publish_diagnostics()
 
-    def _report_ignored(self, now):
-        """Log ignored MAVLink input (malformed bytes, foreign system ids).
-
-        Per kind at most every :data:`IGNORED_LOG_PERIOD_S`; the link counters count each.
-        """
-        counters = self.link.counters
-        foreign = f'MAVLink messages from a system id other than {self.config.target_system}'
-        for name, what in (('malformed', 'malformed MAVLink data'),
-                           ('unexpected_system', foreign)):
-            total = getattr(counters, name)
-            seen, logged_s = self._ignored.get(name, (0, -math.inf))
-            if total <= seen:
-                continue
-            if now - logged_s >= IGNORED_LOG_PERIOD_S:
-                self.get_logger().warning(
-                    f'ignored {what}: {total} so far (counted in diagnostics link_{name}; this '
-                    f'line at most every {IGNORED_LOG_PERIOD_S:g} s)')
-                logged_s = now
-            self._ignored[name] = (total, logged_s)
-
-    def _check_setpoint_timeout(self, now):
-        last = self._last_setpoint_s
-        if last is None or self._setpoints_stopped:
-            return
-        if now - last > self.config.setpoint_timeout_s:
-            self._setpoints_stopped = True
-            self.counts['setpoint_timeouts'] += 1
-            self._diagnostics_dirty = True
-            self.get_logger().warning(
-                f'no setpoint for {now - last:.2f} s (> setpoint_timeout_s = '
-                f'{self.config.setpoint_timeout_s} s): not forwarding; PX4\'s offboard-loss '
-                f'failsafe (COM_OF_LOSS_T) takes over')
-
-    def _check_vehicle_state(self):
-        state = self.link.state
-        status = 'up' if state.connected else ('down' if state.link_lost else 'waiting')
-        if status != self._link_status:
-            if status == 'up':
-                self.get_logger().info(
-                    f'link up: PX4 heartbeat from system {self.config.target_system}'
-                    + (' (recovered)' if self._link_status == 'down' else ''))
-            elif status == 'down':
-                self.counts['link_losses'] += 1
-                self.get_logger().error(
-                    f'link down: no autopilot HEARTBEAT for > {self.config.link_loss_timeout_s}'
-                    f' s; arm/offboard refused')
-            self._link_status = status
-            self._diagnostics_dirty = True
-        if not state.connected:
-            return
-        if self._mode is not None and state.main_mode != self._mode:
-            if self._mode == PX4_MAIN_MODES['OFFBOARD']:
-                self.counts['offboard_exits'] += 1
-                self.get_logger().warning(
-                    f'autopilot left OFFBOARD on its own (now {mode_name(state.main_mode)}); '
-                    f'the bridge will not re-enter OFFBOARD by itself (call ~/offboard)')
-            else:
-                self.get_logger().info(f'PX4 mode {mode_name(state.main_mode)}')
-            self._diagnostics_dirty = True
-        if self._armed is not None and state.armed != self._armed:
-            self.get_logger().info('PX4 armed' if state.armed else 'PX4 disarmed')
-            self._diagnostics_dirty = True
-        self._mode = state.main_mode
-        self._armed = state.armed
-
     # -- telemetry out ---------------------------------------------------------------------
 
     def _publish_odometry(self, odometry):
@@ -460,98 +365,6 @@ class BridgeNode(Node):
         msg.power_supply_technology = BatteryState.POWER_SUPPLY_TECHNOLOGY_UNKNOWN
         msg.present = True
         self.battery_pub.publish(msg)
-
-    def status(self):
-        """The bridge's state as a flat dict (str -> bool/int/float/str), for diagnostics."""
-        now = self._now_s()
-        state = self.link.state
-        last = self._last_setpoint_s
-        values = {
-            'link': self._link_status,
-            'mode': mode_name(state.main_mode) if state.heartbeat_count else 'unknown',
-            'armed': bool(state.armed),
-            'offboard': bool(state.offboard),
-            'forwarding': last is not None and not self._setpoints_stopped,
-            'setpoint_rate_hz': self.link.stream.rate_hz(now),
-            'setpoint_age_s': math.inf if last is None else now - last,
-            'thrust_clamps': self.thrust_map.clamp_count,
-            'thrust_clamps_low': self.thrust_map.clamp_low_count,
-            'thrust_clamps_high': self.thrust_map.clamp_high_count,
-            'last_statustext': self._last_statustext,
-        }
-        values.update(self.counts)
-        values.update({f'link_{k}': v for k, v in vars(self.link.counters).items()})
-        timesync = self.link.timesync.status()
-        values.update({k: ('' if v is None else v) for k, v in timesync.items()})
-        return values
-
-    def _publish_diagnostics(self):
-        self._diagnostics_dirty = False
-        values = self.status()
-        if values['link'] == 'down':
-            level, message = 'error', 'link down'
-        elif values['link'] == 'waiting':
-            level, message = 'warn', 'waiting for the autopilot heartbeat'
-        elif values['offboard'] and not values['forwarding']:
-            level, message = 'warn', 'link up, OFFBOARD, setpoints stopped'
-        else:
-            level = 'ok'
-            message = f'link up, {values["mode"]}, {"armed" if values["armed"] else "disarmed"}'
-        values['url'] = self.config.url
-        self.diagnostics_pub.publish(conv.diagnostic_array(
-            self.get_clock().now().nanoseconds * 1e-9, f'{self.get_fully_qualified_name()}: link',
-            self.get_namespace() or '/', level, message, values))
-
-    # -- services ------------------------------------------------------------------------
-
-    def _refusal(self, need_stream):
-        """Why a command must not be sent now (str), or None."""
-        state = self.link.state
-        if not state.connected:
-            what = 'lost' if state.link_lost else 'not up yet'
-            return (f'refused: MAVLink link {what} (no autopilot HEARTBEAT within '
-                    f'{self.config.link_loss_timeout_s} s)')
-        if need_stream:
-            last = self._last_setpoint_s
-            if last is None or self._setpoints_stopped or \
-                    self._now_s() - last > self.config.setpoint_timeout_s:
-                return (f'refused: no fresh setpoint stream on cmd/rates_thrust (none within '
-                        f'setpoint_timeout_s = {self.config.setpoint_timeout_s} s)')
-        return None
-
-    async def _on_arm(self, request, response):
-        """``~/arm``: SetBool data true = arm, false = disarm; awaits the COMMAND_ACK."""
-        arm = bool(request.data)
-        verb = 'arm' if arm else 'disarm'
-        refusal = self._refusal(need_stream=arm)
-        if refusal is not None:
-            self.get_logger().warning(f'{verb} {refusal}')
-            response.success, response.message = False, refusal
-            return response
-        result = await _Completion(self.link.arm(arm, wait=False))
-        response.success = bool(result.accepted)
-        response.message = f'{verb}: {result.message}'
-        self._log_outcome(response.success, f'{verb} requested: {result.message}')
-        return response
-
-    async def _on_offboard(self, request, response):
-        """``~/offboard``: request OFFBOARD (needs a > 2 Hz stream); awaits the COMMAND_ACK."""
-        refusal = self._refusal(need_stream=True)
-        if refusal is None:
-            result = await _Completion(self.link.request_offboard(wait=False))
-            response.success = bool(result.accepted)
-            response.message = f'offboard: {result.message}'
-        else:
-            response.success, response.message = False, refusal
-        self._log_outcome(response.success, f'OFFBOARD requested: {response.message}')
-        return response
-
-    def _log_outcome(self, success, text):
-        # rclpy ties a severity to each logging call site: one call per severity.
-        if success:
-            self.get_logger().info(text)
-        else:
-            self.get_logger().warning(text)
 
     def destroy_node(self):
         """Close the MAVLink link, then destroy the node."""

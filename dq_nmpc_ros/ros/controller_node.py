@@ -55,10 +55,10 @@ Behaviour:
 
 The log line ``controller ready`` appears once the solver is built and has solved once.
 
-Length (over 450 lines): the callbacks, timers and refusal counters all share the one node's
-state; the pure logic is in the core (estimation.mocap, trajectories.goal,
-controllers.ocp.window_references, controllers.nmpc), the diagnostics and RViz outputs in
-:mod:`dq_nmpc_ros.ros.controller_diagnostics`.
+Here: the interfaces, the control step (solve, publish) and the node classes. The input side
+(callbacks, checks, refusals, timeout, rate cap) is :mod:`dq_nmpc_ros.ros.controller_inputs`,
+the diagnostics and RViz outputs :mod:`dq_nmpc_ros.ros.controller_diagnostics`; the pure logic
+is in the core (estimation.mocap, trajectories.goal, controllers.ocp, controllers.nmpc).
 """
 
 import collections
@@ -75,40 +75,33 @@ from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from dq_nmpc_ros.algebra import quat_from_axis_angle, yaw_of
 from dq_nmpc_ros.controllers.nmpc import NmpcController
-from dq_nmpc_ros.controllers.ocp import hover_reference, window_references
-from dq_nmpc_ros.estimation.mocap import MocapStateEstimator
+from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.controller_diagnostics import ControllerDiagnostics, ControllerOutputs
+from dq_nmpc_ros.ros.controller_inputs import ControllerInputs
 from dq_nmpc_ros.ros.disturbance_topic import DisturbancePublisher
 from dq_nmpc_ros.ros.node_config import (
     CONTROLLER_RANGES, CONTROLLER_READ_ONLY, ControllerNodeConfig,
 )
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.ros.throttle import LogThrottle
-from dq_nmpc_ros.trajectories.goal import plan_goal
 from dq_nmpc_ros.vehicles import load_vehicle
 
-#: The rate limiter's token bucket holds this many seconds of the cap (at least 2 tokens): the
-#: average rate over any such span stays <= rate_cap_hz, while solves lost to a busy CPU or
-#: jittery odometry can be made up right after.
-TOKEN_BUCKET_SPAN_S = 0.05
 #: Rate (Hz) of the odometry watchdog that logs timeouts.
 WATCHDOG_RATE_HZ = 20.0
-REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_order_stamp',
-                 'clock_skew', 'invalid_reference', 'invalid_goal')
 
 
-class ControllerCore(ControllerOutputs):
+class ControllerCore(ControllerInputs, ControllerOutputs):
     """The controller's behaviour, shared by :class:`ControllerNode` and the lifecycle node.
 
     A mixin for an rclpy ``Node`` (or ``LifecycleNode``): :meth:`_declare` declares and
     validates the parameters, :meth:`_build` loads the vehicle and builds, compiles and warms
     up the solver, :meth:`_create_interfaces` creates the topics and timers (setpoint and RViz
     publishers from ``make_publisher``), :meth:`_destroy_interfaces` removes them. No solve
-    runs while ``_active`` is False.
+    runs while ``_active`` is False. Inputs: :class:`ControllerInputs`; off-path outputs:
+    :class:`ControllerOutputs`.
     """
 
     _active = True
@@ -217,24 +210,13 @@ class ControllerCore(ControllerOutputs):
         self.controller.reset()
 
     def _init_state(self):
-        self._latest = None            # (stamp_s, x13, perf_counter at receipt)
-        self.odometry_lag_s = 0.0
-        self._last_stamp = None
-        self._last_valid_mono = None
-        self._timed_out = False
-        self._reference = None         # ('hold', refs) | ('trajectory' | 'goal', samples)
-        self._tokens = 2.0
-        self._tokens_time = None
-        self._mocap = MocapStateEstimator(self.config.mocap_filter_cutoff_hz)
-        self.refused = dict.fromkeys(REFUSAL_KINDS, 0)
-        self._logged = set()
+        self._init_inputs()
         self.counts = collections.Counter()
         self._window = []              # (step_ms, latency_ms, safe, failed) since last diag
         self._diag_time = time.monotonic()
         self._diag_published = 0
         self._diag_timeouts = 0
         self._diag_had_odometry = False
-        self._stamp_intervals = collections.deque(maxlen=200)
         self.missed_ticks = 0
         self._failure_steps = 0        # failed solves in the current failure episode
         self._deadline_log = LogThrottle(10.0)
@@ -261,177 +243,7 @@ class ControllerCore(ControllerOutputs):
                                                  self._on_path_timer)
             self._timers_made.append(self._path_timer)
 
-    def _now_s(self):
-        return self.get_clock().now().nanoseconds * 1e-9
-
-    def _refuse(self, kind, reason):
-        self.refused[kind] += 1
-        if kind not in self._logged:
-            self._logged.add(kind)
-            self.get_logger().warning(f'refused {kind.replace("_", " ")}: {reason} (further '
-                                      f'refusals of this kind are only counted in diagnostics)')
-
-    # --- inputs -----------------------------------------------------------------------------
-    def _frames_ok(self, what, frame_id, child_frame_id=None):
-        """Refuse a message in another frame (no tf here); empty frame ids are accepted."""
-        cfg = self.config
-        if frame_id and frame_id != cfg.world_frame:
-            self._refuse('wrong_frame', f'{what} frame_id {frame_id!r} is not world_frame '
-                                        f'{cfg.world_frame!r}')
-            return False
-        if child_frame_id and child_frame_id != cfg.body_frame:
-            self._refuse('wrong_frame', f'{what} child_frame_id {child_frame_id!r} is not '
-                                        f'body_frame {cfg.body_frame!r}')
-            return False
-        return True
-
-    def _on_odometry(self, msg):
-        received = time.perf_counter()
-        if not self._frames_ok('odometry', msg.header.frame_id, msg.child_frame_id):
-            return
-        stamp_s, state, reason = conv.odometry_to_state(msg, self.config.quaternion_tolerance)
-        if state is None:
-            self._refuse('invalid_odometry', reason)
-            return
-        self._accept_state(stamp_s, state, received)
-
-    def _on_mocap_pose(self, msg):
-        received = time.perf_counter()
-        if not self._frames_ok('mocap pose', msg.header.frame_id):
-            return
-        stamp_s, position, rotation, reason = conv.pose_stamped_to_pose(
-            msg, self.config.quaternion_tolerance)
-        if position is None:
-            self._refuse('invalid_odometry', reason)
-            return
-        if not self._stamp_ok(stamp_s):
-            return
-        state = self._mocap.update(stamp_s, position, rotation)  # stamps checked: increasing
-        self._accept_state(stamp_s, state, received, checked=True)
-
-    def _stamp_ok(self, stamp_s):
-        last = self._last_stamp
-        if last is not None and stamp_s == last:
-            self._refuse('duplicate_stamp', f'stamp {stamp_s:.9f} s repeats the last one')
-            return False
-        if last is not None and stamp_s < last:
-            self._refuse('out_of_order_stamp',
-                         f'stamp {stamp_s:.9f} s is older than the last one {last:.9f} s')
-            return False
-        limit = self.config.max_odom_age_s
-        if limit > 0.0:
-            skew = self._now_s() - stamp_s
-            if abs(skew) > limit:
-                self._refuse('clock_skew', f'stamp {stamp_s:.6f} s is {skew:+.3f} s from the '
-                                           f'node clock (max_odom_age_s = {limit:g})')
-                return False
-        return True
-
-    def _accept_state(self, stamp_s, state, received, checked=False):
-        if not checked and not self._stamp_ok(stamp_s):
-            return
-        if self._last_stamp is not None:
-            self._stamp_intervals.append(stamp_s - self._last_stamp)
-        self._last_stamp = stamp_s
-        # The measurement's age: receipt, minus how old its stamp already was (when stamps are
-        # checked against the node clock at all).
-        lag = max(0.0, self._now_s() - stamp_s) if self.config.max_odom_age_s > 0.0 else 0.0
-        self.odometry_lag_s = lag
-        gap = self._odometry_age()
-        self._last_valid_mono = time.monotonic() - lag
-        self._latest = (stamp_s, state, received)
-        if self._reference is None:
-            self._reference = ('hold', self._hold_references(state))
-            self.get_logger().info(
-                f'first valid odometry: holding position {np.round(state[0:3], 3).tolist()} '
-                f'until a reference arrives')
-        if lag > self.config.odom_timeout_s:  # arrived, but already too old to act on
-            self._declare_timeout()
-            return
-        if self._timed_out:
-            self._timed_out = False
-            reset = gap > self.config.warm_start_reset_gap_s
-            if reset:
-                self.controller.reset()
-            self.get_logger().info(f'odometry resumed after {gap:.3f} s: setpoints resume'
-                                   f'{" (warm start reset)" if reset else ""}')
-        if self.config.trigger == 'odometry' and self._rate_cap_allows():
-            self._control_step()
-        elif self._tick_pending:  # timer mode: a tick that waited for this odometry
-            self._tick_pending = False
-            self._control_step()
-
-    def _hold_references(self, state):
-        yaw = yaw_of(state[6:10])
-        v = self.vehicle
-        return hover_reference(state[0:3], quat_from_axis_angle([0.0, 0.0, 1.0], yaw),
-                               v.mass_kg, v.gravity_m_s2, count=self.controller.N + 1)
-
-    def _rate_cap_allows(self):
-        now = time.monotonic()
-        if self._tokens_time is not None:
-            cap = self.config.rate_cap_hz
-            self._tokens = min(max(2.0, cap * TOKEN_BUCKET_SPAN_S),
-                               self._tokens + (now - self._tokens_time) * cap)
-        self._tokens_time = now
-        if self._tokens >= 1.0:
-            self._tokens -= 1.0
-            return True
-        self.counts['skipped_rate_cap'] += 1
-        return False
-
-    def _on_trajectory(self, msg):
-        if not self._frames_ok('reference', msg.header.frame_id):
-            return
-        samples, note = conv.trajectory_to_samples(msg, self.vehicle,
-                                                   self.config.quaternion_tolerance,
-                                                   joint_name=self.config.body_frame)
-        if samples is None:
-            self._refuse('invalid_reference', note)
-            return
-        if note:
-            self.counts['reference_filled'] += 1
-            if 'reference_filled' not in self._logged:
-                self._logged.add('reference_filled')
-                self.get_logger().warning(f'reference accepted with {note}')
-        if self._reference is None or self._reference[0] != 'trajectory':
-            self.get_logger().info(f'tracking reference/trajectory ({len(samples)} points)')
-        self._reference = ('trajectory', samples)
-        self.counts['references'] += 1
-
-    def _on_goal(self, msg):
-        if not self._frames_ok('goal', msg.header.frame_id):
-            return
-        stamp_s, position, rotation, reason = conv.pose_stamped_to_pose(
-            msg, self.config.quaternion_tolerance)
-        if position is None:
-            self._refuse('invalid_goal', reason)
-            return
-        if self._latest is None:
-            self._refuse('invalid_goal', 'a goal needs odometry first (the move starts from '
-                                         'the current pose)')
-            return
-        start_s, state, _ = self._latest
-        cfg = self.config
-        samples, duration = plan_goal(state, start_s, position, rotation, self.vehicle,
-                                      cfg.goal_speed_m_s, cfg.goal_min_duration_s,
-                                      hold_s=self.controller.stage_times_s[-1])
-        self._reference = ('goal', samples)
-        self.get_logger().info(f'goal {np.round(position, 3).tolist()}: minimum-jerk move '
-                               f'over {duration:.2f} s, then hover')
-
-    def _references(self, stamp_s):
-        kind = self._reference[0]
-        if kind == 'hold':
-            return self._reference[1]
-        return window_references(self._reference[1], stamp_s + self.controller.stage_times_s)
-
     # --- control ----------------------------------------------------------------------------
-    def _odometry_age(self):
-        if self._last_valid_mono is None:
-            return math.inf
-        return time.monotonic() - self._last_valid_mono
-
     def _on_control_timer(self):
         """One tick: solve with the latest odometry, if it is new since the last solve.
 
@@ -458,20 +270,6 @@ class ControllerCore(ControllerOutputs):
             self._tick_pending = True
             return
         self._control_step(started)
-
-    def _on_watchdog(self):
-        if self._latest is not None and not self._timed_out and \
-                self._odometry_age() > self.config.odom_timeout_s:
-            self._declare_timeout()
-
-    def _declare_timeout(self):
-        if self._timed_out:
-            return
-        self._timed_out = True
-        self.counts['odometry_timeouts'] += 1
-        self.get_logger().warning(
-            f'odometry timeout: no valid odometry for {self._odometry_age():.3f} s '
-            f'(odom_timeout_s = {self.config.odom_timeout_s:g}); setpoints stopped')
 
     def _control_step(self, started=None):
         """One solve and publish. ``started``: perf_counter of the trigger (default: receipt)."""
@@ -560,7 +358,6 @@ class ControllerCore(ControllerOutputs):
         self._last_command = command
         self._window.append((command.stats.step_ms, latency_ms, command.safe,
                              command.stats.status != 'ok'))
-
 
 
 class ControllerNode(ControllerCore, Node):
