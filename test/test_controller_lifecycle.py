@@ -115,7 +115,11 @@ def test_lifecycle_transitions_gate_the_setpoints(ros_domain_env, tmp_path):
         assert np.allclose(start, HOVER[0:3], atol=1e-9)
         np.testing.assert_allclose(end - start, [0, 0, MARKER_M_PER_WEIGHT], atol=0.05)
         disturbance = next(m for m in markers[-1][1].markers if m.ns == 'disturbance')
-        assert disturbance.action == Marker.DELETE  # no estimator in this controller
+        # The estimator is on by default: its arrow is drawn (short at hover: no disturbance).
+        assert disturbance.action == Marker.ADD and disturbance.type == Marker.ARROW
+        tail, head = (conv.vector_from_ros(p) for p in disturbance.points)
+        assert np.allclose(tail, HOVER[0:3], atol=1e-9)
+        assert np.linalg.norm(head - tail) < 0.2 * MARKER_M_PER_WEIGHT
 
         assert lifecycle.transition(Transition.TRANSITION_DEACTIVATE)
         stopped = probe.now_s()
