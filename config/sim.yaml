@@ -20,7 +20,7 @@ sim:
         kp: [25.0, 25.0, 12.0]
         ki: [5.0, 5.0, 2.0]
         kd: [0.0, 0.0, 0.0]
-        integrator_limit: [0.3, 0.3, 0.3]
+        integrator_limit: [0.3, 0.3, 0.3]  # I term, fraction of torque_max (PX4 MC_RR_INT_LIM)
       mass_factor: 1.0
       inertia_factor: 1.0
       drag_factor: 1.0

@@ -28,7 +28,7 @@ FORCE_N = np.array([1.0, -0.6, 0.4])
 MOMENT_N_M = np.array([0.001, -0.0008, 0.0005])
 #: Constant force/torque only (the drag and thrust-error channels confound a constant z
 #: force with a constant hover thrust; they have their own checks below).
-CONSTANT_ONLY = DisturbanceConfig(estimate_drag=False, estimate_thrust=False)
+CONSTANT_ONLY = DisturbanceConfig(estimate_drag=False, estimate_thrust=False, input_mode='wrench')
 
 
 def _open_loop(config, plant_config, seconds, thrust_n=None, torque=(0.0, 0.0, 0.0)):
@@ -118,6 +118,41 @@ def test_bounded_under_nan_absurd_input_saturation_and_silence():
     np.testing.assert_array_equal(estimator.parameters(), np.zeros(10))
 
 
+def test_rate_bias_is_bounded_under_nan_absurd_input_hold_and_silence():
+    config = DisturbanceConfig(rate_bias_max_rad_s=0.5)
+    estimator = DisturbanceEstimator(config, VEHICLE)
+    state = hover_state((0.0, 0.0, 1.0))
+    state[10:13] = (0.2, -0.1, 0.05)        # turning 0.2 rad/s faster than commanded
+    hover, sent = VEHICLE.hover_thrust_n, np.zeros(3)
+    estimator.update(0.0, state, None, None)
+    for k in range(1, 300):
+        assert estimator.update(k * 0.01, state, hover, None, rates_rad_s=sent)
+    # 3 s = 3 time constants: 95 % of the offset; the torque estimate is not claimed.
+    np.testing.assert_allclose(estimator.rate_bias_rad_s, state[10:13], rtol=0.06)
+    np.testing.assert_array_equal(estimator.torque_body_n_m, np.zeros(3))
+    before = estimator.rate_bias_rad_s
+    for bad in ((np.nan, 0.0, 0.0), (0.0, np.inf, 0.0), (0.0, 0.0)):
+        assert not estimator.update(3.0, state, hover, None, rates_rad_s=bad)
+    assert estimator.rejected == 3
+    np.testing.assert_array_equal(estimator.rate_bias_rad_s, before)
+    # Absurd but finite: clamped per axis to rate_bias_max_rad_s.
+    assert estimator.update(3.01, state, hover, None, rates_rad_s=(-1e9, 1e9, 0.0))
+    bias = estimator.rate_bias_rad_s
+    assert np.all(np.abs(bias) <= 0.5) and abs(bias[0]) == 0.5 and estimator.clamps > 0
+    # The safe command and a saturated thrust hold it; silence resets it to zero.
+    assert not estimator.update(3.02, state, hover, None, hold=True, rates_rad_s=sent)
+    assert not estimator.update(3.03, state, VEHICLE.thrust_max_n, None, rates_rad_s=sent)
+    np.testing.assert_array_equal(estimator.rate_bias_rad_s, bias)
+    assert not estimator.update(3.03 + config.reset_gap_s + 0.1, state, hover, None,
+                                rates_rad_s=sent)
+    np.testing.assert_array_equal(estimator.rate_bias_rad_s, np.zeros(3))
+    # In wrench mode the rate setpoint is not applied: no bias, the torque estimate instead.
+    wrench = DisturbanceEstimator(config.replace(input_mode='wrench'), VEHICLE)
+    wrench.update(0.0, state, None, None)
+    wrench.update(0.01, state, hover, np.zeros(3), rates_rad_s=sent)
+    np.testing.assert_array_equal(wrench.rate_bias_rad_s, np.zeros(3))
+
+
 @pytest.mark.parametrize('changes, field', [
     ({'force_time_constant_s': 0.0}, 'force_time_constant_s'),
     ({'torque_time_constant_s': float('nan')}, 'torque_time_constant_s'),
@@ -125,6 +160,9 @@ def test_bounded_under_nan_absurd_input_saturation_and_silence():
     ({'torque_limit_fraction': -0.1}, 'torque_limit_fraction'),
     ({'reset_gap_s': -1.0}, 'reset_gap_s'),
     ({'thrust_error_max': 1.0}, 'thrust_error_max'),
+    ({'input_mode': 'torque'}, 'input_mode'),
+    ({'rate_bias_time_constant_s': 0.0}, 'rate_bias_time_constant_s'),
+    ({'rate_bias_max_rad_s': float('nan')}, 'rate_bias_max_rad_s'),
 ])
 def test_invalid_disturbance_config_is_refused_naming_the_field(changes, field):
     with pytest.raises(ValueError, match=field):
@@ -215,3 +253,36 @@ def test_enabled_false_is_bit_for_bit_the_controller_without_estimate(dq_control
     np.testing.assert_array_equal(first.body_rates_cmd, second.body_rates_cmd)
     assert np.all(first.disturbance == 0.0)
     assert np.all(dq_controller.solver.lin_call.inputs['disturbance'] == 0.0)
+
+
+def test_closed_loop_removes_the_steady_rate_and_position_offset_of_a_constant_moment(
+        dq_controller):
+    # rates_thrust: the autopilot's rate loop applies the torque. A P-only rate loop (no I
+    # term, the worst case of a small MC_*_INT_LIM) leaves the rate offset M / (J kp).
+    gains = PlantConfig().rate_loop.replace(ki=(0.0, 0.0, 0.0))
+    moment = np.array([0.01, -0.01, 0.0])
+    plant = PlantConfig(input_mode='rates_thrust', motor_time_constant_s=0.0,
+                        external_moment_n_m=tuple(moment), rate_loop=gains)
+    offset = moment / (np.asarray(VEHICLE.inertia_kg_m2) * np.asarray(gains.kp))
+    config = dq_controller.config
+    try:
+        # The same estimator (force on) without its rate-bias channel: clamped to zero.
+        dq_controller.update_config(config.replace(disturbance__rate_bias_max_rad_s=0.0))
+        without = _fly(dq_controller, plant)
+        dq_controller.update_config(config)
+        with_bias = _fly(dq_controller, plant)
+    finally:
+        dq_controller.update_config(config)
+
+    def rate_error(result):
+        # Measured body rates vs the rates the OCP planned (sent + bias), late in the flight.
+        late = result.time_s >= result.time_s[-1] - 1.0
+        planned = result.body_rates_cmd[late] + result.rate_bias[late]
+        return np.abs(np.mean(result.states[late, 10:13] - planned, axis=0))
+
+    assert _final_offset(without) > 0.02, _final_offset(without)   # 0.032 m here
+    assert _final_offset(with_bias) < 0.008, _final_offset(with_bias)  # 0.002 m here
+    assert np.max(rate_error(with_bias)) < 0.02, rate_error(with_bias)
+    # The bias is the rate loop's offset; the torque estimate is not claimed in this mode.
+    np.testing.assert_allclose(with_bias.rate_bias[-1], offset, atol=0.015)
+    assert np.all(with_bias.disturbance[:, 3:6] == 0.0)

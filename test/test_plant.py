@@ -89,7 +89,7 @@ def test_rate_loop_torque_respects_the_torque_bounds():
 
 def test_rate_loop_integrator_rejects_a_constant_moment():
     # kp = ki = 25: the integrator removes the error with the slow pole ≈ -1 /s.
-    moment = (0.002, 0.0, 0.0)  # needs 0.65 rad/s² of demand: within ki * integrator_limit
+    moment = (0.002, 0.0, 0.0)  # 0.4 % of the torque bound: within integrator_limit
     gains = RateLoopConfig(kp=(25.0, 25.0, 25.0), ki=(25.0, 25.0, 25.0),
                            integrator_limit=(1.0, 1.0, 1.0))
     expected_p_only = moment[0] / (VEHICLE.inertia_kg_m2[0] * 25.0)

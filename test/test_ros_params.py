@@ -163,6 +163,8 @@ def test_live_retune_and_refused_changes(ros_domain_env, tmp_path):
             'odom_timeout_s': (-1.0, 'out of range'),
             'nmpc.disturbance.force_time_constant_s': (0.0, 'force_time_constant_s must be in'),
             'nmpc.disturbance.force_limit_weight_fraction': (2.0, 'must be in (0, 1]'),
+            'nmpc.disturbance.rate_bias_max_rad_s': (-1.0, 'rate_bias_max_rad_s must be in'),
+            'nmpc.disturbance.input_mode': ('torque', 'input_mode must be one of'),
         }
         for name, (value, reason) in refused.items():
             result = probe.set_parameters('controller', {name: value})[0]
@@ -221,6 +223,8 @@ def _bad_vehicle(tmp_path, **changes):
     ('controller', {'nmpc': {'horizon_stepz': 10}}, 'unknown parameter'),
     ('controller', {'trigger': 'sometimes'}, 'trigger must be one of'),
     ('controller', {'nmpc': {'disturbance': {'reset_gap_s': -1.0}}}, 'reset_gap_s must be in'),
+    ('controller', {'nmpc': {'disturbance': {'rate_bias_time_constant_s': 0.0}}},
+     'rate_bias_time_constant_s must be in'),
     ('sim', {'plant': {'mass_factor': -1.0}}, 'mass_factor must be positive'),
     ('reference', {'publish_rate_hz': 5.0}, 'publish_rate_hz'),
 ])

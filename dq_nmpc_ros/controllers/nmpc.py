@@ -23,6 +23,10 @@ measured state and the previous command (the one applied since) to a
 command is active), and both OCPs predict with its bounded estimate, constant over the
 horizon. Disabled, the OCP's disturbance parameters stay zero: the solves are those of
 a controller without an estimator. Steps without ``time_s`` do not update the estimate.
+With ``disturbance.input_mode`` 'rates_thrust' the torque estimate stays zero (the
+autopilot's rate loop, not the OCP's torque, acts) and the commanded body rates are the
+prediction's minus the estimator's rate-tracking bias (the offset a moment leaves in the
+rate loop), so the vehicle turns at the rates the OCP planned.
 """
 
 import dataclasses
@@ -66,6 +70,9 @@ class ControlCommand:
     disturbance_force_n: np.ndarray = None
     disturbance_torque_n_m: np.ndarray = None
     disturbance_drag_n_s_m: np.ndarray = None
+    #: The rate-tracking bias (3,) rad/s body FLU subtracted from ``body_rates_rad_s``
+    #: (zeros in the safe command, which sends its levelling rates as they are).
+    rate_bias_rad_s: np.ndarray = None
 
 
 def _advance(rows, steps):
@@ -101,6 +108,7 @@ class NmpcController:
         self._disturbance = self.solver.lin_call.inputs['disturbance'].reshape(
             self.N, DISTURBANCE_SIZE)
         self._estimate = np.zeros(DISTURBANCE_SIZE)
+        self._rate_bias = np.zeros(3)
         self._estimator_ms = 0.0
         self.reset()
 
@@ -117,6 +125,7 @@ class NmpcController:
         self.estimator.reset()
         self._disturbance[:] = 0.0
         self._estimate = np.zeros(DISTURBANCE_SIZE)
+        self._rate_bias = np.zeros(3)
 
     def update_config(self, config):
         """Take new weights/bounds-free settings live; ValueError if a rebuild is needed."""
@@ -127,7 +136,8 @@ class NmpcController:
         self.solver.set_weights(config)
         self.solver.config = config
         self.estimator.set_config(config.disturbance)
-        enabled_changed = config.disturbance.enabled != self.config.disturbance.enabled
+        old, new = self.config.disturbance, config.disturbance
+        enabled_changed = (new.enabled, new.input_mode) != (old.enabled, old.input_mode)
         self.config = config
         if enabled_changed:
             self.reset_disturbance()
@@ -178,9 +188,11 @@ class NmpcController:
         last = self.last_command
         self.estimator.update(
             time_s, x_ne, None if last is None else last.thrust_n,
-            None if last is None else last.torque_n_m, hold=last is not None and last.safe)
+            None if last is None else last.torque_n_m, hold=last is not None and last.safe,
+            rates_rad_s=None if last is None else last.body_rates_rad_s)
         self._estimate = self.estimator.parameters()
         self._disturbance[:] = self._estimate
+        self._rate_bias = self.estimator.rate_bias_rad_s
 
     @property
     def disturbance_estimate(self):
@@ -256,12 +268,13 @@ class NmpcController:
         stats.disturbance_drag_n_s_m = drag
         stats.estimator_ms, self._estimator_ms = self._estimator_ms, 0.0
         return {'disturbance_force_n': force, 'disturbance_torque_n_m': torque,
-                'disturbance_drag_n_s_m': drag}
+                'disturbance_drag_n_s_m': drag, 'rate_bias_rad_s': self._rate_bias.copy()}
 
     def _command(self, stats, safe=False):
         xs, us = self.solver.trajectory
         u0 = np.clip(us[0], self.lbu, self.ubu)
-        rates = np.clip(xs[1][self.ocp.body_rates_slice], -self.rate_limit, self.rate_limit)
+        rates = np.clip(xs[1][self.ocp.body_rates_slice] - self._rate_bias, -self.rate_limit,
+                        self.rate_limit)
         command = ControlCommand(
             status=stats.status, thrust_n=float(u0[0]), torque_n_m=u0[1:4].copy(),
             body_rates_rad_s=rates.copy(),
@@ -289,9 +302,10 @@ class NmpcController:
             rates = np.clip(-LEVEL_RATE_GAIN * tilt, -self.rate_limit, self.rate_limit)
             torque = v.inertia_matrix @ (LEVEL_RATE_GAIN * (rates - x_ne[10:13]) * 5.0)
             torque = np.clip(torque, self.lbu[1:4], self.ubu[1:4])
+        estimate = dict(self._with_estimate(stats), rate_bias_rad_s=np.zeros(3))
         command = ControlCommand(
             status=stats.status, thrust_n=thrust, torque_n_m=torque, body_rates_rad_s=rates,
             collective_acceleration_m_s2=thrust / v.mass_kg, safe=True, stats=stats,
-            predicted_states=None, **self._with_estimate(stats))
+            predicted_states=None, **estimate)
         self.last_command = command
         return command

@@ -12,7 +12,13 @@ top. Between two measurements ``k-1, k`` (``dt`` apart), with the command applie
 - ``D̂_i += -β (R_k* e)_i v_b,i / (v_b,i² + 1 m²/s²)``, ``β = dt / (drag_time_constant_s +
   dt)``, clamped to ``[0, drag_max_n_s_m]`` (body axes);
 - ``ĉ += β_c (R_k e_z · e) f / (f² + (m g)²)``, clamped to ``±thrust_error_max``;
-- torque (body FLU, N·m): ``τ̂ += α_τ (J (ω_k - ω_{k-1}) / dt + ω̄ × J ω̄ - τ_cmd - τ̂)``.
+- torque (body FLU, N·m), ``input_mode`` 'wrench' only:
+  ``τ̂ += α_τ (J (ω_k - ω_{k-1}) / dt + ω̄ × J ω̄ - τ_cmd - τ̂)``;
+- rate-tracking bias (body FLU, rad/s), ``input_mode`` 'rates_thrust' only (the torque
+  estimate stays zero): ``b̂ += α_b (ω_k - ω_sp - b̂)``, ``ω_sp`` the rate setpoint sent
+  over the period, ``α_b = dt / (rate_bias_time_constant_s + dt)``; the controller sends
+  its planned rates minus ``b̂``. ``ω_sp`` already holds the previous ``-b̂``, so ``b̂``
+  is a direct (low-passed) measurement of the rate loop's offset, not an integrator.
 
 Why: the first filter is the steady-state Kalman filter of the momentum with a
 random-walk force, its gain set by one time constant instead of covariances (one number
@@ -30,9 +36,20 @@ budget in Python). Measured on the Lissajous at 4.68 m/s (seed 0, rates_thrust, 
 - the cost's reference must be made consistent with the force (controllers/offset_free.py):
   with the force predicted but the flatness reference's thrust and tilt kept, a 7.07 N
   force still leaves 0.062 m, with the adjusted reference 0.017-0.029 m;
-- in ``rates_thrust`` mode the torque estimate has no effect on the commanded rates (the
-  autopilot's rate loop applies the torque, not the OCP's ``τ``) and winds up to its clamp
-  under a constant moment; it is right in ``wrench`` mode (0.0142 of 0.0141 N·m).
+- in ``rates_thrust`` mode a torque estimate has no effect on the commanded rates (the
+  autopilot's rate loop applies the torque, not the OCP's ``τ``): computed from the OCP's
+  ``τ`` as if applied, it wound up to its clamp under a constant moment (0.17 N·m for
+  0.02 N·m) and the moment row stayed at 0.037 m; it is right in ``wrench`` mode (0.0142
+  of 0.0141 N·m, 0.0089 m). What the moment leaves in that mode is an offset of the rate
+  loop, ``M / (J kp)`` for a P-only loop, until its (bounded) I term catches up. The
+  rate-tracking bias removes it: Table 3's moment (0.01414, 0.01414, 0) N·m, Lissajous,
+  seed 0, DQ, estimator on, with the PX4-convention rate loop of simulation/plant.py:
+  0.0226 m without the bias; with it 0.0157 / 0.0131 / 0.0107 m for T_b = 0.1 / 0.3 /
+  1.0 s, and the ideal row 0.0157 / 0.0129 / 0.0090 m (0.0087 without): the setpoint
+  sent leads the state (node 1 of the prediction) and the loop lags, so a short T_b also
+  learns that periodic lead-lag, which averages out over a Lissajous period only with a
+  long one. Hovering with a P-only rate loop and (0.01, -0.01, 0) N·m: 0.032 m -> 0.002
+  m, the bias 0.128/-0.246 rad/s for M / (J kp) = 0.131/-0.250 rad/s.
 
 Cost: plain Python floats, no numpy in :meth:`DisturbanceEstimator.update` (a numpy call
 costs about 1 µs): 12-17 µs per update on this 2-core Xeon under load (``solve-time``
@@ -47,8 +64,8 @@ Failure behaviour (never raises in the control path):
 - a gap longer than ``reset_gap_s`` (or time going backwards): the estimate resets to
   zero (counted in ``resets``);
 - the estimate is clamped to ``|F| <= force_limit_weight_fraction · m g`` (norm),
-  ``|τ_i| <= torque_limit_fraction · τ_max,i`` and the drag range; a non-finite value
-  becomes zero (counted in ``clamps``).
+  ``|τ_i| <= torque_limit_fraction · τ_max,i``, ``|b_i| <= rate_bias_max_rad_s`` and the
+  drag range; a non-finite value becomes zero (counted in ``clamps``).
 """
 
 import dataclasses
@@ -57,6 +74,7 @@ import math
 import numpy as np
 
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.simulation.config import INPUT_MODES
 
 #: Samples closer than this (s) carry no usable finite difference: skipped, not rejected.
 MIN_DT_S = 1.0e-4
@@ -96,11 +114,20 @@ class DisturbanceConfig(ConfigBase):
     #: A gap between samples longer than this (s) resets the estimate (the controller
     #: node's warm_start_reset_gap_s default).
     reset_gap_s: float = 0.5
+    #: What the vehicle applies: 'rates_thrust' (body rates through the autopilot's rate
+    #: loop: the torque estimate is replaced by the rate-tracking bias) or 'wrench'.
+    input_mode: str = 'rates_thrust'
+    #: Low-pass time constant (s) and clamp (rad/s, each axis) of the rate-tracking bias.
+    rate_bias_time_constant_s: float = 1.0
+    rate_bias_max_rad_s: float = 1.0
 
     def validate(self):
         """Positive time constants and gap, clamp fractions in (0, 1]."""
+        require(self.input_mode in INPUT_MODES,
+                f'disturbance.input_mode must be one of {INPUT_MODES}, got {self.input_mode!r}')
         for name in ('force_time_constant_s', 'torque_time_constant_s',
-                     'drag_time_constant_s', 'thrust_time_constant_s', 'reset_gap_s'):
+                     'drag_time_constant_s', 'thrust_time_constant_s', 'reset_gap_s',
+                     'rate_bias_time_constant_s'):
             value = getattr(self, name)
             require_finite(f'disturbance.{name}', value)
             require(0.0 < value <= 100.0, f'disturbance.{name} must be in (0, 100] s, '
@@ -112,9 +139,20 @@ class DisturbanceConfig(ConfigBase):
         require_finite('disturbance.thrust_error_max', self.thrust_error_max)
         require(0.0 <= self.thrust_error_max < 1.0,
                 f'disturbance.thrust_error_max must be in [0, 1), got {self.thrust_error_max}')
+        require_finite('disturbance.rate_bias_max_rad_s', self.rate_bias_max_rad_s)
+        require(0.0 <= self.rate_bias_max_rad_s <= 10.0,
+                f'disturbance.rate_bias_max_rad_s must be in [0, 10], got '
+                f'{self.rate_bias_max_rad_s}')
         require_finite('disturbance.drag_max_n_s_m', self.drag_max_n_s_m)
         require(0.0 <= self.drag_max_n_s_m <= 100.0,
                 f'disturbance.drag_max_n_s_m must be in [0, 100], got {self.drag_max_n_s_m}')
+
+
+def _triple(values):
+    """A (3,) sequence (or None: zeros) as a list of floats."""
+    if values is None:
+        return [0.0, 0.0, 0.0]
+    return values.tolist() if hasattr(values, 'tolist') else [float(v) for v in values]
 
 
 def _rotation_rows(x):
@@ -157,6 +195,7 @@ class DisturbanceEstimator:
         self._torque = [0.0, 0.0, 0.0]
         self._drag = [0.0, 0.0, 0.0]
         self._thrust_error = 0.0
+        self._rate_bias = [0.0, 0.0, 0.0]
         self._previous = None
 
     @property
@@ -179,26 +218,35 @@ class DisturbanceEstimator:
         """Fractional thrust error estimate ĉ: the motors give ``(1 + ĉ) f``."""
         return self._thrust_error
 
+    @property
+    def rate_bias_rad_s(self):
+        """Rate-tracking bias (3,) rad/s, body FLU: measured minus commanded body rates.
+
+        Zero unless ``input_mode`` is 'rates_thrust'; the controller sends its rates minus it.
+        """
+        return np.array(self._rate_bias)
+
     def parameters(self):
         """``(F̂, τ̂, D̂, ĉ)`` (10,): the OCP's disturbance parameters."""
         return np.array(self._force + self._torque + self._drag + [self._thrust_error])
 
-    def update(self, time_s, state, thrust_n, torque_n_m, hold=False):
+    def update(self, time_s, state, thrust_n, torque_n_m, hold=False, rates_rad_s=None):
         """Take the measured state (13,) at ``time_s`` (s) and the command applied since.
 
         ``state``: ``(p, v, r, ω)`` world ENU / body FLU (a numpy array or sequence);
-        ``thrust_n`` (N) and ``torque_n_m`` (3,) N·m: the command applied since the
+        ``thrust_n`` (N), ``torque_n_m`` (3,) N·m and ``rates_rad_s`` (3,) rad/s body FLU
+        (the rate setpoint sent, None: no bias update): the command applied since the
         previous sample (None on the first). Returns True if the estimate moved.
         """
         try:
             t = float(time_s)
             x = state.tolist() if hasattr(state, 'tolist') else [float(v) for v in state]
             f = float(thrust_n) if thrust_n is not None else 0.0
-            tau = ([0.0, 0.0, 0.0] if torque_n_m is None else
-                   torque_n_m.tolist() if hasattr(torque_n_m, 'tolist') else
-                   [float(v) for v in torque_n_m])
+            tau = _triple(torque_n_m)
+            rates = _triple(rates_rad_s)
             # One sum: non-finite if any entry is (or if huge entries overflow: also refused).
-            finite = len(x) == 13 and len(tau) == 3 and math.isfinite(t + f + sum(x) + sum(tau))
+            finite = (len(x) == 13 and len(tau) == 3 and len(rates) == 3
+                      and math.isfinite(t + f + sum(x) + sum(tau) + sum(rates)))
         except (TypeError, ValueError):
             finite = False
         if not finite:
@@ -223,9 +271,28 @@ class DisturbanceEstimator:
             self.held += 1
             return False
         self._update_force(previous, self._previous, f, dt)
-        if self.config.estimate_torque:
+        if self.config.input_mode == 'rates_thrust':
+            if rates_rad_s is not None:
+                self._update_rate_bias(x, rates, dt)
+        elif self.config.estimate_torque:
             self._update_torque(previous[1], x, tau, dt)
         return True
+
+    def _update_rate_bias(self, x, rates, dt):
+        # The rate loop's tracking offset over the last period, low-passed: it does not
+        # depend on the bias already subtracted from the setpoint (a direct estimate).
+        alpha = dt / (self.config.rate_bias_time_constant_s + dt)
+        limit = self.config.rate_bias_max_rad_s
+        estimate = []
+        clamped = False
+        for value, measured, sent in zip(self._rate_bias, x[10:13], rates):
+            value += alpha * (measured - sent - value)
+            if not abs(value) <= limit:
+                clamped = True
+                value = math.copysign(limit, value) if not math.isnan(value) else 0.0
+            estimate.append(value)
+        self._rate_bias = estimate
+        self.clamps += clamped
 
     def _update_force(self, sample0, sample1, thrust, dt):
         _, x0, r0 = sample0

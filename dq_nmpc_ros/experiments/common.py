@@ -401,6 +401,8 @@ def fly(config, source, plant_config, duration_s, control_rate_hz=100.0, initial
     """Fly ``source`` with the controller of ``config`` on a plant; -> ClosedLoopResult."""
     from dq_nmpc_ros.simulation.closed_loop import run_closed_loop
     from dq_nmpc_ros.simulation.plant import Plant
+    # The estimator learns what the plant applies: torque (wrench) or rates (rate loop).
+    config = config.replace(disturbance__input_mode=plant_config.input_mode)
     controller = get_controller(config)
     plant = Plant(vehicle(), plant_config)
     return run_closed_loop(controller, source, plant, duration_s, control_rate_hz,

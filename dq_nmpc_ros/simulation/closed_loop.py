@@ -43,6 +43,8 @@ class ClosedLoopResult:
     #: force N world, torque N·m body, drag N·s/m, thrust error.
     estimator_ms: np.ndarray = None
     disturbance: np.ndarray = None
+    #: The rate-tracking bias (K, 3) rad/s subtracted from the commanded body rates.
+    rate_bias: np.ndarray = None
 
     @property
     def position_errors(self):
@@ -94,7 +96,7 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
     steps = int(round(duration_s * control_rate_hz))
     wrench_mode = plant.config.input_mode == 'wrench'
     log = {key: [] for key in ('t', 'x', 'p_ref', 'r_ref', 'f', 'w', 'tau', 'ms', 'lin', 'qp',
-                               'kkt', 'it', 'status', 'est_ms', 'dist')}
+                               'kkt', 'it', 'status', 'est_ms', 'dist', 'bias')}
     diverged = False
     for k in range(steps):
         t = k * period
@@ -118,6 +120,7 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
         log['qp'].append(stats.qp_ms)
         log['est_ms'].append(stats.estimator_ms)
         log['dist'].append(controller.disturbance_estimate)
+        log['bias'].append(command.rate_bias_rad_s)
         log['kkt'].append(stats.kkt_max)
         log['it'].append(stats.sqp_iterations)
         log['status'].append('safe' if command.safe else stats.status)
@@ -138,5 +141,6 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
         torque_cmd=np.asarray(log['tau']), step_ms=np.asarray(log['ms']),
         linearization_ms=np.asarray(log['lin']), qp_ms=np.asarray(log['qp']),
         estimator_ms=np.asarray(log['est_ms']), disturbance=np.asarray(log['dist']),
+        rate_bias=np.asarray(log['bias']),
         kkt=np.asarray(log['kkt']), sqp_iterations=np.asarray(log['it']),
         statuses=log['status'], diverged=diverged)

@@ -9,11 +9,15 @@ INPUT_MODES = ('rates_thrust', 'wrench')
 
 @dataclasses.dataclass(frozen=True)
 class RateLoopConfig(ConfigBase):
-    """PX4-like body-rate PID, in angular-acceleration units (1/s, 1/s², 1).
+    """PX4-like body-rate PID, gains in angular-acceleration units (1/s, 1/s², 1).
 
-    ``τ = J (kp e + ki ∫e - kd ω̇) + ω × J ω`` with ``e = ω_sp - ω``, clipped to
-    the vehicle's torque bounds; the integrator is clamped to ``integrator_limit``
-    (rad/s·s) and frozen while the torque saturates (anti-windup).
+    ``τ = J (kp e - kd ω̇) + τ_max ⊙ u_I + ω × J ω`` with ``e = ω_sp - ω``, clipped to
+    the vehicle's torque bounds ``τ_max``. As PX4's ``RateControl::updateIntegral``
+    (src/lib/rate_control/rate_control.cpp), the integrator holds the I term itself in
+    normalized torque, ``u_I += J ki e dt / τ_max`` (``τ_max`` the full torque
+    authority), clamped to ``±integrator_limit`` (a fraction of it, as ``MC_RR_INT_LIM``,
+    ``MC_PR_INT_LIM``, ``MC_YR_INT_LIM``, default 0.3), not integrating further into a
+    torque saturation, with PX4's I-gain fade for errors near 400 deg/s.
     """
 
     kp: tuple[float, ...] = (25.0, 25.0, 12.0)

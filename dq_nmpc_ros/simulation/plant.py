@@ -26,6 +26,8 @@ from dq_nmpc_ros.vehicles.dynamics import (
 )
 
 
+#: PX4 RateControl::updateIntegral: the I gain fades as (1 - (e / 400 deg/s)²).
+PX4_I_FACTOR_RATE_RAD_S = np.radians(400.0)
 #: advance() integrates in chunks of 1, 2, 4, ... 2**(CHUNK_POWERS-1) steps, built at start-up.
 CHUNK_POWERS = 7
 
@@ -63,7 +65,8 @@ class Plant:
     def _build_step(self):
         """One plant step as a CasADi function ``(z, command) -> z``.
 
-        ``z`` (20,): state (13), applied wrench (4), rate integral (3); ``command`` (8,):
+        ``z`` (20,): state (13), applied wrench (4), the rate loop's I term (3, a fraction
+        of the torque bound); ``command`` (8,):
         thrust (N), rate setpoint (3) rad/s, torque (3) N·m, rate-loop flag (1 = rates).
         """
         v, c = self.vehicle, self.config
@@ -79,17 +82,25 @@ class Plant:
         inertia = ca.DM(self.model_vehicle.inertia_matrix)
         torque_max = ca.DM(self.torque_max)
         # PX4-like rate PID (kd acts on the measured angular acceleration of the last step).
+        # As PX4's RateControl, the integrator holds the I term itself in normalized torque
+        # (a fraction of the torque bound) and is clamped to ``integrator_limit`` of it.
         error = rate_setpoint - rates
         rate_dot = angular_acceleration(rates, applied[1:4] + ca.DM(c.external_moment_n_m),
                                         self.inertia)
-        demand = ca.DM(gains.kp) * error + ca.DM(gains.ki) * integral - ca.DM(gains.kd) * rate_dot
-        pid_torque = ca.mtimes(inertia, demand) + cross(rates, ca.mtimes(inertia, rates))
+        demand = ca.DM(gains.kp) * error - ca.DM(gains.kd) * rate_dot
+        pid_torque = (ca.mtimes(inertia, demand) + torque_max * integral
+                      + cross(rates, ca.mtimes(inertia, rates)))
         clipped = ca.fmin(ca.fmax(pid_torque, -torque_max), torque_max)
-        saturated = ca.fabs(clipped - pid_torque) > 1e-12
+        # Anti-windup as PX4's updateIntegral: no integration further into a saturation,
+        # and the I gain reduced for large errors (i_factor, 400 deg/s).
+        error_i = ca.if_else(pid_torque > torque_max, ca.fmin(error, 0.0),
+                             ca.if_else(pid_torque < -torque_max, ca.fmax(error, 0.0), error))
+        i_factor = ca.fmax(0.0, 1.0 - (error_i / PX4_I_FACTOR_RATE_RAD_S) ** 2)
+        increment = ca.mtimes(inertia, ca.DM(gains.ki) * i_factor * error_i) * self.dt
         limit = ca.DM(gains.integrator_limit)
         integral_next = ca.if_else(
-            rate_mode * (1 - saturated) > 0.5,
-            ca.fmin(ca.fmax(integral + error * self.dt, -limit), limit), integral)
+            rate_mode > 0.5,
+            ca.fmin(ca.fmax(integral + increment / torque_max, -limit), limit), integral)
         torque = ca.if_else(rate_mode > 0.5, clipped, torque_command)
         wrench = ca.vertcat(ca.fmin(ca.fmax(thrust, v.thrust_min_n), v.thrust_max_n),
                             ca.fmin(ca.fmax(torque, -torque_max), torque_max))
