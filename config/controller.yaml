@@ -71,6 +71,7 @@ controller:
                                     # bias replaces the torque estimate) or wrench
         rate_bias_time_constant_s: 1.0   # low-pass of the rate-tracking bias (s)
         rate_bias_max_rad_s: 1.0         # its clamp per axis (rad/s)
+        rate_bias_deadband_rad_s: 0.05   # only the bias beyond this is fed forward (rad/s)
       baseline:
         position: [200.0, 200.0, 500.0]
         velocity: [1.0, 1.0, 1.0]

@@ -119,7 +119,7 @@ def test_bounded_under_nan_absurd_input_saturation_and_silence():
 
 
 def test_rate_bias_is_bounded_under_nan_absurd_input_hold_and_silence():
-    config = DisturbanceConfig(rate_bias_max_rad_s=0.5)
+    config = DisturbanceConfig(rate_bias_max_rad_s=0.5, rate_bias_deadband_rad_s=0.0)
     estimator = DisturbanceEstimator(config, VEHICLE)
     state = hover_state((0.0, 0.0, 1.0))
     state[10:13] = (0.2, -0.1, 0.05)        # turning 0.2 rad/s faster than commanded
@@ -129,6 +129,11 @@ def test_rate_bias_is_bounded_under_nan_absurd_input_hold_and_silence():
         assert estimator.update(k * 0.01, state, hover, None, rates_rad_s=sent)
     # 3 s = 3 time constants: 95 % of the offset; the torque estimate is not claimed.
     np.testing.assert_allclose(estimator.rate_bias_rad_s, state[10:13], rtol=0.06)
+    # A deadband shrinks what is fed forward towards zero, per axis (0.0475 -> 0).
+    estimator.set_config(config.replace(rate_bias_deadband_rad_s=0.05))
+    np.testing.assert_allclose(estimator.rate_bias_rad_s, (0.14, -0.045, 0.0), atol=0.01)
+    assert estimator.rate_bias_rad_s[2] == 0.0
+    estimator.set_config(config)
     np.testing.assert_array_equal(estimator.torque_body_n_m, np.zeros(3))
     before = estimator.rate_bias_rad_s
     for bad in ((np.nan, 0.0, 0.0), (0.0, np.inf, 0.0), (0.0, 0.0)):
@@ -163,6 +168,7 @@ def test_rate_bias_is_bounded_under_nan_absurd_input_hold_and_silence():
     ({'input_mode': 'torque'}, 'input_mode'),
     ({'rate_bias_time_constant_s': 0.0}, 'rate_bias_time_constant_s'),
     ({'rate_bias_max_rad_s': float('nan')}, 'rate_bias_max_rad_s'),
+    ({'rate_bias_deadband_rad_s': -0.01}, 'rate_bias_deadband_rad_s'),
 ])
 def test_invalid_disturbance_config_is_refused_naming_the_field(changes, field):
     with pytest.raises(ValueError, match=field):
@@ -265,12 +271,15 @@ def test_closed_loop_removes_the_steady_rate_and_position_offset_of_a_constant_m
                         external_moment_n_m=tuple(moment), rate_loop=gains)
     offset = moment / (np.asarray(VEHICLE.inertia_kg_m2) * np.asarray(gains.kp))
     config = dq_controller.config
+    dead = config.disturbance.rate_bias_deadband_rad_s
     try:
         # The same estimator (force on) without its rate-bias channel: clamped to zero.
         dq_controller.update_config(config.replace(disturbance__rate_bias_max_rad_s=0.0))
         without = _fly(dq_controller, plant)
+        dq_controller.update_config(config.replace(disturbance__rate_bias_deadband_rad_s=0.0))
+        exact = _fly(dq_controller, plant)
         dq_controller.update_config(config)
-        with_bias = _fly(dq_controller, plant)
+        shipped = _fly(dq_controller, plant)
     finally:
         dq_controller.update_config(config)
 
@@ -281,8 +290,14 @@ def test_closed_loop_removes_the_steady_rate_and_position_offset_of_a_constant_m
         return np.abs(np.mean(result.states[late, 10:13] - planned, axis=0))
 
     assert _final_offset(without) > 0.02, _final_offset(without)   # 0.032 m here
-    assert _final_offset(with_bias) < 0.008, _final_offset(with_bias)  # 0.002 m here
-    assert np.max(rate_error(with_bias)) < 0.02, rate_error(with_bias)
-    # The bias is the rate loop's offset; the torque estimate is not claimed in this mode.
-    np.testing.assert_allclose(with_bias.rate_bias[-1], offset, atol=0.015)
-    assert np.all(with_bias.disturbance[:, 3:6] == 0.0)
+    assert np.max(rate_error(without)) > 0.2                        # the full M / (J kp)
+    # Without a deadband the offset goes: 0.002 m, 0.008 rad/s here.
+    assert _final_offset(exact) < 0.008, _final_offset(exact)
+    assert np.max(rate_error(exact)) < 0.02, rate_error(exact)
+    np.testing.assert_allclose(exact.rate_bias[-1], offset, atol=0.015)
+    # Shipped: all but the deadband is removed (0.010 m, 0.055 rad/s here).
+    assert _final_offset(shipped) < 0.4 * _final_offset(without), _final_offset(shipped)
+    assert np.max(rate_error(shipped)) < dead + 0.015, rate_error(shipped)
+    # The torque estimate is not claimed in this mode.
+    assert np.all(exact.disturbance[:, 3:6] == 0.0)
+    assert np.all(shipped.disturbance[:, 3:6] == 0.0)

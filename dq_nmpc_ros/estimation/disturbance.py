@@ -120,6 +120,9 @@ class DisturbanceConfig(ConfigBase):
     #: Low-pass time constant (s) and clamp (rad/s, each axis) of the rate-tracking bias.
     rate_bias_time_constant_s: float = 1.0
     rate_bias_max_rad_s: float = 1.0
+    #: Only the bias beyond this (rad/s, each axis) is fed forward (the rate loop's
+    #: lead/lag on a fast trajectory leaves about ±0.03 rad/s in the low-passed error).
+    rate_bias_deadband_rad_s: float = 0.05
 
     def validate(self):
         """Positive time constants and gap, clamp fractions in (0, 1]."""
@@ -143,6 +146,10 @@ class DisturbanceConfig(ConfigBase):
         require(0.0 <= self.rate_bias_max_rad_s <= 10.0,
                 f'disturbance.rate_bias_max_rad_s must be in [0, 10], got '
                 f'{self.rate_bias_max_rad_s}')
+        require_finite('disturbance.rate_bias_deadband_rad_s', self.rate_bias_deadband_rad_s)
+        require(0.0 <= self.rate_bias_deadband_rad_s <= 1.0,
+                f'disturbance.rate_bias_deadband_rad_s must be in [0, 1], got '
+                f'{self.rate_bias_deadband_rad_s}')
         require_finite('disturbance.drag_max_n_s_m', self.drag_max_n_s_m)
         require(0.0 <= self.drag_max_n_s_m <= 100.0,
                 f'disturbance.drag_max_n_s_m must be in [0, 100], got {self.drag_max_n_s_m}')
@@ -220,11 +227,14 @@ class DisturbanceEstimator:
 
     @property
     def rate_bias_rad_s(self):
-        """Rate-tracking bias (3,) rad/s, body FLU: measured minus commanded body rates.
+        """Rate-tracking bias to feed forward (3,) rad/s, body FLU.
 
-        Zero unless ``input_mode`` is 'rates_thrust'; the controller sends its rates minus it.
+        The low-passed measured minus commanded body rates, shrunk towards zero by
+        ``rate_bias_deadband_rad_s`` per axis. Zero unless ``input_mode`` is
+        'rates_thrust'; the controller sends its planned rates minus it.
         """
-        return np.array(self._rate_bias)
+        dead = self.config.rate_bias_deadband_rad_s
+        return np.array([math.copysign(max(abs(b) - dead, 0.0), b) for b in self._rate_bias])
 
     def parameters(self):
         """``(F̂, τ̂, D̂, ĉ)`` (10,): the OCP's disturbance parameters."""
