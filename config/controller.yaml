@@ -69,7 +69,7 @@ controller:
         reset_gap_s: 0.5            # a longer gap between states resets the estimate
         input_mode: rates_thrust    # what the vehicle applies: rates_thrust (a rate-tracking
                                     # bias replaces the torque estimate) or wrench
-        rate_bias_time_constant_s: 1.0   # low-pass of the rate-tracking bias (s)
+        rate_bias_time_constant_s: 2.0   # low-pass of the rate-tracking bias (s)
         rate_bias_max_rad_s: 1.0         # its clamp per axis (rad/s)
         rate_bias_deadband_rad_s: 0.05   # only the bias beyond this is fed forward (rad/s)
       baseline:

@@ -119,7 +119,8 @@ def test_bounded_under_nan_absurd_input_saturation_and_silence():
 
 
 def test_rate_bias_is_bounded_under_nan_absurd_input_hold_and_silence():
-    config = DisturbanceConfig(rate_bias_max_rad_s=0.5, rate_bias_deadband_rad_s=0.0)
+    config = DisturbanceConfig(rate_bias_max_rad_s=0.5, rate_bias_deadband_rad_s=0.0,
+                               rate_bias_time_constant_s=1.0)
     estimator = DisturbanceEstimator(config, VEHICLE)
     state = hover_state((0.0, 0.0, 1.0))
     state[10:13] = (0.2, -0.1, 0.05)        # turning 0.2 rad/s faster than commanded
@@ -265,6 +266,7 @@ def test_closed_loop_removes_the_steady_rate_and_position_offset_of_a_constant_m
         dq_controller):
     # rates_thrust: the autopilot's rate loop applies the torque. A P-only rate loop (no I
     # term, the worst case of a small MC_*_INT_LIM) leaves the rate offset M / (J kp).
+    # 8 s: 4 time constants of the bias's low-pass.
     gains = PlantConfig().rate_loop.replace(ki=(0.0, 0.0, 0.0))
     moment = np.array([0.01, -0.01, 0.0])
     plant = PlantConfig(input_mode='rates_thrust', motor_time_constant_s=0.0,
@@ -275,11 +277,17 @@ def test_closed_loop_removes_the_steady_rate_and_position_offset_of_a_constant_m
     try:
         # The same estimator (force on) without its rate-bias channel: clamped to zero.
         dq_controller.update_config(config.replace(disturbance__rate_bias_max_rad_s=0.0))
-        without = _fly(dq_controller, plant)
+        without = _fly(dq_controller, plant, 8.0)
         dq_controller.update_config(config.replace(disturbance__rate_bias_deadband_rad_s=0.0))
-        exact = _fly(dq_controller, plant)
+        exact = _fly(dq_controller, plant, 8.0)
         dq_controller.update_config(config)
-        shipped = _fly(dq_controller, plant)
+        shipped = _fly(dq_controller, plant, 8.0)
+        # The controller's diagnostics carry the bias it feeds forward.
+        from dq_nmpc_ros.ros.disturbance_topic import disturbance_diagnostics
+        values = disturbance_diagnostics(dq_controller)
+        assert values['disturbance_input_mode'] == 'rates_thrust'
+        assert [values[f'disturbance_rate_bias_rad_s_{a}'] for a in 'xyz'] == \
+            shipped.rate_bias[-1].tolist() != [0.0, 0.0, 0.0]
     finally:
         dq_controller.update_config(config)
 

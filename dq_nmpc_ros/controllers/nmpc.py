@@ -202,6 +202,11 @@ class NmpcController:
         """
         return self._estimate.copy()
 
+    @property
+    def rate_bias_rad_s(self):
+        """The rate-tracking bias (3,) rad/s body FLU subtracted from the commanded rates."""
+        return self._rate_bias.copy()
+
     def to_ocp_state(self, x_ne):
         """Measured Newton-Euler state (13,) -> this controller's OCP state (nx,), a copy."""
         self._from_ne.inputs['i0'][:] = x_ne

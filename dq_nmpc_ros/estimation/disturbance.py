@@ -17,8 +17,9 @@ top. Between two measurements ``k-1, k`` (``dt`` apart), with the command applie
 - rate-tracking bias (body FLU, rad/s), ``input_mode`` 'rates_thrust' only (the torque
   estimate stays zero): ``b̂ += α_b (ω_k - ω_sp - b̂)``, ``ω_sp`` the rate setpoint sent
   over the period, ``α_b = dt / (rate_bias_time_constant_s + dt)``; the controller sends
-  its planned rates minus ``b̂``. ``ω_sp`` already holds the previous ``-b̂``, so ``b̂``
-  is a direct (low-passed) measurement of the rate loop's offset, not an integrator.
+  its planned rates minus ``b̂`` shrunk by ``rate_bias_deadband_rad_s`` per axis.
+  ``ω_sp`` already holds the previous ``-b̂``, so ``b̂`` is a direct (low-passed)
+  measurement of the rate loop's offset, not an integrator.
 
 Why: the first filter is the steady-state Kalman filter of the momentum with a
 random-walk force, its gain set by one time constant instead of covariances (one number
@@ -44,16 +45,28 @@ budget in Python). Measured on the Lissajous at 4.68 m/s (seed 0, rates_thrust, 
   loop, ``M / (J kp)`` for a P-only loop, until its (bounded) I term catches up. The
   rate-tracking bias removes it: Table 3's moment (0.01414, 0.01414, 0) N·m, Lissajous,
   seed 0, DQ, estimator on, with the PX4-convention rate loop of simulation/plant.py:
-  0.0226 m without the bias; with it 0.0157 / 0.0131 / 0.0107 m for T_b = 0.1 / 0.3 /
-  1.0 s, and the ideal row 0.0157 / 0.0129 / 0.0090 m (0.0087 without): the setpoint
-  sent leads the state (node 1 of the prediction) and the loop lags, so a short T_b also
-  learns that periodic lead-lag, which averages out over a Lissajous period only with a
-  long one. Hovering with a P-only rate loop and (0.01, -0.01, 0) N·m: 0.032 m -> 0.002
-  m, the bias 0.128/-0.246 rad/s for M / (J kp) = 0.131/-0.250 rad/s.
+  0.0226 m without the bias; with it (no deadband) 0.0157 / 0.0131 / 0.0107 m for
+  T_b = 0.1 / 0.3 / 1.0 s, and the ideal row 0.0157 / 0.0129 / 0.0090 m (0.0087
+  without): the setpoint sent leads the state (node 1 of the prediction) and the loop
+  lags, so a short T_b also learns that periodic lead-lag, which averages out over a
+  Lissajous period only with a long one. Even at T_b = 1 s it leaves ±0.03 rad/s (std,
+  x axis) without any moment and costs the drag/force rows 0.0013/0.0004 m (2 seeds).
+  The deadband (0.05 rad/s) feeds forward only a real offset, and T_b = 2 s keeps the
+  aggressive Lissajous (13.7 m/s) at 0.1272 m (0.1274 without the bias; 0.1281 with
+  T_b = 1 s): the drag, force, mass and ideal rows then equal those without the bias
+  (0.0288, 0.0297, 0.0242, 0.0086 m, 2 seeds), the moment row 0.0147 m (0.0126 with
+  T_b = 1 s).
+  Hovering with a P-only rate loop and (0.01, -0.01, 0) N·m: 0.032 m -> 0.002 m without
+  a deadband (T_b = 1 s, after 4 s; the bias 0.128/-0.246 rad/s for M / (J kp) =
+  0.131/-0.250 rad/s), 0.009 m with it (T_b = 2 s, after 8 s; the deadband's 0.05
+  rad/s is left to the feedback).
 
 Cost: plain Python floats, no numpy in :meth:`DisturbanceEstimator.update` (a numpy call
 costs about 1 µs): 12-17 µs per update on this 2-core Xeon under load (``solve-time``
-reports it as ``estimator_us``).
+reports it as ``estimator_us``). In ``rates_thrust`` mode the rate bias (unrolled; no
+array while inside the deadband) replaces the torque filter: ``update`` + ``parameters``
++ the bias 5.6 µs vs 10.4 µs before (timeit, best of 5); ``solve-time`` p50 19.6-20.6
+µs vs 20.3-21.1 µs before (back to back, loaded).
 
 Failure behaviour (never raises in the control path):
 
@@ -78,6 +91,9 @@ from dq_nmpc_ros.simulation.config import INPUT_MODES
 
 #: Samples closer than this (s) carry no usable finite difference: skipped, not rejected.
 MIN_DT_S = 1.0e-4
+#: The fed-forward rate bias inside the deadband (read-only: shared).
+ZERO_RATES = np.zeros(3)
+ZERO_RATES.flags.writeable = False
 #: Speed (m/s) below which the drag estimate learns slowly (the NLMS regularization).
 DRAG_SPEED_M_S = 1.0
 
@@ -118,7 +134,7 @@ class DisturbanceConfig(ConfigBase):
     #: loop: the torque estimate is replaced by the rate-tracking bias) or 'wrench'.
     input_mode: str = 'rates_thrust'
     #: Low-pass time constant (s) and clamp (rad/s, each axis) of the rate-tracking bias.
-    rate_bias_time_constant_s: float = 1.0
+    rate_bias_time_constant_s: float = 2.0
     rate_bias_max_rad_s: float = 1.0
     #: Only the bias beyond this (rad/s, each axis) is fed forward (the rate loop's
     #: lead/lag on a fast trajectory leaves about ±0.03 rad/s in the low-passed error).
@@ -187,14 +203,15 @@ class DisturbanceEstimator:
         self.thrust_bounds = (float(vehicle.thrust_min_n), float(vehicle.thrust_max_n))
         self.torque_max = [float(v) for v in vehicle.torque_max_n_m]
         self.rejected = self.held = self.resets = self.clamps = 0
-        self.set_config(config)
         self.reset()
+        self.set_config(config)
 
     def set_config(self, config):
         """Take new gains and clamps (no reset; the controller resets on ``enabled``)."""
         self.config = config
         self.force_limit = config.force_limit_weight_fraction * self.weight
         self.torque_limit = [config.torque_limit_fraction * t for t in self.torque_max]
+        self._feed_rate_bias()
 
     def reset(self):
         """Zero estimate, no previous sample (counters are kept)."""
@@ -203,6 +220,7 @@ class DisturbanceEstimator:
         self._drag = [0.0, 0.0, 0.0]
         self._thrust_error = 0.0
         self._rate_bias = [0.0, 0.0, 0.0]
+        self._rate_bias_fed = ZERO_RATES
         self._previous = None
 
     @property
@@ -233,8 +251,7 @@ class DisturbanceEstimator:
         ``rate_bias_deadband_rad_s`` per axis. Zero unless ``input_mode`` is
         'rates_thrust'; the controller sends its planned rates minus it.
         """
-        dead = self.config.rate_bias_deadband_rad_s
-        return np.array([math.copysign(max(abs(b) - dead, 0.0), b) for b in self._rate_bias])
+        return self._rate_bias_fed.copy()
 
     def parameters(self):
         """``(F̂, τ̂, D̂, ĉ)`` (10,): the OCP's disturbance parameters."""
@@ -252,11 +269,12 @@ class DisturbanceEstimator:
             t = float(time_s)
             x = state.tolist() if hasattr(state, 'tolist') else [float(v) for v in state]
             f = float(thrust_n) if thrust_n is not None else 0.0
-            tau = _triple(torque_n_m)
-            rates = _triple(rates_rad_s)
+            # Only the part of the command this input mode applies is used (and checked).
+            rates_mode = self.config.input_mode == 'rates_thrust'
+            applied = _triple(rates_rad_s if rates_mode else torque_n_m)
             # One sum: non-finite if any entry is (or if huge entries overflow: also refused).
-            finite = (len(x) == 13 and len(tau) == 3 and len(rates) == 3
-                      and math.isfinite(t + f + sum(x) + sum(tau) + sum(rates)))
+            finite = (len(x) == 13 and len(applied) == 3
+                      and math.isfinite(t + f + sum(x) + sum(applied)))
         except (TypeError, ValueError):
             finite = False
         if not finite:
@@ -281,28 +299,51 @@ class DisturbanceEstimator:
             self.held += 1
             return False
         self._update_force(previous, self._previous, f, dt)
-        if self.config.input_mode == 'rates_thrust':
+        if rates_mode:
             if rates_rad_s is not None:
-                self._update_rate_bias(x, rates, dt)
+                self._update_rate_bias(x, applied, dt)
         elif self.config.estimate_torque:
-            self._update_torque(previous[1], x, tau, dt)
+            self._update_torque(previous[1], x, applied, dt)
         return True
 
     def _update_rate_bias(self, x, rates, dt):
         # The rate loop's tracking offset over the last period, low-passed: it does not
         # depend on the bias already subtracted from the setpoint (a direct estimate).
-        alpha = dt / (self.config.rate_bias_time_constant_s + dt)
-        limit = self.config.rate_bias_max_rad_s
+        # Unrolled: this runs every control step (a loop over zip costs microseconds here).
+        config = self.config
+        alpha = dt / (config.rate_bias_time_constant_s + dt)
+        bx, by, bz = self._rate_bias
+        bx += alpha * (x[10] - rates[0] - bx)
+        by += alpha * (x[11] - rates[1] - by)
+        bz += alpha * (x[12] - rates[2] - bz)
+        limit = config.rate_bias_max_rad_s
+        if not (abs(bx) <= limit and abs(by) <= limit and abs(bz) <= limit):
+            bx, by, bz = self._filtered((bx, by, bz), (bx, by, bz), 0.0, (limit,) * 3)
+        self._rate_bias = [bx, by, bz]
+        self._feed_rate_bias()
+
+    def _feed_rate_bias(self):
+        """The bias beyond the deadband, as fed forward."""
+        dead = self.config.rate_bias_deadband_rad_s
+        bx, by, bz = self._rate_bias
+        if abs(bx) <= dead and abs(by) <= dead and abs(bz) <= dead:
+            self._rate_bias_fed = ZERO_RATES  # the usual case without a moment: no array
+        else:
+            self._rate_bias_fed = np.array([math.copysign(max(abs(b) - dead, 0.0), b)
+                                            for b in (bx, by, bz)])
+
+    def _filtered(self, values, targets, alpha, limits):
+        """First-order filter of ``values`` towards ``targets``, clamped to ``±limits``."""
         estimate = []
         clamped = False
-        for value, measured, sent in zip(self._rate_bias, x[10:13], rates):
-            value += alpha * (measured - sent - value)
+        for value, target, limit in zip(values, targets, limits):
+            value += alpha * (target - value)
             if not abs(value) <= limit:
                 clamped = True
                 value = math.copysign(limit, value) if not math.isnan(value) else 0.0
             estimate.append(value)
-        self._rate_bias = estimate
         self.clamps += clamped
+        return estimate
 
     def _update_force(self, sample0, sample1, thrust, dt):
         _, x0, r0 = sample0
@@ -370,16 +411,7 @@ class DisturbanceEstimator:
                j10 * ax + j11 * ay + j12 * az + wz * jx - wx * jz - torque[1],
                j20 * ax + j21 * ay + j22 * az + wx * jy - wy * jx - torque[2])
         alpha = dt / (self.config.torque_time_constant_s + dt)
-        estimate = []
-        clamped = False
-        for value, target, limit in zip(self._torque, raw, self.torque_limit):
-            value += alpha * (target - value)
-            if not abs(value) <= limit:
-                clamped = True
-                value = math.copysign(limit, value) if not math.isnan(value) else 0.0
-            estimate.append(value)
-        self._torque = estimate
-        self.clamps += clamped
+        self._torque = self._filtered(self._torque, raw, alpha, self.torque_limit)
 
     def counters(self):
         """``{'rejected', 'held', 'resets', 'clamps'}``: counts since construction."""

@@ -28,7 +28,8 @@ Estimator (``--estimator off|on|both``): each flight runs with the disturbance
 estimator off or on (every ``scenarios`` entry has ``estimator``). In the force and
 moment rows the estimate's steady-state error is recorded: the norm of the mean force
 (world) / torque (body) estimate over the second half of the flight minus the injected
-force / moment (``force_error_n``, ``torque_error_n_m``).
+force / moment (``force_error_n``, ``torque_error_n_m``; the latter in ``wrench`` mode
+only: in ``rates_thrust`` mode the estimator learns the rate loop's offset instead).
 """
 
 import numpy as np
@@ -143,7 +144,11 @@ def _fly(task):
     result = common.fly(config, source, plant, task['duration_s'], initial_state=start)
     metrics = result.metrics(after_s=common.METRICS_AFTER_S)
     out = {key: task[key] for key in _KEYS}
-    out.update(_estimate_errors(result, SCENARIOS[task['scenario']]))
+    scenario = SCENARIOS[task['scenario']]
+    if task['input_mode'] == 'rates_thrust':
+        # The torque is not estimated there (the rate loop's offset is, as a rate bias).
+        scenario = {k: v for k, v in scenario.items() if k != 'external_moment_n_m'}
+    out.update(_estimate_errors(result, scenario))
     out.update({'pos_rmse_m': metrics['pos_rmse_m'], 'ori_rmse_rad': metrics['ori_rmse_rad'],
                 'du': metrics['du_rate'], 'converged': metrics['converged'],
                 'diverged': bool(result.diverged),

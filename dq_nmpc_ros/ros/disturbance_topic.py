@@ -58,5 +58,8 @@ def disturbance_diagnostics(controller):
         for axis, value in zip('xyz', estimate[rows]):
             values[f'{prefix}_{axis}'] = float(value)
     values['disturbance_thrust_error'] = float(estimate[9])
+    values['disturbance_input_mode'] = controller.config.disturbance.input_mode
+    for axis, value in zip('xyz', controller.rate_bias_rad_s):
+        values[f'disturbance_rate_bias_rad_s_{axis}'] = float(value)
     values.update({f'disturbance_{k}': v for k, v in controller.estimator.counters().items()})
     return values

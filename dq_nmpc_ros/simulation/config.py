@@ -14,10 +14,13 @@ class RateLoopConfig(ConfigBase):
     ``τ = J (kp e - kd ω̇) + τ_max ⊙ u_I + ω × J ω`` with ``e = ω_sp - ω``, clipped to
     the vehicle's torque bounds ``τ_max``. As PX4's ``RateControl::updateIntegral``
     (src/lib/rate_control/rate_control.cpp), the integrator holds the I term itself in
-    normalized torque, ``u_I += J ki e dt / τ_max`` (``τ_max`` the full torque
-    authority), clamped to ``±integrator_limit`` (a fraction of it, as ``MC_RR_INT_LIM``,
-    ``MC_PR_INT_LIM``, ``MC_YR_INT_LIM``, default 0.3), not integrating further into a
-    torque saturation, with PX4's I-gain fade for errors near 400 deg/s.
+    normalized torque (the rate controller's output, msg/VehicleTorqueSetpoint.msg:
+    "normalized"): ``u_I += J ki e dt / τ_max`` (``τ_max`` the full torque authority),
+    clamped to ``±integrator_limit``, a fraction of it as ``MC_RR_INT_LIM``,
+    ``MC_PR_INT_LIM``, ``MC_YR_INT_LIM`` (default 0.3), not integrating further into a
+    torque saturation, with PX4's I-gain fade for errors near 400 deg/s. (It used to
+    clamp ``∫e`` to 0.3 rad: ``J ki 0.3`` = 1.5 rad/s², 1 % of the paper vehicle's
+    torque authority instead of PX4's 30 %.)
     """
 
     kp: tuple[float, ...] = (25.0, 25.0, 12.0)
