@@ -21,6 +21,9 @@ controller:
     publish_predicted_path: true   # predicted_path for RViz, at most predicted_path_rate_hz
     predicted_path_rate_hz: 20.0
     diagnostics_rate_hz: 2.0       # (read-only)
+    # reference/path and visualization/markers for RViz (only with subscribers; read-only)
+    publish_visualization: true
+    visualization_rate_hz: 10.0
     goal_speed_m_s: 0.5            # reference/pose goal: minimum-jerk move over
     goal_min_duration_s: 2.0       #   max(goal_min_duration_s, distance / goal_speed_m_s)
     # --- the NMPC (dq_nmpc_ros.controllers.config.ControllerConfig) ---
@@ -32,6 +35,9 @@ controller:
       qp_solver: hpipm
       hpipm_mode: speed_abs
       hpipm_interface: direct       # direct (persistent C binding) or casadi (conic)
+      hpipm_build: auto             # auto (Haswell BLASFEO if the CPU has AVX2+FMA), generic
+      hpipm_mu0: 100.0              # HPIPM's initial barrier parameter
+      hpipm_tol_comp: 1.0e-06       # HPIPM's complementarity tolerance (speed_abs exit test)
       qp_max_iter: 50
       qp_inf: 10000.0
       sqp_mode: rti
@@ -42,6 +48,8 @@ controller:
       unit_norm_weight: 10.0
       unit_norm_band: 0.001
       bound_body_rates: true
+      body_rate_slack_l1: 0.0       # soft body-rate bounds: slack penalty l1 |s| + l2 s^2/2
+      body_rate_slack_l2: 0.0       #   (either > 0; direct HPIPM only; 0, 0 = hard bounds)
       start_sqp_position_m: 1.0
       start_sqp_angle_rad: 1.0
       recovery_sqp_iterations: 10

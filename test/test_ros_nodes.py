@@ -17,13 +17,14 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from ros_helpers import MachineCheck, Probe, node_argv, stamp_rate_hz
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros.controller_diagnostics import CONCERNS
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import ProcessGroup
 from dq_nmpc_ros.vehicles import load_vehicle
@@ -101,6 +102,12 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
         assert cmds == [], 'the controller published before the first odometry'
         assert diagnostics, 'no diagnostics from the controller'
         assert latest_diagnostics(diagnostics)['status'] == 'no_command'
+        # One status per concern on /diagnostics, each with its level; hardware_id: namespace.
+        statuses = diagnostics[-1][1].status
+        assert [s.name for s in statuses] == [f'/controller: {c}' for c in CONCERNS]
+        assert {s.hardware_id for s in statuses} == {'/'}
+        assert [s.level for s in statuses] == [DiagnosticStatus.STALE, DiagnosticStatus.WARN,
+                                               DiagnosticStatus.STALE, DiagnosticStatus.OK]
 
         group.start(node_argv('sim', overrides={'initial_position': CIRCLE_START}),
                     name='sim', ready_pattern='sim ready')
@@ -201,6 +208,13 @@ def test_timer_trigger_rate_and_odometry_pause(ros_domain_env, tmp_path):
         outage = log[:log.index('odometry resumed')]
         assert outage.count('odometry timeout') == 1, log  # logged once for the outage
         print(f'setpoints stopped {silent_after * 1e3:.0f} ms after the pause')
+        # No tick is solved twice on the same odometry (before the timeout of the pause, ticks
+        # without new odometry are stale ticks, not repeated setpoints).
+        stamps = [conv.stamp_to_seconds(m.header.stamp) for _, m in cmds]
+        assert len(set(stamps)) == len(stamps), f'{len(stamps) - len(set(stamps))} repeated'
+        probe.wait_for(lambda: len(diagnostics) and int(latest_diagnostics(diagnostics).get(
+            'stale_ticks', 0)) > 0, 3.0, 'stale ticks counted in the diagnostics')
+        assert 'missed_timer_ticks' in latest_diagnostics(diagnostics)
         codes = group.stop_all()
     assert set(codes.values()) == {0}, codes
     starved = machine.starved(measured_stamps)

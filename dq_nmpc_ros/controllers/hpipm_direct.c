@@ -46,6 +46,8 @@ static void *take(char **cursor, size_t bytes) {
 }
 
 /* dims: N, nw, na, nnz_h, nnz_a, data_size; stage arrays of length N+1.
+ * soft_l1, soft_l2 > 0 (either): the state boxes of stages 1..N (the body rates) are soft,
+ * with slacks penalized by soft_l1 |s| + soft_l2 s^2 / 2 (HPIPM's zl/zu and Zl/Zu).
  * stage_offsets: for each stage the data offsets of A B b Q S R lbx ubx lbu ubu C D lg ug
  * (14 per stage). Returns NULL when memory is short. */
 hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *nbx,
@@ -56,7 +58,8 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                      const int *x_offset, const int *u_offset, const int *gap_row,
                      const int *general_row, const int *box_x, const int *box_u,
                      int mode, int n_options, const char *const *option_names,
-                     const double *option_values, double inf) {
+                     const double *option_values, double inf, double soft_l1,
+                     double soft_l2) {
     int N = dims[0], k, i, total_nbx = 0, total_nbu = 0;
     size_t data_size = (size_t)dims[5];
     hd_solver *s = calloc(1, sizeof(hd_solver));
@@ -102,14 +105,21 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     }
 
     d_ocp_qp_dim_create(N, &s->dim, dim_memory);
+    int soft = soft_l1 > 0.0 || soft_l2 > 0.0;
     for (k = 0; k <= N; ++k) {  /* field setters: unambiguous across HPIPM versions */
         d_ocp_qp_dim_set_nx(k, nx[k], &s->dim);
         d_ocp_qp_dim_set_nu(k, nu[k], &s->dim);
         d_ocp_qp_dim_set_nbx(k, nbx[k], &s->dim);
         d_ocp_qp_dim_set_nbu(k, nbu[k], &s->dim);
         d_ocp_qp_dim_set_ng(k, ng[k], &s->dim);
-        d_ocp_qp_dim_set_ns(k, 0, &s->dim);
+        d_ocp_qp_dim_set_ns(k, soft && k > 0 ? nbx[k] : 0, &s->dim);
+#ifdef HD_HPIPM_NSBX  /* newer HPIPM: soft state boxes are counted by type */
+        d_ocp_qp_dim_set_nsbx(k, soft && k > 0 ? nbx[k] : 0, &s->dim);
+#endif
     }
+    /* x_0 is fixed: its box is an equality that HPIPM eliminates (no barrier terms on a
+     * zero-width box), as acados does. */
+    d_ocp_qp_dim_set_nbxe(0, nbx[0], &s->dim);
     hpipm_size_t qp_size = d_ocp_qp_memsize(&s->dim);
     hpipm_size_t sol_size = d_ocp_qp_sol_memsize(&s->dim);
     hpipm_size_t arg_size = d_ocp_qp_ipm_arg_memsize(&s->dim);
@@ -120,6 +130,33 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     for (k = 0; k <= N; ++k) {
         if (nbx[k]) d_ocp_qp_set_idxbx(k, s->idxbx[k], &s->qp);
         if (nbu[k]) d_ocp_qp_set_idxbu(k, s->idxbu[k], &s->qp);
+    }
+    if (nbx[0]) d_ocp_qp_set_idxbxe(0, s->idxbx[0], &s->qp);  /* idxbx[0] = 0..nx-1 */
+    if (soft) {
+        int max_nbx = 0;
+        for (k = 1; k <= N; ++k) max_nbx = nbx[k] > max_nbx ? nbx[k] : max_nbx;
+        int *idxs = calloc((size_t)max_nbx + 1, sizeof(int));
+        double *l1 = calloc((size_t)max_nbx + 1, sizeof(double));
+        double *l2 = calloc((size_t)max_nbx + 1, sizeof(double));
+        double *zero = calloc((size_t)max_nbx + 1, sizeof(double));
+        if (!idxs || !l1 || !l2 || !zero) {
+            free(idxs); free(l1); free(l2); free(zero); free(s->memory); free(block); free(s);
+            return NULL;
+        }
+        for (i = 0; i < max_nbx; ++i) { l1[i] = soft_l1; l2[i] = soft_l2; }
+        for (k = 1; k <= N; ++k) {
+            if (!nbx[k]) continue;
+            /* constraint order within a stage: the input boxes, then the state boxes */
+            for (i = 0; i < nbx[k]; ++i) idxs[i] = nbu[k] + i;
+            d_ocp_qp_set_idxs(k, idxs, &s->qp);
+            d_ocp_qp_set_Zl(k, l2, &s->qp);
+            d_ocp_qp_set_Zu(k, l2, &s->qp);
+            d_ocp_qp_set_zl(k, l1, &s->qp);
+            d_ocp_qp_set_zu(k, l1, &s->qp);
+            d_ocp_qp_set_lls(k, zero, &s->qp);
+            d_ocp_qp_set_lus(k, zero, &s->qp);
+        }
+        free(idxs); free(l1); free(l2); free(zero);
     }
     d_ocp_qp_sol_create(&s->dim, &s->sol, take(&cursor, sol_size));
     d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, take(&cursor, arg_size));
@@ -171,13 +208,43 @@ static double clip(double v, double limit) {
     return v > limit ? limit : (v < -limit ? -limit : v);
 }
 
+/* 1 if every entry is finite and below ~1e154: v * v * 0 is NaN for inf, NaN and entries
+ * whose square overflows (HPIPM's products would), not folded away without -ffast-math;
+ * the loop vectorizes. */
+static int all_finite(const double *v, int n) {
+    double zero = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) zero += v[i] * v[i] * 0.0;
+    return zero == 0.0;
+}
+
 /* Solve from the linearization outputs; write step (nw), lam_a (na), lam_x (nw) and
- * info[0..5] = status, iterations, res_stat, res_eq, res_ineq, res_comp. */
+ * info[0..1] = status, iterations. Status -1: non-finite QP data, or an initial-state step
+ * beyond inf (the equality cannot be clipped like a bound); -2: crossed or NaN bounds
+ * (HPIPM is not called; the outputs are untouched). */
 void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
               const double *lba, const double *uba, const double *lbx, const double *ubx,
               double *step, double *lam_a, double *lam_x, double *info) {
     int N = s->N, k, i, e, status, iterations;
     double *data = s->data;
+    info[1] = 0;
+    if (!(all_finite(h, s->nnz_h) && all_finite(g, s->nw) && all_finite(a, s->nnz_a) &&
+          all_finite(lba, s->na) && all_finite(uba, s->na))) {
+        info[0] = -1;
+        return;
+    }
+    for (i = 0; i < s->nbx[0]; ++i) {  /* x_0 is w[0..nx-1] */
+        if (!(lbx[i] > -s->inf && lbx[i] < s->inf)) {
+            info[0] = -1;
+            return;
+        }
+    }
+    for (i = 0; i < s->nw; ++i) {
+        if (!(lbx[i] <= ubx[i])) {
+            info[0] = -2;
+            return;
+        }
+    }
     for (e = 0; e < s->nnz_h; ++e) if (s->map_h[e] >= 0) data[s->map_h[e]] = h[e];
     for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
     for (i = 0; i < s->na; ++i) {
@@ -223,10 +290,6 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
     d_ocp_qp_ipm_get_iter(&s->ws, &iterations);
     info[0] = status;
     info[1] = iterations;
-    d_ocp_qp_ipm_get_max_res_stat(&s->ws, info + 2);
-    d_ocp_qp_ipm_get_max_res_eq(&s->ws, info + 3);
-    d_ocp_qp_ipm_get_max_res_ineq(&s->ws, info + 4);
-    d_ocp_qp_ipm_get_max_res_comp(&s->ws, info + 5);
 
     memset(lam_a, 0, s->na * sizeof(double));
     memset(lam_x, 0, s->nw * sizeof(double));

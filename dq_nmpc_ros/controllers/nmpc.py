@@ -76,13 +76,16 @@ class ControlCommand:
 
 
 def _advance(rows, steps):
-    """Rows (K, n) sampled on a uniform grid, resampled ``steps`` (a float) grid steps later."""
+    """Rows (K, n) sampled on a uniform grid, resampled ``steps`` (a float) grid steps later.
+
+    Linear interpolation; past the last row it is held.
+    """
     count = len(rows)
     query = np.minimum(np.arange(count) + steps, count - 1)
-    lower = np.minimum(np.floor(query).astype(int), count - 1)
+    lower = query.astype(int)  # query >= 0: truncation is the floor
     upper = np.minimum(lower + 1, count - 1)
     fraction = (query - lower)[:, None]
-    return (1.0 - fraction) * rows[lower] + fraction * rows[upper]
+    return rows[lower] + fraction * (rows[upper] - rows[lower])
 
 
 class NmpcController:
@@ -98,9 +101,10 @@ class NmpcController:
         x_ne = ca.SX.sym('x_ne', NE_STATE_SIZE)
         x = ca.SX.sym('x', self.ocp.nx)
         self._from_ne = BufferedFunction(
-            ca.Function('from_ne', [x_ne], [self.ocp.from_ne_state(x_ne)]))
+            ca.Function('from_ne', [x_ne], [self.ocp.from_ne_state(x_ne)]), rebind_results=False)
         self._to_ne = BufferedFunction(
-            ca.Function('to_ne', [x], [self.ocp.to_ne_state(x)]).map(self.N + 1))
+            ca.Function('to_ne', [x], [self.ocp.to_ne_state(x)]).map(self.N + 1),
+            rebind_results=False)
         self.lbu, self.ubu = self.ocp.input_bounds()
         self.rate_limit = np.asarray(vehicle.body_rate_max_rad_s)
         self.estimator = DisturbanceEstimator(config.disturbance, vehicle)
@@ -143,13 +147,15 @@ class NmpcController:
             self.reset_disturbance()
 
     # --- the control step -----------------------------------------------------------------
-    def step(self, x_ne, refs, time_s=None):
+    def step(self, x_ne, refs, time_s=None, predict=True):
         """Solve for the command.
 
         ``x_ne`` (13,): measured ``(p, v, r, ω)``, world ENU / body FLU.
         ``refs`` (N+1, 17): stage references at ``time_s + stage_times_s``
         (see :func:`~.ocp.pack_reference`). ``time_s``: the state's time, used to
-        shift the warm start; None means no shift.
+        shift the warm start; None means no shift. ``predict``: fill the command's
+        ``predicted_states`` (False saves the conversion; :meth:`predicted_states` gives them
+        until the next step).
         """
         x_ne = self._valid_state(x_ne)
         refs = self._valid_reference(refs)
@@ -158,7 +164,7 @@ class NmpcController:
             if self.solver.w is not None:
                 self._shift(time_s)
                 self.last_time_s = time_s if time_s is not None else self.last_time_s
-            return self._fallback(SolveStats(status=status), x_ne)
+            return self._fallback(SolveStats(status=status), x_ne, predict)
         if self.config.disturbance.enabled:
             started = time.perf_counter()
             self._update_disturbance(x_ne, time_s)
@@ -177,9 +183,9 @@ class NmpcController:
         self.last_time_s = time_s
         stats = solver.solve(x0, refs.T, max_iterations=iterations)
         if stats.status != STATUS_OK:
-            return self._fallback(stats, x_ne)
+            return self._fallback(stats, x_ne, predict)
         self.failures = 0
-        return self._command(stats)
+        return self._command(stats, predict=predict)
 
     def _update_disturbance(self, x_ne, time_s):
         """Feed the estimator; the OCP predicts with its (clamped, finite) estimate."""
@@ -250,9 +256,15 @@ class NmpcController:
         elapsed = time_s - self.last_time_s
         if not elapsed > 0.0:
             return
-        xs, us = self.solver.trajectory
-        self.solver.w = self.solver.lin.join(_advance(xs, elapsed / self.config.step_s),
-                                             _advance(us, elapsed / self.config.step_s))
+        # One interpolation over the (N+1, nx+nu) stage rows of w, the last row padded with the
+        # last input (held past the end, as the inputs are): the same as advancing the states
+        # and the inputs separately.
+        lin = self.solver.lin
+        stages = np.empty((lin.N + 1) * lin.nz)
+        stages[:lin.nw] = self.solver.w
+        stages[lin.nw:] = self.solver.w[lin.nw - lin.nz:lin.N * lin.nz]
+        advanced = _advance(stages.reshape(lin.N + 1, lin.nz), elapsed / self.config.step_s)
+        self.solver.w = advanced.reshape(-1)[:lin.nw].copy()
 
     def _large_error(self, x_ne, ref):
         position_error = np.linalg.norm(x_ne[0:3] - ref[0:3])
@@ -275,7 +287,7 @@ class NmpcController:
         return {'disturbance_force_n': force, 'disturbance_torque_n_m': torque,
                 'disturbance_drag_n_s_m': drag, 'rate_bias_rad_s': self._rate_bias.copy()}
 
-    def _command(self, stats, safe=False):
+    def _command(self, stats, safe=False, predict=True):
         xs, us = self.solver.trajectory
         u0 = np.clip(us[0], self.lbu, self.ubu)
         rates = np.clip(xs[1][self.ocp.body_rates_slice] - self._rate_bias, -self.rate_limit,
@@ -284,14 +296,15 @@ class NmpcController:
             status=stats.status, thrust_n=float(u0[0]), torque_n_m=u0[1:4].copy(),
             body_rates_rad_s=rates.copy(),
             collective_acceleration_m_s2=float(u0[0]) / self.vehicle.mass_kg, safe=safe,
-            stats=stats, predicted_states=self.predicted_states(), **self._with_estimate(stats))
+            stats=stats, predicted_states=self.predicted_states() if predict else None,
+            **self._with_estimate(stats))
         self.last_command = command
         return command
 
-    def _fallback(self, stats, x_ne):
+    def _fallback(self, stats, x_ne, predict=True):
         self.failures += 1
         if self.failures < self.config.max_consecutive_failures and self.solver.w is not None:
-            return self._command(stats)
+            return self._command(stats, predict=predict)
         return self.safe_command(stats, x_ne)
 
     def safe_command(self, stats, x_ne=None):

@@ -31,9 +31,8 @@ def estimate_message(estimate, rotation, stamp_s, frame_id):
 class DisturbancePublisher:
     """Publishes a controller's estimate, throttled; see the module docstring."""
 
-    def __init__(self, node, qos_profile, rate_hz, frame_id):
-        self.publisher = node.create_publisher(WrenchStamped, TOPIC_DISTURBANCE_ESTIMATE,
-                                               qos_profile)
+    def __init__(self, make_publisher, qos_profile, rate_hz, frame_id):
+        self.publisher = make_publisher(WrenchStamped, TOPIC_DISTURBANCE_ESTIMATE, qos_profile)
         self.period_s = 1.0 / rate_hz
         self.frame_id = frame_id
         self._last = -np.inf
