@@ -107,6 +107,27 @@ def test_rate_loop_integrator_rejects_a_constant_moment():
     assert no_integrator.state[10] == pytest.approx(expected_p_only, rel=0.02)
 
 
+def test_rate_loop_integrator_limit_is_a_fraction_of_the_torque_authority():
+    # PX4 (RateControl::updateIntegral, MC_RR_INT_LIM): the I term is clamped in normalized
+    # torque. Table 3's moment is 3 % of the 0.45 N·m bound: the default 0.3 holds it; a
+    # 0.01 limit supplies only 0.0045 N·m and leaves (M - 0.0045) / (J kp).
+    moment = (0.01414, 0.0, 0.0)
+    jx, kp = VEHICLE.inertia_kg_m2[0], RateLoopConfig().kp[0]
+    default = _plant(PlantConfig(external_moment_n_m=moment))
+    default.command_rates_thrust(np.zeros(3), VEHICLE.hover_thrust_n)
+    default.advance(30.0)  # 6 integral time constants (kp / ki = 5 s)
+    assert 0.0 < default.state[10] < 0.01 * moment[0] / (jx * kp)
+    assert default.rate_integral[0] == pytest.approx(-moment[0] / VEHICLE.torque_max_n_m[0],
+                                                     rel=0.02)
+    small = _plant(PlantConfig(external_moment_n_m=moment, rate_loop=RateLoopConfig(
+        integrator_limit=(0.01, 0.01, 0.01))))
+    small.command_rates_thrust(np.zeros(3), VEHICLE.hover_thrust_n)
+    small.advance(30.0)
+    residual = (moment[0] - 0.01 * VEHICLE.torque_max_n_m[0]) / (jx * kp)
+    assert small.state[10] == pytest.approx(residual, rel=0.02)
+    assert small.rate_integral[0] == pytest.approx(-0.01)
+
+
 # --- motor lag -------------------------------------------------------------------------------
 def test_motor_lag_delays_thrust():
     tau, step, duration = 0.05, 2.0, 0.05
