@@ -12,7 +12,14 @@ top. Between two measurements ``k-1, k`` (``dt`` apart), with the command applie
 - ``D̂_i += -β (R_k* e)_i v_b,i / (v_b,i² + 1 m²/s²)``, ``β = dt / (drag_time_constant_s +
   dt)``, clamped to ``[0, drag_max_n_s_m]`` (body axes);
 - ``ĉ += β_c (R_k e_z · e) f / (f² + (m g)²)``, clamped to ``±thrust_error_max``;
-- torque (body FLU, N·m): ``τ̂ += α_τ (J (ω_k - ω_{k-1}) / dt + ω̄ × J ω̄ - τ_cmd - τ̂)``.
+- torque (body FLU, N·m), ``input_mode`` 'wrench' only:
+  ``τ̂ += α_τ (J (ω_k - ω_{k-1}) / dt + ω̄ × J ω̄ - τ_cmd - τ̂)``;
+- rate-tracking bias (body FLU, rad/s), ``input_mode`` 'rates_thrust' only (the torque
+  estimate stays zero): ``b̂ += α_b (ω_k - ω_sp - b̂)``, ``ω_sp`` the rate setpoint sent
+  over the period, ``α_b = dt / (rate_bias_time_constant_s + dt)``; the controller sends
+  its planned rates minus ``b̂`` shrunk by ``rate_bias_deadband_rad_s`` per axis.
+  ``ω_sp`` already holds the previous ``-b̂``, so ``b̂`` is a direct (low-passed)
+  measurement of the rate loop's offset, not an integrator.
 
 Why: the first filter is the steady-state Kalman filter of the momentum with a
 random-walk force, its gain set by one time constant instead of covariances (one number
@@ -30,13 +37,36 @@ budget in Python). Measured on the Lissajous at 4.68 m/s (seed 0, rates_thrust, 
 - the cost's reference must be made consistent with the force (controllers/offset_free.py):
   with the force predicted but the flatness reference's thrust and tilt kept, a 7.07 N
   force still leaves 0.062 m, with the adjusted reference 0.017-0.029 m;
-- in ``rates_thrust`` mode the torque estimate has no effect on the commanded rates (the
-  autopilot's rate loop applies the torque, not the OCP's ``τ``) and winds up to its clamp
-  under a constant moment; it is right in ``wrench`` mode (0.0142 of 0.0141 N·m).
+- in ``rates_thrust`` mode a torque estimate has no effect on the commanded rates (the
+  autopilot's rate loop applies the torque, not the OCP's ``τ``): computed from the OCP's
+  ``τ`` as if applied, it wound up to its clamp under a constant moment (0.17 N·m for
+  0.02 N·m) and the moment row stayed at 0.037 m; it is right in ``wrench`` mode (0.0142
+  of 0.0141 N·m, 0.0089 m). What the moment leaves in that mode is an offset of the rate
+  loop, ``M / (J kp)`` for a P-only loop, until its (bounded) I term catches up. The
+  rate-tracking bias removes it: Table 3's moment (0.01414, 0.01414, 0) N·m, Lissajous,
+  seed 0, DQ, estimator on, with the PX4-convention rate loop of simulation/plant.py:
+  0.0226 m without the bias; with it (no deadband) 0.0157 / 0.0131 / 0.0107 m for
+  T_b = 0.1 / 0.3 / 1.0 s, and the ideal row 0.0157 / 0.0129 / 0.0090 m (0.0087
+  without): the setpoint sent leads the state (node 1 of the prediction) and the loop
+  lags, so a short T_b also learns that periodic lead-lag, which averages out over a
+  Lissajous period only with a long one. Even at T_b = 1 s it leaves ±0.03 rad/s (std,
+  x axis) without any moment and costs the drag/force rows 0.0013/0.0004 m (2 seeds).
+  The deadband (0.05 rad/s) feeds forward only a real offset, and T_b = 2 s keeps the
+  aggressive Lissajous (13.7 m/s) at 0.1272 m (0.1274 without the bias; 0.1281 with
+  T_b = 1 s): the drag, force, mass and ideal rows then equal those without the bias
+  (0.0288, 0.0297, 0.0242, 0.0086 m, 2 seeds), the moment row 0.0147 m (0.0126 with
+  T_b = 1 s).
+  Hovering with a P-only rate loop and (0.01, -0.01, 0) N·m: 0.032 m -> 0.002 m without
+  a deadband (T_b = 1 s, after 4 s; the bias 0.128/-0.246 rad/s for M / (J kp) =
+  0.131/-0.250 rad/s), 0.009 m with it (T_b = 2 s, after 8 s; the deadband's 0.05
+  rad/s is left to the feedback).
 
 Cost: plain Python floats, no numpy in :meth:`DisturbanceEstimator.update` (a numpy call
 costs about 1 µs): 12-17 µs per update on this 2-core Xeon under load (``solve-time``
-reports it as ``estimator_us``).
+reports it as ``estimator_us``). In ``rates_thrust`` mode the rate bias (unrolled; no
+array while inside the deadband) replaces the torque filter: ``update`` + ``parameters``
++ the bias 5.6 µs vs 10.4 µs before (timeit, best of 5); ``solve-time`` p50 19.6-20.6
+µs vs 20.3-21.1 µs before (back to back, loaded).
 
 Failure behaviour (never raises in the control path):
 
@@ -47,8 +77,8 @@ Failure behaviour (never raises in the control path):
 - a gap longer than ``reset_gap_s`` (or time going backwards): the estimate resets to
   zero (counted in ``resets``);
 - the estimate is clamped to ``|F| <= force_limit_weight_fraction · m g`` (norm),
-  ``|τ_i| <= torque_limit_fraction · τ_max,i`` and the drag range; a non-finite value
-  becomes zero (counted in ``clamps``).
+  ``|τ_i| <= torque_limit_fraction · τ_max,i``, ``|b_i| <= rate_bias_max_rad_s`` and the
+  drag range; a non-finite value becomes zero (counted in ``clamps``).
 """
 
 import dataclasses
@@ -57,9 +87,13 @@ import math
 import numpy as np
 
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.simulation.config import INPUT_MODES
 
 #: Samples closer than this (s) carry no usable finite difference: skipped, not rejected.
 MIN_DT_S = 1.0e-4
+#: The fed-forward rate bias inside the deadband (read-only: shared).
+ZERO_RATES = np.zeros(3)
+ZERO_RATES.flags.writeable = False
 #: Speed (m/s) below which the drag estimate learns slowly (the NLMS regularization).
 DRAG_SPEED_M_S = 1.0
 
@@ -96,11 +130,23 @@ class DisturbanceConfig(ConfigBase):
     #: A gap between samples longer than this (s) resets the estimate (the controller
     #: node's warm_start_reset_gap_s default).
     reset_gap_s: float = 0.5
+    #: What the vehicle applies: 'rates_thrust' (body rates through the autopilot's rate
+    #: loop: the torque estimate is replaced by the rate-tracking bias) or 'wrench'.
+    input_mode: str = 'rates_thrust'
+    #: Low-pass time constant (s) and clamp (rad/s, each axis) of the rate-tracking bias.
+    rate_bias_time_constant_s: float = 2.0
+    rate_bias_max_rad_s: float = 1.0
+    #: Only the bias beyond this (rad/s, each axis) is fed forward (the rate loop's
+    #: lead/lag on a fast trajectory leaves about ±0.03 rad/s in the low-passed error).
+    rate_bias_deadband_rad_s: float = 0.05
 
     def validate(self):
         """Positive time constants and gap, clamp fractions in (0, 1]."""
+        require(self.input_mode in INPUT_MODES,
+                f'disturbance.input_mode must be one of {INPUT_MODES}, got {self.input_mode!r}')
         for name in ('force_time_constant_s', 'torque_time_constant_s',
-                     'drag_time_constant_s', 'thrust_time_constant_s', 'reset_gap_s'):
+                     'drag_time_constant_s', 'thrust_time_constant_s', 'reset_gap_s',
+                     'rate_bias_time_constant_s'):
             value = getattr(self, name)
             require_finite(f'disturbance.{name}', value)
             require(0.0 < value <= 100.0, f'disturbance.{name} must be in (0, 100] s, '
@@ -112,9 +158,24 @@ class DisturbanceConfig(ConfigBase):
         require_finite('disturbance.thrust_error_max', self.thrust_error_max)
         require(0.0 <= self.thrust_error_max < 1.0,
                 f'disturbance.thrust_error_max must be in [0, 1), got {self.thrust_error_max}')
+        require_finite('disturbance.rate_bias_max_rad_s', self.rate_bias_max_rad_s)
+        require(0.0 <= self.rate_bias_max_rad_s <= 10.0,
+                f'disturbance.rate_bias_max_rad_s must be in [0, 10], got '
+                f'{self.rate_bias_max_rad_s}')
+        require_finite('disturbance.rate_bias_deadband_rad_s', self.rate_bias_deadband_rad_s)
+        require(0.0 <= self.rate_bias_deadband_rad_s <= 1.0,
+                f'disturbance.rate_bias_deadband_rad_s must be in [0, 1], got '
+                f'{self.rate_bias_deadband_rad_s}')
         require_finite('disturbance.drag_max_n_s_m', self.drag_max_n_s_m)
         require(0.0 <= self.drag_max_n_s_m <= 100.0,
                 f'disturbance.drag_max_n_s_m must be in [0, 100], got {self.drag_max_n_s_m}')
+
+
+def _triple(values):
+    """A (3,) sequence (or None: zeros) as a list of floats."""
+    if values is None:
+        return [0.0, 0.0, 0.0]
+    return values.tolist() if hasattr(values, 'tolist') else [float(v) for v in values]
 
 
 def _rotation_rows(x):
@@ -142,14 +203,15 @@ class DisturbanceEstimator:
         self.thrust_bounds = (float(vehicle.thrust_min_n), float(vehicle.thrust_max_n))
         self.torque_max = [float(v) for v in vehicle.torque_max_n_m]
         self.rejected = self.held = self.resets = self.clamps = 0
-        self.set_config(config)
         self.reset()
+        self.set_config(config)
 
     def set_config(self, config):
         """Take new gains and clamps (no reset; the controller resets on ``enabled``)."""
         self.config = config
         self.force_limit = config.force_limit_weight_fraction * self.weight
         self.torque_limit = [config.torque_limit_fraction * t for t in self.torque_max]
+        self._feed_rate_bias()
 
     def reset(self):
         """Zero estimate, no previous sample (counters are kept)."""
@@ -157,6 +219,8 @@ class DisturbanceEstimator:
         self._torque = [0.0, 0.0, 0.0]
         self._drag = [0.0, 0.0, 0.0]
         self._thrust_error = 0.0
+        self._rate_bias = [0.0, 0.0, 0.0]
+        self._rate_bias_fed = ZERO_RATES
         self._previous = None
 
     @property
@@ -179,26 +243,38 @@ class DisturbanceEstimator:
         """Fractional thrust error estimate ĉ: the motors give ``(1 + ĉ) f``."""
         return self._thrust_error
 
+    @property
+    def rate_bias_rad_s(self):
+        """Rate-tracking bias to feed forward (3,) rad/s, body FLU.
+
+        The low-passed measured minus commanded body rates, shrunk towards zero by
+        ``rate_bias_deadband_rad_s`` per axis. Zero unless ``input_mode`` is
+        'rates_thrust'; the controller sends its planned rates minus it.
+        """
+        return self._rate_bias_fed.copy()
+
     def parameters(self):
         """``(F̂, τ̂, D̂, ĉ)`` (10,): the OCP's disturbance parameters."""
         return np.array(self._force + self._torque + self._drag + [self._thrust_error])
 
-    def update(self, time_s, state, thrust_n, torque_n_m, hold=False):
+    def update(self, time_s, state, thrust_n, torque_n_m, hold=False, rates_rad_s=None):
         """Take the measured state (13,) at ``time_s`` (s) and the command applied since.
 
         ``state``: ``(p, v, r, ω)`` world ENU / body FLU (a numpy array or sequence);
-        ``thrust_n`` (N) and ``torque_n_m`` (3,) N·m: the command applied since the
+        ``thrust_n`` (N), ``torque_n_m`` (3,) N·m and ``rates_rad_s`` (3,) rad/s body FLU
+        (the rate setpoint sent, None: no bias update): the command applied since the
         previous sample (None on the first). Returns True if the estimate moved.
         """
         try:
             t = float(time_s)
             x = state.tolist() if hasattr(state, 'tolist') else [float(v) for v in state]
             f = float(thrust_n) if thrust_n is not None else 0.0
-            tau = ([0.0, 0.0, 0.0] if torque_n_m is None else
-                   torque_n_m.tolist() if hasattr(torque_n_m, 'tolist') else
-                   [float(v) for v in torque_n_m])
+            # Only the part of the command this input mode applies is used (and checked).
+            rates_mode = self.config.input_mode == 'rates_thrust'
+            applied = _triple(rates_rad_s if rates_mode else torque_n_m)
             # One sum: non-finite if any entry is (or if huge entries overflow: also refused).
-            finite = len(x) == 13 and len(tau) == 3 and math.isfinite(t + f + sum(x) + sum(tau))
+            finite = (len(x) == 13 and len(applied) == 3
+                      and math.isfinite(t + f + sum(x) + sum(applied)))
         except (TypeError, ValueError):
             finite = False
         if not finite:
@@ -223,9 +299,51 @@ class DisturbanceEstimator:
             self.held += 1
             return False
         self._update_force(previous, self._previous, f, dt)
-        if self.config.estimate_torque:
-            self._update_torque(previous[1], x, tau, dt)
+        if rates_mode:
+            if rates_rad_s is not None:
+                self._update_rate_bias(x, applied, dt)
+        elif self.config.estimate_torque:
+            self._update_torque(previous[1], x, applied, dt)
         return True
+
+    def _update_rate_bias(self, x, rates, dt):
+        # The rate loop's tracking offset over the last period, low-passed: it does not
+        # depend on the bias already subtracted from the setpoint (a direct estimate).
+        # Unrolled: this runs every control step (a loop over zip costs microseconds here).
+        config = self.config
+        alpha = dt / (config.rate_bias_time_constant_s + dt)
+        bx, by, bz = self._rate_bias
+        bx += alpha * (x[10] - rates[0] - bx)
+        by += alpha * (x[11] - rates[1] - by)
+        bz += alpha * (x[12] - rates[2] - bz)
+        limit = config.rate_bias_max_rad_s
+        if not (abs(bx) <= limit and abs(by) <= limit and abs(bz) <= limit):
+            bx, by, bz = self._filtered((bx, by, bz), (bx, by, bz), 0.0, (limit,) * 3)
+        self._rate_bias = [bx, by, bz]
+        self._feed_rate_bias()
+
+    def _feed_rate_bias(self):
+        """The bias beyond the deadband, as fed forward."""
+        dead = self.config.rate_bias_deadband_rad_s
+        bx, by, bz = self._rate_bias
+        if abs(bx) <= dead and abs(by) <= dead and abs(bz) <= dead:
+            self._rate_bias_fed = ZERO_RATES  # the usual case without a moment: no array
+        else:
+            self._rate_bias_fed = np.array([math.copysign(max(abs(b) - dead, 0.0), b)
+                                            for b in (bx, by, bz)])
+
+    def _filtered(self, values, targets, alpha, limits):
+        """First-order filter of ``values`` towards ``targets``, clamped to ``±limits``."""
+        estimate = []
+        clamped = False
+        for value, target, limit in zip(values, targets, limits):
+            value += alpha * (target - value)
+            if not abs(value) <= limit:
+                clamped = True
+                value = math.copysign(limit, value) if not math.isnan(value) else 0.0
+            estimate.append(value)
+        self.clamps += clamped
+        return estimate
 
     def _update_force(self, sample0, sample1, thrust, dt):
         _, x0, r0 = sample0
@@ -293,16 +411,7 @@ class DisturbanceEstimator:
                j10 * ax + j11 * ay + j12 * az + wz * jx - wx * jz - torque[1],
                j20 * ax + j21 * ay + j22 * az + wx * jy - wy * jx - torque[2])
         alpha = dt / (self.config.torque_time_constant_s + dt)
-        estimate = []
-        clamped = False
-        for value, target, limit in zip(self._torque, raw, self.torque_limit):
-            value += alpha * (target - value)
-            if not abs(value) <= limit:
-                clamped = True
-                value = math.copysign(limit, value) if not math.isnan(value) else 0.0
-            estimate.append(value)
-        self._torque = estimate
-        self.clamps += clamped
+        self._torque = self._filtered(self._torque, raw, alpha, self.torque_limit)
 
     def counters(self):
         """``{'rejected', 'held', 'resets', 'clamps'}``: counts since construction."""
