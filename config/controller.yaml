@@ -38,9 +38,12 @@ controller:
       sqp_max_iter: 100
       sqp_tol: 1.0e-06
       sqp_levenberg_marquardt: 0.0
+      sqp_hessian: gauss_newton     # gauss_newton or exact_cost (convexified, no dynamics terms)
+      sqp_globalization: filter     # full-SQP line search: filter (IPOPT's) or merit (l1, Armijo)
       unit_norm: soft
       unit_norm_weight: 10.0
       unit_norm_band: 0.001
+      manifold_projection: normalize  # normalize (predicted nodes unit by construction) or none
       bound_body_rates: true
       start_sqp_position_m: 1.0
       start_sqp_angle_rad: 1.0

@@ -16,8 +16,8 @@ Two conjugates exist, named by what they conjugate:
 
 from dq_nmpc_ros.algebra.backend import ops_for
 from dq_nmpc_ros.algebra.quaternion import (
-    pure, quat_conjugate, quat_exp, quat_log, quat_multiply, rotate, rotate_inverse,
-    short_way_sign, vector_part,
+    pure, quat_conjugate, quat_exp, quat_log, quat_multiply, quat_norm_squared, rotate,
+    rotate_inverse, short_way_sign, vector_part,
 )
 
 
@@ -68,6 +68,21 @@ def dq_norm(q):
     p_norm = ops.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2] + p[3] * p[3])
     p_dot_d = p[0] * d[0] + p[1] * d[1] + p[2] * d[2] + p[3] * d[3]
     return ops.stack([p_norm, p_dot_d / p_norm])
+
+
+def dq_normalize(q):
+    """Nearest unit dual quaternion of ``q̂ = P + ε D`` near the manifold, (8,) -> (8,).
+
+    ``P / |P|`` and ``D / |P|`` with its component along ``P`` removed, so that
+    ``P* ⊗ D`` is pure (``P·D = 0``) and the result has norm ``(1, 0)``; it keeps
+    the translation ``2 D P*`` (its vector part) and the rotation of ``P``. The
+    caller keeps ``|P|`` away from zero (no check, for the symbolic path).
+    """
+    p, d = primary(q), dual(q)
+    scale_sq = quat_norm_squared(p)
+    scale = ops_for(q).sqrt(scale_sq)
+    along = (p[0] * d[0] + p[1] * d[1] + p[2] * d[2] + p[3] * d[3]) / scale_sq
+    return dq_from_parts(p / scale, (d - along * p) / scale)
 
 
 def dq_from_pose(position, rotation):
@@ -136,6 +151,7 @@ def twist_to_velocities(rotation, twist):
 
 __all__ = [
     'dq_conjugate', 'dq_dual_number_conjugate', 'dq_error', 'dq_exp', 'dq_from_parts',
-    'dq_from_pose', 'dq_log', 'dq_multiply', 'dq_norm', 'dq_rotation', 'dq_translation',
+    'dq_from_pose', 'dq_log', 'dq_multiply', 'dq_norm', 'dq_normalize', 'dq_rotation',
+    'dq_translation',
     'dual', 'primary', 'short_way_sign', 'twist_from_velocities', 'twist_to_velocities',
 ]

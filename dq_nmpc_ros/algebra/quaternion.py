@@ -56,6 +56,11 @@ def quat_norm(q):
     return ops_for(q).sqrt(quat_norm_squared(q))
 
 
+def quat_normalize(q):
+    """``q / |q|`` (4,) -> (4,); the caller keeps ``q`` away from zero."""
+    return q / quat_norm(q)
+
+
 def pure(v):
     """Pure quaternion ``(0, v)`` of a 3-vector, shape (3,) -> (4,)."""
     ops = ops_for(v)

@@ -10,8 +10,11 @@ HPIPM_INTERFACES = ('direct', 'casadi')
 #: ControllerConfig fields that shape the built (and compiled) problem: fixed at run time.
 REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
                   'qp_solver', 'hpipm_mode', 'hpipm_interface', 'qp_max_iter', 'qp_inf',
-                  'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile')
+                  'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile',
+                  'manifold_projection', 'sqp_hessian')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
+MANIFOLD_PROJECTIONS = ('normalize', 'none')
+SQP_HESSIANS = ('gauss_newton', 'exact_cost')
 
 
 #: Sun et al.'s R = 6 I on four rotor thrusts, mapped to (f, τ) through the paper vehicle's
@@ -109,10 +112,18 @@ class ControllerConfig(ConfigBase):
     hpipm_interface: str = 'direct'
     qp_max_iter: int = 50
     qp_inf: float = 1.0e4
-    #: 'rti': one Gauss-Newton QP per control step. 'sqp': iterate to the tolerance.
+    #: 'rti': one QP per control step (plus recovery_sqp_iterations at start-up and on
+    #: large errors). 'sqp': a full SQP at every control step, with the line search, until
+    #: every KKT residual is below sqp_tol or sqp_max_iter iterations ran.
     sqp_mode: str = 'rti'
     sqp_max_iter: int = 100
     sqp_tol: float = 1.0e-6
+    #: QP Hessian: 'gauss_newton' (JᵀJ of the residual) or 'exact_cost' (the cost's exact
+    #: Hessian, the dynamics' second-order terms dropped, each stage block convexified).
+    sqp_hessian: str = 'gauss_newton'
+    #: Full-SQP line search: 'merit' (Armijo on the l1 merit, second-order correction) or
+    #: 'filter' (IPOPT's filter line search, second-order correction).
+    sqp_globalization: str = 'filter'
     #: Full SQP: Levenberg-Marquardt damping added to the Gauss-Newton Hessian.
     sqp_levenberg_marquardt: float = 0.0
     #: Unit norm of the primary part (eq. 17): 'soft' (a least-squares penalty with weight
@@ -122,6 +133,11 @@ class ControllerConfig(ConfigBase):
     unit_norm: str = 'soft'
     unit_norm_weight: float = 10.0
     unit_norm_band: float = 1.0e-3
+    #: 'normalize': the discrete dynamics return the state with its quaternion (DQ: the
+    #: dual quaternion, primary part unit and P·D = 0) projected back onto the manifold,
+    #: so every predicted node is on it by construction; 'none': plain RK4 (|P| drifts and
+    #: only the unit_norm penalty pulls it back; 5 of 600 regulation trials diverged).
+    manifold_projection: str = 'normalize'
     #: Bound the predicted body rates by the vehicle's body_rate_max_rad_s.
     bound_body_rates: bool = True
     #: Full SQP from the current guess whenever the position error exceeds this (m) or the
@@ -152,6 +168,13 @@ class ControllerConfig(ConfigBase):
                 f'sqp_mode must be rti or sqp, got {self.sqp_mode!r}')
         require(self.unit_norm in UNIT_NORM_MODES,
                 f'unit_norm must be one of {UNIT_NORM_MODES}, got {self.unit_norm!r}')
+        require(self.sqp_globalization in ('merit', 'filter'),
+                f'sqp_globalization must be merit or filter, got {self.sqp_globalization!r}')
+        require(self.sqp_hessian in SQP_HESSIANS,
+                f'sqp_hessian must be one of {SQP_HESSIANS}, got {self.sqp_hessian!r}')
+        require(self.manifold_projection in MANIFOLD_PROJECTIONS,
+                f'manifold_projection must be one of {MANIFOLD_PROJECTIONS}, got '
+                f'{self.manifold_projection!r}')
         require(2 <= self.horizon_steps <= 200,
                 f'horizon_steps must be in [2, 200], got {self.horizon_steps}')
         require_finite('horizon_s', self.horizon_s)

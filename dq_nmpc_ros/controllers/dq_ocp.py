@@ -8,7 +8,7 @@ State (14,): unit dual quaternion q̂ (8) and dual twist (ω, v_b) (6); input
 import numpy as np
 
 from dq_nmpc_ros.algebra.backend import ops_for
-from dq_nmpc_ros.algebra.dual_quaternion import dq_error, dq_from_pose, dq_log
+from dq_nmpc_ros.algebra.dual_quaternion import dq_error, dq_from_pose, dq_log, dq_normalize
 from dq_nmpc_ros.controllers.ocp import OcpDefinition, split_reference
 from dq_nmpc_ros.vehicles.dynamics import dq_dynamics, dq_to_ne_state, ne_to_dq_state
 
@@ -26,6 +26,10 @@ class DqOcp(OcpDefinition):
         """Eq. 7, (14,), (4,) -> (14,)."""
         v = self.vehicle
         return dq_dynamics(x, u, v.mass_kg, self.inertia, v.gravity_m_s2)
+
+    def project(self, x):
+        """The state with q̂ made a unit dual quaternion (:func:`dq_normalize`), (14,)."""
+        return ops_for(x).concat([dq_normalize(x[0:8]), x[8:14]])
 
     def from_ne_state(self, x_ne):
         """(p, v, r, ω) -> (q̂, ω, v_b)."""

@@ -46,6 +46,7 @@ class Linearization:
         self.nz = nx + nu
         self.nw = N * self.nz + nx
         self.unit_norm = config.unit_norm
+        self.hessian = config.sqp_hessian
         self.nh = 1 if self.unit_norm in ('equality', 'inequality') else 0
         self.stage_weight_size = len(ocp.stage_weights()) + 1
         self.terminal_weight_size = len(ocp.terminal_weights()) + 1
@@ -84,14 +85,24 @@ class Linearization:
         norm_value = ocp.unit_norm_residual(x) - 1.0
         stage = ca.Function('stage', [x, u, x_next, ref, sqrt_w], [
             x_plus - x_next, ca.jacobian(x_plus, x), ca.jacobian(x_plus, u),
-            ca.mtimes(jac.T, jac), ca.mtimes(jac.T, residual), norm_value,
+            self._hessian(residual, jac, z), ca.mtimes(jac.T, residual), norm_value,
             ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual)])
         residual_n = self._residual(ocp.terminal_error(x, ref), sqrt_wn, x)
         jac_n = ca.jacobian(residual_n, x)
         terminal = ca.Function('terminal', [x, ref, sqrt_wn], [
-            ca.mtimes(jac_n.T, jac_n), ca.mtimes(jac_n.T, residual_n), norm_value,
+            self._hessian(residual_n, jac_n, x), ca.mtimes(jac_n.T, residual_n), norm_value,
             ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual_n)])
         return stage, terminal
+
+    def _hessian(self, residual, jac, variables):
+        """Gauss-Newton ``JᵀJ``, or (``sqp_hessian: exact_cost``) the cost's exact Hessian.
+
+        The exact one is dense per stage (the solver convexifies each block); neither has
+        the dynamics' second-order terms.
+        """
+        if self.hessian == 'exact_cost':
+            return ca.densify(ca.hessian(0.5 * ca.sumsqr(residual), variables)[0])
+        return ca.mtimes(jac.T, jac)
 
     def _horizon_function(self, stage, terminal):
         N, nx, nu, nz, nh = self.N, self.nx, self.nu, self.nz, self.nh
@@ -149,7 +160,7 @@ class Linearization:
         lba, uba = ca.vertcat(*lower), ca.vertcat(*upper)
         kkt = self._kkt(gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps)
         return ca.Function(
-            f'lin_{self.ocp.name}_n{N}_{self.unit_norm}',
+            f'lin_{self.ocp.name}_n{N}_{self.unit_norm}_{self.hessian}',
             [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds, lam_a, lam_x],
             [hessian, gradient, a_matrix, lba, uba, lower_w, upper_w, cost, kkt, gaps, jac_x,
              jac_u], list(INPUTS), list(OUTPUTS))

@@ -6,16 +6,26 @@
    ``QUATERNION_TOLERANCE``) is not solved: status ``invalid_state`` and the
    fallback command below.
 2. Otherwise the iterate is warm-started (shifted by the elapsed time), the
-   measured state becomes the initial-state constraint, and one RTI step runs,
-   or up to ``recovery_sqp_iterations`` SQP iterations at start-up and when the
-   pose error is large.
-3. A failed QP or non-finite step keeps the previous solution, shifted, and
-   commands from it (status ``qp_failed`` / ``nonfinite``). After
+   measured state becomes the initial-state constraint, and, with
+   ``sqp_mode: rti``, one RTI step runs, or up to ``recovery_sqp_iterations``
+   SQP iterations at start-up and when the pose error is large; with
+   ``sqp_mode: sqp``, a full SQP with the line search to ``sqp_tol`` or
+   ``sqp_max_iter`` iterations. Statuses ``ok``, ``max_iter`` and
+   ``line_search_failed`` come from successful QPs: the command uses the iterate.
+3. A failed QP or non-finite step keeps the previous solution (shifted, or the
+   last good iterate of this solve) and commands from it (status ``qp_failed`` /
+   ``nonfinite``). After
    ``max_consecutive_failures`` in a row the command becomes the safe
    hover/level command (``safe=True``) until a solve succeeds again.
 
 Commands: thrust (N) and torque (N·m) at node 0; body rates (rad/s, FLU) of the
 prediction at node 1, as rate-MPC stacks send PX4; all clipped to the bounds.
+Why node 1 for the rates: the input is held over the first interval, so the
+prediction's node-0 rate is the measured one (the initial-state constraint) and
+commanding it would ask for no change; node 1 is the rate the planned torque
+reaches one interval (75 ms) later, which a rate loop tracks with its own lag.
+Thrust acts on the body at once, so it is taken at node 0, where it is planned.
+(The DQ-NMPC authors' code and uzh-rpg's data_driven_mpc do the same.)
 """
 
 import dataclasses
@@ -27,14 +37,13 @@ from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multip
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.ocp import REFERENCE_SIZE, make_ocp
-from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
+from dq_nmpc_ros.controllers.safe_command import level_command
+from dq_nmpc_ros.controllers.sqp import USABLE_STATUSES, SolveStats, SqpSolver
 from dq_nmpc_ros.vehicles.dynamics import NE_STATE_SIZE
 
 QUATERNION_TOLERANCE = 0.1
 STATUS_INVALID_STATE = 'invalid_state'
 STATUS_INVALID_REFERENCE = 'invalid_reference'
-#: Gains of the safe level command: rates = -gain * tilt vector, torque PD on the tilt.
-LEVEL_RATE_GAIN = 4.0
 
 
 @dataclasses.dataclass
@@ -129,8 +138,12 @@ class NmpcController:
             if self._large_error(x_ne, refs[0]):
                 iterations = self.config.recovery_sqp_iterations
         self.last_time_s = time_s
-        stats = solver.solve(x0, refs.T, max_iterations=iterations)
-        if stats.status != STATUS_OK:
+        if self.config.sqp_mode == 'sqp':
+            stats = solver.solve(x0, refs.T, max_iterations=self.config.sqp_max_iter,
+                                 tolerance=self.config.sqp_tol, line_search=True)
+        else:
+            stats = solver.solve(x0, refs.T, max_iterations=iterations)
+        if stats.status not in USABLE_STATUSES:
             return self._fallback(stats, x_ne)
         self.failures = 0
         return self._command(stats)
@@ -214,21 +227,19 @@ class NmpcController:
         return self.safe_command(stats, x_ne)
 
     def safe_command(self, stats, x_ne=None):
-        """Hover thrust and rates/torques that level the vehicle (zero if the state is unknown)."""
-        v = self.vehicle
-        thrust = float(np.clip(v.hover_thrust_n, self.lbu[0], self.ubu[0]))
-        rates = np.zeros(3)
-        torque = np.zeros(3)
+        """The levelling command of :func:`~.safe_command.level_command` (bounded, finite).
+
+        Levels on the full rotation (yaw kept), minimum thrust beyond 90° of tilt; with
+        no valid state, zero rates and torque at hover thrust.
+        """
+        rotation = rates = None
         if x_ne is not None:
-            r = x_ne[6:10]
-            # Tilt: the rotation from level (same yaw) to r, as a body-frame vector.
-            tilt = np.array([r[0] * r[1] - r[2] * r[3], r[0] * r[2] + r[1] * r[3], 0.0]) * 2.0
-            rates = np.clip(-LEVEL_RATE_GAIN * tilt, -self.rate_limit, self.rate_limit)
-            torque = v.inertia_matrix @ (LEVEL_RATE_GAIN * (rates - x_ne[10:13]) * 5.0)
-            torque = np.clip(torque, self.lbu[1:4], self.ubu[1:4])
+            rotation, rates = x_ne[6:10], x_ne[10:13]
+        level = level_command(rotation, rates, self.vehicle)
         command = ControlCommand(
-            status=stats.status, thrust_n=thrust, torque_n_m=torque, body_rates_rad_s=rates,
-            collective_acceleration_m_s2=thrust / v.mass_kg, safe=True, stats=stats,
-            predicted_states=None)
+            status=stats.status, thrust_n=level.thrust_n, torque_n_m=level.torque_n_m,
+            body_rates_rad_s=level.body_rates_rad_s,
+            collective_acceleration_m_s2=level.thrust_n / self.vehicle.mass_kg, safe=True,
+            stats=stats, predicted_states=None)
         self.last_command = command
         return command

@@ -14,7 +14,7 @@ formulation's variables happens inside the compiled functions.
 import numpy as np
 
 from dq_nmpc_ros.algebra.backend import ops_for
-from dq_nmpc_ros.algebra.quaternion import quat_norm_squared
+from dq_nmpc_ros.algebra.quaternion import quat_norm_squared, quat_normalize
 from dq_nmpc_ros.vehicles.dynamics import rk4_step
 
 REFERENCE_SIZE = 17
@@ -74,9 +74,22 @@ class OcpDefinition:
         raise NotImplementedError
 
     def discrete_dynamics(self, x, u):
-        """RK4 over one shooting interval (eq. 9), (nx,), (4,) -> (nx,)."""
-        return rk4_step(self.continuous_dynamics, x, u, self.step_s,
-                        self.config.integrator_substeps)
+        """RK4 over one shooting interval (eq. 9), (nx,), (4,) -> (nx,).
+
+        With ``config.manifold_projection == 'normalize'`` the result is projected back
+        onto the manifold (:meth:`project`): RK4 does not keep a quaternion unit, and a
+        QP step moves the nodes off it to first order; projecting here makes every
+        predicted node unit by construction (the gap to a non-unit node closes it).
+        """
+        x_next = rk4_step(self.continuous_dynamics, x, u, self.step_s,
+                          self.config.integrator_substeps)
+        return self.project(x_next) if self.config.manifold_projection == 'normalize' else x_next
+
+    def project(self, x):
+        """The state with its quaternion normalized (nx,) -> (nx,), numeric or symbolic."""
+        ops = ops_for(x)
+        s = self.unit_quaternion_slice
+        return ops.concat([x[0:s.start], quat_normalize(x[s]), x[s.stop:]])
 
     def from_ne_state(self, x_ne):
         """Measured Newton-Euler state (13,) -> this OCP's state (nx,)."""

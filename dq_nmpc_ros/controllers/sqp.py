@@ -1,13 +1,37 @@
-"""SQP with a Gauss-Newton Hessian: real-time iterations (RTI) and a full-SQP mode.
+"""SQP with a Gauss-Newton Hessian: real-time iterations (RTI) and a globalized full SQP.
 
 One RTI step = one linearization (compiled, all stages in one call) + one QP.
 The iterate is warm-started from the previous solution shifted by one stage;
 the measured state enters as the initial-state constraint ``Δx_0 = x_0 - w_x0``.
-The full-SQP mode repeats the step with a backtracking line search on an l1
-merit function until the KKT residuals fall below ``sqp_tol``.
 
-Nothing here raises in the control path: a failed or non-finite QP keeps the
-previous iterate and reports the status.
+The full SQP repeats the step until every KKT residual is below the tolerance.
+Its globalization (``line_search=True``) is a backtracking line search with the
+Armijo condition on the l1 merit ``φ(w) = f(w) + ν c(w)``, where ``c`` sums
+every constraint violation: the dynamics gaps, the initial-state residual, the
+variable bounds and the unit-norm rows. ``ν`` follows the QP multipliers of the
+violated constraints (Powell's rule: at least 1.1 times the largest, otherwise
+halfway down from the previous value, so it also decreases). A rejected full
+step is retried once with a second-order correction (the QP again, its
+constraints shifted by their values at the trial point, which cures the
+Maratos effect); then the step halves down to :data:`ALPHA_MIN`. When no step
+passes, the solve stops with status ``line_search_failed`` at the last accepted
+iterate. ``sqp_hessian: exact_cost`` replaces the Gauss-Newton Hessian by the
+cost's exact Hessian, without the dynamics' second-order terms, with each stage
+block convexified (negative eigenvalues set to zero), as the authors' acados
+set-up does (EXTERNAL cost, GAUSS_NEWTON, convexified).
+
+Statuses (:class:`SolveStats`.status) mean what they say:
+
+- ``ok``: every QP succeeded, and with a tolerance the KKT residuals are below it;
+- ``max_iter``: every QP and line search succeeded, tolerance not reached in the
+  iterations allowed (the iterate is the last one);
+- ``line_search_failed``: no step length passed the Armijo test (the iterate is the
+  last accepted one);
+- ``qp_failed`` / ``nonfinite``: a QP failed or gave a non-finite step; the iterate
+  is the last good one (the start if it was the first iteration; ``qp_message``
+  says after how many good iterations).
+
+Nothing here raises in the control path.
 """
 
 import dataclasses
@@ -23,11 +47,20 @@ from dq_nmpc_ros.controllers.qp import make_qp
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
 
 STATUS_OK = 'ok'
-#: Smallest l1-merit penalty on constraint violations; raised to 1.1 x the QP multipliers.
-MERIT_PENALTY_MIN = 100.0
 STATUS_QP_FAILED = 'qp_failed'
 STATUS_NONFINITE = 'nonfinite'
 STATUS_MAX_ITER = 'max_iter'
+STATUS_LINE_SEARCH_FAILED = 'line_search_failed'
+#: Statuses whose iterate came from successful QPs only (commands may use it).
+USABLE_STATUSES = (STATUS_OK, STATUS_MAX_ITER, STATUS_LINE_SEARCH_FAILED)
+#: Armijo fraction of the merit's directional derivative that a step must achieve.
+ARMIJO = 1e-4
+#: Smallest step length of the backtracking search.
+ALPHA_MIN = 2.0 ** -10
+#: The penalty exceeds the largest multiplier of a violated constraint by this factor.
+PENALTY_MARGIN = 1.1
+#: Filter line search: the margin of sufficient decrease in θ or f (IPOPT's γ_θ = γ_f).
+FILTER_GAMMA = 1e-5
 
 
 @dataclasses.dataclass
@@ -45,6 +78,9 @@ class SolveStats:
     qp_ms: float = 0.0
     step_ms: float = 0.0
     qp_message: str = ''
+    #: Full SQP with the line search: merit evaluations and accepted second-order corrections.
+    line_search_evaluations: int = 0
+    second_order_corrections: int = 0
 
     @property
     def kkt_max(self):
@@ -73,7 +109,12 @@ class SqpSolver:
         self.w = None
         self.lam_a = None
         self.lam_x = None
-        self._merit_penalty = MERIT_PENALTY_MIN
+        self._merit_penalty = 0.0
+        self._filter, self._theta_max, self._theta_min = [], None, None
+        rows, cols = self.lin.sparsity_a.get_triplet()
+        self._a_rows, self._a_cols = np.asarray(rows, dtype=int), np.asarray(cols, dtype=int)
+        self._a_size = self.lin.sparsity_a.size1()
+        self._gap_rows = np.concatenate(self.lin.gap_rows())
 
     # --- set-up ---------------------------------------------------------------------------
     def set_weights(self, config):
@@ -127,16 +168,56 @@ class SqpSolver:
         return dict(zip(KKT_NAMES, (float(v) for v in out['kkt'])))
 
     @staticmethod
-    def _merit(out, penalty):
-        """l1 merit: cost + penalty * (gap and constraint violations)."""
-        lba, uba = out['lba'], out['uba']
-        violation = np.sum(np.maximum(lba, 0.0)) + np.sum(np.maximum(-uba, 0.0))
-        return float(out['cost'][0]) + penalty * violation
+    def _violations(out):
+        """Per-row violations of the QP rows and of the variable bounds at the point of ``out``."""
+        rows = np.maximum(out['lba'], 0.0) + np.maximum(-out['uba'], 0.0)
+        bounds = np.maximum(out['lbx'], 0.0) + np.maximum(-out['ubx'], 0.0)
+        return rows, bounds
+
+    def _merit(self, out, penalty):
+        """l1 merit ``f + ν c`` (every constraint) and ``c``, at the point of ``out``."""
+        rows, bounds = self._violations(out)
+        violation = float(np.sum(rows) + np.sum(bounds))
+        return float(out['cost'][0]) + penalty * violation, violation
+
+    def _update_penalty(self, out, solution):
+        """Powell's rule from the multipliers of the constraints violated at the iterate."""
+        rows, bounds = self._violations(out)
+        largest = max(np.max(np.abs(solution.lam_a[rows > 0.0]), initial=0.0),
+                      np.max(np.abs(solution.lam_x[bounds > 0.0]), initial=0.0))
+        required = PENALTY_MARGIN * float(largest)
+        self._merit_penalty = max(required, 0.5 * (self._merit_penalty + required))
+        return self._merit_penalty
+
+    def _convexify(self, out):
+        """Exact-cost Hessian: clip each stage block's negative eigenvalues to zero, in place."""
+        lin = self.lin
+        stage_size = lin.N * lin.nz * lin.nz
+        hessian = out['H']
+        blocks = hessian[:stage_size].reshape(lin.N, lin.nz, lin.nz)
+        terminal = hessian[stage_size:].reshape(1, lin.nx, lin.nx)
+        for part, start in ((blocks, 0), (terminal, stage_size)):
+            values, vectors = np.linalg.eigh(0.5 * (part + np.swapaxes(part, 1, 2)))
+            clipped = (vectors * np.maximum(values, 0.0)[:, None, :]) @ np.swapaxes(vectors, 1, 2)
+            hessian[start:start + part.size] = clipped.reshape(-1)
+
+    def _constraint_product(self, out, step):
+        """``A step`` (rows of the QP) from the nonzeros of A in ``out``."""
+        return np.bincount(self._a_rows, weights=out['A'] * step[self._a_cols],
+                           minlength=self._a_size)
+
+    def _prepare(self, out, damping):
+        """Turn the linearization into the QP's Hessian (exact-cost option, damping)."""
+        if self.config.sqp_hessian == 'exact_cost':
+            self._convexify(out)
+        if damping > 0.0:
+            out['H'][self._hessian_diagonal] += damping
 
     def iterate(self, x0, refs, stats, damping=0.0, line_search=False):
-        """One Gauss-Newton SQP iteration from the current iterate; updates ``stats``.
+        """One SQP iteration from the current iterate; updates ``stats`` and the iterate.
 
-        Returns the QP solution and the linearization, or None for the QP if it failed.
+        Returns the QP solution (None if the QP failed, or the line search found no
+        step: see ``stats.status``). On failure the iterate is unchanged.
         """
         t0 = time.perf_counter()
         out = self._linearize(self.w, x0, refs)
@@ -144,8 +225,7 @@ class SqpSolver:
         stats.linearization_ms += (t1 - t0) * 1e3
         stats.kkt = self.kkt_residuals(out)
         stats.cost = float(out['cost'][0])
-        if damping > 0.0:
-            out['H'][self._hessian_diagonal] += damping
+        self._prepare(out, damping)
         solution = self.qp.solve(out)
         stats.qp_ms += (time.perf_counter() - t1) * 1e3
         stats.qp_iterations += max(solution.iterations, 0)
@@ -154,31 +234,134 @@ class SqpSolver:
         if not solution.success:
             stats.status = (STATUS_NONFINITE if not np.all(np.isfinite(solution.step))
                             else STATUS_QP_FAILED)
-            return None, out
-        alpha = 1.0
+            return None
+        step, alpha = solution.step, 1.0
         if line_search:
-            # The l1 merit is exact only with a penalty above the multipliers: a smaller one
-            # has minima at infeasible points, where the search stalls (gaps ~1 m for good).
-            self._merit_penalty = max(self._merit_penalty,
-                                      1.1 * float(np.max(np.abs(solution.lam_a), initial=0.0)))
-            penalty = self._merit_penalty
-            merit0 = self._merit(out, penalty)
-            saved_out = {name: value.copy() for name, value in out.items()}
-            while alpha > 1e-3:
-                trial = self._linearize(self.w + alpha * solution.step, x0, refs)
-                if self._merit(trial, penalty) <= merit0 or not np.isfinite(merit0):
-                    break
-                alpha *= 0.5
-            for name, value in saved_out.items():
-                out[name][:] = value
-        self.w = self.w + alpha * solution.step
+            found = self._line_search(out, solution, x0, refs, stats)
+            if found is None:
+                stats.status = STATUS_LINE_SEARCH_FAILED
+                return None
+            step, alpha = found
+        self.w = self.w + alpha * step
         if alpha == 1.0:
             self.lam_a, self.lam_x = solution.lam_a, solution.lam_x
         else:
             self.lam_a = (1.0 - alpha) * self.lam_a + alpha * solution.lam_a
             self.lam_x = (1.0 - alpha) * self.lam_x + alpha * solution.lam_x
         stats.status = STATUS_OK
-        return solution, out
+        return solution
+
+    def _filter_acceptable(self, theta, f, theta0, f0, slope, alpha):
+        """IPOPT's filter test of a trial ``(θ, f)`` from the iterate's ``(θ0, f0)``.
+
+        Returns None (rejected), 'f' (an f-type step: Armijo on the cost) or 'h' (a
+        step that reduces θ or f enough; the filter grows by the iterate's corner).
+        """
+        if not (np.isfinite(theta) and np.isfinite(f)) or theta > self._theta_max:
+            return None
+        for theta_j, f_j in self._filter:
+            if theta >= theta_j and f >= f_j:
+                return None
+        switching = slope < 0.0 and alpha * (-slope) ** 2.3 > theta0 ** 1.1
+        if switching and theta0 <= self._theta_min:
+            return 'f' if f <= f0 + ARMIJO * alpha * slope + 1e-12 * max(1.0, abs(f0)) else None
+        if theta <= (1.0 - FILTER_GAMMA) * theta0 or f <= f0 - FILTER_GAMMA * theta0:
+            return 'h'
+        return None
+
+    def _filter_search(self, out, solution, x0, refs, stats):
+        """Filter line search (Wächter and Biegler): backtracking, one second-order correction."""
+        f0 = float(out['cost'][0])
+        theta0 = self._merit(out, 0.0)[1]
+        if self._theta_max is None:
+            self._theta_max = 1e4 * max(1.0, theta0)
+            self._theta_min = 1e-4 * max(1.0, theta0)
+        slope = float(out['g'] @ solution.step)
+        saved = {name: value.copy() for name, value in out.items()}
+        alpha = 1.0
+        while alpha >= ALPHA_MIN:
+            trial = self._linearize(self.w + alpha * solution.step, x0, refs)
+            stats.line_search_evaluations += 1
+            f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
+            kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
+            step = solution.step
+            if kind is None and alpha == 1.0 and theta >= theta0:
+                corrected = self._second_order_correction(saved, trial, solution, out)
+                if corrected is not None:
+                    trial = self._linearize(self.w + corrected, x0, refs)
+                    stats.line_search_evaluations += 1
+                    f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
+                    kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
+                    if kind is not None:
+                        stats.second_order_corrections += 1
+                        step = corrected
+            if kind is not None:
+                if kind == 'h':
+                    self._filter.append(((1.0 - FILTER_GAMMA) * theta0,
+                                         f0 - FILTER_GAMMA * theta0))
+                return step, alpha
+            alpha *= 0.5
+        return None
+
+    def _line_search(self, out, solution, x0, refs, stats):
+        if self.config.sqp_globalization == 'filter':
+            return self._filter_search(out, solution, x0, refs, stats)
+        return self._merit_search(out, solution, x0, refs, stats)
+
+    def _merit_search(self, out, solution, x0, refs, stats):
+        """Armijo backtracking on the l1 merit with one second-order correction.
+
+        ``out`` holds the QP data at the iterate. Returns ``(step, alpha)`` to take, or
+        None when no step length down to :data:`ALPHA_MIN` passes.
+        """
+        penalty = self._update_penalty(out, solution)
+        merit0, violation0 = self._merit(out, penalty)
+        slope = float(out['g'] @ solution.step) - penalty * violation0
+        slack = 1e-12 * max(1.0, abs(merit0))  # round-off of the merit itself
+        if not np.isfinite(merit0):
+            return None
+        if slope > -slack:  # a negligible (or non-descent) step: nothing left to gain
+            return (solution.step, 1.0) if slope <= slack else None
+        saved = {name: value.copy() for name, value in out.items()}
+        trial = self._linearize(self.w + solution.step, x0, refs)
+        stats.line_search_evaluations += 1
+        if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
+            return solution.step, 1.0
+        corrected = self._second_order_correction(saved, trial, solution, out)
+        if corrected is not None:
+            trial = self._linearize(self.w + corrected, x0, refs)
+            stats.line_search_evaluations += 1
+            if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
+                stats.second_order_corrections += 1
+                return corrected, 1.0
+        alpha = 0.5
+        while alpha >= ALPHA_MIN:
+            trial = self._linearize(self.w + alpha * solution.step, x0, refs)
+            stats.line_search_evaluations += 1
+            if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * alpha * slope + slack:
+                return solution.step, alpha
+            alpha *= 0.5
+        return None
+
+    def _second_order_correction(self, saved, trial, solution, out):
+        """The QP at the iterate with its rows shifted to their values at the trial point.
+
+        Solves ``A d = c(w + Δw) - A Δw`` style rows (bounds, linear, stay) and returns
+        the corrected step, or None if that QP failed. Leaves ``out`` holding the
+        iterate's data with the shifted rows.
+        """
+        shift = self._constraint_product(saved, solution.step)
+        lba = trial['lba'] + shift
+        uba = trial['uba'] + shift
+        for name, value in saved.items():
+            out[name][:] = value
+        out['lba'][:] = lba
+        out['uba'][:] = uba
+        out['gaps'][:] = -lba[self._gap_rows]
+        corrected = self.qp.solve(out)
+        if not corrected.success:
+            return None
+        return corrected.step
 
     # --- solves ---------------------------------------------------------------------------
     def solve(self, x0, refs, max_iterations=1, tolerance=None, line_search=None):
@@ -186,7 +369,10 @@ class SqpSolver:
 
         ``x0`` (nx,) is the measured state in this OCP's form; ``refs`` (17, N+1)
         the stage references. With ``tolerance``, stop once the KKT residuals at
-        the current iterate are all below it (checked before each QP).
+        the current iterate are all below it (checked after each step); if they
+        never are, the status is ``max_iter``. ``line_search`` (default off): the
+        globalization of the module docstring. See the module docstring for the
+        statuses; on a failure the iterate is the last good one.
         """
         start = time.perf_counter()
         stats = SolveStats()
@@ -198,25 +384,27 @@ class SqpSolver:
         damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
         saved = (self.w.copy(), self.lam_a, self.lam_x)
         successes = 0
-        self._merit_penalty = MERIT_PENALTY_MIN  # non-decreasing within one solve
+        self._merit_penalty = 0.0  # Powell's rule starts from the first QP's multipliers
+        self._filter, self._theta_max, self._theta_min = [], None, None
         for _ in range(max_iterations):
-            solution, out = self.iterate(x0, refs, stats, damping, line_search)
-            if solution is None or not np.all(np.isfinite(self.w)):
-                if solution is not None:
-                    stats.status = STATUS_NONFINITE
-                # Keep the last good iterate: a failure late in a full SQP run must not throw
-                # away the iterations before it.
+            solution = self.iterate(x0, refs, stats, damping, line_search)
+            if solution is not None and not np.all(np.isfinite(self.w)):
+                stats.status = STATUS_NONFINITE
+                solution = None
+            if solution is None:
+                # Keep the last good iterate: the iterations before the failure stand, but
+                # the status says that this solve failed.
                 self.w, self.lam_a, self.lam_x = saved
                 if successes:
-                    stats.qp_message = f'{stats.status} after {successes} good iterations'
-                    stats.status = STATUS_OK
+                    stats.qp_message = (f'{stats.status} after {successes} good iterations: '
+                                        f'{stats.qp_message}')
                 break
             successes += 1
             saved = (self.w.copy(), self.lam_a, self.lam_x)
             if tolerance is not None and self._converged(x0, refs, stats, tolerance):
                 break
         else:
-            if tolerance is not None and full_sqp:
+            if tolerance is not None:
                 stats.status = STATUS_MAX_ITER
         stats.step_ms = (time.perf_counter() - start) * 1e3
         return stats

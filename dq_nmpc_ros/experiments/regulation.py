@@ -7,15 +7,21 @@ controller's rigid body, no motor lag, no noise), by default in ``wrench``
 mode (thrust and torque applied directly, the model's own input), for
 ``--duration`` s (default 6) at ``--control-rate-hz`` (default 50).
 
-Solver schedule (the paper ran acados SQP; full SQP at every step does not fit
-600 trials in 10 minutes on 2 cores): at the first step a full Gauss-Newton
-SQP from the hover guess at the initial state (``SqpSolver.solve`` with a
-backtracking line search on an l1 merit; ``--no-line-search`` takes full Gauss-Newton steps as
-acados' default SQP does, which oscillates from large errors here; KKT tolerance
-:data:`SQP_TOLERANCE`, at most
-:data:`SQP_MAX_ITERATIONS` iterations), then one RTI step per control step
-(the controller's large-error SQP switch is turned off so that the rest of
-the run is pure RTI). The KKT residuals of every solve are recorded.
+Solver schedule, ``--schedule`` (the paper ran acados SQP; full SQP at every step
+does not fit 600 trials in 10 minutes on 2 cores):
+
+- ``experiment`` (default): at the first step a full Gauss-Newton SQP from the
+  hover guess at the initial state (``SqpSolver.solve`` with the line search;
+  ``--no-line-search`` takes full steps as acados' default SQP does; KKT
+  tolerance :data:`SQP_TOLERANCE`, at most :data:`SQP_MAX_ITERATIONS`
+  iterations), then one RTI step per control step (the controller's large-error
+  SQP switch is turned off so that the rest of the run is pure RTI);
+- ``controller``: the controller exactly as configured by default
+  (``NmpcController.step`` from a reset controller: ``recovery_sqp_iterations``
+  SQP iterations at the first step and whenever the pose error is large, RTI
+  otherwise); ``initial_sqp`` then records the first control step.
+
+The KKT residuals of every solve are recorded.
 
 A trial converged if the position error is below 5 cm and the attitude error
 below 0.05 rad over the last :data:`HOLD_S` s of the run ("at the end, and
@@ -42,6 +48,9 @@ ANGLE_TOLERANCE_RAD = 0.05
 HOLD_S = 1.0
 SQP_TOLERANCE = 1e-4
 SQP_MAX_ITERATIONS = 200
+SCHEDULES = {'experiment': 'full SQP at the first step, then RTI',
+             'controller': "the controller's own (SQP iterations at start-up and on large "
+                           'errors, RTI otherwise)'}
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
 #: Diverged: the state became non-finite or the vehicle is this far from the target (m).
 DIVERGED_DISTANCE_M = 50.0
@@ -61,6 +70,9 @@ def add_arguments(parser):
                         help='backtracking line search in the first (full) SQP solve (default '
                              'on; --no-line-search: full Gauss-Newton steps, as acados\' default '
                              'SQP, which oscillate from large errors)')
+    parser.add_argument('--schedule', choices=tuple(SCHEDULES), default='experiment',
+                        help='experiment: one full SQP, then pure RTI (default); controller: '
+                             "the controller's own schedule")
     common.add_common_arguments(parser)
 
 
@@ -108,14 +120,21 @@ def regulation_config(controller_type):
 def _trial(task):
     """Worker: one regulation flight (top level, for the process pool)."""
     from dq_nmpc_ros.simulation.plant import Plant
-    controller = common.get_controller(regulation_config(task['controller']))
+    schedule = task.get('schedule', 'experiment')
+    config = (regulation_config(task['controller']) if schedule == 'experiment'
+              else common.controller_config(task['controller']))
+    controller = common.get_controller(config)
     v = common.vehicle()
     refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
                            count=controller.N + 1)
     x = np.concatenate([task['position'], np.zeros(3), task['rotation'], np.zeros(3)])
     plant = Plant(v, common.ideal_plant_config(task['input_mode'], seed=task['seed']))
     plant.reset(x)
-    initial = full_sqp(controller, x, refs, line_search=task['line_search'])
+    initial = None
+    if schedule == 'experiment':
+        initial = full_sqp(controller, x, refs, line_search=task['line_search'])
+    else:
+        controller.reset()
     period = 1.0 / task['control_rate_hz']
     steps = int(round(task['duration_s'] * task['control_rate_hz']))
     pos_err, ori_err, statuses = [], [], []
@@ -124,6 +143,8 @@ def _trial(task):
     for k in range(steps):
         _, measured = plant.measured_state()
         command = controller.step(measured, refs, time_s=k * period)
+        if initial is None:  # the controller schedule: its first step's solve
+            initial = command.stats
         for name in KKT_NAMES:
             kkt[name].append(command.stats.kkt.get(name, np.nan))
         statuses.append('safe' if command.safe else command.stats.status)
@@ -173,7 +194,7 @@ def make_tasks(args):
     return [{'controller': c, 'index': i, 'position': p, 'rotation': r, 'angle': a,
              'duration_s': args.duration, 'control_rate_hz': args.control_rate_hz,
              'input_mode': args.input_mode, 'seed': args.seed + i,
-             'line_search': args.line_search}
+             'line_search': args.line_search, 'schedule': args.schedule}
             for c in args.controllers for i, (p, r, a) in enumerate(poses)]
 
 
@@ -222,7 +243,7 @@ def run(args):
                      'line_search': args.line_search,
                      'position_tolerance_m': POSITION_TOLERANCE_M,
                      'angle_tolerance_rad': ANGLE_TOLERANCE_RAD, 'hold_s': HOLD_S,
-                     'schedule': 'full SQP at the first step, then RTI'},
+                     'schedule': SCHEDULES[args.schedule], 'schedule_name': args.schedule},
         '_trials': trials,
     }
 
