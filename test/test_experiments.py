@@ -93,7 +93,7 @@ def test_sqp_iterations_keys(tmp_path):
         assert 'mean' in entry and 'std' in entry
         assert entry['trials'] == 1 and 0 <= entry['converged'] <= 1
         assert all(1 <= n <= 6 for n in entry['iterations'])
-        assert entry['median_all_capped'] == entry['iterations'][0]  # one pose
+        assert entry['median'] == (entry['iterations'][0] if entry['converged'] else 6)
         if entry['converged']:
             assert 1 <= entry['mean'] <= 6
     distance = out['settings']['initial_distance_m'][0]

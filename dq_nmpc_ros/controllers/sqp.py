@@ -168,6 +168,18 @@ class SqpSolver:
         return dict(zip(KKT_NAMES, (float(v) for v in out['kkt'])))
 
     @staticmethod
+    def _finite_data(out):
+        """Whether the QP data are finite: H, g, A finite, bounds free of NaN.
+
+        Squares that overflow count as not finite; infinite bounds are unbounded variables.
+        A failed QP is ``nonfinite`` when they are not, ``qp_failed`` otherwise.
+        """
+        with np.errstate(over='ignore', invalid='ignore'):
+            return (all(np.isfinite(out[name] @ out[name]) for name in ('H', 'g', 'A'))
+                    and not any(np.isnan(out[name]).any()
+                                for name in ('lba', 'uba', 'lbx', 'ubx')))
+
+    @staticmethod
     def _violations(out):
         """Per-row violations of the QP rows and of the variable bounds at the point of ``out``."""
         rows = np.maximum(out['lba'], 0.0) + np.maximum(-out['uba'], 0.0)
@@ -232,8 +244,10 @@ class SqpSolver:
         stats.sqp_iterations += 1
         stats.qp_message = solution.message
         if not solution.success:
-            stats.status = (STATUS_NONFINITE if not np.all(np.isfinite(solution.step))
-                            else STATUS_QP_FAILED)
+            stats.status = STATUS_NONFINITE if not self._finite_data(out) else STATUS_QP_FAILED
+            return None
+        if not np.all(np.isfinite(solution.step)):
+            stats.status = STATUS_NONFINITE
             return None
         step, alpha = solution.step, 1.0
         if line_search:

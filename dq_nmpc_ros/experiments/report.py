@@ -51,6 +51,8 @@ def experiments(size, jobs, seed, figures, json_dir):
                             figures / 'cost_landscape.png']),
         ('regulation', ['regulation', '--trials', s['trials'], '--jobs', jobs, *common_args,
                         '--plot', figures / 'regulation.png']),
+        ('regulation controller', ['regulation', '--trials', s['trials'], '--schedule',
+                                   'controller', '--jobs', jobs, *common_args]),
         ('sqp-iterations', ['sqp-iterations', '--poses', s['poses'], '--jobs', jobs,
                             *common_args, '--plot', figures / 'sqp_iterations.png']),
         ('robustness', ['robustness', '--seeds', s['seeds'], '--jobs', jobs, *common_args,
@@ -211,6 +213,9 @@ def render(results, commands, durations, total, size, machine, machine_after, ou
         _cost_section(lines, results['cost-landscape'], commands['cost-landscape'], figures, out)
     if 'regulation' in results:
         _regulation_section(lines, results['regulation'], commands['regulation'], figures, out)
+    if 'regulation controller' in results:
+        _regulation_schedule_section(lines, results['regulation controller'],
+                                     commands['regulation controller'])
     if 'sqp-iterations' in results:
         _sqp_section(lines, results['sqp-iterations'], commands['sqp-iterations'], figures, out)
     if 'robustness' in results:
@@ -293,20 +298,7 @@ def _regulation_section(lines, r, command, figures, out):
         '']
     if 'dq' in c and 'baseline' in c:
         dq, base = c['dq'], c['baseline']
-        if dq['converged'] == dq['trials'] and base['converged'] < base['trials']:
-            verdict = ('**Agrees with the paper**: DQ-NMPC converged from every pose, the '
-                       'baseline not.')
-        elif dq['converged'] == dq['trials'] and base['converged'] == base['trials']:
-            verdict = ('**Differs from the paper**: both controllers converged from every pose '
-                       '(the paper reports the baseline failing to converge from large errors). '
-                       'A likely reason: the full SQP at the first step gives both controllers '
-                       'a converged plan, and the baseline\'s flat cost at large angles matters '
-                       'less once the first solve is converged.')
-        else:
-            verdict = (f'**Differs from the paper**: DQ-NMPC converged in {dq["converged"]} of '
-                       f'{dq["trials"]} trials, the baseline in {base["converged"]} of '
-                       f'{base["trials"]} (paper: DQ-NMPC from all poses).')
-        lines += [verdict, '']
+        lines += [_regulation_verdict(dq, base), '']
         dq_kkt = dq['kkt']['stationarity']['median_of_trial_medians']
         base_kkt = base['kkt']['stationarity']['median_of_trial_medians']
         if dq_kkt is not None and base_kkt is not None:
@@ -320,39 +312,91 @@ def _regulation_section(lines, r, command, figures, out):
     _figure(lines, figures, out, 'regulation_kkt.png', 'KKT residuals per trial')
 
 
+def _regulation_verdict(dq, base):
+    """The sentence comparing the converged counts and worst settling times with the paper."""
+    counts = (f'DQ-NMPC converged in {dq["converged"]} of {dq["trials"]} trials, the baseline '
+              f'in {base["converged"]} of {base["trials"]}')
+    dq_max, base_max = dq['settling_time_s']['max'], base['settling_time_s']['max']
+    settling = ''
+    if dq_max is not None and base_max is not None and math.isfinite(dq_max) \
+            and math.isfinite(base_max):
+        settling = (f'; worst settling time {dq_max:.2f} s for DQ-NMPC, {base_max:.2f} s for '
+                    'the baseline (' + ('no worse' if dq_max <= base_max else 'worse')
+                    + ' for DQ-NMPC)')
+    if dq['converged'] == dq['trials'] and base['converged'] < base['trials']:
+        return f'**Agrees with the paper**: {counts}{settling}.'
+    if dq['converged'] == dq['trials']:
+        return (f'**Differs from the paper** in part: {counts}{settling}; the paper reports the '
+                'baseline failing to converge from large errors. A likely reason: both start '
+                'from a converged or nearly converged plan, and the baseline\'s flat cost at '
+                'large angles matters less then.')
+    return f'**Differs from the paper**: {counts}{settling} (paper: DQ-NMPC from all poses).'
+
+
+def _regulation_schedule_section(lines, r, command):
+    """The same regulation under the controller's own schedule: counts and settling times."""
+    c = r['controllers']
+    lines += ['### The same poses under the controller\'s own schedule', '']
+    _command_block(lines, command)
+    lines += [
+        f'Schedule: **{r["settings"]["schedule"]}**, the default `ControllerConfig` (as the '
+        'ROS node runs it).', '',
+        common.markdown_table(
+            ['', 'converged', 'diverged', 'final pos err max (m)', 'settling median / max (s)',
+             'first-step statuses'],
+            [[common.LABELS[k], f'{s["converged"]}/{s["trials"]}', s['diverged'],
+              _f(s['final_pos_err_m']['max'], 4),
+              f'{_f(s["settling_time_s"]["median"], 2)} / {_f(s["settling_time_s"]["max"], 2)}',
+              s['initial_sqp']['statuses']] for k, s in c.items()]), '']
+    if 'dq' in c and 'baseline' in c:
+        lines += [_regulation_verdict(c['dq'], c['baseline']), '']
+
+
 def _sqp_section(lines, r, command, figures, out):
     st = r['settings']
     solvers = [q for q in ('hpipm', 'daqp') if q in r['dq']]
     lines += ['## SQP iterations from large errors (Fig. "SQP")', '']
     _command_block(lines, command)
+    search = (f'{st.get("globalization", "merit")} line search' if st['line_search']
+              else 'full steps, no line search')
     lines += [
         f'{st["poses"]} random poses at >= {st["min_distance_m"]} m and >= '
         f'{st["min_angle_deg"]}°, one full SQP solve each from a hover guess at the initial '
-        f'state (line search {"on" if st["line_search"] else "off"}), until every KKT '
-        f'residual < {st["tolerance"]:g} (cap {st["max_iterations"]}). Mean ± std over the '
-        'converged solves; the median over all poses counts a solve that did not converge at '
-        'the iterations it ran (the cap), so both formulations are compared on the same poses.',
+        f'state ({search}, {st.get("hessian", "gauss_newton")} Hessian), until every KKT '
+        f'residual < {st["tolerance"]:g} (cap {st["max_iterations"]}). A solve converged only '
+        'with status `ok`; every other status is a failure. Mean, std and median are over '
+        '**all** poses, a failure counted at the cap, so both formulations are compared on the '
+        'same poses (a lower bound for the failures); the converged-only mean is beside them.',
         '',
         common.markdown_table(
-            ['', 'QP solver', 'iterations mean ± std (converged)',
-             'median, all poses (failures at the cap)', 'converged', 'statuses',
-             'solve time median (ms)'],
-            [[common.LABELS[c], q, common.mean_std(r[c][q], 1),
-              _f(r[c][q].get('median_all_capped'), 1),
+            ['', 'QP solver', 'iterations mean ± std (all poses)', 'median (all poses)',
+             'mean (converged only)', 'converged', 'statuses', 'solve time median (ms)'],
+            [[common.LABELS[c], q, common.mean_std(r[c][q], 1), _f(r[c][q]['median'], 1),
+              _f(r[c][q].get('converged_mean'), 1),
               f'{r[c][q]["converged"]}/{r[c][q]["trials"]}', r[c][q]['statuses'],
               _f(r[c][q]['solve_ms']['median'], 1)]
              for c in common.CONTROLLERS for q in solvers]),
         '']
     for q in solvers:
-        dq, base = r['dq'][q]['median_all_capped'], r['baseline'][q]['median_all_capped']
-        if dq is None or base is None:
+        dq, base = r['dq'][q], r['baseline'][q]
+        if dq['median'] is None or base['median'] is None:
             continue
-        lines.append(f'- {q}: DQ-NMPC {dq:.1f} vs baseline {base:.1f} median iterations over all '
-                     'poses: '
-                     + ('**agrees with the paper** (fewer for DQ-NMPC).' if dq < base else
-                        '**disagrees with the paper** (DQ-NMPC did not need fewer).'))
-    lines += ['', 'A QP failure inside the full SQP stops the solve (status `qp_failed`) and '
-              'the solver restores its starting iterate; those solves are not in the means.', '']
+        fewer = dq['mean'] < base['mean'] and dq['median'] <= base['median']
+        lines.append(
+            f'- {q}: DQ-NMPC mean {dq["mean"]:.1f}, median {dq["median"]:.1f} '
+            f'({dq["converged"]}/{dq["trials"]} converged) vs baseline mean {base["mean"]:.1f}, '
+            f'median {base["median"]:.1f} ({base["converged"]}/{base["trials"]}): '
+            + ('**agrees with the paper** (fewer for DQ-NMPC).' if fewer else
+               '**disagrees with the paper** (DQ-NMPC did not need fewer).'))
+    targets = all(r[c][q]['converged'] == r[c][q]['trials'] and r[c][q]['median'] <= 20
+                  for c in common.CONTROLLERS for q in solvers)
+    lines += ['', 'Issue 13\'s targets (every pose converged within 50 iterations, median <= 20, '
+              'median solve <= 20 ms with HPIPM): '
+              + ('met.' if targets and all(r[c]['hpipm']['solve_ms']['median'] <= 20.0
+                                           for c in common.CONTROLLERS if 'hpipm' in r[c])
+                 else '**not met** (see the table).'),
+              '', 'A failed QP or line search stops the solve with that status and keeps the '
+              'last accepted iterate; it is counted at the cap above.', '']
     _figure(lines, figures, out, 'sqp_iterations.png', 'SQP iterations')
 
 

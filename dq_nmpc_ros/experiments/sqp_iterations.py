@@ -5,12 +5,14 @@ regulation box at >= ``--min-distance`` m from the origin, angle uniform in
 [``--min-angle-deg``, 180]°, at rest), each controller and each QP solver
 solve the regulation OCP once (target: origin, identity, hover) with
 ``SqpSolver.solve(max_iterations=--max-iterations, tolerance=--tolerance)``
-from a hover guess at the initial state, with a backtracking line search on an l1 merit
-(default) or, with ``--no-line-search``, full Gauss-Newton steps (acados' default, which
-oscillate from these errors and rarely converge). The
-count is the number of SQP iterations until every KKT residual is below the
-tolerance. Mean ± std are over the converged solves; failures and iteration
-caps are counted separately.
+from a hover guess at the initial state, with the configured globalization
+(``sqp_globalization``, default IPOPT's filter line search; ``--no-line-search``:
+full steps, as acados' default SQP). A solve converged only with status ``ok``
+(every KKT residual below the tolerance); ``max_iter``, ``line_search_failed``,
+``qp_failed`` and ``nonfinite`` are failures. The summary (mean, median, std)
+is over **every** pose, a failure counted at the cap (``--max-iterations``),
+so both formulations are compared on the same poses; the converged-only mean
+is reported beside it.
 """
 
 import argparse
@@ -30,7 +32,7 @@ def add_arguments(parser):
     parser.add_argument('--poses', type=common.positive_int, default=20)
     parser.add_argument('--min-distance', type=float, default=3.0, help='m (default 3)')
     parser.add_argument('--min-angle-deg', type=float, default=120.0)
-    parser.add_argument('--max-iterations', type=common.positive_int, default=200)
+    parser.add_argument('--max-iterations', type=common.positive_int, default=50)
     parser.add_argument('--tolerance', type=common.positive_float, default=1e-4)
     parser.add_argument('--qp-solvers', nargs='+', choices=QP_SOLVERS, default=list(QP_SOLVERS))
     parser.add_argument('--line-search', action=argparse.BooleanOptionalAction, default=True,
@@ -54,11 +56,17 @@ def _solve(task):
         return {'controller': task['controller'], 'qp_solver': task['qp_solver'],
                 'index': task['index'], 'iterations': 0,
                 'status': f'exception: {type(error).__name__}: {error}'[:160],
-                'converged': False, 'kkt': {}, 'solve_ms': float('nan')}
+                'converged': False, 'iterations_capped': task['max_iterations'], 'kkt': {},
+                'solve_ms': float('nan'), 'second_order_corrections': 0,
+                'line_search_evaluations': 0}
+    converged = stats.status == 'ok'
     return {'controller': task['controller'], 'qp_solver': task['qp_solver'],
             'index': task['index'], 'iterations': stats.sqp_iterations, 'status': stats.status,
-            'converged': stats.status == 'ok', 'kkt': dict(stats.kkt),
-            'solve_ms': stats.step_ms}
+            'converged': converged,
+            'iterations_capped': stats.sqp_iterations if converged else task['max_iterations'],
+            'kkt': dict(stats.kkt), 'solve_ms': stats.step_ms,
+            'second_order_corrections': stats.second_order_corrections,
+            'line_search_evaluations': stats.line_search_evaluations}
 
 
 def run(args):
@@ -78,44 +86,46 @@ def run(args):
         for q in args.qp_solvers:
             mine = [s for s in solves if s['controller'] == c and s['qp_solver'] == q]
             done = [s['iterations'] for s in mine if s['converged']]
-            stats = common.summary(done)
-            # Over every pose, a solve that did not converge counted at the iterations it ran
-            # (the cap): a lower bound that compares formulations on the same poses.
-            every = common.summary([s['iterations'] for s in mine])
+            converged_only = common.summary(done)
+            # Over every pose, a failure counted at the cap: the same poses for both.
+            every = common.summary([s['iterations_capped'] for s in mine])
             result[c][q] = {
-                'mean': stats['mean'], 'std': stats['std'], 'median': stats['median'],
-                'max': stats['max'], 'median_all_capped': every['median'],
+                'mean': every['mean'], 'std': every['std'], 'median': every['median'],
+                'max': every['max'], 'converged_mean': converged_only['mean'],
                 'converged': len(done), 'trials': len(mine),
                 'statuses': common.status_counts([s['status'] for s in mine]),
                 'iterations': [s['iterations'] for s in mine],
+                'second_order_corrections': sum(s['second_order_corrections'] for s in mine),
                 'solve_ms': common.summary([s['solve_ms'] for s in mine])}
     result['settings'] = {
         'poses': args.poses, 'min_distance_m': args.min_distance,
         'min_angle_deg': args.min_angle_deg, 'max_iterations': args.max_iterations,
         'tolerance': args.tolerance, 'line_search': args.line_search,
+        'globalization': common.controller_config('dq').sqp_globalization,
+        'hessian': common.controller_config('dq').sqp_hessian,
         'seed': args.seed, 'initial_distance_m': [float(np.linalg.norm(p)) for p, _, _ in poses],
         'initial_angle_rad': [a for _, _, a in poses]}
     return result
 
 
 def table(result):
-    """Mean ± std iterations per controller and QP solver."""
+    """Mean ± std and median iterations (all poses, failures at the cap) per controller and QP."""
     rows = []
     solvers = [q for q in QP_SOLVERS if q in result['dq']]
     for c in common.CONTROLLERS:
         for q in solvers:
             s = result[c][q]
-            rows.append([common.LABELS[c], q, common.mean_std(s, 1), s['median_all_capped'],
-                         f'{s["converged"]}/{s["trials"]}', s['statuses'],
+            rows.append([common.LABELS[c], q, common.mean_std(s, 1), s['median'],
+                         s['converged_mean'], f'{s["converged"]}/{s["trials"]}', s['statuses'],
                          s['solve_ms']['median']])
     st = result['settings']
     title = (f'sqp-iterations: {st["poses"]} poses (>= {st["min_distance_m"]} m, '
              f'>= {st["min_angle_deg"]}°), tolerance {st["tolerance"]}, cap '
              f'{st["max_iterations"]} (paper Fig. SQP: DQ-NMPC needs fewer iterations with '
              'both QP solvers; it gives no numbers)')
-    return common.format_table(['', 'QP', 'iterations mean ± std (converged)',
-                                'median (all, failures at the cap)', 'converged', 'statuses',
-                                'solve ms median'], rows, title)
+    return common.format_table(['', 'QP', 'iterations mean ± std (all, failures at the cap)',
+                                'median (all)', 'mean (converged only)', 'converged',
+                                'statuses', 'solve ms median'], rows, title)
 
 
 def plot(result, path):
