@@ -3,12 +3,24 @@
 State (14,): unit dual quaternion q̂ (8) and dual twist (ω, v_b) (6); input
 ``(f, τ)``. Stage residual, weighted by the roots of the diagonal weights:
 ``Ln(q̂_d* ⊠ q̂)`` (6, short way), ``ω̂_d - ω̂`` (6), ``û_d - û`` (4).
+
+The twist error (the paper's ``ω̂_e = ω̂_d - ω̂``, eq. "error_twist") subtracts two
+body-frame twists; the paper leaves implicit that ω̂_d lives in the *desired* body
+frame and ω̂ in the current one, which differ by the attitude error ``r_e = r_d* ⊗ r``.
+Here ω̂_d is first expressed in the current body frame, ``r* ⊗ r_d ⊗ ω̂_d ⊗ r_d* ⊗ r``
+(both parts rotated, no translation coupling), so that the error is a difference of
+vectors in one frame: ``(r* (r_d ω_d r_d*) r - ω, r* v_d r - v_b)`` with ``v_d`` the
+reference's world velocity. With the isotropic twist weights this is the world-frame
+velocity error (as in the authors' acados code) and the world-frame rate error. At
+zero pose error both forms coincide, so the tuning rule (the same quadratic
+approximation as the baseline's) is unchanged; regulation (ω̂_d = 0) is unaffected.
 """
 
 import numpy as np
 
 from dq_nmpc_ros.algebra.backend import ops_for
 from dq_nmpc_ros.algebra.dual_quaternion import dq_error, dq_from_pose, dq_log, dq_normalize
+from dq_nmpc_ros.algebra.quaternion import rotate, rotate_inverse
 from dq_nmpc_ros.controllers.ocp_definition import OcpDefinition, split_reference
 from dq_nmpc_ros.vehicles.dynamics import dq_dynamics, dq_to_ne_state, ne_to_dq_state
 
@@ -39,14 +51,15 @@ class DqOcp(OcpDefinition):
         """(q̂, ω, v_b) -> (p, v, r, ω)."""
         return dq_to_ne_state(x)
 
-    def _reference_state(self, ref):
-        position, velocity, rotation, rates, _, _ = split_reference(ref)
-        return ne_to_dq_state(ops_for(ref).concat([position, velocity, rotation, rates]))
-
     def _pose_and_twist_error(self, x, ref):
-        x_d = self._reference_state(ref)
-        pose_error = dq_log(dq_error(x_d[0:8], x[0:8]), short_way=True)
-        return ops_for(x).concat([pose_error, x_d[8:14] - x[8:14]])
+        position_d, velocity_d, rotation_d, rates_d, _, _ = split_reference(ref)
+        pose_error = dq_log(dq_error(dq_from_pose(position_d, rotation_d), x[0:8]),
+                            short_way=True)
+        r = x[0:4]
+        # The desired twist in the current body frame (see the module docstring).
+        rates_error = rotate_inverse(r, rotate(rotation_d, rates_d)) - x[8:11]
+        velocity_error = rotate_inverse(r, velocity_d) - x[11:14]
+        return ops_for(x).concat([pose_error, rates_error, velocity_error])
 
     def stage_error(self, x, u, ref):
         """(Ln(q̂_d* ⊠ q̂), ω̂_d - ω̂, û_d - û), (16,)."""
