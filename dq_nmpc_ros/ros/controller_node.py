@@ -62,6 +62,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from dq_nmpc_ros.algebra import quat_from_axis_angle, yaw_of
 from dq_nmpc_ros.controllers.nmpc import NmpcController
 from dq_nmpc_ros.controllers.ocp import hover_reference, window_references
+from dq_nmpc_ros.controllers.sqp import USABLE_STATUSES
 from dq_nmpc_ros.estimation.mocap import MocapStateEstimator
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
@@ -433,7 +434,8 @@ class ControllerNode(Node):
     def _record(self, command, latency_ms):
         self.counts['setpoints'] += 1
         status = command.stats.status
-        if status != 'ok':
+        failed = status not in USABLE_STATUSES  # max_iter / line_search_failed: a usable iterate
+        if failed:
             self.counts['solver_failures'] += 1
             if self._failure_steps == 0:
                 self.get_logger().warning(
@@ -446,16 +448,16 @@ class ControllerNode(Node):
             if not self._safe_logged:
                 self._safe_logged = True
                 self.get_logger().error(
-                    f'safe fallback command (hover thrust, level attitude) after '
+                    f'safe fallback command (levelling; minimum thrust beyond 90° tilt) after '
                     f'{self._failure_steps} failed solves')
-        if status == 'ok' and self._failure_steps:
+        if not failed and self._failure_steps:
             self.get_logger().info(f'solver recovered after {self._failure_steps} failed '
                                    f'solve(s): NMPC commands resume')
             self._failure_steps = 0
             self._safe_logged = False
         self._last_command = command
         self._window.append((command.stats.step_ms, latency_ms, command.safe,
-                             command.stats.status != 'ok'))
+                             failed))
 
     # --- diagnostics ------------------------------------------------------------------------
     def target_rate_hz(self):
