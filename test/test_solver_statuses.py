@@ -32,12 +32,8 @@ def solvers():
             for name in ('dq', 'baseline')}
 
 
-@pytest.fixture(params=['dq', 'baseline'])
-def solver(request, solvers):
-    return solvers[request.param]
-
-
 def _x0(solver, state):
+    """The OCP state (nx,) of a Newton-Euler state."""
     return np.asarray(solver.ocp.from_ne_state(state), dtype=float).reshape(-1)
 
 
@@ -54,7 +50,9 @@ def _tumbling():
     return state
 
 
-def test_ok_and_max_iter(solver):
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_ok_and_max_iter(solvers, name):
+    solver = solvers[name]
     x0 = _x0(solver, hover_state((0.5, 0.2, 1.2)))
     solver.initialize(x0)
     stats = solver.solve(x0, REFS.T, max_iterations=100, tolerance=1e-6, line_search=True)
@@ -64,7 +62,9 @@ def test_ok_and_max_iter(solver):
     assert stats.status == 'max_iter' and stats.sqp_iterations == 2 and stats.kkt_max > 1e-12
 
 
-def test_qp_failure_at_the_first_iteration_keeps_the_start(solver):
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_qp_failure_at_the_first_iteration_keeps_the_start(solvers, name):
+    solver = solvers[name]
     solver.initialize(_x0(solver, hover_state((0.0, 0.0, 1.0))))
     before = solver.w.copy()
     stats = solver.solve(_x0(solver, _tumbling()), REFS.T, max_iterations=5, tolerance=1e-6,
@@ -73,7 +73,9 @@ def test_qp_failure_at_the_first_iteration_keeps_the_start(solver):
     np.testing.assert_array_equal(solver.w, before)
 
 
-def test_qp_failure_after_good_iterations_is_not_ok(solver, monkeypatch):
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_qp_failure_after_good_iterations_is_not_ok(solvers, name, monkeypatch):
+    solver = solvers[name]
     x0 = _x0(solver, _far_start())
     solver.initialize(x0)
     good = solver.solve(x0, REFS.T, max_iterations=2)

@@ -53,3 +53,11 @@ def as_unit_dual_quaternion(value, name='dual quaternion', tolerance=DEFAULT_UNI
     if abs(dot) > tolerance:
         raise ValueError(f'{name} must have P·D = 0, got {dot:.6g} for {q.tolist()}')
     return np.concatenate([p, d - dot * p])
+
+
+def finite_vector_or_none(value, size):
+    """``value`` flattened to a finite float64 array of shape (size,), or None; never raises."""
+    try:
+        return as_finite_vector(np.asarray(value, dtype=float).reshape(-1), size, 'value')
+    except (TypeError, ValueError):
+        return None

@@ -34,6 +34,7 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
+from dq_nmpc_ros.algebra.validation import finite_vector_or_none
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.ocp import make_ocp
@@ -155,11 +156,8 @@ class NmpcController:
         return self._from_ne()['o0'].copy()
 
     def _valid_state(self, x_ne):
-        try:
-            x = np.asarray(x_ne, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            return None
-        if x.shape != (NE_STATE_SIZE,) or not np.all(np.isfinite(x)):
+        x = finite_vector_or_none(x_ne, NE_STATE_SIZE)
+        if x is None:
             return None
         norm = np.linalg.norm(x[6:10])
         if abs(norm - 1.0) > QUATERNION_TOLERANCE:

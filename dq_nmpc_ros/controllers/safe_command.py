@@ -25,6 +25,8 @@ import dataclasses
 
 import numpy as np
 
+from dq_nmpc_ros.algebra.validation import finite_vector_or_none
+
 #: Commanded rate per radian of tilt (1/s).
 LEVEL_RATE_GAIN = 4.0
 #: Rate-tracking gain of the torque (1/s): torque = J · gain · (rates - ω).
@@ -71,29 +73,16 @@ def level_command(rotation, body_rates, vehicle):
     torque_max = np.asarray(vehicle.torque_max_n_m, dtype=float)
     rate_max = np.asarray(vehicle.body_rate_max_rad_s, dtype=float)
     hover = float(np.clip(vehicle.hover_thrust_n, *thrust_bounds))
-    r = _finite(rotation, 4)
+    r = finite_vector_or_none(rotation, 4)
     if r is None or not np.linalg.norm(r) > 1e-9:
         return LevelCommand(hover, np.zeros(3), np.zeros(3), float('nan'))
     tilt = tilt_vector(r / np.linalg.norm(r))
     angle = float(np.linalg.norm(tilt))
     rates = np.clip(LEVEL_RATE_GAIN * tilt, -rate_max, rate_max)
-    omega = _finite(body_rates, 3)
+    omega = finite_vector_or_none(body_rates, 3)
     torque = np.zeros(3)
     if omega is not None:
         torque = vehicle.inertia_matrix @ (LEVEL_TORQUE_GAIN * (rates - omega))
         torque = np.clip(torque, -torque_max, torque_max)
     thrust = hover if angle <= INVERTED_TILT_RAD else float(thrust_bounds[0])
     return LevelCommand(thrust, rates, torque, angle)
-
-
-def _finite(values, size):
-    """``values`` as a finite float array of ``size`` entries, or None."""
-    if values is None:
-        return None
-    try:
-        array = np.asarray(values, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        return None
-    if array.shape != (size,) or not np.all(np.isfinite(array)):
-        return None
-    return array

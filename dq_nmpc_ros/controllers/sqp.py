@@ -61,6 +61,8 @@ ALPHA_MIN = 2.0 ** -10
 PENALTY_MARGIN = 1.1
 #: Filter line search: the margin of sufficient decrease in θ or f (IPOPT's γ_θ = γ_f).
 FILTER_GAMMA = 1e-5
+#: A step this small relative to the iterate is taken without a test (round-off decides).
+TINY_STEP = 1e-9
 
 
 @dataclasses.dataclass
@@ -273,13 +275,15 @@ class SqpSolver:
         """
         if not (np.isfinite(theta) and np.isfinite(f)) or theta > self._theta_max:
             return None
+        noise = 1e-12 * max(1.0, abs(f0))  # round-off of the cost itself
         for theta_j, f_j in self._filter:
-            if theta >= theta_j and f >= f_j:
+            if theta >= theta_j and f >= f_j + noise:
                 return None
         switching = slope < 0.0 and alpha * (-slope) ** 2.3 > theta0 ** 1.1
         if switching and theta0 <= self._theta_min:
-            return 'f' if f <= f0 + ARMIJO * alpha * slope + 1e-12 * max(1.0, abs(f0)) else None
-        if theta <= (1.0 - FILTER_GAMMA) * theta0 or f <= f0 - FILTER_GAMMA * theta0:
+            return 'f' if f <= f0 + ARMIJO * alpha * slope + noise else None
+        if theta <= (1.0 - FILTER_GAMMA) * theta0 + 1e-14 or \
+                f <= f0 - FILTER_GAMMA * theta0 + noise:
             return 'h'
         return None
 
@@ -291,6 +295,8 @@ class SqpSolver:
             self._theta_max = 1e4 * max(1.0, theta0)
             self._theta_min = 1e-4 * max(1.0, theta0)
         slope = float(out['g'] @ solution.step)
+        if np.max(np.abs(solution.step) / (1.0 + np.abs(self.w))) < TINY_STEP:
+            return solution.step, 1.0  # nothing left to decide (IPOPT's tiny-step rule)
         saved = {name: value.copy() for name, value in out.items()}
         alpha = 1.0
         while alpha >= ALPHA_MIN:
