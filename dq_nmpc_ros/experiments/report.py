@@ -10,12 +10,14 @@ written by hand.
 
 import datetime
 import shlex
-import math
 import time
 from pathlib import Path
 
 
 from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments.report_sections import (
+    _command_block, _f, _figure, _regulation_schedule_section, _regulation_section, _sqp_section,
+)
 
 NAME = 'report'
 HELP = 'run all experiments (15-minute size, or --full) and write docs/results.md'
@@ -120,26 +122,6 @@ def table(result):
 
 
 # --- the page ------------------------------------------------------------------------------
-def _f(value, digits=3):
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return '-'
-    return f'{value:.{digits}f}'
-
-
-def _figure(lines, figures, out, name, caption):
-    path = figures / name
-    if path.is_file():
-        try:
-            rel = path.resolve().relative_to(out.parent.resolve())
-        except ValueError:
-            rel = path
-        lines += [f'![{caption}]({rel.as_posix()})', '']
-
-
-def _command_block(lines, command):
-    lines += ['```', command, '```', '']
-
-
 def _timing_note(machine):
     """Whether the machine was busy before the run, judged by its 1-minute load average."""
     load = machine['load_average'][0]
@@ -253,151 +235,6 @@ def _cost_section(lines, r, command, figures, out):
            '**Disagrees with the paper\'s flattening claim** at these weights.'),
         '']
     _figure(lines, figures, out, 'cost_landscape.png', 'orientation cost')
-
-
-def _regulation_section(lines, r, command, figures, out):
-    c = r['controllers']
-    st = r['settings']
-    search = ('with a line search' if st['line_search']
-              else "full steps without a line search, as acados' default SQP")
-    lines += ['## Pose regulation (Fig. "all_simulation_pose", Fig. "KKT")', '']
-    _command_block(lines, command)
-    lines += [
-        f'{st["trials"]} random initial poses (position uniform in [-4,-4,0]-[4,4,4] m, axis '
-        f'uniform, angle uniform in [0, π]), target the origin; ideal model, '
-        f'`{st["input_mode"]}` mode, {st["duration_s"]} s at {st["control_rate_hz"]:.0f} Hz. '
-        f'Solver schedule: **{st["schedule"]}** (full SQP: Gauss-Newton, {search}, to KKT < '
-        f'{st["sqp_tolerance"]:g}, at most {st["sqp_max_iterations"]} iterations). '
-        'The paper ran SQP throughout; full SQP at every step does not fit 600 '
-        'trials in 10 minutes here. Converged: errors below 5 cm and 0.05 rad over the last '
-        f'{st["hold_s"]} s. The weights were not re-tuned for similar settling times (one '
-        'weight set everywhere); the settling times below show how similar they are.',
-        '',
-        common.markdown_table(
-            ['', 'converged', 'final pos err median / max (m)',
-             'final ori err median / max (rad)', 'settling median / max (s)',
-             'start SQP iterations mean', 'start SQP statuses'],
-            [[common.LABELS[k], f'{s["converged"]}/{s["trials"]}',
-              f'{_f(s["final_pos_err_m"]["median"], 4)} / {_f(s["final_pos_err_m"]["max"], 4)}',
-              f'{_f(s["final_ori_err_rad"]["median"], 4)} / '
-              f'{_f(s["final_ori_err_rad"]["max"], 4)}',
-              f'{_f(s["settling_time_s"]["median"], 2)} / {_f(s["settling_time_s"]["max"], 2)}',
-              _f(s['initial_sqp']['iterations']['mean'], 1),
-              s['initial_sqp']['statuses']] for k, s in c.items()]),
-        '',
-        'KKT residuals of the solves (per trial: median and max over its solves; then over '
-        'trials). RTI solves start from the shifted warm start at a new measured state, so the '
-        'equality residual is dominated by the initial-state mismatch.',
-        '',
-        common.markdown_table(
-            ['', 'residual', 'median of trial medians', 'median of trial max',
-             'max of trial max'],
-            [[common.LABELS[k], name, _f(v['median_of_trial_medians'], 6),
-              _f(v['median_of_trial_max'], 6), _f(v['max_of_trial_max'], 6)]
-             for k, s in c.items() for name, v in s['kkt'].items()]),
-        '']
-    if 'dq' in c and 'baseline' in c:
-        dq, base = c['dq'], c['baseline']
-        lines += [_regulation_verdict(dq, base), '']
-        dq_kkt = dq['kkt']['stationarity']['median_of_trial_medians']
-        base_kkt = base['kkt']['stationarity']['median_of_trial_medians']
-        if dq_kkt is not None and base_kkt is not None:
-            lines += [f'Median stationarity residual: DQ-NMPC {dq_kkt:.3g}, baseline '
-                      f'{base_kkt:.3g} ('
-                      + ('lower for DQ-NMPC, as the paper\'s Fig. KKT shows' if dq_kkt < base_kkt
-                         else 'not lower for DQ-NMPC, unlike the paper\'s Fig. KKT')
-                      + '; the two residuals are in different variables and scalings, so the '
-                      'comparison is indicative only).', '']
-    _figure(lines, figures, out, 'regulation.png', 'regulation error histories')
-    _figure(lines, figures, out, 'regulation_kkt.png', 'KKT residuals per trial')
-
-
-def _regulation_verdict(dq, base):
-    """The sentence comparing the converged counts and worst settling times with the paper."""
-    counts = (f'DQ-NMPC converged in {dq["converged"]} of {dq["trials"]} trials, the baseline '
-              f'in {base["converged"]} of {base["trials"]}')
-    dq_max, base_max = dq['settling_time_s']['max'], base['settling_time_s']['max']
-    settling = ''
-    if dq_max is not None and base_max is not None and math.isfinite(dq_max) \
-            and math.isfinite(base_max):
-        settling = (f'; worst settling time {dq_max:.2f} s for DQ-NMPC, {base_max:.2f} s for '
-                    'the baseline (' + ('no worse' if dq_max <= base_max else 'worse')
-                    + ' for DQ-NMPC)')
-    if dq['converged'] == dq['trials'] and base['converged'] < base['trials']:
-        return f'**Agrees with the paper**: {counts}{settling}.'
-    if dq['converged'] == dq['trials']:
-        return (f'**Differs from the paper** in part: {counts}{settling}; the paper reports the '
-                'baseline failing to converge from large errors. A likely reason: both start '
-                'from a converged or nearly converged plan, and the baseline\'s flat cost at '
-                'large angles matters less then.')
-    return f'**Differs from the paper**: {counts}{settling} (paper: DQ-NMPC from all poses).'
-
-
-def _regulation_schedule_section(lines, r, command):
-    """The same regulation under the controller's own schedule: counts and settling times."""
-    c = r['controllers']
-    lines += ['### The same poses under the controller\'s own schedule', '']
-    _command_block(lines, command)
-    lines += [
-        f'Schedule: **{r["settings"]["schedule"]}**, the default `ControllerConfig` (as the '
-        'ROS node runs it).', '',
-        common.markdown_table(
-            ['', 'converged', 'diverged', 'final pos err max (m)', 'settling median / max (s)',
-             'first-step statuses'],
-            [[common.LABELS[k], f'{s["converged"]}/{s["trials"]}', s['diverged'],
-              _f(s['final_pos_err_m']['max'], 4),
-              f'{_f(s["settling_time_s"]["median"], 2)} / {_f(s["settling_time_s"]["max"], 2)}',
-              s['initial_sqp']['statuses']] for k, s in c.items()]), '']
-    if 'dq' in c and 'baseline' in c:
-        lines += [_regulation_verdict(c['dq'], c['baseline']), '']
-
-
-def _sqp_section(lines, r, command, figures, out):
-    st = r['settings']
-    solvers = [q for q in ('hpipm', 'daqp') if q in r['dq']]
-    lines += ['## SQP iterations from large errors (Fig. "SQP")', '']
-    _command_block(lines, command)
-    search = (f'{st.get("globalization", "merit")} line search' if st['line_search']
-              else 'full steps, no line search')
-    lines += [
-        f'{st["poses"]} random poses at >= {st["min_distance_m"]} m and >= '
-        f'{st["min_angle_deg"]}°, one full SQP solve each from a hover guess at the initial '
-        f'state ({search}, {st.get("hessian", "gauss_newton")} Hessian), until every KKT '
-        f'residual < {st["tolerance"]:g} (cap {st["max_iterations"]}). A solve converged only '
-        'with status `ok`; every other status is a failure. Mean, std and median are over '
-        '**all** poses, a failure counted at the cap, so both formulations are compared on the '
-        'same poses (a lower bound for the failures); the converged-only mean is beside them.',
-        '',
-        common.markdown_table(
-            ['', 'QP solver', 'iterations mean ± std (all poses)', 'median (all poses)',
-             'mean (converged only)', 'converged', 'statuses', 'solve time median (ms)'],
-            [[common.LABELS[c], q, common.mean_std(r[c][q], 1), _f(r[c][q]['median'], 1),
-              _f(r[c][q].get('converged_mean'), 1),
-              f'{r[c][q]["converged"]}/{r[c][q]["trials"]}', r[c][q]['statuses'],
-              _f(r[c][q]['solve_ms']['median'], 1)]
-             for c in common.CONTROLLERS for q in solvers]),
-        '']
-    for q in solvers:
-        dq, base = r['dq'][q], r['baseline'][q]
-        if dq['median'] is None or base['median'] is None:
-            continue
-        fewer = dq['mean'] < base['mean'] and dq['median'] <= base['median']
-        lines.append(
-            f'- {q}: DQ-NMPC mean {dq["mean"]:.1f}, median {dq["median"]:.1f} '
-            f'({dq["converged"]}/{dq["trials"]} converged) vs baseline mean {base["mean"]:.1f}, '
-            f'median {base["median"]:.1f} ({base["converged"]}/{base["trials"]}): '
-            + ('**agrees with the paper** (fewer for DQ-NMPC).' if fewer else
-               '**disagrees with the paper** (DQ-NMPC did not need fewer).'))
-    targets = all(r[c][q]['converged'] == r[c][q]['trials'] and r[c][q]['median'] <= 20
-                  for c in common.CONTROLLERS for q in solvers)
-    lines += ['', 'Issue 13\'s targets (every pose converged within 50 iterations, median <= 20, '
-              'median solve <= 20 ms with HPIPM): '
-              + ('met.' if targets and all(r[c]['hpipm']['solve_ms']['median'] <= 20.0
-                                           for c in common.CONTROLLERS if 'hpipm' in r[c])
-                 else '**not met** (see the table).'),
-              '', 'A failed QP or line search stops the solve with that status and keeps the '
-              'last accepted iterate; it is counted at the cap above.', '']
-    _figure(lines, figures, out, 'sqp_iterations.png', 'SQP iterations')
 
 
 def _robustness_section(lines, r, command, figures, out):
