@@ -16,7 +16,7 @@ from pathlib import Path
 
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.experiments.report_sections import (
-    _command_block, _f, _figure, _regulation_schedule_section, _regulation_section, _sqp_section,
+    _f, _figure, _regulation_schedule_section, _regulation_section, _section_start, _sqp_section,
 )
 
 NAME = 'report'
@@ -222,8 +222,8 @@ def _cost_section(lines, r, command, figures, out):
     ratio = r['slope_at_pi_over_max_slope']
     base = max(ratio['baseline roll (x)'], ratio['baseline yaw (z)'])
     dq = min(ratio['dq roll (x)'], ratio['dq yaw (z)'])
-    lines += ['## Orientation cost against the rotation angle (Fig. "comparison")', '']
-    _command_block(lines, command)
+    _section_start(lines, '## Orientation cost against the rotation angle (Fig. "comparison")',
+                   command)
     lines += [
         'The attitude terms of each OCP\'s own stage residual with the default weights, for a '
         'rotation error θ about a body axis. DQ-NMPC\'s `|½φ|²` grows like θ²; the baseline\'s '
@@ -240,8 +240,7 @@ def _cost_section(lines, r, command, figures, out):
 def _robustness_section(lines, r, command, figures, out):
     from dq_nmpc_ros.experiments.robustness import HEADERS, entry, table_rows
     st = r['settings']
-    lines += ['## Robustness (Table 3)', '']
-    _command_block(lines, command)
+    _section_start(lines, '## Robustness (Table 3)', command)
     lines += [
         f'Circle (2 m radius) and Lissajous at {st["v_max_m_s"]} m/s peak speed, '
         f'{st["seeds"]} seeds each (noise {st["noise"]}, start offsets up to '
@@ -294,8 +293,7 @@ def _robustness_section(lines, r, command, figures, out):
 
 
 def _aggressive_section(lines, r, command, figures, out):
-    lines += ['## Aggressive Lissajous (13.66 m/s, 4.2 g)', '']
-    _command_block(lines, command)
+    _section_start(lines, '## Aggressive Lissajous (13.66 m/s, 4.2 g)', command)
     rows = []
     for c, f in r['controllers'].items():
         outcome = (f'diverged at {f["diverged_at_s"]:.2f} s' if f['diverged']

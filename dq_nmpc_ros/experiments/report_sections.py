@@ -26,6 +26,12 @@ def _figure(lines, figures, out, name, caption):
         lines += [f'![{caption}]({rel.as_posix()})', '']
 
 
+def _section_start(lines, title, command):
+    """A section's heading and its command line."""
+    lines += [title, '']
+    _command_block(lines, command)
+
+
 def _command_block(lines, command):
     lines += ['```', command, '```', '']
 
@@ -35,8 +41,7 @@ def _regulation_section(lines, r, command, figures, out):
     st = r['settings']
     search = ('with a line search' if st['line_search']
               else "full steps without a line search, as acados' default SQP")
-    lines += ['## Pose regulation (Fig. "all_simulation_pose", Fig. "KKT")', '']
-    _command_block(lines, command)
+    _section_start(lines, '## Pose regulation (Fig. "all_simulation_pose", Fig. "KKT")', command)
     lines += [
         f'{st["trials"]} random initial poses (position uniform in [-4,-4,0]-[4,4,4] m, axis '
         f'uniform, angle uniform in [0, π]), target the origin; ideal model, '
@@ -128,8 +133,7 @@ def _regulation_schedule_section(lines, r, command):
 def _sqp_section(lines, r, command, figures, out):
     st = r['settings']
     solvers = [q for q in ('hpipm', 'daqp') if q in r['dq']]
-    lines += ['## SQP iterations from large errors (Fig. "SQP")', '']
-    _command_block(lines, command)
+    _section_start(lines, '## SQP iterations from large errors (Fig. "SQP")', command)
     search = (f'{st.get("globalization", "merit")} line search' if st['line_search']
               else 'full steps, no line search')
     lines += [
