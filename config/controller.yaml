@@ -41,9 +41,9 @@ controller:
       sqp_hessian: gauss_newton     # gauss_newton or exact_cost (convexified, no dynamics terms)
       sqp_globalization: filter     # full-SQP line search: filter (IPOPT's) or merit (l1, Armijo)
       unit_norm: soft
-      unit_norm_weight: 10.0
+      unit_norm_weight: 1000.0
       unit_norm_band: 0.001
-      manifold_projection: normalize  # normalize (predicted nodes unit by construction) or none
+      manifold_projection: none     # none (unit_norm penalty) or normalize (unit by construction)
       bound_body_rates: true
       start_sqp_position_m: 1.0
       start_sqp_angle_rad: 1.0

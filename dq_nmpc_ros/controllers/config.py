@@ -131,13 +131,15 @@ class ControllerConfig(ConfigBase):
     #: 1 ± unit_norm_band), 'none'. RK4 shrinks |P|² by ~1e-4 per node, so 'equality' is
     #: nearly infeasible (it forces ω ≈ 0) and is offered only for study; use 'soft'.
     unit_norm: str = 'soft'
-    unit_norm_weight: float = 10.0
+    unit_norm_weight: float = 1000.0
     unit_norm_band: float = 1.0e-3
     #: 'normalize': the discrete dynamics return the state with its quaternion (DQ: the
     #: dual quaternion, primary part unit and P·D = 0) projected back onto the manifold,
-    #: so every predicted node is on it by construction; 'none': plain RK4 (|P| drifts and
-    #: only the unit_norm penalty pulls it back; 5 of 600 regulation trials diverged).
-    manifold_projection: str = 'normalize'
+    #: so every predicted node is on it by construction; 'none': plain RK4, |P| held by the
+    #: unit_norm penalty. Measured on DQ-NMPC (regulation, 300 poses, controller's schedule):
+    #: 'none' with unit_norm_weight 1000: 300/300, worst settling 2.70 s (experiment schedule:
+    #: 300/300, 3.04 s); 'normalize': 297/300 (experiment: 299/300), 299/300 with weight 1000.
+    manifold_projection: str = 'none'
     #: Bound the predicted body rates by the vehicle's body_rate_max_rad_s.
     bound_body_rates: bool = True
     #: Full SQP from the current guess whenever the position error exceeds this (m) or the
