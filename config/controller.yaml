@@ -44,9 +44,12 @@ controller:
       sqp_max_iter: 100
       sqp_tol: 1.0e-06
       sqp_levenberg_marquardt: 0.0
+      sqp_hessian: gauss_newton     # gauss_newton or exact_cost (convexified, no dynamics terms)
+      sqp_globalization: filter     # full-SQP line search: filter (IPOPT's) or merit (l1, Armijo)
       unit_norm: soft
-      unit_norm_weight: 10.0
+      unit_norm_weight: 1000.0
       unit_norm_band: 0.001
+      manifold_projection: none     # none (unit_norm penalty) or normalize (unit by construction)
       bound_body_rates: true
       body_rate_slack_l1: 0.0       # soft body-rate bounds: slack penalty l1 |s| + l2 s^2/2
       body_rate_slack_l2: 0.0       #   (either > 0; direct HPIPM only; 0, 0 = hard bounds)
