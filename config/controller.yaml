@@ -44,9 +44,12 @@ controller:
       sqp_max_iter: 100
       sqp_tol: 1.0e-06
       sqp_levenberg_marquardt: 0.0
+      sqp_hessian: gauss_newton     # gauss_newton or exact_cost (convexified, no dynamics terms)
+      sqp_globalization: filter     # full-SQP line search: filter (IPOPT's) or merit (l1, Armijo)
       unit_norm: soft
-      unit_norm_weight: 10.0
+      unit_norm_weight: 1000.0
       unit_norm_band: 0.001
+      manifold_projection: none     # none (unit_norm penalty) or normalize (unit by construction)
       bound_body_rates: true
       body_rate_slack_l1: 0.0       # soft body-rate bounds: slack penalty l1 |s| + l2 s^2/2
       body_rate_slack_l2: 0.0       #   (either > 0; direct HPIPM only; 0, 0 = hard bounds)
@@ -75,6 +78,11 @@ controller:
         estimate_drag: true
         estimate_thrust: true
         reset_gap_s: 0.5            # a longer gap between states resets the estimate
+        input_mode: rates_thrust    # what the vehicle applies: rates_thrust (a rate-tracking
+                                    # bias replaces the torque estimate) or wrench
+        rate_bias_time_constant_s: 2.0   # low-pass of the rate-tracking bias (s)
+        rate_bias_max_rad_s: 1.0         # its clamp per axis (rad/s)
+        rate_bias_deadband_rad_s: 0.05   # only the bias beyond this is fed forward (rad/s)
       baseline:
         position: [200.0, 200.0, 500.0]
         velocity: [1.0, 1.0, 1.0]

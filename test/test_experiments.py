@@ -144,7 +144,7 @@ def test_sqp_iterations_keys(tmp_path):
         assert entry['trials'] == 1 and sum(entry['statuses'].values()) == 1
         assert entry['converged'] == entry['statuses'].get('ok', 0)
         assert all(1 <= n <= 6 for n in entry['iterations'])
-        assert entry['median_all_capped'] == entry['iterations'][0]  # one pose
+        assert entry['median'] == (entry['iterations'][0] if entry['converged'] else 6)
         if entry['converged']:
             assert 1 <= entry['mean'] <= 6
         else:  # >= 3 m and >= 120° away: 6 iterations are not enough, and it says so

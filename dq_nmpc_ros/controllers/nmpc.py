@@ -6,16 +6,26 @@
    ``QUATERNION_NORM_TOLERANCE``) is not solved: status ``invalid_state`` and the
    fallback command below.
 2. Otherwise the iterate is warm-started (shifted by the elapsed time), the
-   measured state becomes the initial-state constraint, and one RTI step runs,
-   or up to ``recovery_sqp_iterations`` SQP iterations at start-up and when the
-   pose error is large.
-3. A failed QP or non-finite step keeps the previous solution, shifted, and
-   commands from it (status ``qp_failed`` / ``nonfinite``). After
+   measured state becomes the initial-state constraint, and, with
+   ``sqp_mode: rti``, one RTI step runs, or up to ``recovery_sqp_iterations``
+   SQP iterations at start-up and when the pose error is large; with
+   ``sqp_mode: sqp``, a full SQP with the line search to ``sqp_tol`` or
+   ``sqp_max_iter`` iterations. Statuses ``ok``, ``max_iter`` and
+   ``line_search_failed`` come from successful QPs: the command uses the iterate.
+3. A failed QP or non-finite step keeps the previous solution (shifted, or the
+   last good iterate of this solve) and commands from it (status ``qp_failed`` /
+   ``nonfinite``). After
    ``max_consecutive_failures`` in a row the command becomes the safe
    hover/level command (``safe=True``) until a solve succeeds again.
 
 Commands: thrust (N) and torque (N·m) at node 0; body rates (rad/s, FLU) of the
 prediction at node 1, as rate-MPC stacks send PX4; all clipped to the bounds.
+Why node 1 for the rates: the input is held over the first interval, so the
+prediction's node-0 rate is the measured one (the initial-state constraint) and
+commanding it would ask for no change; node 1 is the rate the planned torque
+reaches one interval (75 ms) later, which a rate loop tracks with its own lag.
+Thrust acts on the body at once, so it is taken at node 0, where it is planned.
+(The DQ-NMPC authors' code and uzh-rpg's data_driven_mpc do the same.)
 
 Disturbance (``config.disturbance``): with ``enabled``, each step first feeds the
 measured state and the previous command (the one applied since) to a
@@ -23,6 +33,10 @@ measured state and the previous command (the one applied since) to a
 command is active), and both OCPs predict with its bounded estimate, constant over the
 horizon. Disabled, the OCP's disturbance parameters stay zero: the solves are those of
 a controller without an estimator. Steps without ``time_s`` do not update the estimate.
+With ``disturbance.input_mode`` 'rates_thrust' the torque estimate stays zero (the
+autopilot's rate loop, not the OCP's torque, acts) and the commanded body rates are the
+prediction's minus the estimator's rate-tracking bias (the offset a moment leaves in the
+rate loop), so the vehicle turns at the rates the OCP planned.
 """
 
 import dataclasses
@@ -32,19 +46,18 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.algebra.quaternion import quat_conjugate, quat_log, quat_multiply
-from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
+from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE, finite_vector_or_none
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.ocp import make_ocp
 from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE
-from dq_nmpc_ros.controllers.sqp import STATUS_OK, SolveStats, SqpSolver
+from dq_nmpc_ros.controllers.safe_command import level_command
+from dq_nmpc_ros.controllers.sqp import USABLE_STATUSES, SolveStats, SqpSolver
 from dq_nmpc_ros.estimation.disturbance import DisturbanceEstimator
 from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE, NE_STATE_SIZE
 
 STATUS_INVALID_STATE = 'invalid_state'
 STATUS_INVALID_REFERENCE = 'invalid_reference'
-#: Gains of the safe level command: rates = -gain * tilt vector, torque PD on the tilt.
-LEVEL_RATE_GAIN = 4.0
 
 
 @dataclasses.dataclass
@@ -66,6 +79,9 @@ class ControlCommand:
     disturbance_force_n: np.ndarray = None
     disturbance_torque_n_m: np.ndarray = None
     disturbance_drag_n_s_m: np.ndarray = None
+    #: The rate-tracking bias (3,) rad/s body FLU subtracted from ``body_rates_rad_s``
+    #: (zeros in the safe command, which sends its levelling rates as they are).
+    rate_bias_rad_s: np.ndarray = None
 
 
 def _advance(rows, steps):
@@ -105,6 +121,7 @@ class NmpcController:
         self._disturbance = self.solver.lin_call.inputs['disturbance'].reshape(
             self.N, DISTURBANCE_SIZE)
         self._estimate = np.zeros(DISTURBANCE_SIZE)
+        self._rate_bias = np.zeros(3)
         self._estimator_ms = 0.0
         self.reset()
 
@@ -121,6 +138,7 @@ class NmpcController:
         self.estimator.reset()
         self._disturbance[:] = 0.0
         self._estimate = np.zeros(DISTURBANCE_SIZE)
+        self._rate_bias = np.zeros(3)
 
     def update_config(self, config):
         """Take new weights/bounds-free settings live; ValueError if a rebuild is needed."""
@@ -131,7 +149,8 @@ class NmpcController:
         self.solver.set_weights(config)
         self.solver.config = config
         self.estimator.set_config(config.disturbance)
-        enabled_changed = config.disturbance.enabled != self.config.disturbance.enabled
+        old, new = self.config.disturbance, config.disturbance
+        enabled_changed = (new.enabled, new.input_mode) != (old.enabled, old.input_mode)
         self.config = config
         if enabled_changed:
             self.reset_disturbance()
@@ -171,8 +190,12 @@ class NmpcController:
             if self._large_error(x_ne, refs[0]):
                 iterations = self.config.recovery_sqp_iterations
         self.last_time_s = time_s
-        stats = solver.solve(x0, refs.T, max_iterations=iterations)
-        if stats.status != STATUS_OK:
+        if self.config.sqp_mode == 'sqp':
+            stats = solver.solve(x0, refs.T, max_iterations=self.config.sqp_max_iter,
+                                 tolerance=self.config.sqp_tol, line_search=True)
+        else:
+            stats = solver.solve(x0, refs.T, max_iterations=iterations)
+        if stats.status not in USABLE_STATUSES:
             return self._fallback(stats, x_ne, predict)
         self.failures = 0
         return self._command(stats, predict=predict)
@@ -184,9 +207,11 @@ class NmpcController:
         last = self.last_command
         self.estimator.update(
             time_s, x_ne, None if last is None else last.thrust_n,
-            None if last is None else last.torque_n_m, hold=last is not None and last.safe)
+            None if last is None else last.torque_n_m, hold=last is not None and last.safe,
+            rates_rad_s=None if last is None else last.body_rates_rad_s)
         self._estimate = self.estimator.parameters()
         self._disturbance[:] = self._estimate
+        self._rate_bias = self.estimator.rate_bias_rad_s
 
     @property
     def disturbance_estimate(self):
@@ -196,17 +221,19 @@ class NmpcController:
         """
         return self._estimate.copy()
 
+    @property
+    def rate_bias_rad_s(self):
+        """The rate-tracking bias (3,) rad/s body FLU subtracted from the commanded rates."""
+        return self._rate_bias.copy()
+
     def to_ocp_state(self, x_ne):
         """Measured Newton-Euler state (13,) -> this controller's OCP state (nx,), a copy."""
         self._from_ne.inputs['i0'][:] = x_ne
         return self._from_ne()['o0'].copy()
 
     def _valid_state(self, x_ne):
-        try:
-            x = np.asarray(x_ne, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            return None
-        if x.shape != (NE_STATE_SIZE,) or not np.all(np.isfinite(x)):
+        x = finite_vector_or_none(x_ne, NE_STATE_SIZE)
+        if x is None:
             return None
         norm = np.linalg.norm(x[6:10])
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
@@ -268,12 +295,13 @@ class NmpcController:
         stats.disturbance_drag_n_s_m = drag
         stats.estimator_ms, self._estimator_ms = self._estimator_ms, 0.0
         return {'disturbance_force_n': force, 'disturbance_torque_n_m': torque,
-                'disturbance_drag_n_s_m': drag}
+                'disturbance_drag_n_s_m': drag, 'rate_bias_rad_s': self._rate_bias.copy()}
 
     def _command(self, stats, safe=False, predict=True):
         xs, us = self.solver.trajectory
         u0 = np.clip(us[0], self.lbu, self.ubu)
-        rates = np.clip(xs[1][self.ocp.body_rates_slice], -self.rate_limit, self.rate_limit)
+        rates = np.clip(xs[1][self.ocp.body_rates_slice] - self._rate_bias, -self.rate_limit,
+                        self.rate_limit)
         command = ControlCommand(
             status=stats.status, thrust_n=float(u0[0]), torque_n_m=u0[1:4].copy(),
             body_rates_rad_s=rates.copy(),
@@ -290,21 +318,20 @@ class NmpcController:
         return self.safe_command(stats, x_ne)
 
     def safe_command(self, stats, x_ne=None):
-        """Hover thrust and rates/torques that level the vehicle (zero if the state is unknown)."""
-        v = self.vehicle
-        thrust = float(np.clip(v.hover_thrust_n, self.lbu[0], self.ubu[0]))
-        rates = np.zeros(3)
-        torque = np.zeros(3)
+        """The levelling command of :func:`~.safe_command.level_command` (bounded, finite).
+
+        Levels on the full rotation (yaw kept), minimum thrust beyond 90° of tilt; with
+        no valid state, zero rates and torque at hover thrust.
+        """
+        rotation = rates = None
         if x_ne is not None:
-            r = x_ne[6:10]
-            # Tilt: the rotation from level (same yaw) to r, as a body-frame vector.
-            tilt = np.array([r[0] * r[1] - r[2] * r[3], r[0] * r[2] + r[1] * r[3], 0.0]) * 2.0
-            rates = np.clip(-LEVEL_RATE_GAIN * tilt, -self.rate_limit, self.rate_limit)
-            torque = v.inertia_matrix @ (LEVEL_RATE_GAIN * (rates - x_ne[10:13]) * 5.0)
-            torque = np.clip(torque, self.lbu[1:4], self.ubu[1:4])
+            rotation, rates = x_ne[6:10], x_ne[10:13]
+        level = level_command(rotation, rates, self.vehicle)
+        estimate = dict(self._with_estimate(stats), rate_bias_rad_s=np.zeros(3))
         command = ControlCommand(
-            status=stats.status, thrust_n=thrust, torque_n_m=torque, body_rates_rad_s=rates,
-            collective_acceleration_m_s2=thrust / v.mass_kg, safe=True, stats=stats,
-            predicted_states=None, **self._with_estimate(stats))
+            status=stats.status, thrust_n=level.thrust_n, torque_n_m=level.torque_n_m,
+            body_rates_rad_s=level.body_rates_rad_s,
+            collective_acceleration_m_s2=level.thrust_n / self.vehicle.mass_kg, safe=True,
+            stats=stats, predicted_states=None, **estimate)
         self.last_command = command
         return command

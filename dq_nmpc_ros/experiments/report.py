@@ -49,6 +49,8 @@ def experiments(size, jobs, seed, figures, json_dir):
                             figures / 'cost_landscape.png']),
         ('regulation', ['regulation', '--trials', s['trials'], '--jobs', jobs, *common_args,
                         '--plot', figures / 'regulation.png']),
+        ('regulation controller', ['regulation', '--trials', s['trials'], '--schedule',
+                                   'controller', '--jobs', jobs, *common_args]),
         ('sqp-iterations', ['sqp-iterations', '--poses', s['poses'], '--jobs', jobs,
                             *common_args, '--plot', figures / 'sqp_iterations.png']),
         ('robustness', ['robustness', '--seeds', s['seeds'], '--jobs', jobs, *common_args,

@@ -5,29 +5,11 @@ command. Statements comparing with the paper are computed from the numbers.
 """
 
 import datetime
-import math
 
 from dq_nmpc_ros.experiments import common
-
-
-def _f(value, digits=3):
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return '-'
-    return f'{value:.{digits}f}'
-
-
-def _figure(lines, figures, out, name, caption):
-    path = figures / name
-    if path.is_file():
-        try:
-            rel = path.resolve().relative_to(out.parent.resolve())
-        except ValueError:
-            rel = path
-        lines += [f'![{caption}]({rel.as_posix()})', '']
-
-
-def _command_block(lines, command):
-    lines += ['```', command, '```', '']
+from dq_nmpc_ros.experiments.report_sections import (
+    _f, _figure, _regulation_schedule_section, _regulation_section, _section_start, _sqp_section,
+)
 
 
 def _timing_note(machine):
@@ -103,6 +85,9 @@ def render(results, commands, durations, total, size, machine, machine_after, ou
         _cost_section(lines, results['cost-landscape'], commands['cost-landscape'], figures, out)
     if 'regulation' in results:
         _regulation_section(lines, results['regulation'], commands['regulation'], figures, out)
+    if 'regulation controller' in results:
+        _regulation_schedule_section(lines, results['regulation controller'],
+                                     commands['regulation controller'])
     if 'sqp-iterations' in results:
         _sqp_section(lines, results['sqp-iterations'], commands['sqp-iterations'], figures, out)
     if 'robustness' in results:
@@ -127,8 +112,8 @@ def _cost_section(lines, r, command, figures, out):
     ratio = r['slope_at_pi_over_max_slope']
     base = max(ratio['baseline roll (x)'], ratio['baseline yaw (z)'])
     dq = min(ratio['dq roll (x)'], ratio['dq yaw (z)'])
-    lines += ['## Orientation cost against the rotation angle (Fig. "comparison")', '']
-    _command_block(lines, command)
+    _section_start(lines, '## Orientation cost against the rotation angle (Fig. "comparison")',
+                   command)
     lines += [
         'The attitude terms of each OCP\'s own stage residual with the default weights, for a '
         'rotation error θ about a body axis. DQ-NMPC\'s `|½φ|²` grows like θ²; the baseline\'s '
@@ -142,117 +127,10 @@ def _cost_section(lines, r, command, figures, out):
     _figure(lines, figures, out, 'cost_landscape.png', 'orientation cost')
 
 
-def _regulation_section(lines, r, command, figures, out):
-    c = r['controllers']
-    st = r['settings']
-    search = ('with a line search' if st['line_search']
-              else "full steps without a line search, as acados' default SQP")
-    lines += ['## Pose regulation (Fig. "all_simulation_pose", Fig. "KKT")', '']
-    _command_block(lines, command)
-    lines += [
-        f'{st["trials"]} random initial poses (position uniform in [-4,-4,0]-[4,4,4] m, axis '
-        f'uniform, angle uniform in [0, π]), target the origin; ideal model, '
-        f'`{st["input_mode"]}` mode, {st["duration_s"]} s at {st["control_rate_hz"]:.0f} Hz. '
-        f'Solver schedule: **{st["schedule"]}** (full SQP: Gauss-Newton, {search}, to KKT < '
-        f'{st["sqp_tolerance"]:g}, at most {st["sqp_max_iterations"]} iterations). '
-        'The paper ran SQP throughout; full SQP at every step does not fit 600 '
-        'trials in 10 minutes here. Converged: errors below 5 cm and 0.05 rad over the last '
-        f'{st["hold_s"]} s. The weights were not re-tuned for similar settling times (one '
-        'weight set everywhere); the settling times below show how similar they are.',
-        '',
-        common.markdown_table(
-            ['', 'converged', 'final pos err median / max (m)',
-             'final ori err median / max (rad)', 'settling median / max (s)',
-             'start SQP iterations mean', 'start SQP statuses'],
-            [[common.LABELS[k], f'{s["converged"]}/{s["trials"]}',
-              f'{_f(s["final_pos_err_m"]["median"], 4)} / {_f(s["final_pos_err_m"]["max"], 4)}',
-              f'{_f(s["final_ori_err_rad"]["median"], 4)} / '
-              f'{_f(s["final_ori_err_rad"]["max"], 4)}',
-              f'{_f(s["settling_time_s"]["median"], 2)} / {_f(s["settling_time_s"]["max"], 2)}',
-              _f(s['initial_sqp']['iterations']['mean'], 1),
-              s['initial_sqp']['statuses']] for k, s in c.items()]),
-        '',
-        'KKT residuals of the solves (per trial: median and max over its solves; then over '
-        'trials). RTI solves start from the shifted warm start at a new measured state, so the '
-        'equality residual is dominated by the initial-state mismatch.',
-        '',
-        common.markdown_table(
-            ['', 'residual', 'median of trial medians', 'median of trial max',
-             'max of trial max'],
-            [[common.LABELS[k], name, _f(v['median_of_trial_medians'], 6),
-              _f(v['median_of_trial_max'], 6), _f(v['max_of_trial_max'], 6)]
-             for k, s in c.items() for name, v in s['kkt'].items()]),
-        '']
-    if 'dq' in c and 'baseline' in c:
-        dq, base = c['dq'], c['baseline']
-        if dq['converged'] == dq['trials'] and base['converged'] < base['trials']:
-            verdict = ('**Agrees with the paper**: DQ-NMPC converged from every pose, the '
-                       'baseline not.')
-        elif dq['converged'] == dq['trials'] and base['converged'] == base['trials']:
-            verdict = ('**Differs from the paper**: both controllers converged from every pose '
-                       '(the paper reports the baseline failing to converge from large errors). '
-                       'A likely reason: the full SQP at the first step gives both controllers '
-                       'a converged plan, and the baseline\'s flat cost at large angles matters '
-                       'less once the first solve is converged.')
-        else:
-            verdict = (f'**Differs from the paper**: DQ-NMPC converged in {dq["converged"]} of '
-                       f'{dq["trials"]} trials, the baseline in {base["converged"]} of '
-                       f'{base["trials"]} (paper: DQ-NMPC from all poses).')
-        lines += [verdict, '']
-        dq_kkt = dq['kkt']['stationarity']['median_of_trial_medians']
-        base_kkt = base['kkt']['stationarity']['median_of_trial_medians']
-        if dq_kkt is not None and base_kkt is not None:
-            lines += [f'Median stationarity residual: DQ-NMPC {dq_kkt:.3g}, baseline '
-                      f'{base_kkt:.3g} ('
-                      + ('lower for DQ-NMPC, as the paper\'s Fig. KKT shows' if dq_kkt < base_kkt
-                         else 'not lower for DQ-NMPC, unlike the paper\'s Fig. KKT')
-                      + '; the two residuals are in different variables and scalings, so the '
-                      'comparison is indicative only).', '']
-    _figure(lines, figures, out, 'regulation.png', 'regulation error histories')
-    _figure(lines, figures, out, 'regulation_kkt.png', 'KKT residuals per trial')
-
-
-def _sqp_section(lines, r, command, figures, out):
-    st = r['settings']
-    solvers = [q for q in ('hpipm', 'daqp') if q in r['dq']]
-    lines += ['## SQP iterations from large errors (Fig. "SQP")', '']
-    _command_block(lines, command)
-    lines += [
-        f'{st["poses"]} random poses at >= {st["min_distance_m"]} m and >= '
-        f'{st["min_angle_deg"]}°, one full SQP solve each from a hover guess at the initial '
-        f'state (line search {"on" if st["line_search"] else "off"}), until every KKT '
-        f'residual < {st["tolerance"]:g} (cap {st["max_iterations"]}). Mean ± std over the '
-        'converged solves; the median over all poses counts a solve that did not converge at '
-        'the iterations it ran (the cap), so both formulations are compared on the same poses.',
-        '',
-        common.markdown_table(
-            ['', 'QP solver', 'iterations mean ± std (converged)',
-             'median, all poses (failures at the cap)', 'converged', 'statuses',
-             'solve time median (ms)'],
-            [[common.LABELS[c], q, common.mean_std(r[c][q], 1),
-              _f(r[c][q].get('median_all_capped'), 1),
-              f'{r[c][q]["converged"]}/{r[c][q]["trials"]}', r[c][q]['statuses'],
-              _f(r[c][q]['solve_ms']['median'], 1)]
-             for c in common.CONTROLLERS for q in solvers]),
-        '']
-    for q in solvers:
-        dq, base = r['dq'][q]['median_all_capped'], r['baseline'][q]['median_all_capped']
-        if dq is None or base is None:
-            continue
-        lines.append(f'- {q}: DQ-NMPC {dq:.1f} vs baseline {base:.1f} median iterations over all '
-                     'poses: '
-                     + ('**agrees with the paper** (fewer for DQ-NMPC).' if dq < base else
-                        '**disagrees with the paper** (DQ-NMPC did not need fewer).'))
-    lines += ['', 'A QP failure inside the full SQP stops the solve (status `qp_failed`) and '
-              'the solver restores its starting iterate; those solves are not in the means.', '']
-    _figure(lines, figures, out, 'sqp_iterations.png', 'SQP iterations')
-
-
 def _robustness_section(lines, r, command, figures, out):
     from dq_nmpc_ros.experiments.robustness import HEADERS, entry, estimator_lines, table_rows
     st = r['settings']
-    lines += ['## Robustness (Table 3)', '']
-    _command_block(lines, command)
+    _section_start(lines, '## Robustness (Table 3)', command)
     lines += [
         f'Circle (2 m radius) and Lissajous at {st["v_max_m_s"]} m/s peak speed, '
         f'{st["seeds"]} seeds each (noise {st["noise"]}, start offsets up to '
@@ -310,8 +188,7 @@ def _robustness_section(lines, r, command, figures, out):
 
 
 def _aggressive_section(lines, r, command, figures, out):
-    lines += ['## Aggressive Lissajous (13.66 m/s, 4.2 g)', '']
-    _command_block(lines, command)
+    _section_start(lines, '## Aggressive Lissajous (13.66 m/s, 4.2 g)', command)
     rows = []
     for c, f in r['controllers'].items():
         outcome = (f'diverged at {f["diverged_at_s"]:.2f} s' if f['diverged']
