@@ -289,8 +289,10 @@ def test_qp_failure_keeps_the_shifted_solution_then_commands_safe_hover(controll
         expected = np.clip(us[k + 1], lbu, ubu)
         assert command.thrust_n == pytest.approx(expected[0], abs=1e-9)
         np.testing.assert_allclose(command.torque_n_m, expected[1:4], atol=1e-9)
-        np.testing.assert_allclose(command.body_rates_rad_s,
-                                   xs[k + 2, controller.ocp.body_rates_slice], atol=1e-9)
+        # Less the estimator's rate-tracking bias (rates_thrust mode), as every command.
+        np.testing.assert_allclose(
+            command.body_rates_rad_s,
+            xs[k + 2, controller.ocp.body_rates_slice] - command.rate_bias_rad_s, atol=1e-9)
     for command in commands[limit - 1:]:
         _assert_safe_hover_command(command, level=True)
         # Level attitude, spinning about x: the torque brakes the spin.

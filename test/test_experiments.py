@@ -148,7 +148,7 @@ def test_sqp_iterations_keys(tmp_path):
         if entry['converged']:
             assert 1 <= entry['mean'] <= 6
         else:  # >= 3 m and >= 120° away: 6 iterations are not enough, and it says so
-            assert entry['mean'] is None
+            assert entry['mean'] == 6  # failures counted at the cap
             assert entry['statuses'] in ({'max_iter': 1}, {'qp_failed': 1}, {'nonfinite': 1})
             if 'max_iter' in entry['statuses']:
                 assert entry['iterations'] == [6]
@@ -202,9 +202,10 @@ def test_robustness_keys_and_sanity(tmp_path):
         labels = [row[0] for row in rows]
         ours, paper = rows[labels.index(robustness.SCENARIO_LABELS[name] + ' (here)'):][:2]
         assert paper[0].strip() == 'paper', rows
-        for column, controller in ((1, 'dq'), (2, 'baseline')):
-            mine = robustness.entry(out, name, controller, 'rates_thrust')
-            assert ours[column] == common.mean_std(mine['pos_rmse_m'])
+        for column, (controller, estimator) in enumerate(robustness.COLUMNS, start=1):
+            mine = robustness.entry(out, name, controller, 'rates_thrust', estimator=estimator)
+            assert ours[column] == (common.mean_std(mine['pos_rmse_m']) if mine else '-')
+        for column, controller in ((1, 'dq'), (3, 'baseline')):  # the paper's: estimator off
             assert paper[column] == '%.3f ± %.3f' % tuple(
                 out['paper'][name][controller]['pos_rmse_m'])
 

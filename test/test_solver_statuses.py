@@ -83,11 +83,11 @@ def test_qp_failure_after_good_iterations_is_not_ok(solvers, name, monkeypatch):
     after_two = solver.w.copy()
     real_solve, calls = solver.qp.solve, []
 
-    def third_qp_gets_crossed_bounds(out):
+    def third_qp_gets_crossed_bounds(out, precise=False):
         calls.append(1)
         if len(calls) == 3:
             out['lbx'][solver.lin.nx + 1] = out['ubx'][solver.lin.nx + 1] + 1.0
-        return real_solve(out)
+        return real_solve(out, precise)
 
     monkeypatch.setattr(solver.qp, 'solve', third_qp_gets_crossed_bounds)
     solver.initialize(x0)
