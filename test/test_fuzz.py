@@ -24,7 +24,7 @@ import time
 import numpy as np
 import pytest
 from geometry_msgs.msg import Transform, Twist, TwistStamped
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
@@ -233,11 +233,42 @@ def trajectories(draw):
     return msg
 
 
+def valid_trajectory(frame_id, points=5, yaw_rate=0.0):
+    """A window that must be accepted: one transform and twist per point, 0.1 s apart."""
+    msg = MultiDOFJointTrajectory()
+    msg.header.frame_id = frame_id
+    msg.joint_names = ['base_link']
+    for k in range(points):
+        point = MultiDOFJointTrajectoryPoint()
+        transform = Transform()
+        transform.translation.x, transform.translation.z = 0.1 * k, 1.0
+        half_yaw = 0.5 * yaw_rate * 0.1 * k
+        transform.rotation.w, transform.rotation.z = math.cos(half_yaw), math.sin(half_yaw)
+        point.transforms = [transform]
+        velocity = Twist()
+        velocity.linear.x, velocity.angular.z = 1.0, yaw_rate
+        point.velocities, point.accelerations = [velocity], [Twist()]
+        point.time_from_start = conv.seconds_to_duration(0.1 * k)
+        msg.points.append(point)
+    return msg
+
+
+#: A hovering state (p, v_body, q scalar-first, ω) for the explicit examples.
+HOVER_FIELDS = [0.0, 0.0, 1.0] + [0.0] * 3 + [1.0, 0.0, 0.0, 0.0] + [0.0] * 3
+
+
 def test_controller_reference_callback_never_raises_and_commands_stay_bounded(nodes):
     stats = collections.Counter()
 
+    # Explicit examples (always run, whatever the draw): the acceptance path is exercised
+    # even when every drawn window happens to be refused.
     @SETTINGS
     @given(msg=trajectories(), fields=state_fields())
+    @example(msg=valid_trajectory('world'), fields=HOVER_FIELDS)
+    @example(msg=valid_trajectory(''), fields=HOVER_FIELDS)
+    @example(msg=valid_trajectory('world', points=2, yaw_rate=0.5), fields=HOVER_FIELDS)
+    @example(msg=valid_trajectory('world', points=4, yaw_rate=-1.0), fields=HOVER_FIELDS)
+    @example(msg=valid_trajectory('odom'), fields=HOVER_FIELDS)
     def fuzz_reference(msg, fields):
         stats['examples'] += 1
         controller = nodes[0]
