@@ -3,10 +3,10 @@
 The unit part checks the curve. The end-to-end part flies px4_sim + px4_bridge + controller
 (real processes, loopback) in a hover: with the bridge's thrust map right (hover 0.5, as
 px4_sim's thrust-to-weight 2 makes it) the altitude holds; with it 10 % off (hover 0.55) the
-controller, which trusts the map, sits at a steady altitude error.
+controller, which trusts the map, sits at a steady altitude error with its disturbance
+estimator off; with the estimator on (the default) the error is removed.
 """
 
-import dataclasses
 import time
 
 import numpy as np
@@ -40,7 +40,7 @@ def test_thrust_curve_and_its_inverse():
             Px4ThrustConfig(**bad)
 
 
-def _hover_altitude_error(tmp_path, env, hover_thrust_normalized, hover_s=6.0):
+def _hover_altitude_error(tmp_path, env, hover_thrust_normalized, estimator, hover_s=6.0):
     """Hover through the PX4 chain; return (mean z - start z over the last 3 s, samples)."""
     from nav_msgs.msg import Odometry
     from ros_helpers import node_argv
@@ -57,7 +57,8 @@ def _hover_altitude_error(tmp_path, env, hover_thrust_normalized, hover_s=6.0):
         group.start(bridge_argv(port, f'vehicle:={VEHICLE}',
                                 f'thrust_map.hover_thrust_normalized:={hover_thrust_normalized}'),
                     name='px4_bridge', ready_pattern=BRIDGE_READY, timeout_ready=30)
-        group.start(node_argv('controller', overrides={'vehicle': VEHICLE})
+        group.start(node_argv('controller', overrides={
+            'vehicle': VEHICLE, 'nmpc.disturbance.enabled': estimator})
                     + ['-r', 'odom:=px4/odom'], name='controller',
                     ready_pattern='controller ready', timeout_ready=READY_TIMEOUT_S)
         peer = RosPeer(env)
@@ -82,8 +83,8 @@ def _hover_altitude_error(tmp_path, env, hover_thrust_normalized, hover_s=6.0):
 @pytest.mark.ros
 @pytest.mark.flaky(reruns=1, reruns_delay=2)  # real-time chain on 2 shared cores
 def test_a_thrust_map_off_by_ten_percent_shows_as_an_altitude_error(tmp_path, ros_domain_env):
-    right, _ = _hover_altitude_error(tmp_path / 'right', ros_domain_env, 0.5)
-    wrong, samples = _hover_altitude_error(tmp_path / 'wrong', ros_domain_env, 0.55)
+    right, _ = _hover_altitude_error(tmp_path / 'right', ros_domain_env, 0.5, False)
+    wrong, samples = _hover_altitude_error(tmp_path / 'wrong', ros_domain_env, 0.55, False)
     print(f'steady altitude error: map right {right * 100:.2f} cm, map 10 % high '
           f'{wrong * 100:.2f} cm ({samples} samples)')
     assert abs(right) < 0.01, right
@@ -91,11 +92,13 @@ def test_a_thrust_map_off_by_ten_percent_shows_as_an_altitude_error(tmp_path, ro
     assert wrong > 0.02 and wrong > 4.0 * abs(right), (wrong, right)
 
 
-def test_the_disturbance_estimator_removes_it():
-    from dq_nmpc_ros.controllers.config import ControllerConfig
-
-    if 'disturbance' not in {f.name for f in dataclasses.fields(ControllerConfig)}:
-        pytest.skip('ControllerConfig has no `disturbance` (the disturbance estimator is built '
-                    'on another branch): the estimator-on half waits for it')
-    pytest.fail('the disturbance estimator exists now: write the estimator-on half of '
-                'test_a_thrust_map_off_by_ten_percent_shows_as_an_altitude_error')
+@pytest.mark.ros
+@pytest.mark.flaky(reruns=1, reruns_delay=2)  # real-time chain on 2 shared cores
+def test_the_disturbance_estimator_removes_it(tmp_path, ros_domain_env):
+    # The same 10 % wrong map (a 6 cm offset with the estimator off, above): the estimator
+    # learns the thrust error, and the steady altitude error is gone.
+    wrong, samples = _hover_altitude_error(tmp_path / 'wrong', ros_domain_env, 0.55, True,
+                                           hover_s=8.0)
+    print(f'steady altitude error with the estimator: map 10 % high {wrong * 100:.2f} cm '
+          f'({samples} samples)')
+    assert abs(wrong) < 0.01, wrong
