@@ -61,6 +61,11 @@ def test_solve_time_keys_and_order(tmp_path):
     generic = _run(tmp_path, ['solve-time', '--controller', 'baseline', '--steps', '20',
                               '--warmup', '5', '--hpipm-build', 'generic'])
     assert generic['blasfeo_build'] == 'generic' and generic['blasfeo_reason'] == 'requested'
+    # DAQP has no BLASFEO build: the run still reports (the report's DAQP row once raised).
+    daqp = _run(tmp_path, ['solve-time', '--controller', 'dq', '--qp-solver', 'daqp',
+                           '--steps', '10', '--warmup', '5'])
+    assert daqp['qp_solver'] == 'daqp' and daqp['blasfeo_build'] is None
+    assert daqp['blasfeo_reason'] == 'not HPIPM' and daqp['step_ms']['p50'] > 0.0
 
 
 def test_regulation_in_a_process_pool(tmp_path):

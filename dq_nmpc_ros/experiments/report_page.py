@@ -7,6 +7,7 @@ command. Statements comparing with the paper are computed from the numbers.
 import datetime
 
 from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments.solve_time import TARGET_P50_MS, TARGET_P99_MS
 from dq_nmpc_ros.experiments.report_sections import (
     _f, _figure, _regulation_schedule_section, _regulation_section, _section_start, _sqp_section,
 )
@@ -231,9 +232,10 @@ def _aggressive_section(lines, r, command, figures, out):
 def _timing_section(lines, timing, commands):
     lines += ['## Solve time of one RTI step', '',
               'Closed loop on the Lissajous at 4.68 m/s, timing only the controller\'s step '
-              '(linearization + QP + bookkeeping), after a 200-step warm-up. Issue 3\'s target '
-              'for DQ-NMPC at N = 20 with HPIPM: p50 <= 0.5 ms, p99 <= 1.0 ms. Wall-clock '
-              'times; a loaded machine inflates them (see the load average under Machine).', '']
+              '(linearization + QP + bookkeeping), after a 200-step warm-up. Issue 14\'s target '
+              f'for both controllers at N = 20 with HPIPM: p50 <= {TARGET_P50_MS} ms, p99 <= '
+              f'{TARGET_P99_MS} ms. Wall-clock times; a loaded machine inflates them (see the '
+              'load average under Machine).', '']
     rows = []
     for key, r in timing.items():
         s = r['step_ms']
@@ -245,9 +247,11 @@ def _timing_section(lines, timing, commands):
                                      'max ms', 'linearization p50', 'QP p50',
                                      'estimator p50 µs (<= 20)'], rows), '']
     for key, r in timing.items():
-        if r['controller'] == 'dq' and r['horizon_steps'] == 20 and r['qp_solver'] == 'hpipm':
-            met = (r['step_ms']['p50'] <= 0.5 and r['step_ms']['p99'] <= 1.0)
-            lines += [f'Target {"met" if met else "**not met**"} on this machine '
-                      f'(p50 {r["step_ms"]["p50"]:.3f} ms, p99 {r["step_ms"]["p99"]:.3f} ms).',
-                      '']
+        if r['horizon_steps'] == 20 and r['qp_solver'] == 'hpipm':
+            met = (r['step_ms']['p50'] <= TARGET_P50_MS and r['step_ms']['p99'] <= TARGET_P99_MS)
+            lines += [f'{common.LABELS[r["controller"]]}: target {"met" if met else "**not met**"}'
+                      f' in this run (p50 {r["step_ms"]["p50"]:.3f} ms, p99 '
+                      f'{r["step_ms"]["p99"]:.3f} ms; HPIPM iterations p50 '
+                      f'{r.get("hpipm_iterations", {}).get("p50")}, BLASFEO '
+                      f'{r.get("blasfeo_build")}).', '']
     lines += ['Commands:', '', '```'] + [commands[k] for k in timing] + ['```', '']

@@ -28,6 +28,16 @@ TARGET_P50_MS = 0.25
 TARGET_P99_MS = 0.40
 
 
+
+def _blasfeo_reason(qp):
+    """Why HPIPM runs on its BLASFEO build (text); 'not HPIPM' for DAQP."""
+    primary = getattr(qp, 'primary', None)
+    if primary is None:
+        return 'not HPIPM'
+    if hasattr(primary, 'build'):
+        return primary.build.reason
+    return hpipm_build.why_not_haswell() or 'casadi interface'
+
 def add_arguments(parser):
     """Arguments of ``solve-time``."""
     parser.add_argument('--controller', choices=common.CONTROLLERS, default='dq')
@@ -73,9 +83,9 @@ def run(args):
         'hpipm_iterations': {'p50': float(np.median(qp_iterations)) if qp_iterations.size
                              else float('nan'),
                              'max': int(qp_iterations.max()) if qp_iterations.size else 0},
-        'blasfeo_build': qp.blasfeo_build,
-        'blasfeo_reason': (qp.primary.build.reason if hasattr(qp.primary, 'build')
-                           else hpipm_build.why_not_haswell() or 'casadi interface'),
+        # None for DAQP (no BLASFEO); the reason says which HPIPM build and why.
+        'blasfeo_build': getattr(qp, 'blasfeo_build', None),
+        'blasfeo_reason': _blasfeo_reason(qp),
         'statuses': common.status_counts(statuses), 'diverged': bool(result.diverged),
         'pos_rmse_m': result.metrics(after_s=args.warmup / args.control_rate_hz)['pos_rmse_m'],
         'cpu': common.cpu_model(),
