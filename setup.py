@@ -23,6 +23,7 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', _files('config/*.yaml')),
         ('share/' + PACKAGE + '/config/vehicles', _files('config/vehicles/*.yaml')),
+        ('share/' + PACKAGE + '/config/examples', _files('config/examples/*.yaml')),
         ('share/' + PACKAGE + '/launch', _files('launch/*')),
     ],
     install_requires=['setuptools'],
