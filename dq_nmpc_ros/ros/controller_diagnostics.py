@@ -79,7 +79,8 @@ def disturbance_status(command, estimator_values=None, clamps_grew=0):
     """``(level, message, values)`` of the disturbance estimate carried by ``command``.
 
     ``estimator_values``: the controller's flat estimator keys
-    (:func:`dq_nmpc_ros.ros.disturbance_topic.disturbance_diagnostics`), added to the values;
+    (:func:`dq_nmpc_ros.ros.disturbance_topic.disturbance_diagnostics`), the values when given
+    (else the command's force and torque as ``force_<axis>_n``, ``torque_<axis>_n_m``);
     ``clamps_grew``: estimates clamped in this window. OK "no disturbance estimator" when the
     command has no estimate fields; ERROR when the estimate is not finite; WARN when estimates
     were clamped in this window; OK with the force's magnitude otherwise.
@@ -89,9 +90,11 @@ def disturbance_status(command, estimator_values=None, clamps_grew=0):
         return 'ok', 'no disturbance estimator', {'estimator': False}
     force, torque = estimate
     values = {'estimator': True}
-    values.update({f'force_{a}_n': float(v) for a, v in zip('xyz', force)})
-    values.update({f'torque_{a}_n_m': float(v) for a, v in zip('xyz', torque)})
-    values.update(estimator_values or {})
+    if estimator_values:  # the same estimate, with drag, thrust error and counters
+        values.update(estimator_values)
+    else:
+        values.update({f'force_{a}_n': float(v) for a, v in zip('xyz', force)})
+        values.update({f'torque_{a}_n_m': float(v) for a, v in zip('xyz', torque)})
     if not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque))):
         return 'error', 'disturbance estimate not finite', values
     if clamps_grew:
