@@ -160,6 +160,15 @@ def test_sqp_iterations_keys(tmp_path):
     distance = out['settings']['initial_distance_m'][0]
     angle = out['settings']['initial_angle_rad'][0]
     assert distance >= 3.0 and math.radians(120.0) <= angle <= math.pi
+    for controller in ('dq', 'baseline'):  # the IPOPT reference on the same pose
+        reference = out[controller]['reference']
+        assert reference['trials'] == 1 and reference['converged'] == 1, reference
+        assert reference['statuses'] == {'Solve_Succeeded': 1}
+        assert len(reference['gauss_newton_growth']) == 1 and reference['cost'][0] > 0.0
+        assert reference['repelling'] == int(reference['gauss_newton_growth'][0] > 1.0)
+        above = sqp_iterations.cost_above_reference(out, controller, 'hpipm')
+        # 6 Gauss-Newton iterations from a hover guess end above the optimum.
+        assert len(above) == 1 and above[0] > 0.0
 
 
 @pytest.mark.parametrize('controller', ['dq', 'baseline'])
@@ -258,6 +267,18 @@ def test_report_writes_a_page(tmp_path):
     assert (tmp_path / 'docs' / 'figures' / 'cost_landscape.png').is_file()
     assert json.loads((tmp_path / 'json' / 'cost-landscape.json').read_text())['angles_rad']
     assert result['failures'] == {}
+    assert 'Sections from an earlier run' not in text
+    # --reuse: experiments outside --only come from their JSON of an earlier run.
+    run_command(['sqp-iterations', '--poses', '1', '--qp-solvers', 'hpipm', '--max-iterations',
+                 '3', '--json', tmp_path / 'json' / 'sqp-iterations.json'], quiet=True)
+    run_command(['report', '--only', 'cost-landscape', '--reuse', '--out', page,
+                 '--json-dir', tmp_path / 'json'], quiet=True)
+    text = page.read_text()
+    header = text.split('## Choices')[0]
+    assert 'Sections from an earlier run' in header and 'sqp-iterations: ' in header
+    assert 'cost-landscape: ' not in header  # rerun, not reused
+    assert '## Orientation cost' in text and '## SQP iterations' in text
+    assert '### Reference: the same NLP solved by IPOPT' in text
 
 
 def test_bad_arguments_are_refused(capsys):

@@ -19,6 +19,10 @@ convention ``∇f + Aᵀ λ_a + λ_x = 0``), as inf-norms: stationarity, equalit
 band violations) and complementarity (multiplier times slack, slacks capped at
 ``qp_inf`` as the QP solver sees them).
 
+The same model and cost, without derivatives, are kept as :attr:`Linearization.stage_model`
+and :attr:`Linearization.terminal_model` (SX functions) for a reference NLP solver
+(:mod:`~dq_nmpc_ros.controllers.reference_nlp`).
+
 Weights enter as inputs (square roots of the diagonals), so retuning them never
 rebuilds or recompiles anything. So does the disturbance (``disturbance``, (9, N): per
 stage the external force, world N, torque, body N·m, and linear drag, body N·s/m, that
@@ -98,6 +102,11 @@ class Linearization:
         residual_n = self._residual(ocp.terminal_error(x, offset_free_reference(ref, disturbance)),
                                     sqrt_wn, x)
         jac_n = ca.jacobian(residual_n, x)
+        # The same model and cost, without derivatives, for a reference NLP solver.
+        self.stage_model = ca.Function('stage_model', [x, u, ref, sqrt_w, disturbance],
+                                       [x_plus, 0.5 * ca.sumsqr(residual), norm_value])
+        self.terminal_model = ca.Function('terminal_model', [x, ref, sqrt_wn, disturbance],
+                                          [0.5 * ca.sumsqr(residual_n), norm_value])
         terminal = ca.Function('terminal', [x, ref, sqrt_wn, disturbance], [
             self._hessian(residual_n, jac_n, x), ca.mtimes(jac_n.T, residual_n), norm_value,
             ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual_n)])

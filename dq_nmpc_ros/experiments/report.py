@@ -8,6 +8,8 @@ Statements comparing with the paper are computed from the numbers, not
 written by hand.
 """
 
+import datetime
+import json
 import shlex
 import time
 from pathlib import Path
@@ -35,6 +37,9 @@ def add_arguments(parser):
                         help='where the experiments\' JSON goes (default: out/report)')
     parser.add_argument('--only', nargs='+', default=None,
                         help='run only these experiments (names as in the subcommands)')
+    parser.add_argument('--reuse', action='store_true',
+                        help='with --only: take the other experiments\' results from their JSON '
+                             'in --json-dir (an earlier report run); the page names them')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--jobs', type=common.positive_int, default=2)
     parser.add_argument('--json', metavar='FILE', help='write all results as JSON to FILE')
@@ -82,10 +87,12 @@ def run(args):
     json_dir.mkdir(parents=True, exist_ok=True)
     size = 'full' if args.full else 'small'
     machine_before = common.machine_info()
-    results, commands, durations, failures = {}, {}, {}, {}
+    results, commands, durations, failures, reused = {}, {}, {}, {}, {}
     started = time.perf_counter()
     for key, argv in experiments(size, args.jobs, args.seed, figures, json_dir):
         if args.only and key.split()[0] not in args.only:
+            if args.reuse:
+                _reuse(key, Path(argv[argv.index('--json') + 1]), results, commands, reused)
             continue
         print(f'== {key}: python -m dq_nmpc_ros.experiments {" ".join(argv)}', flush=True)
         t0 = time.perf_counter()
@@ -100,13 +107,26 @@ def run(args):
     total = time.perf_counter() - started
     machine_after = common.machine_info()
     page = render(results, commands, durations, total, size, machine_before, machine_after,
-                  out, figures, failures)
+                  out, figures, failures, reused)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(page)
     return {'page': str(out), 'size': size, 'total_s': total, 'durations_s': durations,
             'commands': commands, 'failures': failures,
             'results': {k: {kk: vv for kk, vv in v.items() if not kk.startswith('_')}
                         for k, v in results.items()}}
+
+
+def _reuse(key, path, results, commands, reused):
+    """Load experiment ``key``'s result from ``path`` (its JSON of an earlier run), if any."""
+    if not path.is_file():
+        print(f'-- {key}: no earlier result at {path}; left out', flush=True)
+        return
+    result = json.loads(path.read_text())
+    results[key] = result
+    commands[key] = result.get('command', '').replace(str(CHECKOUT) + '/', '')
+    machine = result.get('machine', {})
+    reused[key] = (f'{datetime.datetime.fromtimestamp(path.stat().st_mtime):%Y-%m-%d %H:%M}, '
+                   f'{machine.get("cpu", "unknown CPU")}')
 
 
 def table(result):

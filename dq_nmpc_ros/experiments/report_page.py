@@ -24,6 +24,15 @@ def _timing_note(machine):
             'trials ran on all cores (`--jobs`), the solve-time runs one at a time after them.')
 
 
+def _reused_lines(reused):
+    """Which sections come from an earlier run (``report --only ... --reuse``)."""
+    if not reused:
+        return []
+    header = ('- **Sections from an earlier run** (not rerun this time, so not in the run times '
+              'below; their JSON written on):')
+    return [header] + [f'  {key}: {when}' for key, when in reused.items()]
+
+
 def _speed_lines(machine, machine_after):
     """The speed probe and the host's steal over the run, where they were measured."""
     lines = []
@@ -40,11 +49,14 @@ def _speed_lines(machine, machine_after):
 
 
 def render(results, commands, durations, total, size, machine, machine_after, out, figures,
-           failures=None):
+           failures=None, reused=None):
     """The markdown page (str)."""
     from dq_nmpc_ros.controllers.config import ControllerConfig
     defaults = ControllerConfig()
     full_flag = ' --full' if size == 'full' else ''
+    if reused:
+        rerun = dict.fromkeys(k.split()[0] for k in results if k not in reused)
+        full_flag += f' --only {" ".join(rerun)} --reuse'
     lines = [
         '# Simulation results: DQ-NMPC against the baseline NMPC',
         '',
@@ -62,6 +74,7 @@ def render(results, commands, durations, total, size, machine, machine_after, ou
         f'CasADi {machine["casadi"]}',
         *_speed_lines(machine, machine_after),
         _timing_note(machine),
+        *_reused_lines(reused),
         '',
         '## Choices that apply everywhere',
         '',

@@ -174,4 +174,56 @@ def _sqp_section(lines, r, command, figures, out):
                  else '**not met** (see the table).'),
               '', 'A failed QP or line search stops the solve with that status and keeps the '
               'last accepted iterate; it is counted at the cap above.', '']
+    if 'reference' in r['dq']:
+        _sqp_reference_lines(lines, r, solvers[0])
     _figure(lines, figures, out, 'sqp_iterations.png', 'SQP iterations')
+
+
+def _sqp_reference_lines(lines, r, qp_solver):
+    """The IPOPT reference of ``sqp-iterations`` and what it says about the Gauss-Newton SQP."""
+    from dq_nmpc_ros.experiments.sqp_iterations import cost_above_reference
+    rows = []
+    for c in common.CONTROLLERS:
+        ref = r[c]['reference']
+        above = common.summary(cost_above_reference(r, c, qp_solver))
+        rows.append([common.LABELS[c], common.mean_std(ref['iterations'], 1),
+                     _f(ref['iterations']['median'], 1), _f(ref['iterations']['max'], 0),
+                     f'{ref["converged"]}/{ref["trials"]}', ref['statuses'],
+                     f'{ref["repelling"]}/{ref["trials"]}',
+                     f'{_f(ref["growth_summary"]["min"], 2)} / '
+                     f'{_f(ref["growth_summary"]["median"], 2)}',
+                     _f(above['median'], 2), _f(above['max'], 1)])
+    dq, base = r['dq']['reference'], r['baseline']['reference']
+    fewer = dq['iterations']['median'] < base['iterations']['median']
+    lines += [
+        '### Reference: the same NLP solved by IPOPT with the exact Hessian', '',
+        'Each pose\'s NLP (the same dynamics, residuals, weights and bounds, built from the '
+        'linearization\'s own stage model: `controllers/reference_nlp.py`) solved by CasADi\'s '
+        'IPOPT with the exact Hessian of the Lagrangian (tolerance 1e-9) from the same hover '
+        'guess. Then the Gauss-Newton SQP is started at IPOPT\'s solution and takes full steps: '
+        '"growth" is the median ratio of successive step sizes. Above 1 the solution **repels** '
+        'the full-step Gauss-Newton iteration: the second-order terms it neglects (residual '
+        'times curvature, large at these errors) outweigh JᵀJ, so each full step overshoots. '
+        'Only a shortened step (length below 2/(1 + growth) in the dominant direction) '
+        'contracts there, and then linearly; the line search, which judges a step by cost and '
+        'infeasibility, does not choose that length, and the iterates stay near the solution '
+        'with steps that do not vanish (the `max_iter` rows above). The last two columns '
+        'compare the SQP\'s final cost with IPOPT\'s '
+        f'({qp_solver}).', '',
+        common.markdown_table(
+            ['', 'IPOPT iterations mean ± std', 'median', 'max', 'converged', 'statuses',
+             'optimum repels Gauss-Newton', 'growth min / median',
+             'SQP cost above IPOPT, median %', 'max %'], rows), '',
+        f'- With the exact Hessian, DQ-NMPC needs a median {dq["iterations"]["median"]:.0f} '
+        f'IPOPT iterations, the baseline {base["iterations"]["median"]:.0f}: '
+        + ('DQ-NMPC needs fewer, **as the paper says**.' if fewer else
+           '**DQ-NMPC does not need fewer** (the paper\'s claim is not reproduced with an exact '
+           'Hessian either).'),
+        f'- Issue 13\'s iteration targets ask the Gauss-Newton SQP for KKT < '
+        f'{r["settings"]["tolerance"]:g}. On {dq["repelling"] + base["repelling"]} of the '
+        f'{dq["trials"] + base["trials"]} poses the optimum repels full Gauss-Newton steps; '
+        'reaching that tolerance there needs second-order information (an exact or quasi-Newton '
+        'Hessian) or a step length controlled by contraction, which a line search on cost and '
+        'infeasibility does not provide. (A negative cost difference: the SQP\'s last iterate '
+        'is slightly infeasible.)',
+        '']

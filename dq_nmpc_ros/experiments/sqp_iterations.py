@@ -13,12 +13,19 @@ full steps, as acados' default SQP). A solve converged only with status ``ok``
 is over **every** pose, a failure counted at the cap (``--max-iterations``),
 so both formulations are compared on the same poses; the converged-only mean
 is reported beside it.
+
+With ``--reference`` (default) each pose's NLP is also solved by IPOPT with the
+exact Hessian (:mod:`~dq_nmpc_ros.controllers.reference_nlp`): its iterations,
+its cost (the SQP's final cost is compared with it) and the growth factor of
+Gauss-Newton steps started at IPOPT's solution (> 1: that solution repels the
+Gauss-Newton SQP).
 """
 
 import argparse
 import numpy as np
 
 from dq_nmpc_ros.controllers.ocp import hover_reference
+from dq_nmpc_ros.controllers.reference_nlp import gauss_newton_growth, solve_reference
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.experiments.regulation import full_sqp, random_pose
 
@@ -38,17 +45,41 @@ def add_arguments(parser):
     parser.add_argument('--line-search', action=argparse.BooleanOptionalAction, default=True,
                         help='backtracking line search (default on; --no-line-search: full '
                              'Gauss-Newton steps, as acados\' default SQP)')
+    parser.add_argument('--reference', action=argparse.BooleanOptionalAction, default=True,
+                        help='also solve each pose with IPOPT, exact Hessian (default on)')
     common.add_common_arguments(parser)
 
 
-def _solve(task):
-    """Worker: one full SQP solve (top level, for the process pool)."""
+def _setup(task):
+    """The controller of ``task``, its references and its initial state in the OCP's form."""
     config = common.controller_config(task['controller'], qp_solver=task['qp_solver'])
     controller = common.get_controller(config)
     v = common.vehicle()
     refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
                            count=controller.N + 1)
     x = np.concatenate([task['position'], np.zeros(3), task['rotation'], np.zeros(3)])
+    return controller, refs, x
+
+
+def _reference(task):
+    """Worker: IPOPT on one pose's NLP, and Gauss-Newton's growth at its solution."""
+    controller, refs, x = _setup(task)
+    x0 = np.asarray(controller.ocp.from_ne_state(x), dtype=float).reshape(-1)
+    controller.reset()
+    controller.solver.initialize(x0)  # the same hover guess as the SQP's
+    solution = solve_reference(controller.solver, x0, refs)
+    growth = (gauss_newton_growth(controller.solver, x0, refs, solution.w)
+              if solution.success else float('nan'))
+    controller.reset()
+    return {'controller': task['controller'], 'index': task['index'],
+            'iterations': solution.iterations, 'status': solution.status,
+            'converged': solution.success, 'cost': solution.cost,
+            'solve_ms': solution.solve_s * 1e3, 'gauss_newton_growth': growth}
+
+
+def _solve(task):
+    """Worker: one full SQP solve (top level, for the process pool)."""
+    controller, refs, x = _setup(task)
     try:
         stats = full_sqp(controller, x, refs, max_iterations=task['max_iterations'],
                          tolerance=task['tolerance'], line_search=task['line_search'])
@@ -64,7 +95,7 @@ def _solve(task):
             'index': task['index'], 'iterations': stats.sqp_iterations, 'status': stats.status,
             'converged': converged,
             'iterations_capped': stats.sqp_iterations if converged else task['max_iterations'],
-            'kkt': dict(stats.kkt), 'solve_ms': stats.step_ms,
+            'kkt': dict(stats.kkt), 'cost': stats.cost, 'solve_ms': stats.step_ms,
             'second_order_corrections': stats.second_order_corrections,
             'line_search_evaluations': stats.line_search_evaluations}
 
@@ -80,6 +111,12 @@ def run(args):
              for c in common.CONTROLLERS for q in args.qp_solvers
              for i, (p, r, _) in enumerate(poses)]
     solves = common.run_trials(_solve, tasks, args.jobs, label=NAME)
+    references = []
+    if args.reference:
+        references = common.run_trials(
+            _reference, [dict(t, qp_solver=args.qp_solvers[0]) for t in tasks
+                         if t['qp_solver'] == args.qp_solvers[0]], args.jobs,
+            label=f'{NAME} reference')
     result = {}
     for c in common.CONTROLLERS:
         result[c] = {}
@@ -95,17 +132,46 @@ def run(args):
                 'converged': len(done), 'trials': len(mine),
                 'statuses': common.status_counts([s['status'] for s in mine]),
                 'iterations': [s['iterations'] for s in mine],
+                'final_cost': [s['cost'] for s in mine],
                 'second_order_corrections': sum(s['second_order_corrections'] for s in mine),
                 'solve_ms': common.summary([s['solve_ms'] for s in mine])}
+        if references:
+            result[c]['reference'] = _reference_summary(
+                sorted((r for r in references if r['controller'] == c),
+                       key=lambda r: r['index']))
     result['settings'] = {
         'poses': args.poses, 'min_distance_m': args.min_distance,
         'min_angle_deg': args.min_angle_deg, 'max_iterations': args.max_iterations,
         'tolerance': args.tolerance, 'line_search': args.line_search,
+        'reference': 'IPOPT, exact Hessian' if args.reference else None,
         'globalization': common.controller_config('dq').sqp_globalization,
         'hessian': common.controller_config('dq').sqp_hessian,
         'seed': args.seed, 'initial_distance_m': [float(np.linalg.norm(p)) for p, _, _ in poses],
         'initial_angle_rad': [a for _, _, a in poses]}
     return result
+
+
+def _reference_summary(runs):
+    """Per-controller summary of the IPOPT runs (ordered by pose)."""
+    growth = [r['gauss_newton_growth'] for r in runs]
+    finite = [g for g in growth if np.isfinite(g)]
+    return {'iterations': common.summary([r['iterations'] for r in runs]),
+            'converged': sum(r['converged'] for r in runs), 'trials': len(runs),
+            'statuses': common.status_counts([r['status'] for r in runs]),
+            'cost': [r['cost'] for r in runs],
+            'solve_ms': common.summary([r['solve_ms'] for r in runs]),
+            'gauss_newton_growth': growth,
+            'repelling': sum(g > 1.0 for g in finite),
+            'growth_summary': common.summary(finite)}
+
+
+def cost_above_reference(result, controller, qp_solver):
+    """Per pose, the SQP's final cost relative to IPOPT's, in percent (None without it)."""
+    reference = result[controller].get('reference')
+    if reference is None:
+        return None
+    return [100.0 * (f / r - 1.0) for f, r in zip(result[controller][qp_solver]['final_cost'],
+                                                  reference['cost'])]
 
 
 def table(result):
@@ -123,9 +189,24 @@ def table(result):
              f'>= {st["min_angle_deg"]}°), tolerance {st["tolerance"]}, cap '
              f'{st["max_iterations"]} (paper Fig. SQP: DQ-NMPC needs fewer iterations with '
              'both QP solvers; it gives no numbers)')
-    return common.format_table(['', 'QP', 'iterations mean ± std (all, failures at the cap)',
+    text = common.format_table(['', 'QP', 'iterations mean ± std (all, failures at the cap)',
                                 'median (all)', 'mean (converged only)', 'converged',
                                 'statuses', 'solve ms median'], rows, title)
+    if 'reference' not in result['dq']:
+        return text
+    rows = []
+    for c in common.CONTROLLERS:
+        ref = result[c]['reference']
+        above = cost_above_reference(result, c, solvers[0])
+        rows.append([common.LABELS[c], common.mean_std(ref['iterations'], 1),
+                     ref['iterations']['median'], f'{ref["converged"]}/{ref["trials"]}',
+                     f'{ref["repelling"]}/{ref["trials"]}', ref['growth_summary']['median'],
+                     common.summary(above)['median']])
+    return text + '\n' + common.format_table(
+        ['', 'IPOPT iterations mean ± std', 'median', 'converged',
+         'optimum repels Gauss-Newton', 'growth median',
+         f'SQP ({solvers[0]}) cost above, % median'],
+        rows, 'reference: the same NLP solved by IPOPT with the exact Hessian')
 
 
 def plot(result, path):

@@ -1,0 +1,122 @@
+"""A reference solution of the SQP's NLP: IPOPT with the exact Hessian of the Lagrangian.
+
+The full SQP (:mod:`.sqp`) uses a Gauss-Newton Hessian. To judge where it ends, this
+module solves the *same* NLP (the linearization's own stage model: dynamics,
+weighted residuals, unit-norm rows, bounds, the weights and disturbance currently
+loaded in the solver) by a different method, CasADi's IPOPT with the exact
+Hessian of the Lagrangian, in multiple shooting from a given guess. It is a
+diagnostic for experiments and tests, not a controller: it allocates, takes tens
+to hundreds of milliseconds, and prints nothing.
+
+:func:`gauss_newton_growth` measures what the SQP meets at that solution: the
+ratio by which successive full Gauss-Newton steps grow or shrink when the SQP is
+started there. Below 1 the solution attracts Gauss-Newton (linear convergence at
+that rate); above 1 it repels it, and no globalization can make Gauss-Newton
+converge to it (its iterates stay near it, with steps that do not vanish).
+"""
+
+import dataclasses
+import time
+
+import casadi as ca
+import numpy as np
+
+from dq_nmpc_ros.controllers.sqp import SolveStats
+
+
+@dataclasses.dataclass
+class ReferenceSolution:
+    """IPOPT's result on the SQP's NLP."""
+
+    #: Decision variables (nw,) in the SQP's layout (``SqpSolver.w``).
+    w: np.ndarray
+    cost: float
+    iterations: int
+    #: IPOPT's return status ('Solve_Succeeded', 'Maximum_Iterations_Exceeded', ...).
+    status: str
+    success: bool
+    solve_s: float
+
+
+def _nlp(solver, x0, refs):
+    """The multiple-shooting NLP of ``solver`` (an SqpSolver) as CasADi expressions."""
+    lin = solver.lin
+    inputs = solver.lin_call.inputs
+    N, nx, nz = lin.N, lin.nx, lin.nz
+    w = ca.MX.sym('w', lin.nw)
+    refs = np.asarray(refs, dtype=float)
+    refs = refs if refs.shape[0] == N + 1 else refs.T  # (N+1, 17)
+    sqrt_w, sqrt_wn = inputs['sqrt_w'], inputs['sqrt_wn']
+    disturbance = inputs['disturbance'].reshape(-1, N, order='F')
+    cost, rows, lower, upper = 0.0, [w[0:nx] - x0], [np.zeros(nx)], [np.zeros(nx)]
+    band = lin.norm_bounds()
+    for k in range(N):
+        x, u = w[k * nz:k * nz + nx], w[k * nz + nx:(k + 1) * nz]
+        x_next = w[(k + 1) * nz:(k + 1) * nz + nx]
+        x_plus, stage_cost, norm_value = lin.stage_model(x, u, refs[k], sqrt_w, disturbance[:, k])
+        cost += stage_cost
+        rows.append(x_plus - x_next)
+        lower.append(np.zeros(nx))
+        upper.append(np.zeros(nx))
+        if lin.nh and k > 0:
+            rows.append(norm_value)
+            lower.append(band[:1])
+            upper.append(band[1:])
+    terminal_cost, norm_value = lin.terminal_model(w[N * nz:], refs[N], sqrt_wn,
+                                                   disturbance[:, N - 1])
+    cost += terminal_cost
+    if lin.nh:
+        rows.append(norm_value)
+        lower.append(band[:1])
+        upper.append(band[1:])
+    lbw = np.concatenate([np.tile(np.concatenate([lin.lbs, lin.lbu]), N), lin.lbs])
+    ubw = np.concatenate([np.tile(np.concatenate([lin.ubs, lin.ubu]), N), lin.ubs])
+    lbw[:nx], ubw[:nx] = -np.inf, np.inf  # x_0 is fixed by its equality row
+    return ({'x': w, 'f': cost, 'g': ca.vertcat(*rows)},
+            {'lbx': lbw, 'ubx': ubw, 'lbg': np.concatenate(lower), 'ubg': np.concatenate(upper)})
+
+
+def solve_reference(solver, x0, refs, guess=None, tolerance=1e-9, max_iterations=3000):
+    """Solve ``solver``'s NLP from measured state ``x0`` (nx,) with IPOPT, exact Hessian.
+
+    ``refs``: (N+1, 17) or (17, N+1) stage references, as for ``SqpSolver.solve``.
+    ``guess`` (nw,): the starting point (default: the solver's current iterate, or
+    ``x0`` at every node with hover inputs). Never raises on a failed solve: see
+    :attr:`ReferenceSolution.success`.
+    """
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if guess is None:
+        if solver.w is None:
+            solver.initialize(x0)
+        guess = solver.w
+    problem, bounds = _nlp(solver, x0, refs)
+    nlp = ca.nlpsol('reference', 'ipopt', problem, {
+        'print_time': False, 'ipopt.print_level': 0, 'ipopt.sb': 'yes',
+        'ipopt.tol': float(tolerance), 'ipopt.max_iter': int(max_iterations)})
+    start = time.perf_counter()
+    result = nlp(x0=np.asarray(guess, dtype=float), **bounds)
+    elapsed = time.perf_counter() - start
+    stats = nlp.stats()
+    return ReferenceSolution(w=np.asarray(result['x'], dtype=float).reshape(-1),
+                             cost=float(result['f']), iterations=int(stats['iter_count']),
+                             status=str(stats['return_status']),
+                             success=bool(stats['success']), solve_s=elapsed)
+
+
+def gauss_newton_growth(solver, x0, refs, w, steps=6):
+    """Median ratio ``|Δw_{k+1}| / |Δw_k|`` of full Gauss-Newton steps started at ``w`` (nw,).
+
+    The first step only sets the multipliers (they start at zero) and is not counted.
+    Leaves the solver's iterate where the steps took it; call ``initialize`` after.
+    Returns NaN when a QP fails.
+    """
+    solver.initialize(np.asarray(x0, dtype=float).reshape(-1))
+    solver.w = np.array(w, dtype=float)
+    sizes = []
+    for _ in range(steps):
+        before = solver.w.copy()
+        if solver.iterate(x0, refs, SolveStats(), precise=True) is None:
+            return float('nan')
+        sizes.append(float(np.max(np.abs(solver.w - before))))
+    ratios = [b / a for a, b in zip(sizes[1:], sizes[2:]) if a > 0.0]
+    return float(np.median(ratios)) if ratios else float('nan')
