@@ -37,7 +37,7 @@ controller:
       hpipm_interface: direct       # direct (persistent C binding) or casadi (conic)
       hpipm_build: auto             # auto (Haswell BLASFEO if the CPU has AVX2+FMA), generic
       hpipm_mu0: 100.0              # HPIPM's initial barrier parameter
-      hpipm_tol_comp: 1.0e-06       # HPIPM's complementarity tolerance (speed_abs exit test)
+      hpipm_tol_comp: 1.0e-05       # HPIPM's complementarity tolerance (speed_abs exit test)
       qp_max_iter: 50
       qp_inf: 10000.0
       sqp_mode: rti

@@ -118,11 +118,14 @@ class ControllerConfig(ConfigBase):
     #: one, with a log line saying why), 'x64-haswell' (same fallback) or 'generic'.
     hpipm_build: str = 'auto'
     #: HPIPM's initial barrier parameter and complementarity tolerance (its exit test in
-    #: 'speed_abs'), for the modes other than the 'robust' retry. Measured on recorded flight
-    #: QPs: HPIPM's defaults (10, 1e-8) take 3 iterations (max 4); 100 and 1e-6 take 2 (max 3),
-    #: with the step within 1e-6 (relative) of a tightly solved QP.
+    #: 'speed_abs'), for the modes other than the 'robust' retry and the full SQP's precise
+    #: twin. Measured on the RTI QPs of the solve-time Lissajous (8 s, 100 Hz): HPIPM's
+    #: defaults (10, 1e-8) take 3 iterations (max 4); with mu0 100, tol_comp 1e-6 takes 3
+    #: for DQ-NMPC (unit_norm_weight 1000) and 2 for the baseline; 1e-5 takes 2 (max 3) for
+    #: both, the step within 7e-6 (median) and 1.9e-4 (max) of a tightly solved QP, relative
+    #: to its largest entry, and the same tracking RMSE to 1e-5 m.
     hpipm_mu0: float = 100.0
-    hpipm_tol_comp: float = 1.0e-6
+    hpipm_tol_comp: float = 1.0e-5
     qp_max_iter: int = 50
     qp_inf: float = 1.0e4
     #: 'rti': one QP per control step (plus recovery_sqp_iterations at start-up and on
