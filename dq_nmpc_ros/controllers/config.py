@@ -155,6 +155,9 @@ class ControllerConfig(ConfigBase):
     #: unit_norm penalty. Measured on DQ-NMPC (regulation, 300 poses, controller's schedule):
     #: 'none' with unit_norm_weight 1000: 300/300, worst settling 2.70 s (experiment schedule:
     #: 300/300, 3.04 s); 'normalize': 297/300 (experiment: 299/300), 299/300 with weight 1000.
+    #: Also tried (2026-12-16, 600 poses, experiment schedule, not kept): dynamics and cost
+    #: evaluated at the projected node, 597/600 and worst settling 3.88 s, against 600/600 and
+    #: 2.88 s for 'none'.
     manifold_projection: str = 'none'
     #: Bound the predicted body rates by the vehicle's body_rate_max_rad_s.
     bound_body_rates: bool = True
