@@ -183,14 +183,28 @@ def _default_stop_signals():
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+def _child_setup(nice):
+    """``preexec_fn``: :func:`_default_stop_signals`, then ``os.nice(nice)`` if ``nice`` > 0.
+
+    Before exec the child has one thread, so every thread it starts inherits the niceness
+    (Linux keeps it per thread). Raising it needs no privilege.
+    """
+    def setup():
+        _default_stop_signals()
+        if nice > 0:
+            os.nice(nice)
+    return setup
+
+
 class NodeProcess:
     """One child process (a ROS node or any program) in its own process group.
 
     ``argv``: the command, a list (e.g. ``[sys.executable, '-m', 'dq_nmpc_ros.ros.sim_node',
     '--ros-args', '--params-file', f]``). ``env``: its environment (default
     ``ros_environment(domain_id)``). stdout and stderr go to the log file ``log_path``
-    (default: a new file in the temporary folder, kept after the process ends). Nothing runs
-    until :meth:`start` (or ``with``, which starts and finally stops it).
+    (default: a new file in the temporary folder, kept after the process ends). ``nice``: added
+    to its niceness (0 to 19; a lower CPU priority, e.g. for a recorder next to a control
+    loop). Nothing runs until :meth:`start` (or ``with``, which starts and finally stops it).
 
     :meth:`stop` sends SIGINT, then SIGTERM, then SIGKILL to the whole process group. When it
     has to use SIGKILL, it removes the Fast DDS shared-memory segments (``/dev/shm/fastrtps_*``
@@ -199,9 +213,13 @@ class NodeProcess:
     processes are not touched.
     """
 
-    def __init__(self, argv, env=None, log_path=None, name=None, cwd=None, domain_id=None):
+    def __init__(self, argv, env=None, log_path=None, name=None, cwd=None, domain_id=None,
+                 nice=0):
         if isinstance(argv, (str, bytes)) or not argv:
             raise ValueError(f'argv must be a non-empty list of strings, got {argv!r}')
+        if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
+            raise ValueError(f'nice must be an integer in [0, 19], got {nice!r}')
+        self.nice = nice
         self.argv = [str(a) for a in argv]
         self.name = name or _default_name(self.argv)
         self.env = ros_environment(domain_id) if env is None else dict(env)
@@ -242,7 +260,7 @@ class NodeProcess:
             self.popen = subprocess.Popen(
                 self.argv, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL,
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                preexec_fn=_default_stop_signals)
+                preexec_fn=_child_setup(self.nice))
         return self
 
     def log_text(self):
@@ -382,11 +400,12 @@ class ProcessGroup:
         return int(self.env['ROS_DOMAIN_ID'])
 
     def start(self, argv, name=None, env_overrides=None, timeout_ready=None,
-              ready_pattern=None):
+              ready_pattern=None, nice=0):
         """Start ``argv`` as a new member and return its :class:`NodeProcess`.
 
         ``name``: its log name (unique; default from argv). ``env_overrides``: extra variables.
         With ``ready_pattern``, wait (``timeout_ready`` s, default 10) for that log line.
+        ``nice``: see :class:`NodeProcess`.
         """
         argv = [str(a) for a in argv]
         base = name or _default_name(argv)
@@ -396,7 +415,7 @@ class ProcessGroup:
             suffix += 1
             unique = f'{base}-{suffix}'
         process = NodeProcess(argv, env={**self.env, **(env_overrides or {})}, name=unique,
-                              log_path=self.log_dir / f'{unique}.log')
+                              log_path=self.log_dir / f'{unique}.log', nice=nice)
         self.processes.append(process)
         process.start()
         if ready_pattern is not None:

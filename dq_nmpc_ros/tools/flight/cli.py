@@ -14,7 +14,7 @@ from pathlib import Path
 
 from dq_nmpc_ros.common.config_io import read_yaml
 from dq_nmpc_ros.tools.flight.errors import FlightError, Interrupted
-from dq_nmpc_ros.tools.flight.plan import TRAJECTORIES, Plan
+from dq_nmpc_ros.tools.flight.plan import BACKGROUND_NICE, TRAJECTORIES, Plan
 from dq_nmpc_ros.tools.flight.run import Flight
 from dq_nmpc_ros.tools.flight.soak import soak
 from dq_nmpc_ros.tools.flight.summary import format_summary, nan_to_none
@@ -59,6 +59,9 @@ def build_parser():
                         help='ROS_DOMAIN_ID of the flight (default: a random one in 1..100)')
     parser.add_argument('--ready-timeout', type=float, default=60.0, metavar='S',
                         help='how long each process may take to come up (s)')
+    parser.add_argument('--background-nice', type=int, default=BACKGROUND_NICE, metavar='N',
+                        help='niceness (0-19) added to the bag recorder and the reference '
+                             f'node, off the control loop (default {BACKGROUND_NICE}; 0: none)')
     return parser
 
 
@@ -80,6 +83,8 @@ def check_args(args):
         raise ValueError(f'--v-max must be a positive speed (m/s), got {args.v_max}')
     if not (math.isfinite(args.ready_timeout) and args.ready_timeout > 0.0):
         raise ValueError(f'--ready-timeout must be positive, got {args.ready_timeout}')
+    if not 0 <= args.background_nice <= 19:
+        raise ValueError(f'--background-nice must be in [0, 19], got {args.background_nice}')
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise ValueError(f'--domain-id must be in [0, 101], got {args.domain_id}')
     if args.params is not None:

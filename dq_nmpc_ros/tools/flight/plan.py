@@ -40,6 +40,11 @@ PX4_TOPICS = {'px4/odom': 'nav_msgs/msg/Odometry',
 NODES = {'sim': 'sim ready', 'reference': 'reference ready', 'controller': 'controller ready',
          'px4_bridge': 'px4_bridge ready'}
 BRIDGE_NODE = 'px4_bridge'
+#: Processes off the control loop, started with ``--background-nice`` (default
+#: :data:`BACKGROUND_NICE`): on 2 cores a runnable recorder or reference node otherwise delays
+#: the controller's odometry callback (measured: docs in README, "The main job").
+BACKGROUND_PROCESSES = ('recorder', 'reference')
+BACKGROUND_NICE = 10
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
@@ -104,6 +109,10 @@ class Plan:
         self.first_trajectory = SOAK_CYCLE[0] if args.soak is not None else args.trajectory
         self.start_position, self.start_yaw = reference_start(
             self.reference_parameters(self.first_trajectory))
+
+    def nice(self, name):
+        """Niceness to start process ``name`` with (``--background-nice`` or 0)."""
+        return int(self.args.background_nice) if name in BACKGROUND_PROCESSES else 0
 
     def reference_overrides(self, trajectory, extra=None):
         """``-p`` overrides of the reference node for ``trajectory`` (+ ``extra``)."""

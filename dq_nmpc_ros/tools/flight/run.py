@@ -62,7 +62,8 @@ class Flight:
         first or is not ready within ``--ready-timeout`` s.
         """
         self.check_alive()
-        processes = [(self.group.start(argv, name=name), ready) for name, argv, ready in entries]
+        processes = [(self.group.start(argv, name=name, nice=self.plan.nice(name)), ready)
+                     for name, argv, ready in entries]
         pending = list(processes)
         deadline = time.monotonic() + self.args.ready_timeout
         while pending:
