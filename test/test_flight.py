@@ -23,14 +23,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dq_nmpc_ros.ros.controller_diagnostics import format_window
 from dq_nmpc_ros.tools.flight import cli, metrics
 from dq_nmpc_ros.tools.flight import plan as flight_plan
+from dq_nmpc_ros.tools.flight import run
 from dq_nmpc_ros.tools.flight import summary as flight_summary
 from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply
 
 ROOT = Path(__file__).resolve().parent.parent
 FLIGHT_KEYS = {'controller', 'trajectory', 'duration_s', 'pos_rmse_m', 'ori_rmse_rad',
-               'control_rate_hz', 'latency_ms', 'step_ms', 'bag'}
+               'control_rate_hz', 'latency_ms', 'stamp_latency_ms', 'step_ms', 'bag'}
 SOAK_KEYS = {'duration_s', 'rss_mb', 'missed_ticks', 'ticks', 'step_ms', 'pos_rmse_m'}
 #: A moderate circle (2 m radius at 1.5 m/s) that a 2-core machine shared with other work flies.
 V_MAX = '1.5'
@@ -140,9 +142,15 @@ def test_flight_circle(tmp_path, ros_domain_env):
     assert summary['ori_rmse_rad'] < 0.1, summary
     # Odometry at 240 Hz with the 200 Hz cap: sane, not necessarily 200 Hz on a busy machine.
     assert 20.0 < summary['control_rate_hz'] <= 1.05 * 200.0, summary
-    for key in ('latency_ms', 'step_ms'):
+    for key in ('latency_ms', 'stamp_latency_ms', 'step_ms'):
         p50, p99 = summary[key]['p50'], summary[key]['p99']
         assert _finite(p50) and _finite(p99) and 0.0 < p50 <= p99, summary
+        # Pooled over every step of the flight (a few per diagnostics window would be ~20).
+        assert summary[key]['samples'] > 0.5 * summary['ticks'], summary
+    # From the stamp: also the sim's publish, DDS and the executor, so never below receipt's.
+    for q in ('p50', 'p99'):
+        assert summary['stamp_latency_ms'][q] >= summary['latency_ms'][q] - 0.05, summary
+    assert 'stamp latency p50 / p99 (ms)' in out
     assert summary['samples'] > 8 * 100  # ground truth at 240 Hz over ~7 s
     assert 'position RMSE (m)' in out and 'control rate (Hz)' in out
     _check_bag(bag, flight_plan.RECORDED_TOPICS)
@@ -280,6 +288,28 @@ def test_command_lines(tmp_path):
     assert 'sim/ground_truth=nav_msgs/msg/Odometry' in recorder
 
 
+def test_background_processes_start_niced(tmp_path):
+    # The recorder and the reference node (off the control loop) get --background-nice; the
+    # sim and the controller keep the caller's priority. A real child reports its niceness.
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    report = [sys.executable, '-c', 'import os; print("nice", os.getpriority(0, 0), flush=True)']
+    for option, expected in (((), 10), (('--background-nice', '4'), 4),
+                             (('--background-nice', '0'), 0)):
+        plan = _plan('--duration', '5', '--bag', str(tmp_path / f'bag{expected}'), *option)
+        flight = run.Flight(plan, out=open(os.devnull, 'w'))
+        try:
+            processes = flight.start_all([(name, report, r'^nice ') for name in (
+                'recorder', 'reference', 'sim', 'controller')])
+            niceness = {p.name: int(p.wait_for_line(r'^nice ').split()[1]) for p in processes}
+        finally:
+            flight.stop()
+        assert niceness == {'recorder': min(19, base + expected),
+                            'reference': min(19, base + expected), 'sim': base,
+                            'controller': base}, (option, niceness)
+    with pytest.raises(ValueError, match='--background-nice'):
+        _plan('--duration', '5', '--background-nice', '20')
+
+
 def test_px4_command_lines(tmp_path):
     params = tmp_path / 'p.yaml'
     params.write_text('px4_bridge:\n  ros__parameters:\n    vehicle: paper_quad\n'
@@ -341,11 +371,15 @@ def test_tracking_metrics_from_a_real_bag(tmp_path):
                                 np.zeros(3), quat_multiply(yaw_q, tilt_q), np.zeros(3)])
         messages.append(('sim/ground_truth', None, int(t * 1e9), state_to_odometry(t, state)))
         messages.append(('odom', None, int(t * 1e9), state_to_odometry(t, state)))
+    windows = []
     for k in range(4):  # controller diagnostics at 2 Hz: 90 ticks per 0.5 s window
         t = t0 + 0.5 * (k + 1)
+        latency = 0.5 + 0.01 * np.arange(90) + (5.0 if k == 3 else 0.0) * (np.arange(90) < 3)
         values = {'solve_ms_p50': 1.0 + k, 'solve_ms_p99': 2.0 + k, 'latency_ms_p50': 0.5,
-                  'latency_ms_p99': 0.9, 'control_rate_hz': 180.0,
-                  'setpoints_published': 90 * (k + 1)}
+                  'latency_ms_p99': float(np.percentile(latency, 99)), 'control_rate_hz': 180.0,
+                  'setpoints_published': 90 * (k + 1),
+                  'latency_ms_window': format_window(latency)}
+        windows.append(latency)
         messages.append(('diagnostics', None, int(t * 1e9),
                          diagnostic_array(t, '/controller: solver', '/', 'ok', 'tracking',
                                           values)))
@@ -364,6 +398,19 @@ def test_tracking_metrics_from_a_real_bag(tmp_path):
     percentiles = metrics.window_percentiles(statuses, 'solve_ms_p50', 'solve_ms_p99')
     assert percentiles['p50'] == pytest.approx(2.5)
     assert 4.0 < percentiles['p99'] <= 5.0
+    # Pooled: the percentiles of all 360 steps (3 slow ones: under 1 %), not of the windows'.
+    pooled = metrics.step_percentiles(statuses, 'latency_ms_window', 'latency_ms_p50',
+                                      'latency_ms_p99')
+    everything = np.concatenate(windows)
+    assert pooled['samples'] == 360
+    assert pooled['p50'] == pytest.approx(np.percentile(everything, 50), abs=0.006)
+    assert pooled['p99'] == pytest.approx(np.percentile(everything, 99), abs=0.006)
+    assert pooled['p99'] < 1.5 < 5.0 < pooled['p99_windows']  # the worst window's p99
+    # A controller without the windows' lists: the windows' percentiles.
+    older = metrics.step_percentiles(statuses, 'solve_ms_window', 'solve_ms_p50',
+                                     'solve_ms_p99')
+    assert (older['p50'], older['p99'], older['samples']) == (
+        percentiles['p50'], percentiles['p99'], 0)
     # 90 ticks per 0.5 s window where 200 Hz would give 100: 10 missed per interval.
     ticks, missed, source = metrics.missed_ticks(statuses, 200.0)
     assert (ticks, missed, source) == (270, 30, 'estimated')

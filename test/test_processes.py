@@ -156,6 +156,31 @@ def test_stop_escalates_sigint_sigterm_sigkill(tmp_path, ignored, expected):
     assert child.path == tmp_path / 'child.log'
 
 
+NICENESS = """
+    import os, threading
+    def report(name):
+        print(name, os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), flush=True)
+    thread = threading.Thread(target=report, args=('thread',))
+    thread.start()
+    thread.join()
+    report('main')
+"""
+
+
+def test_nice_lowers_the_priority_of_every_thread_of_the_child(tmp_path):
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    group = ProcessGroup(log_dir=tmp_path)
+    with group:
+        niced = group.start(_script(tmp_path, 'nice.py', NICENESS), name='niced', nice=7)
+        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
+        for child, expected in ((niced, min(19, base + 7)), (plain, base)):
+            assert child.wait_for_line(f'^main {expected}$', timeout=20)
+            assert f'thread {expected}' in child.log_text()
+    for bad in (-1, 20, 2.5, True):
+        with pytest.raises(ValueError, match='nice must be'):
+            NodeProcess([sys.executable, '-c', 'pass'], nice=bad)
+
+
 def test_wait_for_line_timeout_and_early_exit(tmp_path):
     argv = _script(tmp_path, 'say.py', """
         import sys, time

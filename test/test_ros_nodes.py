@@ -24,7 +24,7 @@ from ros_helpers import MachineCheck, Probe, node_argv, stamp_rate_hz
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from dq_nmpc_ros.ros import conversions as conv
-from dq_nmpc_ros.ros.controller_diagnostics import CONCERNS
+from dq_nmpc_ros.ros.controller_diagnostics import CONCERNS, window_samples
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import ProcessGroup
 from dq_nmpc_ros.vehicles import load_vehicle
@@ -89,6 +89,27 @@ def latest_diagnostics(diagnostics):
 
 
 @pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
+def _check_step_windows(diagnostics):
+    """Each diagnostics window lists one time per setpoint published in it, in step order.
+
+    Per step: the solve is part of the latency (receipt to publish), which is part of the stamp
+    latency (stamp to publish; the stamp precedes the receipt). 0.05 ms: time.time() and
+    perf_counter() are read ~µs apart and rounded to 10 µs.
+    """
+    solver = [conv.diagnostic_values(m, 'solver') for _, m in diagnostics]
+    solver = [v for v in solver if 'latency_ms_window' in v]
+    checked = 0
+    for previous, values in zip(solver, solver[1:]):
+        published = int(values['setpoints_published']) - int(previous['setpoints_published'])
+        solve, latency, stamp = (window_samples(values[k]) for k in (
+            'solve_ms_window', 'latency_ms_window', 'stamp_latency_ms_window'))
+        assert len(solve) == len(latency) == len(stamp) == published, values
+        for s_ms, l_ms, t_ms in zip(solve, latency, stamp):
+            assert 0.0 < s_ms <= l_ms + 0.05 and l_ms <= t_ms + 0.05, (s_ms, l_ms, t_ms)
+        checked += published
+    assert checked > 500, f'only {checked} steps in the diagnostics windows'
+
+
 def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
     vehicle = load_vehicle('paper_quad')
     machine = MachineCheck()
@@ -140,6 +161,7 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
         assert last['reference'] == 'trajectory'
         assert int(last['solver_failures']) == 0, last
         assert rmse < 0.05, f'position RMSE {rmse:.4f} m'
+        _check_step_windows(diagnostics)
         codes = group.stop_all()
     assert codes == {'reference': 0, 'sim': 0, 'controller': 0}, codes
     starved = machine.starved(stamps)

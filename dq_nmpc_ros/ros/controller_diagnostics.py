@@ -9,7 +9,13 @@ Concerns and their levels (first match):
 
 - ``solver``: OK "inactive" (an inactive lifecycle node); STALE no command yet; ERROR a safe
   fallback command in this window; WARN solver failures in this window; else OK. Keys:
-  status, rates, latency and solve-time percentiles, iterations, KKT, counters.
+  status, rates, latency and solve-time percentiles, iterations, KKT, counters; and each
+  step's times of the window (``solve_ms_window``, ``latency_ms_window``,
+  ``stamp_latency_ms_window``: space-separated ms, in step order) so that a reader can pool
+  windows into exact percentiles. ``latency_ms``: odometry callback entry to the setpoint's
+  publish; ``stamp_latency_ms``: the odometry's ``header.stamp`` to the publish (wall clock;
+  nan with ``use_sim_time``; meaningful when the odometry is stamped by this host's clock,
+  as the sim node does: it adds the sender's and DDS's delivery and the executor's wait).
 - ``odometry``: WARN waiting for odometry; ERROR odometry timeout (setpoints stopped); WARN
   odometry refused in this window; else OK. Keys: age, lag, timeouts, refusals per kind.
 - ``reference``: STALE no odometry yet; WARN a reference or goal refused in this window;
@@ -33,8 +39,13 @@ SOLVER_KEYS = (
     'status', 'safe', 'trigger', 'control_rate_hz', 'setpoints_published', 'target_rate_hz',
     'missed_ticks', 'missed_timer_ticks', 'stale_ticks', 'missed_deadlines',
     'nonfinite_commands', 'solve_ms_p50', 'solve_ms_p99',
-    'latency_ms_p50', 'latency_ms_p99', 'sqp_iterations', 'qp_iterations', 'kkt_residual',
-    'solver_failures', 'safe_commands', 'window_failures', 'skipped_rate_cap')
+    'latency_ms_p50', 'latency_ms_p99', 'stamp_latency_ms_p50', 'stamp_latency_ms_p99',
+    'solve_ms_window', 'latency_ms_window', 'stamp_latency_ms_window', 'sqp_iterations',
+    'qp_iterations', 'kkt_residual', 'solver_failures', 'safe_commands', 'window_failures',
+    'skipped_rate_cap')
+#: Decimals of the per-step times (ms) in the ``*_window`` keys: 10 µs, finer than the clocks'
+#: jitter here; a reader pools the windows into exact percentiles (:func:`window_samples`).
+WINDOW_DECIMALS = 2
 ODOMETRY_KEYS = (
     'odometry_age_s', 'odometry_lag_s', 'odometry_timed_out', 'odometry_timeouts',
     'refused_invalid_odometry', 'refused_wrong_frame', 'refused_duplicate_stamp',
@@ -185,7 +196,21 @@ class ControllerDiagnostics:
 
 
 def _percentile(values, q):
-    return float(np.percentile(values, q)) if len(values) else float('nan')
+    values = [v for v in values if math.isfinite(v)]
+    return float(np.percentile(values, q)) if values else float('nan')
+
+
+def format_window(values):
+    """Per-step times (ms) as a ``*_window`` value: space-separated, finite ones only."""
+    return ' '.join(f'{v:.{WINDOW_DECIMALS}f}' for v in values if math.isfinite(v))
+
+
+def window_samples(text):
+    """The times (ms, ``list`` of float) of a ``*_window`` value; [] if empty or malformed."""
+    try:
+        return [float(v) for v in str(text).split()]
+    except ValueError:
+        return []
 
 
 class ControllerOutputs:
@@ -217,6 +242,7 @@ class ControllerOutputs:
         rate = (self.counts['setpoints'] - self._diag_published) / elapsed
         step_ms = [w[0] for w in window]
         latency_ms = [w[1] for w in window]
+        stamp_latency_ms = [w[4] for w in window]
         command = self._last_command
         stats = command.stats if command is not None else None
         values = {
@@ -236,6 +262,11 @@ class ControllerOutputs:
             'solve_ms_p99': _percentile(step_ms, 99),
             'latency_ms_p50': _percentile(latency_ms, 50),
             'latency_ms_p99': _percentile(latency_ms, 99),
+            'stamp_latency_ms_p50': _percentile(stamp_latency_ms, 50),
+            'stamp_latency_ms_p99': _percentile(stamp_latency_ms, 99),
+            'solve_ms_window': format_window(step_ms),
+            'latency_ms_window': format_window(latency_ms),
+            'stamp_latency_ms_window': format_window(stamp_latency_ms),
             'sqp_iterations': stats.sqp_iterations if stats else 0,
             'qp_iterations': stats.qp_iterations if stats else 0,
             'kkt_residual': float(stats.kkt_max) if stats else float('nan'),

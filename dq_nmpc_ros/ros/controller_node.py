@@ -43,7 +43,9 @@ Behaviour:
   further than ``max_odom_age_s`` from the node clock; invalid references and goals (see
   :mod:`dq_nmpc_ros.ros.conversions`). A refused reference keeps the previous one.
 - **Timing**: latency from odometry receipt (``time.perf_counter`` at callback entry) to the
-  setpoint publish, the achieved control rate, and the solve time, in the diagnostics.
+  setpoint publish; the same from the odometry's stamp (``stamp_latency_ms``: adds the
+  sender, DDS and the executor; wall clock, not with ``use_sim_time``); the achieved control
+  rate, and the solve time, in the diagnostics (with each step's times per window).
   ``missed_deadlines`` counts steps whose trigger-to-publish time exceeded one period of the
   target rate (the next odometry or timer tick was already due: a starved CPU or a long
   solve), logged at most every 10 s; ``missed_ticks`` counts solves that did not happen.
@@ -169,6 +171,8 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
             self._last_tick = None
             self._timers_made.append(self.create_timer(self._control_period_s,
                                                        self._on_control_timer))
+        # Odometry stamps compare with time.time() unless the node runs on simulated time.
+        self._stamps_on_wall_clock = not self.get_parameter('use_sim_time').value
         # Messages reused by the control path (filled in place: no allocation per step).
         self._twist_msg = TwistStamped()
         self._wrench_msg = WrenchStamped()
@@ -213,7 +217,8 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
     def _init_state(self):
         self._init_inputs()
         self.counts = collections.Counter()
-        self._window = []              # (step_ms, latency_ms, safe, failed) since last diag
+        # (step_ms, latency_ms, safe, failed, stamp_latency_ms) since the last diagnostics
+        self._window = []
         self._diag_time = time.monotonic()
         self._diag_published = 0
         self._diag_timeouts = 0
@@ -295,11 +300,14 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
         self.pub_rates.publish(conv.command_to_twist(command, stamp_s, cfg.body_frame,
                                                      self._twist_msg))
         published = time.perf_counter()
+        published_wall_s = time.time()  # against the stamp (this host's clock; not sim time)
         if cfg.publish_wrench:
             self.pub_wrench.publish(conv.command_to_wrench(command, stamp_s, cfg.body_frame,
                                                            self._wrench_msg))
         self.pub_disturbance.maybe_publish(self.controller, state, stamp_s)
-        self._record(command, (published - received) * 1e3)
+        self._record(command, (published - received) * 1e3,
+                     (published_wall_s - stamp_s) * 1e3 if self._stamps_on_wall_clock
+                     else math.nan)
         self._check_deadline((published - started) * 1e3)
         # The safe command has no prediction; else the iterate stays until the next step.
         self._path_pending = None if command.safe else stamp_s
@@ -333,7 +341,7 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
                 f'so far (counted in diagnostics missed_deadlines; this line at most every '
                 f'10 s)')
 
-    def _record(self, command, latency_ms):
+    def _record(self, command, latency_ms, stamp_latency_ms=math.nan):
         self.counts['setpoints'] += 1
         status = command.stats.status
         failed = status not in USABLE_STATUSES  # max_iter / line_search_failed: a usable iterate
@@ -359,7 +367,7 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
             self._safe_logged = False
         self._last_command = command
         self._window.append((command.stats.step_ms, latency_ms, command.safe,
-                             failed))
+                             failed, stamp_latency_ms))
 
 
 class ControllerNode(ControllerCore, Node):

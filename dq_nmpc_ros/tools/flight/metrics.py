@@ -18,6 +18,10 @@ DISTURBANCE_STATUS = 'controller: disturbance estimate'
 D_RATE = 'control_rate_hz'
 D_LATENCY_P50, D_LATENCY_P99 = 'latency_ms_p50', 'latency_ms_p99'
 D_STEP_P50, D_STEP_P99 = 'solve_ms_p50', 'solve_ms_p99'
+D_STAMP_LATENCY_P50, D_STAMP_LATENCY_P99 = 'stamp_latency_ms_p50', 'stamp_latency_ms_p99'
+# Each step's times (ms) of a window, for exact percentiles over the flight.
+D_LATENCY_WINDOW, D_STEP_WINDOW = 'latency_ms_window', 'solve_ms_window'
+D_STAMP_LATENCY_WINDOW = 'stamp_latency_ms_window'
 D_TICKS = 'setpoints_published'
 D_MISSED = 'missed_ticks'
 # Keys of the bridge's ``<node>: link`` status (dq_nmpc_ros/ros/bridge_node.py).
@@ -179,6 +183,28 @@ def window_percentiles(statuses, key50, key99):
     p99 = [v for v in (_float(values, key99) for _, values in statuses) if math.isfinite(v)]
     return {'p50': float(np.median(p50)) if p50 else float('nan'),
             'p99': float(np.percentile(p99, 99)) if p99 else float('nan')}
+
+
+def step_percentiles(statuses, samples_key, key50, key99):
+    """``{'p50', 'p99', 'p99_windows', 'samples'}`` (ms) of a per-step time over ``statuses``.
+
+    p50 / p99: percentiles of every step's time, pooled from the windows' ``samples_key``
+    lists (``*_window``; nan if none). ``p99_windows``: the 99th percentile of the windows'
+    own p99 (the figure reported before the pooled one; close to the worst window's p99,
+    so higher). Without ``samples_key`` (older controllers) p50 / p99 are those of
+    :func:`window_percentiles`. ``samples``: how many steps were pooled.
+    """
+    from dq_nmpc_ros.ros.controller_diagnostics import window_samples
+
+    windows = window_percentiles(statuses, key50, key99)
+    pooled = [v for _, values in statuses for v in window_samples(values.get(samples_key, ''))]
+    pooled = [v for v in pooled if math.isfinite(v)]
+    if not any(samples_key in values for _, values in statuses):
+        return {**windows, 'p99_windows': windows['p99'], 'samples': 0}
+    nan = float('nan')
+    return {'p50': float(np.percentile(pooled, 50)) if pooled else nan,
+            'p99': float(np.percentile(pooled, 99)) if pooled else nan,
+            'p99_windows': windows['p99'], 'samples': len(pooled)}
 
 
 def _counter_delta(statuses, key):

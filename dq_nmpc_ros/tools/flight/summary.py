@@ -50,6 +50,10 @@ def format_summary(summary):
                                             f'{_fmt(summary["latency_ms"]["p99"])}'),
                  ('step_ms p50 / p99 (ms)', f'{_fmt(summary["step_ms"]["p50"])} / '
                                             f'{_fmt(summary["step_ms"]["p99"])}')]
+        if 'stamp_latency_ms' in summary:  # odometry stamp to setpoint publish
+            stamp = summary['stamp_latency_ms']
+            rows.insert(-1, ('stamp latency p50 / p99 (ms)',
+                             f'{_fmt(stamp["p50"])} / {_fmt(stamp["p99"])}'))
     if 'link' in summary:
         link = summary['link']
         rows += [('link setpoint rate (Hz)', _fmt(link['setpoint_rate_hz'])),
