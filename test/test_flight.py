@@ -291,23 +291,38 @@ def test_command_lines(tmp_path):
 def test_background_processes_start_niced(tmp_path):
     # The recorder and the reference node (off the control loop) get --background-nice; the
     # sim and the controller keep the caller's priority. A real child reports its niceness.
+    # The sim and the controller get the --control-slice-ms scheduler slice (when the kernel
+    # has custom slices).
     base = os.getpriority(os.PRIO_PROCESS, 0)
-    report = [sys.executable, '-c', 'import os; print("nice", os.getpriority(0, 0), flush=True)']
-    for option, expected in (((), 10), (('--background-nice', '4'), 4),
-                             (('--background-nice', '0'), 0)):
+    report = [sys.executable, '-c', 'import os; from dq_nmpc_ros.ros.sched_slice import '
+              'get_slice_ns as s; print("nice", os.getpriority(0, 0), s(), flush=True)']
+    default_slice = None
+    for option, expected, slice_ns in (
+            ((), 10, 100_000), (('--background-nice', '4', '--control-slice-ms', '0.3'), 4,
+                                300_000),
+            (('--background-nice', '0', '--control-slice-ms', '0'), 0, None)):
         plan = _plan('--duration', '5', '--bag', str(tmp_path / f'bag{expected}'), *option)
         flight = run.Flight(plan, out=open(os.devnull, 'w'))
         try:
             processes = flight.start_all([(name, report, r'^nice ') for name in (
                 'recorder', 'reference', 'sim', 'controller')])
-            niceness = {p.name: int(p.wait_for_line(r'^nice ').split()[1]) for p in processes}
+            lines = {p.name: p.wait_for_line(r'^nice ').split()[1:] for p in processes}
         finally:
             flight.stop()
+        niceness = {name: int(line[0]) for name, line in lines.items()}
         assert niceness == {'recorder': min(19, base + expected),
                             'reference': min(19, base + expected), 'sim': base,
                             'controller': base}, (option, niceness)
+        slices = {name: line[1] for name, line in lines.items()}
+        default_slice = slices['recorder']
+        assert slices['reference'] == default_slice, slices
+        if slice_ns is None or slices['sim'] != default_slice:  # else: no custom slices
+            expected_slice = default_slice if slice_ns is None else str(slice_ns)
+            assert slices['sim'] == slices['controller'] == expected_slice, (option, slices)
     with pytest.raises(ValueError, match='--background-nice'):
         _plan('--duration', '5', '--background-nice', '20')
+    with pytest.raises(ValueError, match='--control-slice-ms'):
+        _plan('--duration', '5', '--control-slice-ms', '0.05')
 
 
 def test_px4_command_lines(tmp_path):

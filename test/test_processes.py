@@ -158,8 +158,10 @@ def test_stop_escalates_sigint_sigterm_sigkill(tmp_path, ignored, expected):
 
 NICENESS = """
     import os, threading
+    from dq_nmpc_ros.ros.sched_slice import get_slice_ns
     def report(name):
         print(name, os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), flush=True)
+        print(name, 'slice', get_slice_ns(), flush=True)
     thread = threading.Thread(target=report, args=('thread',))
     thread.start()
     thread.join()
@@ -179,6 +181,25 @@ def test_nice_lowers_the_priority_of_every_thread_of_the_child(tmp_path):
     for bad in (-1, 20, 2.5, True):
         with pytest.raises(ValueError, match='nice must be'):
             NodeProcess([sys.executable, '-c', 'pass'], nice=bad)
+
+
+def test_slice_is_set_for_every_thread_of_the_child(tmp_path):
+    group = ProcessGroup(log_dir=tmp_path)
+    with group:
+        short = group.start(_script(tmp_path, 'nice.py', NICENESS), name='short',
+                            slice_ns=200_000)
+        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
+        default = plain.wait_for_line('^main slice ', timeout=20).split()[-1]
+        short.wait_for_line('^main slice ', timeout=20)
+        if default == 'None':
+            pytest.skip('this kernel reports no SCHED_OTHER slice (sched_getattr)')
+        if 'main slice 200000' not in short.log_text():
+            pytest.skip(f'this kernel has no custom slices (< 6.12): {short.log_text()}')
+        assert 'thread slice 200000' in short.log_text()  # threads started later inherit it
+        assert default != '200000' and f'thread slice {default}' in plain.log_text()
+    for bad in (99_999, 100_000_001):
+        with pytest.raises(ValueError, match='slice_ns must be'):
+            NodeProcess([sys.executable, '-c', 'pass'], slice_ns=bad)
 
 
 def test_wait_for_line_timeout_and_early_exit(tmp_path):

@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from dq_nmpc_ros.ros.sched_slice import SLICE_MAX_NS, SLICE_MIN_NS, set_slice
+
 FASTDDS_PROFILE = Path(__file__).resolve().parent / 'fastdds_localhost.xml'
 """Fast DDS XML profile: SPDP announcements every 0.2 s, participant lease 5 s."""
 
@@ -183,16 +185,20 @@ def _default_stop_signals():
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _child_setup(nice):
-    """``preexec_fn``: :func:`_default_stop_signals`, then ``os.nice(nice)`` if ``nice`` > 0.
+def _child_setup(nice, slice_ns):
+    """``preexec_fn``: default stop signals, the niceness and the scheduler slice.
 
-    Before exec the child has one thread, so every thread it starts inherits the niceness
-    (Linux keeps it per thread). Raising it needs no privilege.
+    :func:`_default_stop_signals`, ``os.nice(nice)`` if ``nice`` > 0, the slice ``slice_ns``
+    (:mod:`dq_nmpc_ros.ros.sched_slice`) unless None. Before exec the child has one thread,
+    so every thread it starts inherits both (Linux keeps them per thread). Neither needs
+    privilege; a kernel without custom slices keeps its own.
     """
     def setup():
         _default_stop_signals()
         if nice > 0:
             os.nice(nice)
+        if slice_ns is not None:
+            set_slice(slice_ns)
     return setup
 
 
@@ -204,7 +210,9 @@ class NodeProcess:
     ``ros_environment(domain_id)``). stdout and stderr go to the log file ``log_path``
     (default: a new file in the temporary folder, kept after the process ends). ``nice``: added
     to its niceness (0 to 19; a lower CPU priority, e.g. for a recorder next to a control
-    loop). Nothing runs until :meth:`start` (or ``with``, which starts and finally stops it).
+    loop); ``slice_ns``: its scheduler slice (:func:`~dq_nmpc_ros.ros.sched_slice.set_slice`;
+    None: the kernel's default). Nothing runs until :meth:`start` (or ``with``, which starts
+    and finally stops it).
 
     :meth:`stop` sends SIGINT, then SIGTERM, then SIGKILL to the whole process group. When it
     has to use SIGKILL, it removes the Fast DDS shared-memory segments (``/dev/shm/fastrtps_*``
@@ -214,12 +222,15 @@ class NodeProcess:
     """
 
     def __init__(self, argv, env=None, log_path=None, name=None, cwd=None, domain_id=None,
-                 nice=0):
+                 nice=0, slice_ns=None):
         if isinstance(argv, (str, bytes)) or not argv:
             raise ValueError(f'argv must be a non-empty list of strings, got {argv!r}')
         if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
             raise ValueError(f'nice must be an integer in [0, 19], got {nice!r}')
-        self.nice = nice
+        if slice_ns is not None and not SLICE_MIN_NS <= slice_ns <= SLICE_MAX_NS:
+            raise ValueError(f'slice_ns must be in [{SLICE_MIN_NS}, {SLICE_MAX_NS}] ns, '
+                             f'got {slice_ns!r}')
+        self.nice, self.slice_ns = nice, slice_ns
         self.argv = [str(a) for a in argv]
         self.name = name or _default_name(self.argv)
         self.env = ros_environment(domain_id) if env is None else dict(env)
@@ -260,7 +271,7 @@ class NodeProcess:
             self.popen = subprocess.Popen(
                 self.argv, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL,
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                preexec_fn=_child_setup(self.nice))
+                preexec_fn=_child_setup(self.nice, self.slice_ns))
         return self
 
     def log_text(self):
@@ -400,12 +411,12 @@ class ProcessGroup:
         return int(self.env['ROS_DOMAIN_ID'])
 
     def start(self, argv, name=None, env_overrides=None, timeout_ready=None,
-              ready_pattern=None, nice=0):
+              ready_pattern=None, nice=0, slice_ns=None):
         """Start ``argv`` as a new member and return its :class:`NodeProcess`.
 
         ``name``: its log name (unique; default from argv). ``env_overrides``: extra variables.
         With ``ready_pattern``, wait (``timeout_ready`` s, default 10) for that log line.
-        ``nice``: see :class:`NodeProcess`.
+        ``nice``, ``slice_ns``: see :class:`NodeProcess`.
         """
         argv = [str(a) for a in argv]
         base = name or _default_name(argv)
@@ -415,7 +426,8 @@ class ProcessGroup:
             suffix += 1
             unique = f'{base}-{suffix}'
         process = NodeProcess(argv, env={**self.env, **(env_overrides or {})}, name=unique,
-                              log_path=self.log_dir / f'{unique}.log', nice=nice)
+                              log_path=self.log_dir / f'{unique}.log', nice=nice,
+                              slice_ns=slice_ns)
         self.processes.append(process)
         process.start()
         if ready_pattern is not None:

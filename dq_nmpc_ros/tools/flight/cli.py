@@ -14,7 +14,7 @@ from pathlib import Path
 
 from dq_nmpc_ros.common.config_io import read_yaml
 from dq_nmpc_ros.tools.flight.errors import FlightError, Interrupted
-from dq_nmpc_ros.tools.flight.plan import BACKGROUND_NICE, TRAJECTORIES, Plan
+from dq_nmpc_ros.tools.flight.plan import BACKGROUND_NICE, CONTROL_SLICE_MS, TRAJECTORIES, Plan
 from dq_nmpc_ros.tools.flight.run import Flight
 from dq_nmpc_ros.tools.flight.soak import soak
 from dq_nmpc_ros.tools.flight.summary import format_summary, nan_to_none
@@ -62,6 +62,10 @@ def build_parser():
     parser.add_argument('--background-nice', type=int, default=BACKGROUND_NICE, metavar='N',
                         help='niceness (0-19) added to the bag recorder and the reference '
                              f'node, off the control loop (default {BACKGROUND_NICE}; 0: none)')
+    parser.add_argument('--control-slice-ms', type=float, default=CONTROL_SLICE_MS,
+                        metavar='MS', help='scheduler slice (0.1-100 ms; Linux >= 6.12) of the '
+                        'sim/px4 and controller processes, so that they preempt background '
+                        f'work when woken (default {CONTROL_SLICE_MS:g}; 0: the kernel\'s)')
     return parser
 
 
@@ -85,6 +89,9 @@ def check_args(args):
         raise ValueError(f'--ready-timeout must be positive, got {args.ready_timeout}')
     if not 0 <= args.background_nice <= 19:
         raise ValueError(f'--background-nice must be in [0, 19], got {args.background_nice}')
+    if not (args.control_slice_ms == 0.0 or 0.1 <= args.control_slice_ms <= 100.0):
+        raise ValueError(f'--control-slice-ms must be 0 or in [0.1, 100] ms, '
+                         f'got {args.control_slice_ms}')
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise ValueError(f'--domain-id must be in [0, 101], got {args.domain_id}')
     if args.params is not None:

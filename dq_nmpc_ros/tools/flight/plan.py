@@ -45,6 +45,11 @@ BRIDGE_NODE = 'px4_bridge'
 #: the controller's odometry callback (measured: docs in README, "The main job").
 BACKGROUND_PROCESSES = ('recorder', 'reference')
 BACKGROUND_NICE = 10
+#: Processes on the control loop (odometry source, controller, link), started with the
+#: scheduler slice ``--control-slice-ms`` (default :data:`CONTROL_SLICE_MS`;
+#: :mod:`dq_nmpc_ros.ros.sched_slice`): woken, they preempt a running background task at once.
+CONTROL_PROCESSES = ('sim', 'controller', 'px4_sim', BRIDGE_NODE)
+CONTROL_SLICE_MS = 0.1
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
@@ -113,6 +118,12 @@ class Plan:
     def nice(self, name):
         """Niceness to start process ``name`` with (``--background-nice`` or 0)."""
         return int(self.args.background_nice) if name in BACKGROUND_PROCESSES else 0
+
+    def slice_ns(self, name):
+        """Scheduler slice (ns) to start process ``name`` with, or None (the kernel's)."""
+        slice_ms = float(self.args.control_slice_ms)
+        return int(round(slice_ms * 1e6)) if name in CONTROL_PROCESSES and slice_ms > 0 \
+            else None
 
     def reference_overrides(self, trajectory, extra=None):
         """``-p`` overrides of the reference node for ``trajectory`` (+ ``extra``)."""

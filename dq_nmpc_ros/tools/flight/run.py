@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from dq_nmpc_ros.ros.processes import ProcessGroup, ros_environment
+from dq_nmpc_ros.ros.sched_slice import get_slice_ns
 from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
@@ -22,6 +23,17 @@ from dq_nmpc_ros.tools.flight.metrics import (
 )
 from dq_nmpc_ros.tools.flight.monitor import Monitor
 from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
+
+def scheduling(process):
+    """``', nice N'`` / ``', slice X ms'`` of a started child (what it asked for and got)."""
+    text = f', nice {process.nice}' if process.nice else ''
+    if process.slice_ns is not None:
+        got = get_slice_ns(process.pid)
+        text += f', slice {got / 1e6:g} ms' if got == process.slice_ns else \
+            (f', slice {process.slice_ns / 1e6:g} ms not supported by this kernel (it uses '
+             f'{"?" if got is None else f"{got / 1e6:g}"} ms)')
+    return text
+
 
 def log_tail(process, lines=20):
     """The last ``lines`` lines of a :class:`NodeProcess`'s log (``str``)."""
@@ -64,7 +76,8 @@ class Flight:
         first or is not ready within ``--ready-timeout`` s.
         """
         self.check_alive()
-        processes = [(self.group.start(argv, name=name, nice=self.plan.nice(name)), ready)
+        processes = [(self.group.start(argv, name=name, nice=self.plan.nice(name),
+                                       slice_ns=self.plan.slice_ns(name)), ready)
                      for name, argv, ready in entries]
         pending = list(processes)
         deadline = time.monotonic() + self.args.ready_timeout
@@ -80,7 +93,7 @@ class Flight:
                 except RuntimeError as error:
                     raise FlightError(f'{process.name} did not come up: {error}') from error
                 pending.remove((process, ready))
-                self.say(f'{process.name} up (pid {process.pid})')
+                self.say(f'{process.name} up (pid {process.pid}{scheduling(process)})')
             if pending:
                 time.sleep(0.05)
         return [process for process, _ in processes]
