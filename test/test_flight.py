@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_processes import kernel_has_custom_slices
 
 from dq_nmpc_ros.ros.controller_diagnostics import format_window
 from dq_nmpc_ros.tools.flight import cli, metrics
@@ -316,7 +317,7 @@ def test_background_processes_start_niced(tmp_path):
         slices = {name: line[1] for name, line in lines.items()}
         default_slice = slices['recorder']
         assert slices['reference'] == default_slice, slices
-        if slice_ns is None or slices['sim'] != default_slice:  # else: no custom slices
+        if slice_ns is None or kernel_has_custom_slices():
             expected_slice = default_slice if slice_ns is None else str(slice_ns)
             assert slices['sim'] == slices['controller'] == expected_slice, (option, slices)
     with pytest.raises(ValueError, match='--background-nice'):

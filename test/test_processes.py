@@ -2,6 +2,8 @@
 profile (late-joiner discovery measured between real rclpy processes on loopback)."""
 
 import os
+import platform
+import re
 import signal
 import sys
 import textwrap
@@ -183,6 +185,13 @@ def test_nice_lowers_the_priority_of_every_thread_of_the_child(tmp_path):
             NodeProcess([sys.executable, '-c', 'pass'], nice=bad)
 
 
+def kernel_has_custom_slices():
+    """Linux >= 6.12 (EEVDF's sched_attr.sched_runtime for SCHED_OTHER) on x86-64/aarch64."""
+    release = re.match(r'(\d+)\.(\d+)', platform.release())
+    return platform.system() == 'Linux' and platform.machine() in ('x86_64', 'aarch64') and \
+        release is not None and (int(release[1]), int(release[2])) >= (6, 12)
+
+
 def test_slice_is_set_for_every_thread_of_the_child(tmp_path):
     group = ProcessGroup(log_dir=tmp_path)
     with group:
@@ -191,10 +200,9 @@ def test_slice_is_set_for_every_thread_of_the_child(tmp_path):
         plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
         default = plain.wait_for_line('^main slice ', timeout=20).split()[-1]
         short.wait_for_line('^main slice ', timeout=20)
-        if default == 'None':
-            pytest.skip('this kernel reports no SCHED_OTHER slice (sched_getattr)')
-        if 'main slice 200000' not in short.log_text():
-            pytest.skip(f'this kernel has no custom slices (< 6.12): {short.log_text()}')
+        if not kernel_has_custom_slices():
+            pytest.skip(f'Linux {platform.release()} on {platform.machine()}: no custom slices')
+        assert 'main slice 200000' in short.log_text()
         assert 'thread slice 200000' in short.log_text()  # threads started later inherit it
         assert default != '200000' and f'thread slice {default}' in plain.log_text()
     for bad in (99_999, 100_000_001):
