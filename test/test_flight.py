@@ -290,8 +290,8 @@ def test_command_lines(tmp_path):
 
 
 def test_background_processes_start_niced(tmp_path):
-    # The recorder and the reference node (off the control loop) get --background-nice; the
-    # sim and the controller keep the caller's priority. A real child reports its niceness.
+    # The recorder and the reference node (off the control loop) get --background-nice (default
+    # none); the sim and the controller keep the caller's priority. A real child reports its niceness.
     # The sim and the controller get the --control-slice-ms scheduler slice (when the kernel
     # has custom slices).
     base = os.getpriority(os.PRIO_PROCESS, 0)
@@ -299,9 +299,9 @@ def test_background_processes_start_niced(tmp_path):
               'get_slice_ns as s; print("nice", os.getpriority(0, 0), s(), flush=True)']
     default_slice = None
     for option, expected, slice_ns in (
-            ((), 10, 100_000), (('--background-nice', '4', '--control-slice-ms', '0.3'), 4,
-                                300_000),
-            (('--background-nice', '0', '--control-slice-ms', '0'), 0, None)):
+            ((), 0, None), (('--background-nice', '4', '--control-slice-ms', '0.3'), 4,
+                            300_000),
+            (('--background-nice', '10', '--control-slice-ms', '0.1'), 10, 100_000)):
         plan = _plan('--duration', '5', '--bag', str(tmp_path / f'bag{expected}'), *option)
         flight = run.Flight(plan, out=open(os.devnull, 'w'))
         try:

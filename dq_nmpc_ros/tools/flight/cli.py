@@ -61,11 +61,11 @@ def build_parser():
                         help='how long each process may take to come up (s)')
     parser.add_argument('--background-nice', type=int, default=BACKGROUND_NICE, metavar='N',
                         help='niceness (0-19) added to the bag recorder and the reference '
-                             f'node, off the control loop (default {BACKGROUND_NICE}; 0: none)')
+                             f'node, off the control loop (default {BACKGROUND_NICE}: none)')
     parser.add_argument('--control-slice-ms', type=float, default=CONTROL_SLICE_MS,
                         metavar='MS', help='scheduler slice (0.1-100 ms; Linux >= 6.12) of the '
                         'sim/px4 and controller processes, so that they preempt background '
-                        f'work when woken (default {CONTROL_SLICE_MS:g}; 0: the kernel\'s)')
+                        f'work when woken (default {CONTROL_SLICE_MS:g}: the kernel\'s)')
     return parser
 
 

@@ -40,16 +40,17 @@ PX4_TOPICS = {'px4/odom': 'nav_msgs/msg/Odometry',
 NODES = {'sim': 'sim ready', 'reference': 'reference ready', 'controller': 'controller ready',
          'px4_bridge': 'px4_bridge ready'}
 BRIDGE_NODE = 'px4_bridge'
-#: Processes off the control loop, started with ``--background-nice`` (default
-#: :data:`BACKGROUND_NICE`): on 2 cores a runnable recorder or reference node otherwise delays
-#: the controller's odometry callback (measured: docs in README, "The main job").
+#: Processes off the control loop, started with ``--background-nice``. Off by default
+#: (:data:`BACKGROUND_NICE`): on the README's 2-core VM nice 10 did not lower the latency's
+#: p99 and raised its p50 by 0.1-0.3 ms (README, "The main job").
 BACKGROUND_PROCESSES = ('recorder', 'reference')
-BACKGROUND_NICE = 10
+BACKGROUND_NICE = 0
 #: Processes on the control loop (odometry source, controller, link), started with the
-#: scheduler slice ``--control-slice-ms`` (default :data:`CONTROL_SLICE_MS`;
-#: :mod:`dq_nmpc_ros.ros.sched_slice`): woken, they preempt a running background task at once.
+#: scheduler slice ``--control-slice-ms`` (:mod:`dq_nmpc_ros.ros.sched_slice`): woken, they
+#: preempt a running task with a longer slice. Off by default (:data:`CONTROL_SLICE_MS`): 0.1
+#: ms measured no better on the README's VM.
 CONTROL_PROCESSES = ('sim', 'controller', 'px4_sim', BRIDGE_NODE)
-CONTROL_SLICE_MS = 0.1
+CONTROL_SLICE_MS = 0.0
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
