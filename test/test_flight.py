@@ -291,9 +291,9 @@ def test_command_lines(tmp_path):
 
 def test_background_processes_start_niced(tmp_path):
     # The recorder and the reference node (off the control loop) get --background-nice (default
-    # none); the sim and the controller keep the caller's priority. A real child reports its niceness.
-    # The sim and the controller get the --control-slice-ms scheduler slice (when the kernel
-    # has custom slices).
+    # none); the sim and the controller keep the caller's priority, and get the
+    # --control-slice-ms scheduler slice (default none; when the kernel has custom slices).
+    # A real child reports both.
     base = os.getpriority(os.PRIO_PROCESS, 0)
     report = [sys.executable, '-c', 'import os; from dq_nmpc_ros.ros.sched_slice import '
               'get_slice_ns as s; print("nice", os.getpriority(0, 0), s(), flush=True)']
