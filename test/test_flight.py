@@ -326,6 +326,34 @@ def test_background_processes_start_niced(tmp_path):
         _plan('--duration', '5', '--control-slice-ms', '0.05')
 
 
+def test_monitor_stops_following_the_streams_after_bring_up(ros_domain_env):
+    # After bring-up the flight's own node leaves the 200-240 Hz streams (its DDS threads would
+    # wake for each message); a soak keeps the vehicle's odometry for its goals.
+    from geometry_msgs.msg import TwistStamped
+    from nav_msgs.msg import Odometry
+    from ros_helpers import Probe
+
+    from dq_nmpc_ros.ros.qos import SENSOR_QOS
+    from dq_nmpc_ros.tools.flight.monitor import Monitor
+
+    with Probe(ros_domain_env) as probe:
+        setpoints = probe.publisher('cmd/rates_thrust', TwistStamped, SENSOR_QOS)
+        truth = probe.publisher('sim/ground_truth', Odometry, SENSOR_QOS)
+        monitor = Monitor('sim/ground_truth')
+        try:
+            def counts():
+                return setpoints.get_subscription_count(), truth.get_subscription_count()
+
+            probe.wait_for(lambda: counts() == (1, 1), 10.0, 'the monitor subscribing')
+            monitor.stop_following(truth=False)
+            probe.wait_for(lambda: counts() == (0, 1), 10.0, 'setpoints left, truth kept')
+            monitor.stop_following()
+            monitor.stop_following()  # idempotent
+            probe.wait_for(lambda: counts() == (0, 0), 10.0, 'both left')
+        finally:
+            monitor.close()
+
+
 def test_px4_command_lines(tmp_path):
     params = tmp_path / 'p.yaml'
     params.write_text('px4_bridge:\n  ros__parameters:\n    vehicle: paper_quad\n'

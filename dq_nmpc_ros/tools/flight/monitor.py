@@ -33,11 +33,25 @@ class Monitor:
         self.executor.add_node(self.node)
         self.truth = None
         self.setpoints = 0
-        self.node.create_subscription(Odometry, truth_topic, self._on_truth, LATEST_SENSOR_QOS)
-        self.node.create_subscription(TwistStamped, 'cmd/rates_thrust', self._on_setpoint,
-                                      SENSOR_QOS)
+        self._truth_subscription = self.node.create_subscription(
+            Odometry, truth_topic, self._on_truth, LATEST_SENSOR_QOS)
+        self._setpoint_subscription = self.node.create_subscription(
+            TwistStamped, 'cmd/rates_thrust', self._on_setpoint, SENSOR_QOS)
         self.goal_publisher = self.node.create_publisher(PoseStamped, 'reference/pose',
                                                          REFERENCE_SUBSCRIPTION_QOS)
+
+    def stop_following(self, truth=True):
+        """Unsubscribe from the setpoints (and the vehicle's odometry if ``truth``).
+
+        Even unspun, each subscription's DDS thread wakes for every message (200-240 Hz) and
+        competes with the control loop for the CPU; after bring-up the flight needs neither
+        (a soak keeps the odometry: :meth:`pose`). Idempotent.
+        """
+        for name in ('_setpoint_subscription',) + (('_truth_subscription',) if truth else ()):
+            subscription = getattr(self, name)
+            if subscription is not None:
+                self.node.destroy_subscription(subscription)
+                setattr(self, name, None)
 
     def _on_truth(self, msg):
         self.truth = msg

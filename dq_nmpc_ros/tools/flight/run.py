@@ -130,6 +130,7 @@ class Flight:
                               f'{self.group.processes[-1].log_path}')
         if self.args.px4:
             self.engage_px4()
+        self.monitor.stop_following(truth=self.args.soak is None)
 
     def engage_px4(self):
         """Stream, then OFFBOARD and arm through the bridge's services; FlightError if refused."""
