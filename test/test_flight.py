@@ -320,6 +320,24 @@ def test_background_processes_start_niced(tmp_path):
         if slice_ns is None or kernel_has_custom_slices():
             expected_slice = default_slice if slice_ns is None else str(slice_ns)
             assert slices['sim'] == slices['controller'] == expected_slice, (option, slices)
+    # --pin-controller (default): the controller alone on the last CPU, the rest on the others.
+    available = sorted(os.sched_getaffinity(0))
+    report = [sys.executable, '-c', 'import os; print("cpus", *sorted(os.sched_getaffinity(0)))']
+    rest = [str(c) for c in available[:-1]]
+    for option, expected in (((), {'recorder': rest, 'reference': rest, 'sim': rest,
+                                   'controller': [str(available[-1])]}),
+                             (('--no-pin-controller',), None)):
+        plan = _plan('--duration', '5', '--bag', str(tmp_path / f'bag-{len(option)}'), *option)
+        flight = run.Flight(plan, out=open(os.devnull, 'w'))
+        try:
+            processes = flight.start_all([(name, report, r'^cpus ') for name in (
+                'recorder', 'reference', 'sim', 'controller')])
+            cpus = {p.name: p.wait_for_line(r'^cpus ').split()[1:] for p in processes}
+        finally:
+            flight.stop()
+        if expected is None or len(available) < 2:
+            expected = dict.fromkeys(cpus, [str(c) for c in available])
+        assert cpus == expected, (option, cpus)
     with pytest.raises(ValueError, match='--background-nice'):
         _plan('--duration', '5', '--background-nice', '20')
     with pytest.raises(ValueError, match='--control-slice-ms'):

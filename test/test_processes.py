@@ -164,6 +164,7 @@ NICENESS = """
     def report(name):
         print(name, os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), flush=True)
         print(name, 'slice', get_slice_ns(), flush=True)
+        print(name, 'cpus', sorted(os.sched_getaffinity(0)), flush=True)
     thread = threading.Thread(target=report, args=('thread',))
     thread.start()
     thread.join()
@@ -190,6 +191,18 @@ def kernel_has_custom_slices():
     release = re.match(r'(\d+)\.(\d+)', platform.release())
     return platform.system() == 'Linux' and platform.machine() in ('x86_64', 'aarch64') and \
         release is not None and (int(release[1]), int(release[2])) >= (6, 12)
+
+
+def test_cpus_pin_every_thread_of_the_child(tmp_path):
+    available = sorted(os.sched_getaffinity(0))
+    group = ProcessGroup(log_dir=tmp_path)
+    with group:
+        pinned = group.start(_script(tmp_path, 'nice.py', NICENESS), name='pinned',
+                             cpus={available[-1]})
+        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
+        for child, expected in ((pinned, [available[-1]]), (plain, available)):
+            assert child.wait_for_line(f'^main cpus {re.escape(str(expected))}$', timeout=20)
+            assert f'thread cpus {expected}' in child.log_text()
 
 
 def test_slice_is_set_for_every_thread_of_the_child(tmp_path):

@@ -185,13 +185,14 @@ def _default_stop_signals():
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _child_setup(nice, slice_ns):
-    """``preexec_fn``: default stop signals, the niceness and the scheduler slice.
+def _child_setup(nice, slice_ns, cpus):
+    """``preexec_fn``: default stop signals, the niceness, the scheduler slice, the CPUs.
 
     :func:`_default_stop_signals`, ``os.nice(nice)`` if ``nice`` > 0, the slice ``slice_ns``
-    (:mod:`dq_nmpc_ros.ros.sched_slice`) unless None. Before exec the child has one thread,
-    so every thread it starts inherits both (Linux keeps them per thread). Neither needs
-    privilege; a kernel without custom slices keeps its own.
+    (:mod:`dq_nmpc_ros.ros.sched_slice`) unless None, ``os.sched_setaffinity(cpus)`` unless
+    None. Before exec the child has one thread, so every thread it starts inherits them
+    (Linux keeps them per thread). None needs privilege; a kernel without custom slices keeps
+    its own.
     """
     def setup():
         _default_stop_signals()
@@ -199,6 +200,8 @@ def _child_setup(nice, slice_ns):
             os.nice(nice)
         if slice_ns is not None:
             set_slice(slice_ns)
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
     return setup
 
 
@@ -211,7 +214,8 @@ class NodeProcess:
     (default: a new file in the temporary folder, kept after the process ends). ``nice``: added
     to its niceness (0 to 19; a lower CPU priority, e.g. for a recorder next to a control
     loop); ``slice_ns``: its scheduler slice (:func:`~dq_nmpc_ros.ros.sched_slice.set_slice`;
-    None: the kernel's default). Nothing runs until :meth:`start` (or ``with``, which starts
+    None: the kernel's default); ``cpus``: the CPUs it may run on (a set of ints; None: all).
+    Nothing runs until :meth:`start` (or ``with``, which starts
     and finally stops it).
 
     :meth:`stop` sends SIGINT, then SIGTERM, then SIGKILL to the whole process group. When it
@@ -222,7 +226,7 @@ class NodeProcess:
     """
 
     def __init__(self, argv, env=None, log_path=None, name=None, cwd=None, domain_id=None,
-                 nice=0, slice_ns=None):
+                 nice=0, slice_ns=None, cpus=None):
         if isinstance(argv, (str, bytes)) or not argv:
             raise ValueError(f'argv must be a non-empty list of strings, got {argv!r}')
         if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
@@ -231,6 +235,7 @@ class NodeProcess:
             raise ValueError(f'slice_ns must be in [{SLICE_MIN_NS}, {SLICE_MAX_NS}] ns, '
                              f'got {slice_ns!r}')
         self.nice, self.slice_ns = nice, slice_ns
+        self.cpus = None if cpus is None else frozenset(int(c) for c in cpus)
         self.argv = [str(a) for a in argv]
         self.name = name or _default_name(self.argv)
         self.env = ros_environment(domain_id) if env is None else dict(env)
@@ -271,7 +276,7 @@ class NodeProcess:
             self.popen = subprocess.Popen(
                 self.argv, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL,
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                preexec_fn=_child_setup(self.nice, self.slice_ns))
+                preexec_fn=_child_setup(self.nice, self.slice_ns, self.cpus))
         return self
 
     def log_text(self):
@@ -411,12 +416,12 @@ class ProcessGroup:
         return int(self.env['ROS_DOMAIN_ID'])
 
     def start(self, argv, name=None, env_overrides=None, timeout_ready=None,
-              ready_pattern=None, nice=0, slice_ns=None):
+              ready_pattern=None, nice=0, slice_ns=None, cpus=None):
         """Start ``argv`` as a new member and return its :class:`NodeProcess`.
 
         ``name``: its log name (unique; default from argv). ``env_overrides``: extra variables.
         With ``ready_pattern``, wait (``timeout_ready`` s, default 10) for that log line.
-        ``nice``, ``slice_ns``: see :class:`NodeProcess`.
+        ``nice``, ``slice_ns``, ``cpus``: see :class:`NodeProcess`.
         """
         argv = [str(a) for a in argv]
         base = name or _default_name(argv)
@@ -427,7 +432,7 @@ class ProcessGroup:
             unique = f'{base}-{suffix}'
         process = NodeProcess(argv, env={**self.env, **(env_overrides or {})}, name=unique,
                               log_path=self.log_dir / f'{unique}.log', nice=nice,
-                              slice_ns=slice_ns)
+                              slice_ns=slice_ns, cpus=cpus)
         self.processes.append(process)
         process.start()
         if ready_pattern is not None:

@@ -62,6 +62,10 @@ def build_parser():
     parser.add_argument('--background-nice', type=int, default=BACKGROUND_NICE, metavar='N',
                         help='niceness (0-19) added to the bag recorder and the reference '
                              f'node, off the control loop (default {BACKGROUND_NICE}: none)')
+    parser.add_argument('--pin-controller', action=argparse.BooleanOptionalAction,
+                        default=True, help='run the controller alone on the last CPU and '
+                        'every other process of the flight on the others (default: on with '
+                        '>= 2 CPUs)')
     parser.add_argument('--control-slice-ms', type=float, default=CONTROL_SLICE_MS,
                         metavar='MS', help='scheduler slice (0.1-100 ms; Linux >= 6.12) of the '
                         'sim/px4 and controller processes, so that they preempt background '

@@ -1,6 +1,7 @@
 """What a flight starts (:class:`Plan`): argv lists, parameters, topics and paths."""
 
 import dataclasses
+import os
 import socket
 import sys
 import tempfile
@@ -119,6 +120,20 @@ class Plan:
     def nice(self, name):
         """Niceness to start process ``name`` with (``--background-nice`` or 0)."""
         return int(self.args.background_nice) if name in BACKGROUND_PROCESSES else 0
+
+    def cpus(self, name):
+        """CPUs to start process ``name`` on (``--pin-controller``, default), or None (all).
+
+        Pinned: the controller alone on the last CPU this process may use, every other
+        process on the rest (None with fewer than 2 CPUs). Measured on the README's 2-core VM:
+        the latency's p99 1.7-1.9 ms instead of 2.9-3.5 ms (README, "The main job"): the
+        recorder's, the sim's and the reference node's threads no longer wake on the
+        controller's CPU and preempt its callback.
+        """
+        available = sorted(os.sched_getaffinity(0))
+        if not self.args.pin_controller or len(available) < 2:
+            return None
+        return {available[-1]} if name == 'controller' else set(available[:-1])
 
     def slice_ns(self, name):
         """Scheduler slice (ns) to start process ``name`` with, or None (the kernel's)."""

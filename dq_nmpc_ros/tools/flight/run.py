@@ -27,6 +27,8 @@ from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
 def scheduling(process):
     """``', nice N'`` / ``', slice X ms'`` of a started child (what it asked for and got)."""
     text = f', nice {process.nice}' if process.nice else ''
+    if process.cpus is not None:
+        text += f', CPUs {",".join(map(str, sorted(process.cpus)))}'
     if process.slice_ns is not None:
         got = get_slice_ns(process.pid)
         text += f', slice {got / 1e6:g} ms' if got == process.slice_ns else \
@@ -77,7 +79,8 @@ class Flight:
         """
         self.check_alive()
         processes = [(self.group.start(argv, name=name, nice=self.plan.nice(name),
-                                       slice_ns=self.plan.slice_ns(name)), ready)
+                                       slice_ns=self.plan.slice_ns(name),
+                                       cpus=self.plan.cpus(name)), ready)
                      for name, argv, ready in entries]
         pending = list(processes)
         deadline = time.monotonic() + self.args.ready_timeout
