@@ -37,7 +37,7 @@ FLIGHT_KEYS = {'controller', 'trajectory', 'duration_s', 'pos_rmse_m', 'ori_rmse
 SOAK_KEYS = {'duration_s', 'rss_mb', 'missed_ticks', 'ticks', 'step_ms', 'pos_rmse_m'}
 #: A moderate circle (2 m radius at 1.5 m/s) that a 2-core machine shared with other work flies.
 V_MAX = '1.5'
-_PID_LINE = re.compile(r'flight: (\S+) up \(pid (\d+)\)')
+_PID_LINE = re.compile(r'flight: (\S+) up \(pid (\d+)[,)]')
 
 
 def _alive(pid):
@@ -289,6 +289,19 @@ def test_command_lines(tmp_path):
     assert 'sim/ground_truth=nav_msgs/msg/Odometry' in recorder
 
 
+def _children_report(bag, option, report, word):
+    """Start ``report`` as the flight's recorder, reference, sim and controller (with the
+    flight's ``option``); ``{name: the words after word}`` of the line each prints."""
+    flight = run.Flight(_plan('--duration', '5', '--bag', str(bag), *option),
+                        out=open(os.devnull, 'w'))
+    try:
+        processes = flight.start_all([(name, report, f'^{word} ') for name in (
+            'recorder', 'reference', 'sim', 'controller')])
+        return {p.name: p.wait_for_line(f'^{word} ').split()[1:] for p in processes}
+    finally:
+        flight.stop()
+
+
 def test_background_processes_start_niced(tmp_path):
     # The recorder and the reference node (off the control loop) get --background-nice (default
     # none); the sim and the controller keep the caller's priority, and get the
@@ -302,14 +315,7 @@ def test_background_processes_start_niced(tmp_path):
             ((), 0, None), (('--background-nice', '4', '--control-slice-ms', '0.3'), 4,
                             300_000),
             (('--background-nice', '10', '--control-slice-ms', '0.1'), 10, 100_000)):
-        plan = _plan('--duration', '5', '--bag', str(tmp_path / f'bag{expected}'), *option)
-        flight = run.Flight(plan, out=open(os.devnull, 'w'))
-        try:
-            processes = flight.start_all([(name, report, r'^nice ') for name in (
-                'recorder', 'reference', 'sim', 'controller')])
-            lines = {p.name: p.wait_for_line(r'^nice ').split()[1:] for p in processes}
-        finally:
-            flight.stop()
+        lines = _children_report(tmp_path / f'bag{expected}', option, report, 'nice')
         niceness = {name: int(line[0]) for name, line in lines.items()}
         assert niceness == {'recorder': min(19, base + expected),
                             'reference': min(19, base + expected), 'sim': base,
@@ -327,14 +333,7 @@ def test_background_processes_start_niced(tmp_path):
     for option, expected in (((), {'recorder': rest, 'reference': rest, 'sim': rest,
                                    'controller': [str(available[-1])]}),
                              (('--no-pin-controller',), None)):
-        plan = _plan('--duration', '5', '--bag', str(tmp_path / f'bag-{len(option)}'), *option)
-        flight = run.Flight(plan, out=open(os.devnull, 'w'))
-        try:
-            processes = flight.start_all([(name, report, r'^cpus ') for name in (
-                'recorder', 'reference', 'sim', 'controller')])
-            cpus = {p.name: p.wait_for_line(r'^cpus ').split()[1:] for p in processes}
-        finally:
-            flight.stop()
+        cpus = _children_report(tmp_path / f'bag-{len(option)}', option, report, 'cpus')
         if expected is None or len(available) < 2:
             expected = dict.fromkeys(cpus, [str(c) for c in available])
         assert cpus == expected, (option, cpus)
