@@ -2,6 +2,8 @@
 profile (late-joiner discovery measured between real rclpy processes on loopback)."""
 
 import os
+import platform
+import re
 import signal
 import sys
 import textwrap
@@ -154,6 +156,71 @@ def test_stop_escalates_sigint_sigterm_sigkill(tmp_path, ignored, expected):
     assert not child.running()
     assert child.stop() == expected  # idempotent
     assert child.path == tmp_path / 'child.log'
+
+
+NICENESS = """
+    import os, threading
+    from dq_nmpc_ros.ros.sched_slice import get_slice_ns
+    def report(name):
+        print(name, os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), flush=True)
+        print(name, 'slice', get_slice_ns(), flush=True)
+        print(name, 'cpus', sorted(os.sched_getaffinity(0)), flush=True)
+    thread = threading.Thread(target=report, args=('thread',))
+    thread.start()
+    thread.join()
+    report('main')
+"""
+
+
+def test_nice_lowers_the_priority_of_every_thread_of_the_child(tmp_path):
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    group = ProcessGroup(log_dir=tmp_path)
+    with group:
+        niced = group.start(_script(tmp_path, 'nice.py', NICENESS), name='niced', nice=7)
+        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
+        for child, expected in ((niced, min(19, base + 7)), (plain, base)):
+            assert child.wait_for_line(f'^main {expected}$', timeout=20)
+            assert f'thread {expected}' in child.log_text()
+    for bad in (-1, 20, 2.5, True):
+        with pytest.raises(ValueError, match='nice must be'):
+            NodeProcess([sys.executable, '-c', 'pass'], nice=bad)
+
+
+def kernel_has_custom_slices():
+    """Linux >= 6.12 (EEVDF's sched_attr.sched_runtime for SCHED_OTHER) on x86-64/aarch64."""
+    release = re.match(r'(\d+)\.(\d+)', platform.release())
+    return platform.system() == 'Linux' and platform.machine() in ('x86_64', 'aarch64') and \
+        release is not None and (int(release[1]), int(release[2])) >= (6, 12)
+
+
+def test_cpus_pin_every_thread_of_the_child(tmp_path):
+    available = sorted(os.sched_getaffinity(0))
+    group = ProcessGroup(log_dir=tmp_path)
+    with group:
+        pinned = group.start(_script(tmp_path, 'nice.py', NICENESS), name='pinned',
+                             cpus={available[-1]})
+        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
+        for child, expected in ((pinned, [available[-1]]), (plain, available)):
+            assert child.wait_for_line(f'^main cpus {re.escape(str(expected))}$', timeout=20)
+            assert f'thread cpus {expected}' in child.log_text()
+
+
+def test_slice_is_set_for_every_thread_of_the_child(tmp_path):
+    group = ProcessGroup(log_dir=tmp_path)
+    with group:
+        short = group.start(_script(tmp_path, 'nice.py', NICENESS), name='short',
+                            slice_ns=200_000)
+        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
+        default = plain.wait_for_line('^main slice ', timeout=20).split()[-1]
+        short.wait_for_line('^main slice ', timeout=20)
+        if not kernel_has_custom_slices():
+            pytest.skip(f'Linux {platform.release()} on {platform.machine()}: no custom slices')
+        assert 'main slice 200000' in short.log_text()
+        assert 'thread slice 200000' in short.log_text()  # threads started later inherit it
+        assert default != '200000' and f'thread slice {default}' in plain.log_text()
+    for bad in (99_999, 100_000_001):
+        with pytest.raises(ValueError, match='slice_ns must be'):
+            NodeProcess([sys.executable, '-c', 'pass'], slice_ns=bad)
 
 
 def test_wait_for_line_timeout_and_early_exit(tmp_path):

@@ -1,6 +1,7 @@
 """What a flight starts (:class:`Plan`): argv lists, parameters, topics and paths."""
 
 import dataclasses
+import os
 import socket
 import sys
 import tempfile
@@ -40,6 +41,17 @@ PX4_TOPICS = {'px4/odom': 'nav_msgs/msg/Odometry',
 NODES = {'sim': 'sim ready', 'reference': 'reference ready', 'controller': 'controller ready',
          'px4_bridge': 'px4_bridge ready'}
 BRIDGE_NODE = 'px4_bridge'
+#: Processes off the control loop, started with ``--background-nice``. Off by default
+#: (:data:`BACKGROUND_NICE`): on the README's 2-core VM nice 10 did not lower the latency's
+#: p99 and raised its p50 by 0.1-0.3 ms (README, "The main job").
+BACKGROUND_PROCESSES = ('recorder', 'reference')
+BACKGROUND_NICE = 0
+#: Processes on the control loop (odometry source, controller, link), started with the
+#: scheduler slice ``--control-slice-ms`` (:mod:`dq_nmpc_ros.ros.sched_slice`): woken, they
+#: preempt a running task with a longer slice. Off by default (:data:`CONTROL_SLICE_MS`): 0.1
+#: ms measured no better on the README's VM.
+CONTROL_PROCESSES = ('sim', 'controller', 'px4_sim', BRIDGE_NODE)
+CONTROL_SLICE_MS = 0.0
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
@@ -104,6 +116,30 @@ class Plan:
         self.first_trajectory = SOAK_CYCLE[0] if args.soak is not None else args.trajectory
         self.start_position, self.start_yaw = reference_start(
             self.reference_parameters(self.first_trajectory))
+
+    def nice(self, name):
+        """Niceness to start process ``name`` with (``--background-nice`` or 0)."""
+        return int(self.args.background_nice) if name in BACKGROUND_PROCESSES else 0
+
+    def cpus(self, name):
+        """CPUs to start process ``name`` on (``--pin-controller``, default), or None (all).
+
+        Pinned: the controller alone on the last CPU this process may use, every other
+        process on the rest (None with fewer than 2 CPUs). Measured on the README's 2-core VM:
+        the latency's p99 1.7-1.9 ms instead of 2.9-3.5 ms (README, "The main job"): the
+        recorder's, the sim's and the reference node's threads no longer wake on the
+        controller's CPU and preempt its callback.
+        """
+        available = sorted(os.sched_getaffinity(0))
+        if not self.args.pin_controller or len(available) < 2:
+            return None
+        return {available[-1]} if name == 'controller' else set(available[:-1])
+
+    def slice_ns(self, name):
+        """Scheduler slice (ns) to start process ``name`` with, or None (the kernel's)."""
+        slice_ms = float(self.args.control_slice_ms)
+        return int(round(slice_ms * 1e6)) if name in CONTROL_PROCESSES and slice_ms > 0 \
+            else None
 
     def reference_overrides(self, trajectory, extra=None):
         """``-p`` overrides of the reference node for ``trajectory`` (+ ``extra``)."""

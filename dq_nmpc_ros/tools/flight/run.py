@@ -12,14 +12,30 @@ import time
 import numpy as np
 
 from dq_nmpc_ros.ros.processes import ProcessGroup, ros_environment
+from dq_nmpc_ros.ros.sched_slice import get_slice_ns
 from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
-    CONTROLLER_STATUS, D_LATENCY_P50, D_LATENCY_P99, D_RATE, D_STEP_P50, D_STEP_P99, FlightData,
-    disturbance_summary, link_summary, median, missed_ticks, window_percentiles,
+    CONTROLLER_STATUS, D_LATENCY_P50, D_LATENCY_P99, D_LATENCY_WINDOW, D_RATE,
+    D_STAMP_LATENCY_P50, D_STAMP_LATENCY_P99, D_STAMP_LATENCY_WINDOW, D_STEP_P50, D_STEP_P99,
+    D_STEP_WINDOW, FlightData, disturbance_summary, link_summary, median, missed_ticks,
+    step_percentiles,
 )
 from dq_nmpc_ros.tools.flight.monitor import Monitor
 from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
+
+def scheduling(process):
+    """``', nice N'`` / ``', slice X ms'`` of a started child (what it asked for and got)."""
+    text = f', nice {process.nice}' if process.nice else ''
+    if process.cpus is not None:
+        text += f', CPUs {",".join(map(str, sorted(process.cpus)))}'
+    if process.slice_ns is not None:
+        got = get_slice_ns(process.pid)
+        text += f', slice {got / 1e6:g} ms' if got == process.slice_ns else \
+            (f', slice {process.slice_ns / 1e6:g} ms not supported by this kernel (it uses '
+             f'{"?" if got is None else f"{got / 1e6:g}"} ms)')
+    return text
+
 
 def log_tail(process, lines=20):
     """The last ``lines`` lines of a :class:`NodeProcess`'s log (``str``)."""
@@ -62,7 +78,10 @@ class Flight:
         first or is not ready within ``--ready-timeout`` s.
         """
         self.check_alive()
-        processes = [(self.group.start(argv, name=name), ready) for name, argv, ready in entries]
+        processes = [(self.group.start(argv, name=name, nice=self.plan.nice(name),
+                                       slice_ns=self.plan.slice_ns(name),
+                                       cpus=self.plan.cpus(name)), ready)
+                     for name, argv, ready in entries]
         pending = list(processes)
         deadline = time.monotonic() + self.args.ready_timeout
         while pending:
@@ -77,7 +96,7 @@ class Flight:
                 except RuntimeError as error:
                     raise FlightError(f'{process.name} did not come up: {error}') from error
                 pending.remove((process, ready))
-                self.say(f'{process.name} up (pid {process.pid})')
+                self.say(f'{process.name} up (pid {process.pid}{scheduling(process)})')
             if pending:
                 time.sleep(0.05)
         return [process for process, _ in processes]
@@ -114,6 +133,7 @@ class Flight:
                               f'{self.group.processes[-1].log_path}')
         if self.args.px4:
             self.engage_px4()
+        self.monitor.stop_following(truth=self.args.soak is None)
 
     def engage_px4(self):
         """Stream, then OFFBOARD and arm through the bridge's services; FlightError if refused."""
@@ -214,8 +234,11 @@ class Flight:
             'pos_max_m': float(np.max(pos_err)),
             'control_rate_hz': data.control_rate_hz(t_from, ended),
             'controller_rate_hz': median(controller, D_RATE),
-            'latency_ms': window_percentiles(controller, D_LATENCY_P50, D_LATENCY_P99),
-            'step_ms': window_percentiles(controller, D_STEP_P50, D_STEP_P99),
+            'latency_ms': step_percentiles(controller, D_LATENCY_WINDOW, D_LATENCY_P50,
+                                          D_LATENCY_P99),
+            'stamp_latency_ms': step_percentiles(controller, D_STAMP_LATENCY_WINDOW,
+                                                D_STAMP_LATENCY_P50, D_STAMP_LATENCY_P99),
+            'step_ms': step_percentiles(controller, D_STEP_WINDOW, D_STEP_P50, D_STEP_P99),
             'mode': self.plan.trigger,
             'expected_rate_hz': expected,
             'ticks': ticks,
