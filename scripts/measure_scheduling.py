@@ -74,6 +74,7 @@ def cpu_model():
 
 
 def main(argv=None):
+    """Measure and print the timer stalls; returns the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--rate-hz', type=float, default=200.0)
     parser.add_argument('--duration-s', type=float, default=10.0)

@@ -173,8 +173,8 @@ def test_haswell_and_generic_builds_give_the_same_solutions(name):
     """The same flight QPs on both builds (two HPIPM versions, two BLASFEO targets).
 
     Both run the same iterations; only the kernels' rounding differs (FMA, blocking), and the
-    interior point stops at tol_comp (config default), so a difference at the stopping point can reach
-    the QP's own accuracy. Tolerances (relative): step 1e-6 (measured: median 1e-14, max
+    interior point stops at the configured tol_comp, so a difference at the stopping point can
+    reach the QP's own accuracy. Tolerances (relative): step 1e-6 (measured: median 1e-14, max
     3e-8), its median 1e-10; multipliers 1e-4 (the x_0 ones, an eliminated equality
     recovered after the interior point differently by the two versions, measured 7e-6).
     """
