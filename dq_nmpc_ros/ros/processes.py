@@ -26,6 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from dq_nmpc_ros.ros.proc_info import group_pids, owned_shm_segments
 from dq_nmpc_ros.ros.sched_slice import SLICE_MAX_NS, SLICE_MIN_NS, set_slice
 
 FASTDDS_PROFILE = Path(__file__).resolve().parent / 'fastdds_localhost.xml'
@@ -36,7 +37,6 @@ PACKAGE_PARENT = Path(__file__).resolve().parent.parent.parent
 
 SUPPORTED_RMW = 'rmw_fastrtps_cpp'
 _BOOTSTRAP_FLAG = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'
-_SHM_DIR = Path('/dev/shm')
 DOMAIN_ID_MAX = 232
 """Largest ROS domain ID (Fast DDS port arithmetic); Linux hosts are safe up to 101."""
 
@@ -119,48 +119,6 @@ def find_executable(package, executable, prefixes=None):
     raise FileNotFoundError(
         f'no executable {executable!r} of package {package!r}: searched '
         f'{[str(p / "lib" / package) for p in with_package]} (prefixes {searched})')
-
-
-def _owned_shm_segments(pid):
-    """Fast DDS shared-memory files that process ``pid`` owns (``/dev/shm`` paths).
-
-    A Fast DDS participant holds the lock files ``fastrtps_<id>_el`` of its own segment and
-    ``fastrtps_port<N>_el`` of its listening ports open; peers' segments are only mapped.
-    Returned: its segments with their lock files, and its port lock files (a clean exit
-    removes those and keeps the port files themselves, which later participants reuse).
-    """
-    owned = set()
-    try:
-        fds = list(Path(f'/proc/{pid}/fd').iterdir())
-    except OSError:
-        return owned
-    for fd in fds:
-        try:
-            target = Path(os.readlink(fd))
-        except OSError:
-            continue
-        if target.parent == _SHM_DIR and target.name.startswith('fastrtps_') and \
-                target.name.endswith('_el'):
-            owned.add(target)
-            if not target.name.startswith('fastrtps_port'):
-                owned.add(target.with_name(target.name[:-len('_el')]))
-    return owned
-
-
-def _group_pids(pgid):
-    """PIDs of the live members of process group ``pgid`` (from /proc)."""
-    pids = []
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / 'stat').read_text()
-        except OSError:
-            continue
-        fields = stat[stat.rindex(')') + 2:].split()
-        if fields[0] != 'Z' and int(fields[2]) == pgid:
-            pids.append(int(entry.name))
-    return pids
 
 
 def _default_name(argv):
@@ -360,7 +318,7 @@ class NodeProcess:
             else:
                 self._kill_group(pgid)
                 self.popen.wait()
-        stragglers = _group_pids(pgid)
+        stragglers = group_pids(pgid)
         if stragglers:
             self._kill_group(pgid)
         return self.popen.returncode
@@ -368,12 +326,12 @@ class NodeProcess:
     def _kill_group(self, pgid):
         """SIGKILL the group, then remove the shared-memory segments its members owned."""
         owned = set()
-        for pid in {pgid, *_group_pids(pgid)}:
-            owned |= _owned_shm_segments(pid)
+        for pid in {pgid, *group_pids(pgid)}:
+            owned |= owned_shm_segments(pid)
         self._signal_group(signal.SIGKILL)
         self.killed = True
         deadline = time.monotonic() + 2.0
-        while _group_pids(pgid) and time.monotonic() < deadline:
+        while group_pids(pgid) and time.monotonic() < deadline:
             time.sleep(0.02)
         for path in sorted(owned):
             try:
