@@ -597,10 +597,22 @@ def test_bad_parameters_at_start_up_exit_non_zero_with_a_clear_message(ros_domai
 
 
 # --- 10. CPU starvation ----------------------------------------------------------------------
-def _pinned(argv, cpu):
-    """``argv`` run with its CPU affinity (and its children's) set to ``{cpu}``."""
-    return [sys.executable, '-c', 'import os, sys; os.sched_setaffinity(0, {%d}); '
-            'os.execv(sys.argv[1], sys.argv[1:])' % cpu, *argv]
+def _pinned(argv, cpu, nice=0):
+    """``argv`` run with its CPU affinity (and its children's) set to ``{cpu}``, niceness +nice.
+
+    The niceness is also given to the process's autogroup (its session's, where the kernel has
+    CONFIG_SCHED_AUTOGROUP): ProcessGroup starts each child in a session of its own, and
+    between autogroups the CPU is shared by the groups' niceness, not the tasks'.
+    """
+    code = ('import os, sys\n'
+            f'os.sched_setaffinity(0, {{{cpu}}})\n'
+            f'os.nice({nice})\n'
+            'try:\n'
+            f'    open("/proc/self/autogroup", "w").write("{nice}")\n'
+            'except OSError:\n'
+            '    pass\n'
+            'os.execv(sys.argv[1], sys.argv[1:])')
+    return [sys.executable, '-c', code, *argv]
 
 
 @pytest.mark.skipif(not hasattr(os, 'sched_setaffinity'), reason='needs sched_setaffinity')
@@ -613,7 +625,11 @@ def test_cpu_starvation_reports_missed_deadlines_and_stays_bounded(ros_domain_en
         diags = probe.record(qos.TOPIC_DIAGNOSTICS, DiagnosticArray, qos.DEFAULT_QOS)
         group.start(node_argv('sim', overrides={'initial_position': [0.0, 0.0, 1.0]}),
                     name='sim', ready_pattern='sim ready')
-        controller = group.start(_pinned(node_argv('controller'), cpu), name='controller',
+        # Niceness 10 against two busy loops at 0: about 5 % of the CPU, well below the
+        # ~20 % a 200 Hz loop needs, so deadlines are missed whatever the scheduler's
+        # wake-up preference (with equal shares a fast step sometimes never misses one).
+        controller = group.start(_pinned(node_argv('controller'), cpu, nice=10),
+                                 name='controller',
                                  ready_pattern='controller ready',
                                  timeout_ready=READY_TIMEOUT_S)
         probe.wait_for(lambda: len(cmds) > 100, 10.0, 'setpoints')

@@ -181,6 +181,13 @@ def test_nice_lowers_the_priority_of_every_thread_of_the_child(tmp_path):
         for child, expected in ((niced, min(19, base + 7)), (plain, base)):
             assert child.wait_for_line(f'^main {expected}$', timeout=20)
             assert f'thread {expected}' in child.log_text()
+        if Path('/proc/self/autogroup').exists():  # each child leads its own autogroup
+            for nice in (7, 0):
+                sleeper = group.start([sys.executable, '-c', 'import time; time.sleep(30)'],
+                                      name=f'sleeper{nice}', nice=nice)
+                autogroup = Path(f'/proc/{sleeper.pid}/autogroup').read_text()
+                sleeper.stop()
+                assert autogroup.split()[-1] == str(nice), autogroup
     for bad in (-1, 20, 2.5, True):
         with pytest.raises(ValueError, match='nice must be'):
             NodeProcess([sys.executable, '-c', 'pass'], nice=bad)

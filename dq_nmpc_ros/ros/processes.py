@@ -146,7 +146,8 @@ def _default_stop_signals():
 def _child_setup(nice, slice_ns, cpus):
     """``preexec_fn``: default stop signals, the niceness, the scheduler slice, the CPUs.
 
-    :func:`_default_stop_signals`, ``os.nice(nice)`` if ``nice`` > 0, the slice ``slice_ns``
+    :func:`_default_stop_signals`, ``os.nice(nice)`` (and the autogroup's) if ``nice`` > 0, the
+    slice ``slice_ns``
     (:mod:`dq_nmpc_ros.ros.sched_slice`) unless None, ``os.sched_setaffinity(cpus)`` unless
     None. Before exec the child has one thread, so every thread it starts inherits them
     (Linux keeps them per thread). None needs privilege; a kernel without custom slices keeps
@@ -156,6 +157,13 @@ def _child_setup(nice, slice_ns, cpus):
         _default_stop_signals()
         if nice > 0:
             os.nice(nice)
+            # The child leads a new session, so (CONFIG_SCHED_AUTOGROUP) its own autogroup:
+            # between autogroups the CPU goes by the group's niceness, not the tasks'.
+            try:
+                with open('/proc/self/autogroup', 'w') as autogroup:
+                    autogroup.write(str(nice))
+            except OSError:
+                pass  # no autogroups: the task's niceness is all there is
         if slice_ns is not None:
             set_slice(slice_ns)
         if cpus is not None:
