@@ -304,7 +304,7 @@ def _children_report(bag, option, report, word):
 
 def test_background_processes_start_niced(tmp_path):
     # The recorder and the reference node (off the control loop) get --background-nice (default
-    # none); the sim and the controller keep the caller's priority, and get the
+    # 10); the sim and the controller keep the caller's priority, and get the
     # --control-slice-ms scheduler slice (default none; when the kernel has custom slices).
     # A real child reports both.
     base = os.getpriority(os.PRIO_PROCESS, 0)
@@ -312,9 +312,9 @@ def test_background_processes_start_niced(tmp_path):
               'get_slice_ns as s; print("nice", os.getpriority(0, 0), s(), flush=True)']
     default_slice = None
     for option, expected, slice_ns in (
-            ((), 0, None), (('--background-nice', '4', '--control-slice-ms', '0.3'), 4,
-                            300_000),
-            (('--background-nice', '10', '--control-slice-ms', '0.1'), 10, 100_000)):
+            ((), 10, None), (('--background-nice', '4', '--control-slice-ms', '0.3'), 4,
+                             300_000),
+            (('--background-nice', '0', '--control-slice-ms', '0.1'), 0, 100_000)):
         lines = _children_report(tmp_path / f'bag{expected}', option, report, 'nice')
         niceness = {name: int(line[0]) for name, line in lines.items()}
         assert niceness == {'recorder': min(19, base + expected),

@@ -61,7 +61,7 @@ def build_parser():
                         help='how long each process may take to come up (s)')
     parser.add_argument('--background-nice', type=int, default=BACKGROUND_NICE, metavar='N',
                         help='niceness (0-19) added to the bag recorder and the reference '
-                             f'node, off the control loop (default {BACKGROUND_NICE}: none)')
+                             f'node, off the control loop (default {BACKGROUND_NICE}; 0: none)')
     parser.add_argument('--pin-controller', action=argparse.BooleanOptionalAction,
                         default=True, help='run the controller alone on the last CPU and '
                         'every other process of the flight on the others (default: on with '

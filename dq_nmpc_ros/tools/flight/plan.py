@@ -41,11 +41,11 @@ PX4_TOPICS = {'px4/odom': 'nav_msgs/msg/Odometry',
 NODES = {'sim': 'sim ready', 'reference': 'reference ready', 'controller': 'controller ready',
          'px4_bridge': 'px4_bridge ready'}
 BRIDGE_NODE = 'px4_bridge'
-#: Processes off the control loop, started with ``--background-nice``. Off by default
-#: (:data:`BACKGROUND_NICE`): on the README's 2-core VM nice 10 did not lower the latency's
-#: p99 and raised its p50 by 0.1-0.3 ms (README, "The main job").
+#: Processes off the control loop, started with ``--background-nice`` (default
+#: :data:`BACKGROUND_NICE`, 10: on the README's 2-core VM it lowered the p99 from the
+#: odometry's stamp from 2.8-3.8 ms to 2.5-3.1 ms; README, "The main job").
 BACKGROUND_PROCESSES = ('recorder', 'reference')
-BACKGROUND_NICE = 0
+BACKGROUND_NICE = 10
 #: Processes on the control loop (odometry source, controller, link), started with the
 #: scheduler slice ``--control-slice-ms`` (:mod:`dq_nmpc_ros.ros.sched_slice`): woken, they
 #: preempt a running task with a longer slice. Off by default (:data:`CONTROL_SLICE_MS`): 0.1
