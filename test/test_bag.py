@@ -298,7 +298,8 @@ def test_record_a_live_topic_until_sigint(tmp_path, ros_domain_env, storage, rel
     rows = list(read_bag(out))
     xs = [m.pose.pose.position.x for _, _, _, m in rows]
     assert xs == sorted(xs) and len(set(xs)) == len(xs)
-    assert xs[-1] - xs[0] == len(xs) - 1  # nothing dropped on loopback
+    if reliability == 'reliable':  # best effort may drop samples, even on loopback
+        assert xs[-1] - xs[0] == len(xs) - 1  # nothing dropped
     assert all(m.child_frame_id == 'base_link' and m.header.frame_id == 'world' and
                m.pose.pose.orientation.w == 1.0 for _, _, _, m in rows)
     stamps = [t for _, _, t, _ in rows]
