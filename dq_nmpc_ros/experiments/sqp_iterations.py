@@ -114,8 +114,7 @@ def run(args):
     references = []
     if args.reference:
         references = common.run_trials(
-            _reference, [dict(t, qp_solver=args.qp_solvers[0]) for t in tasks
-                         if t['qp_solver'] == args.qp_solvers[0]], args.jobs,
+            _reference, [t for t in tasks if t['qp_solver'] == args.qp_solvers[0]], args.jobs,
             label=f'{NAME} reference')
     result = {}
     for c in common.CONTROLLERS:

@@ -146,12 +146,11 @@ def _default_stop_signals():
 def _child_setup(nice, slice_ns, cpus):
     """``preexec_fn``: default stop signals, the niceness, the scheduler slice, the CPUs.
 
-    :func:`_default_stop_signals`, ``os.nice(nice)`` (and the autogroup's) if ``nice`` > 0, the
-    slice ``slice_ns``
-    (:mod:`dq_nmpc_ros.ros.sched_slice`) unless None, ``os.sched_setaffinity(cpus)`` unless
-    None. Before exec the child has one thread, so every thread it starts inherits them
-    (Linux keeps them per thread). None needs privilege; a kernel without custom slices keeps
-    its own.
+    :func:`_default_stop_signals`, ``os.nice(nice)`` (and the autogroup's) if ``nice`` > 0,
+    the slice ``slice_ns`` (:mod:`dq_nmpc_ros.ros.sched_slice`) unless None,
+    ``os.sched_setaffinity(cpus)`` unless None. Before exec the child has one thread, so
+    every thread it starts inherits them (Linux keeps them per thread). None needs privilege;
+    a kernel without custom slices keeps its own.
     """
     def setup():
         _default_stop_signals()
@@ -181,8 +180,7 @@ class NodeProcess:
     to its niceness (0 to 19; a lower CPU priority, e.g. for a recorder next to a control
     loop); ``slice_ns``: its scheduler slice (:func:`~dq_nmpc_ros.ros.sched_slice.set_slice`;
     None: the kernel's default); ``cpus``: the CPUs it may run on (a set of ints; None: all).
-    Nothing runs until :meth:`start` (or ``with``, which starts
-    and finally stops it).
+    Nothing runs until :meth:`start` (or ``with``, which starts and finally stops it).
 
     :meth:`stop` sends SIGINT, then SIGTERM, then SIGKILL to the whole process group. When it
     has to use SIGKILL, it removes the Fast DDS shared-memory segments (``/dev/shm/fastrtps_*``

@@ -207,6 +207,19 @@ def step_percentiles(statuses, samples_key, key50, key99):
             'p99_windows': windows['p99'], 'samples': len(pooled)}
 
 
+#: Summary key -> (per-step samples, p50, p99 keys) of the controller's status.
+STEP_TIMES = {
+    'latency_ms': (D_LATENCY_WINDOW, D_LATENCY_P50, D_LATENCY_P99),
+    'stamp_latency_ms': (D_STAMP_LATENCY_WINDOW, D_STAMP_LATENCY_P50, D_STAMP_LATENCY_P99),
+    'step_ms': (D_STEP_WINDOW, D_STEP_P50, D_STEP_P99),
+}
+
+
+def step_time_summaries(statuses, names=tuple(STEP_TIMES)):
+    """``{name: step_percentiles(...)}`` for each of ``names`` (keys of :data:`STEP_TIMES`)."""
+    return {name: step_percentiles(statuses, *STEP_TIMES[name]) for name in names}
+
+
 def _counter_delta(statuses, key):
     """Last minus first value of a cumulative counter in ``statuses`` (0 if absent)."""
     values = [v for v in (_float(values, key) for _, values in statuses) if math.isfinite(v)]

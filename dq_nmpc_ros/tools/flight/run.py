@@ -16,16 +16,14 @@ from dq_nmpc_ros.ros.sched_slice import get_slice_ns
 from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
-    CONTROLLER_STATUS, D_LATENCY_P50, D_LATENCY_P99, D_LATENCY_WINDOW, D_RATE,
-    D_STAMP_LATENCY_P50, D_STAMP_LATENCY_P99, D_STAMP_LATENCY_WINDOW, D_STEP_P50, D_STEP_P99,
-    D_STEP_WINDOW, FlightData, disturbance_summary, link_summary, median, missed_ticks,
-    step_percentiles,
+    CONTROLLER_STATUS, D_RATE, D_STEP_P50, FlightData, disturbance_summary, link_summary,
+    median, missed_ticks, step_time_summaries,
 )
 from dq_nmpc_ros.tools.flight.monitor import Monitor
 from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
 
 def scheduling(process):
-    """``', nice N'`` / ``', slice X ms'`` of a started child (what it asked for and got)."""
+    """``', nice N, CPUs a,b, slice X ms'`` of a started child (what it asked for and got)."""
     text = f', nice {process.nice}' if process.nice else ''
     if process.cpus is not None:
         text += f', CPUs {",".join(map(str, sorted(process.cpus)))}'
@@ -234,11 +232,7 @@ class Flight:
             'pos_max_m': float(np.max(pos_err)),
             'control_rate_hz': data.control_rate_hz(t_from, ended),
             'controller_rate_hz': median(controller, D_RATE),
-            'latency_ms': step_percentiles(controller, D_LATENCY_WINDOW, D_LATENCY_P50,
-                                          D_LATENCY_P99),
-            'stamp_latency_ms': step_percentiles(controller, D_STAMP_LATENCY_WINDOW,
-                                                D_STAMP_LATENCY_P50, D_STAMP_LATENCY_P99),
-            'step_ms': step_percentiles(controller, D_STEP_WINDOW, D_STEP_P50, D_STEP_P99),
+            **step_time_summaries(controller),
             'mode': self.plan.trigger,
             'expected_rate_hz': expected,
             'ticks': ticks,

@@ -16,9 +16,8 @@ import numpy as np
 from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
-    CONTROLLER_STATUS, D_LATENCY_P50, D_LATENCY_P99, D_LATENCY_WINDOW, D_STAMP_LATENCY_P50,
-    D_STAMP_LATENCY_P99, D_STAMP_LATENCY_WINDOW, D_STEP_P50, D_STEP_P99, D_STEP_WINDOW,
-    FlightData, link_summary, missed_ticks, step_percentiles,
+    CONTROLLER_STATUS, D_STEP_P50, STEP_TIMES, FlightData, link_summary, missed_ticks,
+    step_percentiles, step_time_summaries,
 )
 from dq_nmpc_ros.tools.flight.params import reference_start
 from dq_nmpc_ros.tools.flight.plan import SOAK_CYCLE, SOAK_MIN_TAIL_S, SOAK_SEGMENT_MAX_S
@@ -79,7 +78,7 @@ def soak(flight):
         w0, w1 = start + k * window_s, start + (k + 1) * window_s
         part = [(t, v) for t, v in controller if w0 <= t < w1]
         windows.append({'start_s': k * window_s, 'end_s': min((k + 1) * window_s, total),
-                        **step_percentiles(part, D_STEP_WINDOW, D_STEP_P50, D_STEP_P99)})
+                        **step_percentiles(part, *STEP_TIMES['step_ms'])})
     return {
         'controller': flight.plan.controller_type,
         'duration_s': ended - start,
@@ -93,12 +92,8 @@ def soak(flight):
         'missed_ticks': missed,
         'missed_ticks_source': missed_source,
         'expected_rate_hz': expected,
-        'step_ms': step_percentiles(controller, D_STEP_WINDOW, D_STEP_P50, D_STEP_P99),
+        **step_time_summaries(controller),
         'step_ms_windows': windows,
-        'latency_ms': step_percentiles(controller, D_LATENCY_WINDOW, D_LATENCY_P50,
-                                      D_LATENCY_P99),
-        'stamp_latency_ms': step_percentiles(controller, D_STAMP_LATENCY_WINDOW,
-                                            D_STAMP_LATENCY_P50, D_STAMP_LATENCY_P99),
         'pos_rmse_m': rmse(pos_err),
         'ori_rmse_rad': rmse(ori_err),
         'control_rate_hz': data.control_rate_hz(start, ended),
