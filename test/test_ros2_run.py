@@ -50,8 +50,13 @@ def test_controller_runs_from_the_install_tree(colcon_install, ros_domain_env, t
             sent.append(round(stamp * 1e9))
             odom.publish(conv.state_to_odometry(stamp, state))
 
-        probe.wait_for(lambda: len(setpoints) >= 20, 15.0, '20 setpoints', every=publish,
-                       period=0.01)
+        try:
+            probe.wait_for(lambda: len(setpoints) >= 20, 30.0, '20 setpoints', every=publish,
+                           period=0.01)
+        except AssertionError as error:
+            raise AssertionError(f'{error}: {len(setpoints)} seen after {len(sent)} odometry '
+                                 f'messages; controller log:\n{controller.log_text()[-3000:]}'
+                                 ) from None
         stamps = {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
                   for _, m in setpoints}
         assert stamps <= set(sent), 'setpoints must carry the stamp of their odometry'

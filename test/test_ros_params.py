@@ -133,7 +133,10 @@ def test_live_retune_and_refused_changes(ros_domain_env, tmp_path):
                                  timeout_ready=READY_TIMEOUT_S)
         feed = FrozenInput(probe, vehicle)
         probe.wait_for(lambda: len(cmds) > 5, 10.0, 'setpoints', every=feed, period=0.02)
-        controller.wait_for_line('tracking reference/trajectory', 5.0)
+        # Fed while waiting: the subscription is volatile, so a window published before it
+        # matched is gone, and without odometry the controller would time out meanwhile.
+        probe.wait_for(lambda: 'tracking reference/trajectory' in controller.log_text(), 15.0,
+                       'the controller taking the reference', every=feed, period=0.02)
         before = _converged_thrust(probe, cmds, feed, 'a steady command (shipped weights)')
         hover = vehicle.gravity_m_s2
         assert before > hover + 0.3, f'the 0.5 m climb should ask for thrust: {before} m/s²'
