@@ -44,7 +44,7 @@ controller:
       sqp_max_iter: 100
       sqp_tol: 1.0e-06
       sqp_levenberg_marquardt: 0.0
-      sqp_hessian: gauss_newton     # gauss_newton or exact_cost (convexified, no dynamics terms)
+      sqp_hessian: gauss_newton     # gauss_newton, exact_cost (convexified, no dynamics terms), exact (full SQP: Lagrangian)
       sqp_globalization: filter     # full-SQP line search: filter (IPOPT's) or merit (l1, Armijo)
       unit_norm: soft
       unit_norm_weight: 1000.0

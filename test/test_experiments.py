@@ -113,7 +113,7 @@ def _regulation_task(controller, position, angle, duration_s, index=0):
     return {'controller': controller, 'index': index, 'position': np.asarray(position, float),
             'rotation': quat_exp(axis * angle), 'angle': angle, 'duration_s': duration_s,
             'control_rate_hz': 50.0, 'input_mode': 'wrench', 'seed': index,
-            'line_search': True}
+            'line_search': True, 'sqp_hessian': 'exact', 'initial_guess': 'interpolated'}
 
 
 @pytest.mark.parametrize('controller', ['dq', 'baseline'])
@@ -167,8 +167,11 @@ def test_sqp_iterations_keys(tmp_path):
         assert len(reference['gauss_newton_growth']) == 1 and reference['cost'][0] > 0.0
         assert reference['repelling'] == int(reference['gauss_newton_growth'][0] > 1.0)
         above = sqp_iterations.cost_above_reference(out, controller, 'hpipm')
-        # 6 Gauss-Newton iterations from a hover guess end above the optimum.
+        # 6 iterations from the same guess end above the optimum.
         assert len(above) == 1 and above[0] > 0.0
+    settings = out['settings']
+    assert (settings['hessian'], settings['initial_guess']) == ('exact', 'interpolated')
+    assert all(0 <= out[c]['hpipm']['exact_steps'] <= 6 for c in ('dq', 'baseline'))
 
 
 @pytest.mark.parametrize('controller', ['dq', 'baseline'])
@@ -178,7 +181,7 @@ def test_sqp_iterations_solve_reports_convergence_truthfully(controller):
     def task(position, angle, max_iterations):
         t = _regulation_task(controller, position, angle, 0.0)
         return {**t, 'qp_solver': 'hpipm', 'max_iterations': max_iterations,
-                'tolerance': 1e-4}
+                'tolerance': 1e-4, 'hessian': 'exact', 'guess': t['initial_guess']}
 
     easy = sqp_iterations._solve(task((0.2, -0.1, 0.3), 0.2, 50))
     assert easy['converged'] and easy['status'] == 'ok', easy

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from dq_nmpc_ros.algebra import quat_from_axis_angle
-from dq_nmpc_ros.controllers import sqp as sqp_module
+from dq_nmpc_ros.controllers import line_search as line_search_module
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.nmpc import NmpcController
 from dq_nmpc_ros.controllers.ocp import hover_reference, make_ocp
@@ -83,11 +83,11 @@ def test_qp_failure_after_good_iterations_is_not_ok(solvers, name, monkeypatch):
     after_two = solver.w.copy()
     real_solve, calls = solver.qp.solve, []
 
-    def third_qp_gets_crossed_bounds(out, precise=False):
+    def third_qp_gets_crossed_bounds(out, precise=False, newton=False):
         calls.append(1)
         if len(calls) == 3:
             out['lbx'][solver.lin.nx + 1] = out['ubx'][solver.lin.nx + 1] + 1.0
-        return real_solve(out, precise)
+        return real_solve(out, precise, newton)
 
     monkeypatch.setattr(solver.qp, 'solve', third_qp_gets_crossed_bounds)
     solver.initialize(x0)
@@ -125,7 +125,7 @@ def test_line_search_failure_is_reported_with_the_iterate_kept(globalization, mo
     solver = SqpSolver(make_ocp(config, VEHICLE))
     x0 = _x0(solver, _far_start())
     # Full steps only (no backtracking): from this start the first full step is rejected.
-    monkeypatch.setattr(sqp_module, 'ALPHA_MIN', 0.75)
+    monkeypatch.setattr(line_search_module, 'ALPHA_MIN', 0.75)
     monkeypatch.setattr(solver, '_second_order_correction', lambda *args: None)
     solver.initialize(x0)
     before = solver.w.copy()

@@ -17,7 +17,7 @@ REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_s
                   'manifold_projection', 'sqp_hessian')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
 MANIFOLD_PROJECTIONS = ('normalize', 'none')
-SQP_HESSIANS = ('gauss_newton', 'exact_cost')
+SQP_HESSIANS = ('gauss_newton', 'exact_cost', 'exact')
 
 
 #: Sun et al.'s R = 6 I on four rotor thrusts, mapped to (f, τ) through the paper vehicle's
@@ -134,8 +134,12 @@ class ControllerConfig(ConfigBase):
     sqp_mode: str = 'rti'
     sqp_max_iter: int = 100
     sqp_tol: float = 1.0e-6
-    #: QP Hessian: 'gauss_newton' (JᵀJ of the residual) or 'exact_cost' (the cost's exact
-    #: Hessian, the dynamics' second-order terms dropped, each stage block convexified).
+    #: QP Hessian: 'gauss_newton' (JᵀJ of the residual), 'exact_cost' (the cost's exact
+    #: Hessian, the dynamics' second-order terms dropped, each stage block convexified) or
+    #: 'exact' (full SQP only: the Lagrangian's exact Hessian, dynamics' second-order terms
+    #: with the last QP's multipliers, solved by HPIPM's classical Riccati; a step that fails
+    #: or is cut below half length is replaced by the Gauss-Newton step; RTI stays
+    #: Gauss-Newton).
     sqp_hessian: str = 'gauss_newton'
     #: Full-SQP line search: 'merit' (Armijo on the l1 merit, second-order correction) or
     #: 'filter' (IPOPT's filter line search, second-order correction).

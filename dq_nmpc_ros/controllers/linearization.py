@@ -8,6 +8,9 @@ One call of :attr:`Linearization.function` evaluates, for every stage at once
 - the weighted least-squares residual ``r_k`` and its Jacobian ``J_k``, giving
   the Gauss-Newton Hessian ``J_kᵀ J_k`` and the gradient ``J_kᵀ r_k``;
 - the unit-norm constraint ``h(x_k) = |P|² - 1`` and its Jacobian ``C_k``;
+- with ``sqp_hessian: exact``, also the Lagrangian's Hessian
+  ``∇²(½|r_k|² + λ_kᵀ F(x_k, u_k))`` (output ``H_lagrangian``, H's layout; ``λ_k``
+  are the gap rows of the input ``lam_a``);
 
 and assembles them into the sparse QP in the step ``Δw`` that HPIPM's
 structure expects: rows ``[gap_0, C_0, gap_1, C_1, ..., C_N]`` with the gap rows
@@ -42,6 +45,8 @@ from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE
 INPUTS = ('w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds', 'lam_a', 'lam_x',
           'disturbance')
 OUTPUTS = ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx', 'cost', 'kkt', 'gaps', 'jac_x', 'jac_u')
+#: The extra output of ``sqp_hessian: exact``: the Lagrangian's Hessian, H's sparsity.
+LAGRANGIAN_HESSIAN = 'H_lagrangian'
 
 
 class Linearization:
@@ -95,10 +100,18 @@ class Linearization:
         residual = self._residual(ocp.stage_error(x, u, ref_d), sqrt_w, x)
         jac = ca.jacobian(residual, z)
         norm_value = ocp.unit_norm_residual(x) - 1.0
-        stage = ca.Function('stage', [x, u, x_next, ref, sqrt_w, disturbance], [
-            x_plus - x_next, ca.jacobian(x_plus, x), ca.jacobian(x_plus, u),
-            self._hessian(residual, jac, z), ca.mtimes(jac.T, residual), norm_value,
-            ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual)])
+        inputs = [x, u, x_next, ref, sqrt_w, disturbance]
+        outputs = [x_plus - x_next, ca.jacobian(x_plus, x), ca.jacobian(x_plus, u),
+                   self._hessian(residual, jac, z), ca.mtimes(jac.T, residual), norm_value,
+                   ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual)]
+        if self.hessian == 'exact':
+            # The Lagrangian of this stage: the gap row is x_plus - x_next, its multiplier
+            # lam_gap (the QP's sign convention: ∇f + Aᵀλ = 0).
+            lam_gap = ca.SX.sym('lam_gap', self.nx)
+            inputs.append(lam_gap)
+            lagrangian = 0.5 * ca.sumsqr(residual) + ca.dot(lam_gap, x_plus)
+            outputs.append(ca.densify(ca.hessian(lagrangian, z)[0]))
+        stage = ca.Function('stage', inputs, outputs)
         residual_n = self._residual(ocp.terminal_error(x, offset_free_reference(ref, disturbance)),
                                     sqrt_wn, x)
         jac_n = ca.jacobian(residual_n, x)
@@ -107,19 +120,23 @@ class Linearization:
                                        [x_plus, 0.5 * ca.sumsqr(residual), norm_value])
         self.terminal_model = ca.Function('terminal_model', [x, ref, sqrt_wn, disturbance],
                                           [0.5 * ca.sumsqr(residual_n), norm_value])
-        terminal = ca.Function('terminal', [x, ref, sqrt_wn, disturbance], [
-            self._hessian(residual_n, jac_n, x), ca.mtimes(jac_n.T, residual_n), norm_value,
-            ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual_n)])
+        outputs = [self._hessian(residual_n, jac_n, x), ca.mtimes(jac_n.T, residual_n),
+                   norm_value, ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual_n)]
+        if self.hessian == 'exact':
+            outputs.append(ca.densify(ca.hessian(0.5 * ca.sumsqr(residual_n), x)[0]))
+        terminal = ca.Function('terminal', [x, ref, sqrt_wn, disturbance], outputs)
         return stage, terminal
 
     def _hessian(self, residual, jac, variables):
-        """Gauss-Newton ``JᵀJ``, or (``sqp_hessian: exact_cost``) the cost's exact Hessian.
+        """Gauss-Newton ``JᵀJ`` (dense per stage with ``exact``), or ``exact_cost``'s Hessian.
 
-        The exact one is dense per stage (the solver convexifies each block); neither has
-        the dynamics' second-order terms.
+        ``exact_cost``'s is dense per stage (the solver convexifies each block) and has no
+        dynamics' second-order terms; ``exact`` adds the Lagrangian's as a second output.
         """
         if self.hessian == 'exact_cost':
             return ca.densify(ca.hessian(0.5 * ca.sumsqr(residual), variables)[0])
+        if self.hessian == 'exact':  # the same layout as the Lagrangian's, to swap in place
+            return ca.densify(ca.mtimes(jac.T, jac))
         return ca.mtimes(jac.T, jac)
 
     def _horizon_function(self, stage, terminal):
@@ -140,12 +157,19 @@ class Linearization:
         xs, us = z[0:nx, :], z[nx:nz, :]
         x_last = w[N * nz:]
         x_next = ca.horzcat(xs[:, 1:], x_last)
-        gaps, jac_x, jac_u, hess, grad, h, jac_h, costs = stage.map(N)(
-            xs, us, x_next, refs[:, 0:N], sqrt_w, disturbance)
-        hess_n, grad_n, h_n, jac_h_n, cost_n = terminal(x_last, refs[:, N], sqrt_wn,
-                                                        disturbance[:, N - 1])
+        multipliers = ([ca.horzcat(*[lam_a[rows.tolist()] for rows in self.gap_rows()])]
+                       if self.hessian == 'exact' else [])
+        gaps, jac_x, jac_u, hess, grad, h, jac_h, costs, *lagrangian = stage.map(N)(
+            xs, us, x_next, refs[:, 0:N], sqrt_w, disturbance, *multipliers)
+        hess_n, grad_n, h_n, jac_h_n, cost_n, *lagrangian_n = terminal(
+            x_last, refs[:, N], sqrt_wn, disturbance[:, N - 1])
 
-        hessian = ca.diagcat(*[hess[:, k * nz:(k + 1) * nz] for k in range(N)], hess_n)
+        def blocks(stage_blocks, terminal_block):
+            return ca.diagcat(*[stage_blocks[:, k * nz:(k + 1) * nz] for k in range(N)],
+                              terminal_block)
+
+        hessian = blocks(hess, hess_n)
+        extra_outputs = [blocks(lagrangian[0], lagrangian_n[0])] if lagrangian else []
         gradient = ca.vertcat(ca.vec(grad), grad_n)
 
         minus_eye = -ca.MX.eye(nx)
@@ -183,7 +207,8 @@ class Linearization:
             f'lin_{self.ocp.name}_n{N}_{self.unit_norm}_{self.hessian}',
             [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds, lam_a, lam_x, disturbance],
             [hessian, gradient, a_matrix, lba, uba, lower_w, upper_w, cost, kkt, gaps, jac_x,
-             jac_u], list(INPUTS), list(OUTPUTS))
+             jac_u, *extra_outputs], list(INPUTS),
+            list(OUTPUTS) + [LAGRANGIAN_HESSIAN] * len(extra_outputs))
 
     def _kkt(self, gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps):
         """KKT residuals (4,) at Δw = 0: see the module docstring."""

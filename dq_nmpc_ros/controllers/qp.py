@@ -63,14 +63,16 @@ class _RetriedQp:
     #: The BLASFEO build HPIPM runs on ('x64-haswell', 'generic'), or None (not HPIPM).
     blasfeo_build = None
 
-    def solve(self, out, precise=False):
+    def solve(self, out, precise=False, newton=False):
         """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution.
 
         ``precise``: use the tight twin (full SQP converges to its tolerance only on QPs
-        solved tighter than the RTI's hpipm_tol_comp).
+        solved tighter than the RTI's hpipm_tol_comp). ``newton``: the Hessian is the
+        Lagrangian's and may be indefinite; a failure is final (the SQP falls back to
+        Gauss-Newton), not retried in robust mode.
         """
         solution = self._solve(self.precise if precise and self.precise else self.primary)
-        if not solution.success and self.retry is not None:
+        if not solution.success and not newton and self.retry is not None:
             retried = self._solve(self.retry)
             retried.iterations += solution.iterations
             retried.message = f'retried in robust mode after: {solution.message}'
@@ -90,7 +92,8 @@ class SparseQp(_RetriedQp):
         self.primary = BufferedFunction(self.solver, shared)
         if plugin == 'hpipm':
             self.blasfeo_build = 'generic'  # CasADi's own HPIPM
-            self.precise = BufferedFunction(self._conic(config, config.hpipm_mode, True), shared)
+            self.precise = BufferedFunction(
+                self._conic(config, precise_mode(config.hpipm_mode), True), shared)
             if config.hpipm_mode != 'robust':
                 self.retry = BufferedFunction(self._conic(config, 'robust'), shared)
 
@@ -101,8 +104,9 @@ class SparseQp(_RetriedQp):
             options.update(linearization.structure())
             options['inf'] = config.qp_inf
             hpipm = hpipm_options(config, hpipm_mode, precise)
-            if 'tol_comp' in hpipm:  # CasADi takes HPIPM's struct field name
+            if 'tol_comp' in hpipm:  # CasADi takes HPIPM's struct field names
                 hpipm['res_m_max'] = hpipm.pop('tol_comp')
+            hpipm.pop('ric_alg', None)  # not among CasADi's options: see make_qp
             options['hpipm'] = {'mode': hpipm_mode, **hpipm}
         elif plugin == 'osqp':
             options['osqp'] = {'verbose': False, 'max_iter': 50 * config.qp_max_iter,
@@ -127,14 +131,44 @@ class SparseQp(_RetriedQp):
                           str(stats.get('return_status', stats.get('unified_return_status', ''))))
 
 
+#: DAQP with a Newton Hessian: eigenvalue floor of the condensed Hessian, relative to its
+#: largest (sqp-iterations: 1e-8 converged on more poses than 1e-4).
+NEWTON_EIGENVALUE_FLOOR = 1e-8
+
+
+def _mirrored(matrix, relative_floor):
+    """Symmetric ``matrix`` with eigenvalues ``max(|λ|, floor · λ_max)``; unchanged if PD."""
+    values, vectors = np.linalg.eigh(matrix)
+    floor = relative_floor * max(values[-1], 1e-300)
+    if values[0] >= floor:
+        return matrix
+    return (vectors * np.maximum(np.abs(values), floor)) @ vectors.T
+
+
+def precise_mode(mode):
+    """HPIPM mode of the full SQP's tight twin of a QP in ``mode``.
+
+    'speed_abs' stops on the duality measure alone, without computing the residuals, so
+    its stationarity can stall: on a sqp-iterations pose it stayed at 7e-4 for 40 SQP
+    iterations, where 'speed' (the same algorithm, residuals checked) converged in 9.
+    """
+    return 'speed' if mode == 'speed_abs' else mode
+
+
 def hpipm_options(config, mode, precise=False):
     """HPIPM options beyond the mode ``mode`` (names of HPIPM's ``d_ocp_qp_ipm_arg_set``).
 
     comp_dual_sol_eq: the fast modes skip the equality multipliers otherwise, and the KKT
-    residuals need them. mu0 and tol_comp (config.hpipm_mu0, hpipm_tol_comp) apply to the
-    fast modes; the 'robust' retry and the ``precise`` twin keep HPIPM's own values.
+    residuals need them. ric_alg 0 with ``sqp_hessian: exact``. mu0 and tol_comp
+    (config.hpipm_mu0, hpipm_tol_comp) apply to the fast modes; the 'robust' retry and the
+    ``precise`` twin keep HPIPM's own values.
     """
     options = {'iter_max': config.qp_max_iter, 'comp_dual_sol_eq': 1}
+    if config.sqp_hessian == 'exact':
+        # Classical Riccati: needs only each stage's reduced Hessian R + BᵀPB positive
+        # definite, which the Lagrangian's Hessian meets near a strict minimum; the
+        # square-root one factorizes P and each full stage block, which it does not.
+        options['ric_alg'] = 0
     if mode != 'robust' and not precise:
         options.update(mu0=config.hpipm_mu0, tol_comp=config.hpipm_tol_comp)
     return options
@@ -165,7 +199,7 @@ class DirectHpipmQp(_RetriedQp):
         soft_rates = (config.body_rate_slack_l1, config.body_rate_slack_l2)
 
         self.primary = make(config.hpipm_mode)
-        self.precise = make(config.hpipm_mode, precise=True)
+        self.precise = make(precise_mode(config.hpipm_mode), precise=True)
         self.blasfeo_build = self.primary.build.name
         if config.hpipm_mode != 'robust':
             self.retry = make('robust')
@@ -218,10 +252,14 @@ class CondensedDaqp:
         offset[N * nz:] = x_offset
         return matrix, offset
 
-    def solve(self, out, precise=False):
+    def solve(self, out, precise=False, newton=False):
         """Solve from the linearization's outputs (dict of nonzero arrays) -> QpSolution.
 
         ``precise`` is accepted for the interface; DAQP is always solved to its tolerance.
+        ``newton`` (an indefinite Hessian is possible): DAQP needs a positive definite
+        condensed Hessian, so its eigenvalues below 1e-8 of the largest are mirrored
+        (|λ|, at least that floor). Where the active bounds fix a direction, HPIPM's barrier
+        supplies that curvature; an active-set solver needs it in the Hessian.
         """
         lin = self.lin
         hessian = dense(lin.sparsity_h, out['H'])
@@ -253,8 +291,11 @@ class CondensedDaqp:
         a_c = np.vstack(rows_a) if rows_a else np.zeros((0, self.n_inputs))
         lower_c = np.concatenate(lower_a) if lower_a else np.zeros(0)
         upper_c = np.concatenate(upper_a) if upper_a else np.zeros(0)
+        h_c = 0.5 * (h_c + h_c.T)
+        if newton:
+            h_c = _mirrored(h_c, NEWTON_EIGENVALUE_FLOOR)
         try:
-            sol = self.solver(h=0.5 * (h_c + h_c.T), g=g_c, a=a_c, lba=lower_c, uba=upper_c,
+            sol = self.solver(h=h_c, g=g_c, a=a_c, lba=lower_c, uba=upper_c,
                               lbx=lbx[self.input_index], ubx=ubx[self.input_index])
         except RuntimeError as error:
             return _failed(lin, str(error).splitlines()[-1][:200])
@@ -300,6 +341,11 @@ def make_qp(linearization, config, lin_outputs):
             not isinstance(backend, DirectHpipmQp):
         LOG.warning('soft body-rate bounds need the direct HPIPM binding; %s keeps them hard',
                     type(backend).__name__)
+    if config.sqp_hessian == 'exact' and isinstance(backend, SparseQp) and \
+            config.qp_solver == 'hpipm':
+        LOG.warning("sqp_hessian 'exact' through CasADi's HPIPM interface runs the square-root "
+                    'Riccati recursion (the classical one needs the direct binding): more '
+                    'Newton steps fail and fall back to Gauss-Newton')
     return backend
 
 

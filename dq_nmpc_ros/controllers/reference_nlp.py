@@ -106,7 +106,8 @@ def solve_reference(solver, x0, refs, guess=None, tolerance=1e-9, max_iterations
 def gauss_newton_growth(solver, x0, refs, w, steps=6):
     """Median ratio ``|Δw_{k+1}| / |Δw_k|`` of full Gauss-Newton steps started at ``w`` (nw,).
 
-    The first step only sets the multipliers (they start at zero) and is not counted.
+    Gauss-Newton's whatever the solver's ``sqp_hessian``. The first step only sets the
+    multipliers (they start at zero) and is not counted.
     Leaves the solver's iterate where the steps took it; call ``initialize`` after.
     Returns NaN when a QP fails.
     """
@@ -115,7 +116,7 @@ def gauss_newton_growth(solver, x0, refs, w, steps=6):
     sizes = []
     for _ in range(steps):
         before = solver.w.copy()
-        if solver.iterate(x0, refs, SolveStats(), precise=True) is None:
+        if solver.iterate(x0, refs, SolveStats(), precise=True, gauss_newton=True) is None:
             return float('nan')
         sizes.append(float(np.max(np.abs(solver.w - before))))
     ratios = [b / a for a, b in zip(sizes[1:], sizes[2:]) if a > 0.0]

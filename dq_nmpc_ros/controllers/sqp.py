@@ -20,6 +20,19 @@ cost's exact Hessian, without the dynamics' second-order terms, with each stage
 block convexified (negative eigenvalues set to zero), as the authors' acados
 set-up does (EXTERNAL cost, GAUSS_NEWTON, convexified).
 
+``sqp_hessian: exact`` (full SQP only) first tries the Lagrangian's exact Hessian
+with the multipliers of the last QP: Newton steps, which converge where
+Gauss-Newton is repelled (its dropped terms outweigh ``JᵀJ`` at large errors).
+That Hessian is indefinite away from a minimum, so when its QP fails, its step is
+not finite, or the line search cuts it below :data:`EXACT_MIN_STEP`, the
+iteration is tried again with a Levenberg-Marquardt term
+(:data:`NEWTON_REGULARIZATIONS`), and then taken with the Gauss-Newton Hessian
+(``SolveStats.exact_steps`` counts the Newton steps taken; refused attempts' QP
+iterations and line-search evaluations count as work done). HPIPM solves these
+QPs with its classical Riccati recursion, which needs only the reduced Hessians
+positive definite; DAQP gets the condensed Hessian with its negative eigenvalues
+mirrored (:meth:`~.qp.CondensedDaqp.solve`).
+
 Statuses (:class:`SolveStats`.status) mean what they say:
 
 - ``ok``: every QP succeeded, and with a tolerance the KKT residuals are below it;
@@ -41,7 +54,8 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
-from dq_nmpc_ros.controllers.linearization import Linearization
+from dq_nmpc_ros.controllers.line_search import LineSearch
+from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN, Linearization
 from dq_nmpc_ros.controllers.qp import make_qp
 
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
@@ -53,16 +67,13 @@ STATUS_MAX_ITER = 'max_iter'
 STATUS_LINE_SEARCH_FAILED = 'line_search_failed'
 #: Statuses whose iterate came from successful QPs only (commands may use it).
 USABLE_STATUSES = (STATUS_OK, STATUS_MAX_ITER, STATUS_LINE_SEARCH_FAILED)
-#: Armijo fraction of the merit's directional derivative that a step must achieve.
-ARMIJO = 1e-4
-#: Smallest step length of the backtracking search.
-ALPHA_MIN = 2.0 ** -10
-#: The penalty exceeds the largest multiplier of a violated constraint by this factor.
-PENALTY_MARGIN = 1.1
-#: Filter line search: the margin of sufficient decrease in θ or f (IPOPT's γ_θ = γ_f).
-FILTER_GAMMA = 1e-5
-#: A step this small relative to the iterate is taken without a test (round-off decides).
-TINY_STEP = 1e-9
+#: ``sqp_hessian: exact``: a Newton step cut shorter than this is refused.
+EXACT_MIN_STEP = 0.5
+#: ``sqp_hessian: exact``: the Levenberg-Marquardt terms tried in turn on the Lagrangian's
+#: Hessian before Gauss-Newton's step is taken. 1 (the Hessian's entries are ~1e2-1e4)
+#: rescues the iterations near a solution whose Newton QP fails because active bounds leave
+#: directions of negative curvature; a larger term only slows the steps it lets through.
+NEWTON_REGULARIZATIONS = (0.0, 1.0)
 
 
 @dataclasses.dataclass
@@ -90,6 +101,8 @@ class SolveStats:
     #: Full SQP with the line search: merit evaluations and accepted second-order corrections.
     line_search_evaluations: int = 0
     second_order_corrections: int = 0
+    #: ``sqp_hessian: exact``: iterations taken with the Lagrangian's Hessian.
+    exact_steps: int = 0
 
     @property
     def kkt_max(self):
@@ -97,7 +110,7 @@ class SolveStats:
         return max(self.kkt.values()) if self.kkt else float('nan')
 
 
-class SqpSolver:
+class SqpSolver(LineSearch):
     """Gauss-Newton SQP on an :class:`~.ocp_definition.OcpDefinition`."""
 
     def __init__(self, ocp, compile_code=None):
@@ -124,6 +137,7 @@ class SqpSolver:
         self._a_rows, self._a_cols = np.asarray(rows, dtype=int), np.asarray(cols, dtype=int)
         self._a_size = self.lin.sparsity_a.size1()
         self._gap_rows = np.concatenate(self.lin.gap_rows())
+        self.step_length = 1.0  # of the last iteration's step (the line search's alpha)
 
     # --- set-up ---------------------------------------------------------------------------
     def set_weights(self, config):
@@ -134,10 +148,15 @@ class SqpSolver:
         inputs['sqrt_w'][:] = np.sqrt(np.append(ocp_weights.stage_weights(), norm_weight))
         inputs['sqrt_wn'][:] = np.sqrt(np.append(ocp_weights.terminal_weights(), norm_weight))
 
-    def initialize(self, x0, inputs=None):
-        """Guess: ``x0`` at every node, the given inputs (N, 4) or hover."""
+    def initialize(self, x0, inputs=None, states=None):
+        """Set the iterate to a guess and the multipliers to zero.
+
+        States: ``states`` (N+1, nx, this OCP's form) or ``x0`` at every node; inputs: the
+        given (N, 4) or hover.
+        """
         N = self.lin.N
-        xs = np.tile(np.asarray(x0, dtype=float), (N + 1, 1))
+        xs = (np.tile(np.asarray(x0, dtype=float), (N + 1, 1)) if states is None
+              else np.asarray(states, dtype=float).reshape(N + 1, self.lin.nx))
         us = np.tile(self.ocp.hover_input(), (N, 1)) if inputs is None else np.asarray(inputs)
         self.w = self.lin.join(xs, us)
         self.lam_a = np.zeros(self.lin.sparsity_a.size1())
@@ -188,28 +207,6 @@ class SqpSolver:
                     and not any(np.isnan(out[name]).any()
                                 for name in ('lba', 'uba', 'lbx', 'ubx')))
 
-    @staticmethod
-    def _violations(out):
-        """Per-row violations of the QP rows and of the variable bounds at the point of ``out``."""
-        rows = np.maximum(out['lba'], 0.0) + np.maximum(-out['uba'], 0.0)
-        bounds = np.maximum(out['lbx'], 0.0) + np.maximum(-out['ubx'], 0.0)
-        return rows, bounds
-
-    def _merit(self, out, penalty):
-        """l1 merit ``f + ν c`` (every constraint) and ``c``, at the point of ``out``."""
-        rows, bounds = self._violations(out)
-        violation = float(np.sum(rows) + np.sum(bounds))
-        return float(out['cost'][0]) + penalty * violation, violation
-
-    def _update_penalty(self, out, solution):
-        """Powell's rule from the multipliers of the constraints violated at the iterate."""
-        rows, bounds = self._violations(out)
-        largest = max(np.max(np.abs(solution.lam_a[rows > 0.0]), initial=0.0),
-                      np.max(np.abs(solution.lam_x[bounds > 0.0]), initial=0.0))
-        required = PENALTY_MARGIN * float(largest)
-        self._merit_penalty = max(required, 0.5 * (self._merit_penalty + required))
-        return self._merit_penalty
-
     def _convexify(self, out):
         """Exact-cost Hessian: clip each stage block's negative eigenvalues to zero, in place."""
         lin = self.lin
@@ -222,11 +219,6 @@ class SqpSolver:
             clipped = (vectors * np.maximum(values, 0.0)[:, None, :]) @ np.swapaxes(vectors, 1, 2)
             hessian[start:start + part.size] = clipped.reshape(-1)
 
-    def _constraint_product(self, out, step):
-        """``A step`` (rows of the QP) from the nonzeros of A in ``out``."""
-        return np.bincount(self._a_rows, weights=out['A'] * step[self._a_cols],
-                           minlength=self._a_size)
-
     def _prepare(self, out, damping):
         """Turn the linearization into the QP's Hessian (exact-cost option, damping)."""
         if self.config.sqp_hessian == 'exact_cost':
@@ -234,21 +226,51 @@ class SqpSolver:
         if damping > 0.0:
             out['H'][self._hessian_diagonal] += damping
 
-    def iterate(self, x0, refs, stats, damping=0.0, line_search=False, precise=False):
+    def iterate(self, x0, refs, stats, damping=0.0, line_search=False, precise=False,
+                linearized=None, gauss_newton=False):
         """One SQP iteration from the current iterate; updates ``stats`` and the iterate.
 
-        ``precise``: solve the QP to HPIPM's tight default tolerance (full SQP).
-        Returns the QP solution (None if the QP failed, or the line search found no
-        step: see ``stats.status``). On failure the iterate is unchanged.
+        ``precise``: solve the QP to HPIPM's tight default tolerance (full SQP); with
+        ``sqp_hessian: exact`` a Newton step first (module docstring), unless
+        ``gauss_newton``. ``linearized``: the
+        outputs of the last linearization if it was at this iterate, ``x0`` and ``refs``
+        (saves evaluating it again). Returns the QP solution (None if the QP failed, or the
+        line search found no step: see ``stats.status``). On failure the iterate is unchanged.
         """
-        t0 = time.perf_counter()
-        out = self._linearize(self.w, x0, refs)
-        t1 = time.perf_counter()
-        stats.linearization_ms += (t1 - t0) * 1e3
+        out = linearized
+        if out is None:
+            t0 = time.perf_counter()
+            out = self._linearize(self.w, x0, refs)
+            stats.linearization_ms += (time.perf_counter() - t0) * 1e3
         stats.kkt = self.kkt_residuals(out)
         stats.cost = float(out['cost'][0])
+        if precise and self.config.sqp_hessian == 'exact' and not gauss_newton:
+            return self._newton_step(out, x0, refs, stats, damping, line_search)
+        return self._step(out, x0, refs, stats, damping, line_search, precise, False)
+
+    def _newton_step(self, out, x0, refs, stats, damping, line_search):
+        """The Lagrangian's step, regularized in turn, else Gauss-Newton's (module docstring)."""
+        data = {name: value.copy() for name, value in out.items()}  # the line search reuses out
+        saved = (self.w, self.lam_a, self.lam_x, list(self._filter), self._merit_penalty)
+        for regularization in NEWTON_REGULARIZATIONS:
+            out['H'][:] = data[LAGRANGIAN_HESSIAN]
+            solution = self._step(out, x0, refs, stats, damping + regularization, line_search,
+                                  True, True)
+            if solution is not None and self.step_length >= EXACT_MIN_STEP:
+                stats.exact_steps += 1
+                return solution
+            self.w, self.lam_a, self.lam_x = saved[:3]
+            self._filter, self._merit_penalty = list(saved[3]), saved[4]
+            stats.sqp_iterations -= 1  # the same iteration, tried again
+            for name, value in data.items():
+                out[name][:] = value
+        return self._step(out, x0, refs, stats, damping, line_search, True, False)
+
+    def _step(self, out, x0, refs, stats, damping, line_search, precise, newton):
+        """QP step from the linearization ``out``, line search, update (see :meth:`iterate`)."""
+        t1 = time.perf_counter()
         self._prepare(out, damping)
-        solution = self.qp.solve(out, precise)
+        solution = self.qp.solve(out, precise, newton=newton)
         stats.qp_ms += (time.perf_counter() - t1) * 1e3
         stats.qp_iterations += max(solution.iterations, 0)
         stats.sqp_iterations += 1
@@ -267,6 +289,7 @@ class SqpSolver:
                 return None
             step, alpha = found
         self.w = self.w + alpha * step
+        self.step_length = alpha
         if alpha == 1.0:
             self.lam_a, self.lam_x = solution.lam_a, solution.lam_x
         else:
@@ -274,122 +297,6 @@ class SqpSolver:
             self.lam_x = (1.0 - alpha) * self.lam_x + alpha * solution.lam_x
         stats.status = STATUS_OK
         return solution
-
-    def _filter_acceptable(self, theta, f, theta0, f0, slope, alpha):
-        """IPOPT's filter test of a trial ``(θ, f)`` from the iterate's ``(θ0, f0)``.
-
-        Returns None (rejected), 'f' (an f-type step: Armijo on the cost) or 'h' (a
-        step that reduces θ or f enough; the filter grows by the iterate's corner).
-        """
-        if not (np.isfinite(theta) and np.isfinite(f)) or theta > self._theta_max:
-            return None
-        noise = 1e-12 * max(1.0, abs(f0))  # round-off of the cost itself
-        for theta_j, f_j in self._filter:
-            if theta >= theta_j and f >= f_j + noise:
-                return None
-        switching = slope < 0.0 and alpha * (-slope) ** 2.3 > theta0 ** 1.1
-        if switching and theta0 <= self._theta_min:
-            return 'f' if f <= f0 + ARMIJO * alpha * slope + noise else None
-        if theta <= (1.0 - FILTER_GAMMA) * theta0 + 1e-14 or \
-                f <= f0 - FILTER_GAMMA * theta0 + noise:
-            return 'h'
-        return None
-
-    def _filter_search(self, out, solution, x0, refs, stats):
-        """Filter line search (Wächter and Biegler): backtracking, one second-order correction."""
-        f0 = float(out['cost'][0])
-        theta0 = self._merit(out, 0.0)[1]
-        if self._theta_max is None:
-            self._theta_max = 1e4 * max(1.0, theta0)
-            self._theta_min = 1e-4 * max(1.0, theta0)
-        slope = float(out['g'] @ solution.step)
-        if np.max(np.abs(solution.step) / (1.0 + np.abs(self.w))) < TINY_STEP:
-            return solution.step, 1.0  # nothing left to decide (IPOPT's tiny-step rule)
-        saved = {name: value.copy() for name, value in out.items()}
-        alpha = 1.0
-        while alpha >= ALPHA_MIN:
-            trial = self._linearize(self.w + alpha * solution.step, x0, refs)
-            stats.line_search_evaluations += 1
-            f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
-            kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
-            step = solution.step
-            if kind is None and alpha == 1.0 and theta >= theta0:
-                corrected = self._second_order_correction(saved, trial, solution, out)
-                if corrected is not None:
-                    trial = self._linearize(self.w + corrected, x0, refs)
-                    stats.line_search_evaluations += 1
-                    f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
-                    kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
-                    if kind is not None:
-                        stats.second_order_corrections += 1
-                        step = corrected
-            if kind is not None:
-                if kind == 'h':
-                    self._filter.append(((1.0 - FILTER_GAMMA) * theta0,
-                                         f0 - FILTER_GAMMA * theta0))
-                return step, alpha
-            alpha *= 0.5
-        return None
-
-    def _line_search(self, out, solution, x0, refs, stats):
-        if self.config.sqp_globalization == 'filter':
-            return self._filter_search(out, solution, x0, refs, stats)
-        return self._merit_search(out, solution, x0, refs, stats)
-
-    def _merit_search(self, out, solution, x0, refs, stats):
-        """Armijo backtracking on the l1 merit with one second-order correction.
-
-        ``out`` holds the QP data at the iterate. Returns ``(step, alpha)`` to take, or
-        None when no step length down to :data:`ALPHA_MIN` passes.
-        """
-        penalty = self._update_penalty(out, solution)
-        merit0, violation0 = self._merit(out, penalty)
-        slope = float(out['g'] @ solution.step) - penalty * violation0
-        slack = 1e-12 * max(1.0, abs(merit0))  # round-off of the merit itself
-        if not np.isfinite(merit0):
-            return None
-        if slope > -slack:  # a negligible (or non-descent) step: nothing left to gain
-            return (solution.step, 1.0) if slope <= slack else None
-        saved = {name: value.copy() for name, value in out.items()}
-        trial = self._linearize(self.w + solution.step, x0, refs)
-        stats.line_search_evaluations += 1
-        if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
-            return solution.step, 1.0
-        corrected = self._second_order_correction(saved, trial, solution, out)
-        if corrected is not None:
-            trial = self._linearize(self.w + corrected, x0, refs)
-            stats.line_search_evaluations += 1
-            if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
-                stats.second_order_corrections += 1
-                return corrected, 1.0
-        alpha = 0.5
-        while alpha >= ALPHA_MIN:
-            trial = self._linearize(self.w + alpha * solution.step, x0, refs)
-            stats.line_search_evaluations += 1
-            if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * alpha * slope + slack:
-                return solution.step, alpha
-            alpha *= 0.5
-        return None
-
-    def _second_order_correction(self, saved, trial, solution, out):
-        """The QP at the iterate with its rows shifted to their values at the trial point.
-
-        Solves ``A d = c(w + Δw) - A Δw`` style rows (bounds, linear, stay) and returns
-        the corrected step, or None if that QP failed. Leaves ``out`` holding the
-        iterate's data with the shifted rows.
-        """
-        shift = self._constraint_product(saved, solution.step)
-        lba = trial['lba'] + shift
-        uba = trial['uba'] + shift
-        for name, value in saved.items():
-            out[name][:] = value
-        out['lba'][:] = lba
-        out['uba'][:] = uba
-        out['gaps'][:] = -lba[self._gap_rows]
-        corrected = self.qp.solve(out, precise=True)
-        if not corrected.success:
-            return None
-        return corrected.step
 
     # --- solves ---------------------------------------------------------------------------
     def solve(self, x0, refs, max_iterations=1, tolerance=None, line_search=None):
@@ -414,8 +321,9 @@ class SqpSolver:
         successes = 0
         self._merit_penalty = 0.0  # Powell's rule starts from the first QP's multipliers
         self._filter, self._theta_max, self._theta_min = [], None, None
+        linearized = None
         for _ in range(max_iterations):
-            solution = self.iterate(x0, refs, stats, damping, line_search, full_sqp)
+            solution = self.iterate(x0, refs, stats, damping, line_search, full_sqp, linearized)
             if solution is not None and not np.all(np.isfinite(self.w)):
                 stats.status = STATUS_NONFINITE
                 solution = None
@@ -429,16 +337,16 @@ class SqpSolver:
                 break
             successes += 1
             saved = (self.w.copy(), self.lam_a, self.lam_x)
-            if tolerance is not None and self._converged(x0, refs, stats, tolerance):
-                break
+            if tolerance is not None:
+                t0 = time.perf_counter()
+                linearized = self._linearize(self.w, x0, refs)  # at the new iterate
+                stats.linearization_ms += (time.perf_counter() - t0) * 1e3
+                stats.kkt = self.kkt_residuals(linearized)
+                stats.cost = float(linearized['cost'][0])
+                if stats.kkt_max < tolerance:
+                    break
         else:
             if tolerance is not None:
                 stats.status = STATUS_MAX_ITER
         stats.step_ms = (time.perf_counter() - start) * 1e3
         return stats
-
-    def _converged(self, x0, refs, stats, tolerance):
-        out = self._linearize(self.w, x0, refs)
-        stats.kkt = self.kkt_residuals(out)
-        stats.cost = float(out['cost'][0])
-        return stats.kkt_max < tolerance

@@ -10,12 +10,14 @@ mode (thrust and torque applied directly, the model's own input), for
 Solver schedule, ``--schedule`` (the paper ran acados SQP; full SQP at every step
 does not fit 600 trials in 10 minutes on 2 cores):
 
-- ``experiment`` (default): at the first step a full Gauss-Newton SQP from the
-  hover guess at the initial state (``SqpSolver.solve`` with the line search;
-  ``--no-line-search`` takes full steps as acados' default SQP does; KKT
-  tolerance :data:`SQP_TOLERANCE`, at most :data:`SQP_MAX_ITERATIONS`
-  iterations), then one RTI step per control step (the controller's large-error
-  SQP switch is turned off so that the rest of the run is pure RTI);
+- ``experiment`` (default): at the first step a full SQP (``SqpSolver.solve`` with
+  the line search; ``--no-line-search`` takes full steps as acados' default SQP
+  does; KKT tolerance :data:`SQP_TOLERANCE`, at most :data:`SQP_MAX_ITERATIONS`
+  iterations) with the Hessian ``--sqp-hessian`` (default ``exact``: Newton
+  steps, Gauss-Newton where they are refused) from the guess ``--initial-guess``
+  (default ``interpolated``, see :func:`start_from`), then one RTI step per
+  control step (Gauss-Newton; the controller's large-error SQP switch is turned
+  off so that the rest of the run is pure RTI);
 - ``controller``: the controller exactly as configured by default
   (``NmpcController.step`` from a reset controller: ``recovery_sqp_iterations``
   SQP iterations at the first step and whenever the pose error is large, RTI
@@ -35,7 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from dq_nmpc_ros.algebra import quat_exp
-from dq_nmpc_ros.controllers.ocp import hover_reference
+from dq_nmpc_ros.controllers.config import SQP_HESSIANS
+from dq_nmpc_ros.controllers.ocp import hover_reference, interpolated_states
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.simulation.metrics import orientation_errors
 
@@ -70,6 +73,11 @@ def add_arguments(parser):
                         help='backtracking line search in the first (full) SQP solve (default '
                              'on; --no-line-search: full Gauss-Newton steps, as acados\' default '
                              'SQP, which oscillate from large errors)')
+    parser.add_argument('--sqp-hessian', choices=SQP_HESSIANS, default='exact',
+                        help="the experiment schedule's full SQP: Hessian (default exact)")
+    parser.add_argument('--initial-guess', choices=GUESSES, default='interpolated',
+                        help="the experiment schedule's full SQP: initial guess (default "
+                             'interpolated)')
     parser.add_argument('--schedule', choices=tuple(SCHEDULES), default='experiment',
                         help='experiment: one full SQP, then pure RTI (default); controller: '
                              "the controller's own schedule")
@@ -96,32 +104,55 @@ def random_pose(rng, low=POSITION_LOW_M, high=POSITION_HIGH_M, angle_range=(0.0,
     return position, quat_exp(axis * angle), angle
 
 
-def full_sqp(controller, x_ne, refs, max_iterations=SQP_MAX_ITERATIONS,
-             tolerance=SQP_TOLERANCE, line_search=False):
-    """One full SQP solve of ``controller``'s OCP from a hover guess at ``x_ne`` (13,).
+#: Initial guesses of :func:`start_from`.
+GUESSES = ('hover', 'interpolated')
 
-    ``refs`` (N+1, 17). Leaves the solution as the controller's warm start and
-    returns its SolveStats (``sqp_iterations`` = iterations run).
+
+def start_from(controller, x_ne, refs, guess='hover'):
+    """Reset ``controller`` and set its SQP's initial guess for a solve from ``x_ne`` (13,).
+
+    ``refs`` (N+1, 17). ``guess``: 'hover' (``x_ne`` at every node, hover inputs) or
+    'interpolated' (:func:`~dq_nmpc_ros.controllers.ocp.interpolated_states` to the last
+    reference over the horizon, hover inputs). Returns the initial state in the OCP's form.
+    Raises ValueError for another ``guess``.
     """
-    x0 = np.asarray(controller.ocp.from_ne_state(np.asarray(x_ne, dtype=float)),
-                    dtype=float).reshape(-1)
+    if guess not in GUESSES:
+        raise ValueError(f'guess must be one of {GUESSES}, got {guess!r}')
+    ocp = controller.ocp
+    x0 = np.asarray(ocp.from_ne_state(np.asarray(x_ne, dtype=float)), dtype=float).reshape(-1)
+    states = None
+    if guess == 'interpolated':
+        path = interpolated_states(x_ne, refs[-1], ocp.config.horizon_s, controller.N + 1)
+        states = [np.asarray(ocp.from_ne_state(x), dtype=float).reshape(-1) for x in path]
     controller.reset()
-    controller.solver.initialize(x0)
+    controller.solver.initialize(x0, states=states)
+    return x0
+
+
+def full_sqp(controller, x_ne, refs, max_iterations=SQP_MAX_ITERATIONS,
+             tolerance=SQP_TOLERANCE, line_search=False, guess='hover'):
+    """One full SQP solve of ``controller``'s OCP from ``x_ne`` (13,), guess :func:`start_from`.
+
+    ``refs`` (N+1, 17). Leaves the solution as the controller's warm start and returns its
+    SolveStats (``sqp_iterations`` = iterations run).
+    """
+    x0 = start_from(controller, x_ne, refs, guess)
     return controller.solver.solve(x0, refs.T, max_iterations=max_iterations,
                                    tolerance=tolerance, line_search=line_search)
 
 
-def regulation_config(controller_type):
+def regulation_config(controller_type, sqp_hessian='exact'):
     """Default config with the large-error SQP switch off (pure RTI after the first step)."""
     return common.controller_config(controller_type, start_sqp_position_m=1.0e6,
-                                    start_sqp_angle_rad=10.0)
+                                    start_sqp_angle_rad=10.0, sqp_hessian=sqp_hessian)
 
 
 def _trial(task):
     """Worker: one regulation flight (top level, for the process pool)."""
     from dq_nmpc_ros.simulation.plant import Plant
     schedule = task.get('schedule', 'experiment')
-    config = (regulation_config(task['controller']) if schedule == 'experiment'
+    config = (regulation_config(task['controller'], task['sqp_hessian'])
+              if schedule == 'experiment'
               else common.controller_config(task['controller']))
     controller = common.get_controller(config)
     v = common.vehicle()
@@ -132,7 +163,8 @@ def _trial(task):
     plant.reset(x)
     initial = None
     if schedule == 'experiment':
-        initial = full_sqp(controller, x, refs, line_search=task['line_search'])
+        initial = full_sqp(controller, x, refs, line_search=task['line_search'],
+                           guess=task['initial_guess'])
     else:
         controller.reset()
     period = 1.0 / task['control_rate_hz']
@@ -194,7 +226,8 @@ def make_tasks(args):
     return [{'controller': c, 'index': i, 'position': p, 'rotation': r, 'angle': a,
              'duration_s': args.duration, 'control_rate_hz': args.control_rate_hz,
              'input_mode': args.input_mode, 'seed': args.seed + i,
-             'line_search': args.line_search, 'schedule': args.schedule}
+             'line_search': args.line_search, 'schedule': args.schedule,
+             'sqp_hessian': args.sqp_hessian, 'initial_guess': args.initial_guess}
             for c in args.controllers for i, (p, r, a) in enumerate(poses)]
 
 
@@ -240,7 +273,8 @@ def run(args):
                      'control_rate_hz': args.control_rate_hz, 'input_mode': args.input_mode,
                      'seed': args.seed, 'sqp_tolerance': SQP_TOLERANCE,
                      'sqp_max_iterations': SQP_MAX_ITERATIONS,
-                     'line_search': args.line_search,
+                     'line_search': args.line_search, 'sqp_hessian': args.sqp_hessian,
+                     'initial_guess': args.initial_guess,
                      'position_tolerance_m': POSITION_TOLERANCE_M,
                      'angle_tolerance_rad': ANGLE_TOLERANCE_RAD, 'hold_s': HOLD_S,
                      'schedule': SCHEDULES[args.schedule], 'schedule_name': args.schedule},

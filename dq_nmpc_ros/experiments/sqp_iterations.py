@@ -24,10 +24,11 @@ Gauss-Newton SQP).
 import argparse
 import numpy as np
 
+from dq_nmpc_ros.controllers.config import SQP_HESSIANS
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.controllers.reference_nlp import gauss_newton_growth, solve_reference
 from dq_nmpc_ros.experiments import common
-from dq_nmpc_ros.experiments.regulation import full_sqp, random_pose
+from dq_nmpc_ros.experiments.regulation import GUESSES, full_sqp, random_pose, start_from
 
 NAME = 'sqp-iterations'
 HELP = 'full-SQP iterations to convergence on random large-error poses (Fig. SQP)'
@@ -45,6 +46,12 @@ def add_arguments(parser):
     parser.add_argument('--line-search', action=argparse.BooleanOptionalAction, default=True,
                         help='backtracking line search (default on; --no-line-search: full '
                              'Gauss-Newton steps, as acados\' default SQP)')
+    parser.add_argument('--hessian', choices=SQP_HESSIANS, default='exact',
+                        help="QP Hessian (default exact: the Lagrangian's, Gauss-Newton where "
+                             'its step is refused; see controllers/sqp.py)')
+    parser.add_argument('--initial-guess', choices=GUESSES, default='interpolated',
+                        help='initial guess (default interpolated: a constant-twist path to '
+                             'the target over the horizon; hover: the initial state held)')
     parser.add_argument('--reference', action=argparse.BooleanOptionalAction, default=True,
                         help='also solve each pose with IPOPT, exact Hessian (default on)')
     common.add_common_arguments(parser)
@@ -52,7 +59,8 @@ def add_arguments(parser):
 
 def _setup(task):
     """The controller of ``task``, its references and its initial state in the OCP's form."""
-    config = common.controller_config(task['controller'], qp_solver=task['qp_solver'])
+    config = common.controller_config(task['controller'], qp_solver=task['qp_solver'],
+                                      sqp_hessian=task['hessian'])
     controller = common.get_controller(config)
     v = common.vehicle()
     refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
@@ -64,9 +72,7 @@ def _setup(task):
 def _reference(task):
     """Worker: IPOPT on one pose's NLP, and Gauss-Newton's growth at its solution."""
     controller, refs, x = _setup(task)
-    x0 = np.asarray(controller.ocp.from_ne_state(x), dtype=float).reshape(-1)
-    controller.reset()
-    controller.solver.initialize(x0)  # the same hover guess as the SQP's
+    x0 = start_from(controller, x, refs, task['guess'])  # the SQP's guess
     solution = solve_reference(controller.solver, x0, refs)
     growth = (gauss_newton_growth(controller.solver, x0, refs, solution.w)
               if solution.success else float('nan'))
@@ -82,14 +88,15 @@ def _solve(task):
     controller, refs, x = _setup(task)
     try:
         stats = full_sqp(controller, x, refs, max_iterations=task['max_iterations'],
-                         tolerance=task['tolerance'], line_search=task['line_search'])
+                         tolerance=task['tolerance'], line_search=task['line_search'],
+                         guess=task['guess'])
     except Exception as error:  # noqa: BLE001 - a broken solver path is a result, not a crash
         return {'controller': task['controller'], 'qp_solver': task['qp_solver'],
                 'index': task['index'], 'iterations': 0,
                 'status': f'exception: {type(error).__name__}: {error}'[:160],
                 'converged': False, 'iterations_capped': task['max_iterations'], 'kkt': {},
                 'solve_ms': float('nan'), 'second_order_corrections': 0,
-                'line_search_evaluations': 0}
+                'line_search_evaluations': 0, 'exact_steps': 0}
     converged = stats.status == 'ok'
     return {'controller': task['controller'], 'qp_solver': task['qp_solver'],
             'index': task['index'], 'iterations': stats.sqp_iterations, 'status': stats.status,
@@ -97,7 +104,8 @@ def _solve(task):
             'iterations_capped': stats.sqp_iterations if converged else task['max_iterations'],
             'kkt': dict(stats.kkt), 'cost': stats.cost, 'solve_ms': stats.step_ms,
             'second_order_corrections': stats.second_order_corrections,
-            'line_search_evaluations': stats.line_search_evaluations}
+            'line_search_evaluations': stats.line_search_evaluations,
+            'exact_steps': stats.exact_steps}
 
 
 def run(args):
@@ -107,7 +115,8 @@ def run(args):
                          min_distance_m=args.min_distance) for _ in range(args.poses)]
     tasks = [{'controller': c, 'qp_solver': q, 'index': i, 'position': p, 'rotation': r,
               'max_iterations': args.max_iterations, 'tolerance': args.tolerance,
-              'line_search': args.line_search}
+              'line_search': args.line_search, 'hessian': args.hessian,
+              'guess': args.initial_guess}
              for c in common.CONTROLLERS for q in args.qp_solvers
              for i, (p, r, _) in enumerate(poses)]
     solves = common.run_trials(_solve, tasks, args.jobs, label=NAME)
@@ -133,6 +142,7 @@ def run(args):
                 'iterations': [s['iterations'] for s in mine],
                 'final_cost': [s['cost'] for s in mine],
                 'second_order_corrections': sum(s['second_order_corrections'] for s in mine),
+                'exact_steps': sum(s['exact_steps'] for s in mine),
                 'solve_ms': common.summary([s['solve_ms'] for s in mine])}
         if references:
             result[c]['reference'] = _reference_summary(
@@ -144,7 +154,7 @@ def run(args):
         'tolerance': args.tolerance, 'line_search': args.line_search,
         'reference': 'IPOPT, exact Hessian' if args.reference else None,
         'globalization': common.controller_config('dq').sqp_globalization,
-        'hessian': common.controller_config('dq').sqp_hessian,
+        'hessian': args.hessian, 'initial_guess': args.initial_guess,
         'seed': args.seed, 'initial_distance_m': [float(np.linalg.norm(p)) for p, _, _ in poses],
         'initial_angle_rad': [a for _, _, a in poses]}
     return result

@@ -1,0 +1,168 @@
+"""The full SQP's globalization: a filter or an l1-merit line search, one second-order correction.
+
+:class:`LineSearch` is a mixin of :class:`~.sqp.SqpSolver` (it uses the solver's
+``w``, ``qp``, ``config``, ``_linearize`` and its line-search state ``_filter``,
+``_theta_max``, ``_theta_min``, ``_merit_penalty``). See the module docstring of
+:mod:`~.sqp` for what the searches do; each returns ``(step, alpha)`` to take, or None
+when no step length down to :data:`ALPHA_MIN` passes.
+"""
+
+import numpy as np
+
+#: Armijo fraction of the merit's directional derivative that a step must achieve.
+ARMIJO = 1e-4
+#: Smallest step length of the backtracking search.
+ALPHA_MIN = 2.0 ** -10
+#: The penalty exceeds the largest multiplier of a violated constraint by this factor.
+PENALTY_MARGIN = 1.1
+#: Filter line search: the margin of sufficient decrease in θ or f (IPOPT's γ_θ = γ_f).
+FILTER_GAMMA = 1e-5
+#: A step this small relative to the iterate is taken without a test (round-off decides).
+TINY_STEP = 1e-9
+
+
+class LineSearch:
+    """Line searches over the QP step of an SQP iteration (mixin of SqpSolver)."""
+
+    @staticmethod
+    def _violations(out):
+        """Per-row violations of the QP rows and of the variable bounds at the point of ``out``."""
+        rows = np.maximum(out['lba'], 0.0) + np.maximum(-out['uba'], 0.0)
+        bounds = np.maximum(out['lbx'], 0.0) + np.maximum(-out['ubx'], 0.0)
+        return rows, bounds
+
+    def _merit(self, out, penalty):
+        """l1 merit ``f + ν c`` (every constraint) and ``c``, at the point of ``out``."""
+        rows, bounds = self._violations(out)
+        violation = float(np.sum(rows) + np.sum(bounds))
+        return float(out['cost'][0]) + penalty * violation, violation
+
+    def _update_penalty(self, out, solution):
+        """Powell's rule from the multipliers of the constraints violated at the iterate."""
+        rows, bounds = self._violations(out)
+        largest = max(np.max(np.abs(solution.lam_a[rows > 0.0]), initial=0.0),
+                      np.max(np.abs(solution.lam_x[bounds > 0.0]), initial=0.0))
+        required = PENALTY_MARGIN * float(largest)
+        self._merit_penalty = max(required, 0.5 * (self._merit_penalty + required))
+        return self._merit_penalty
+
+    def _constraint_product(self, out, step):
+        """``A step`` (rows of the QP) from the nonzeros of A in ``out``."""
+        return np.bincount(self._a_rows, weights=out['A'] * step[self._a_cols],
+                           minlength=self._a_size)
+
+    def _filter_acceptable(self, theta, f, theta0, f0, slope, alpha):
+        """IPOPT's filter test of a trial ``(θ, f)`` from the iterate's ``(θ0, f0)``.
+
+        Returns None (rejected), 'f' (an f-type step: Armijo on the cost) or 'h' (a
+        step that reduces θ or f enough; the filter grows by the iterate's corner).
+        """
+        if not (np.isfinite(theta) and np.isfinite(f)) or theta > self._theta_max:
+            return None
+        noise = 1e-12 * max(1.0, abs(f0))  # round-off of the cost itself
+        for theta_j, f_j in self._filter:
+            if theta >= theta_j and f >= f_j + noise:
+                return None
+        switching = slope < 0.0 and alpha * (-slope) ** 2.3 > theta0 ** 1.1
+        if switching and theta0 <= self._theta_min:
+            return 'f' if f <= f0 + ARMIJO * alpha * slope + noise else None
+        if theta <= (1.0 - FILTER_GAMMA) * theta0 + 1e-14 or \
+                f <= f0 - FILTER_GAMMA * theta0 + noise:
+            return 'h'
+        return None
+
+    def _filter_search(self, out, solution, x0, refs, stats):
+        """Filter line search (Wächter and Biegler): backtracking, one second-order correction."""
+        f0 = float(out['cost'][0])
+        theta0 = self._merit(out, 0.0)[1]
+        if self._theta_max is None:
+            self._theta_max = 1e4 * max(1.0, theta0)
+            self._theta_min = 1e-4 * max(1.0, theta0)
+        slope = float(out['g'] @ solution.step)
+        if np.max(np.abs(solution.step) / (1.0 + np.abs(self.w))) < TINY_STEP:
+            return solution.step, 1.0  # nothing left to decide (IPOPT's tiny-step rule)
+        saved = {name: value.copy() for name, value in out.items()}
+        alpha = 1.0
+        while alpha >= ALPHA_MIN:
+            trial = self._linearize(self.w + alpha * solution.step, x0, refs)
+            stats.line_search_evaluations += 1
+            f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
+            kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
+            step = solution.step
+            if kind is None and alpha == 1.0 and theta >= theta0:
+                corrected = self._second_order_correction(saved, trial, solution, out)
+                if corrected is not None:
+                    trial = self._linearize(self.w + corrected, x0, refs)
+                    stats.line_search_evaluations += 1
+                    f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
+                    kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
+                    if kind is not None:
+                        stats.second_order_corrections += 1
+                        step = corrected
+            if kind is not None:
+                if kind == 'h':
+                    self._filter.append(((1.0 - FILTER_GAMMA) * theta0,
+                                         f0 - FILTER_GAMMA * theta0))
+                return step, alpha
+            alpha *= 0.5
+        return None
+
+    def _line_search(self, out, solution, x0, refs, stats):
+        if self.config.sqp_globalization == 'filter':
+            return self._filter_search(out, solution, x0, refs, stats)
+        return self._merit_search(out, solution, x0, refs, stats)
+
+    def _merit_search(self, out, solution, x0, refs, stats):
+        """Armijo backtracking on the l1 merit with one second-order correction.
+
+        ``out`` holds the QP data at the iterate. Returns ``(step, alpha)`` to take, or
+        None when no step length down to :data:`ALPHA_MIN` passes.
+        """
+        penalty = self._update_penalty(out, solution)
+        merit0, violation0 = self._merit(out, penalty)
+        slope = float(out['g'] @ solution.step) - penalty * violation0
+        slack = 1e-12 * max(1.0, abs(merit0))  # round-off of the merit itself
+        if not np.isfinite(merit0):
+            return None
+        if slope > -slack:  # a negligible (or non-descent) step: nothing left to gain
+            return (solution.step, 1.0) if slope <= slack else None
+        saved = {name: value.copy() for name, value in out.items()}
+        trial = self._linearize(self.w + solution.step, x0, refs)
+        stats.line_search_evaluations += 1
+        if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
+            return solution.step, 1.0
+        corrected = self._second_order_correction(saved, trial, solution, out)
+        if corrected is not None:
+            trial = self._linearize(self.w + corrected, x0, refs)
+            stats.line_search_evaluations += 1
+            if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
+                stats.second_order_corrections += 1
+                return corrected, 1.0
+        alpha = 0.5
+        while alpha >= ALPHA_MIN:
+            trial = self._linearize(self.w + alpha * solution.step, x0, refs)
+            stats.line_search_evaluations += 1
+            if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * alpha * slope + slack:
+                return solution.step, alpha
+            alpha *= 0.5
+        return None
+
+    def _second_order_correction(self, saved, trial, solution, out):
+        """The QP at the iterate with its rows shifted to their values at the trial point.
+
+        Solves ``A d = c(w + Δw) - A Δw`` style rows (bounds, linear, stay) and returns
+        the corrected step, or None if that QP failed. Leaves ``out`` holding the
+        iterate's data with the shifted rows.
+        """
+        shift = self._constraint_product(saved, solution.step)
+        lba = trial['lba'] + shift
+        uba = trial['uba'] + shift
+        for name, value in saved.items():
+            out[name][:] = value
+        out['lba'][:] = lba
+        out['uba'][:] = uba
+        out['gaps'][:] = -lba[self._gap_rows]
+        corrected = self.qp.solve(out, precise=True)
+        if not corrected.success:
+            return None
+        return corrected.step

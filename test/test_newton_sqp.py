@@ -1,0 +1,188 @@
+"""The full SQP with the Lagrangian's exact Hessian (``sqp_hessian: exact``) and its parts.
+
+- the Lagrangian Hessian the linearization returns is the NLP's, checked against CasADi's
+  Hessian of the Lagrangian built independently from the solver's stage model;
+- from a large error where Gauss-Newton's optimum repels it, the Newton SQP converges
+  to IPOPT's solution (same NLP, same guess);
+- the tight QP twin checks its residuals (a 'speed_abs' twin stalls the SQP);
+- the interpolated initial guess and the DAQP convexification.
+
+Tolerances: different algorithms on one NLP agree to their convergence tolerances.
+"""
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from dq_nmpc_ros.algebra import quat_exp, quat_multiply
+from dq_nmpc_ros.algebra.quaternion import quat_log, rotation_between
+from dq_nmpc_ros.controllers import qp as qp_module
+from dq_nmpc_ros.controllers.config import ControllerConfig
+from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
+from dq_nmpc_ros.controllers.ocp import hover_reference, interpolated_states, make_ocp
+from dq_nmpc_ros.controllers.reference_nlp import gauss_newton_growth, solve_reference
+from dq_nmpc_ros.controllers.sqp import SqpSolver
+from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments.regulation import full_sqp, random_pose, start_from
+from dq_nmpc_ros.vehicles import VehicleConfig
+
+VEHICLE = VehicleConfig()
+N = ControllerConfig().horizon_steps
+
+
+def _pose(index):
+    """Pose ``index`` of sqp-iterations' default draw (seed 0, >= 3 m, >= 120°)."""
+    rng = np.random.default_rng(0)
+    poses = [random_pose(rng, angle_range=(np.radians(120.0), np.pi), min_distance_m=3.0)
+             for _ in range(index + 1)]
+    position, rotation, _ = poses[index]
+    return np.concatenate([position, np.zeros(3), rotation, np.zeros(3)])
+
+
+def _controller(controller_type, **overrides):
+    config = common.controller_config(controller_type, **{'sqp_hessian': 'exact', **overrides})
+    controller = common.get_controller(config)
+    v = common.vehicle()
+    refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
+                           count=controller.N + 1)
+    return controller, refs
+
+
+@pytest.mark.parametrize('controller_type', ['dq', 'baseline'])
+def test_lagrangian_hessian_is_the_nlps(controller_type):
+    """H_lagrangian = ∇²(cost + λᵀ gaps) at a random point, from CasADi independently."""
+    solver = SqpSolver(make_ocp(ControllerConfig(controller_type=controller_type,
+                                                 sqp_hessian='exact'), VEHICLE))
+    lin = solver.lin
+    rng = np.random.default_rng(3)
+    x_ne = _pose(0)
+    x0 = np.asarray(solver.ocp.from_ne_state(x_ne), dtype=float).reshape(-1)
+    refs = hover_reference(np.zeros(3), count=N + 1)
+    solver.initialize(x0)
+    solver.w = solver.w + 0.05 * rng.standard_normal(lin.nw)
+    solver.lam_a = 10.0 * rng.standard_normal(solver.lam_a.size)
+    out = solver._linearize(solver.w, x0, refs.T)
+    ours = ca.DM(lin.sparsity_h, out[LAGRANGIAN_HESSIAN]).full()
+
+    # The NLP's Lagrangian from the stage model (dynamics and cost without derivatives).
+    w = ca.SX.sym('w', lin.nw)
+    inputs = solver.lin_call.inputs
+    sqrt_w, sqrt_wn = ca.DM(inputs['sqrt_w']), ca.DM(inputs['sqrt_wn'])
+    zero_disturbance = ca.DM.zeros(inputs['disturbance'].size // N)
+    lagrangian = 0
+    for k, rows in enumerate(lin.gap_rows()):
+        z = w[k * lin.nz:(k + 1) * lin.nz]
+        x_next = w[(k + 1) * lin.nz:(k + 1) * lin.nz + lin.nx]
+        x_plus, cost, _ = lin.stage_model(z[:lin.nx], z[lin.nx:], ca.DM(refs[k]), sqrt_w,
+                                          zero_disturbance)
+        lagrangian += cost + ca.dot(ca.DM(solver.lam_a[rows]), x_plus - x_next)
+    terminal_cost, _ = lin.terminal_model(w[N * lin.nz:], ca.DM(refs[N]), sqrt_wn,
+                                          zero_disturbance)
+    lagrangian += terminal_cost
+    theirs = ca.Function('h', [w], [ca.hessian(lagrangian, w)[0]])(solver.w).full()
+    scale = np.max(np.abs(theirs))
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-9 * scale)
+    # And it is not Gauss-Newton's: the multipliers' curvature is in it.
+    gauss_newton = ca.DM(lin.sparsity_h, out['H']).full()
+    assert np.max(np.abs(ours - gauss_newton)) > 1e-3 * scale
+
+
+@pytest.mark.parametrize('controller_type', ['dq', 'baseline'])
+def test_newton_converges_where_gauss_newton_is_repelled(controller_type):
+    """sqp-iterations' pose 0: IPOPT's optimum repels Gauss-Newton; Newton reaches it."""
+    x_ne = _pose(0)
+    controller, refs = _controller(controller_type)
+    stats = full_sqp(controller, x_ne, refs, max_iterations=50, tolerance=1e-8,
+                     line_search=True, guess='interpolated')
+    assert stats.status == 'ok', (stats.status, stats.kkt, stats.sqp_iterations)
+    assert stats.exact_steps >= 3 and stats.kkt_max < 1e-8
+    newton_w = controller.solver.w.copy()
+    x0 = start_from(controller, x_ne, refs, 'interpolated')
+    reference = solve_reference(controller.solver, x0, refs)
+    assert reference.success
+    assert abs(stats.cost - reference.cost) <= 1e-6 * reference.cost, (stats.cost,
+                                                                         reference.cost)
+    assert np.max(np.abs(newton_w - reference.w)) < 1e-3
+    assert gauss_newton_growth(controller.solver, x0, refs, reference.w) > 1.0
+    gauss_newton, _ = _controller(controller_type, sqp_hessian='gauss_newton')
+    plain = full_sqp(gauss_newton, x_ne, refs, max_iterations=50, tolerance=1e-8,
+                     line_search=True, guess='interpolated')
+    assert plain.status != 'ok' and plain.exact_steps == 0
+
+
+def test_tight_qp_twin_checks_its_residuals(monkeypatch):
+    """A 'speed_abs' twin stops on the duality measure and stalls the SQP; 'speed' does not."""
+    assert qp_module.precise_mode('speed_abs') == 'speed'
+    assert qp_module.precise_mode('robust') == 'robust'
+    x_ne = _pose(12)  # its stationarity stalled at 7e-4 with the 'speed_abs' twin
+    controller, refs = _controller('baseline')
+    stats = full_sqp(controller, x_ne, refs, max_iterations=30, tolerance=1e-4,
+                     line_search=True, guess='interpolated')
+    assert stats.status == 'ok' and stats.sqp_iterations <= 15, stats.sqp_iterations
+    monkeypatch.setattr(qp_module, 'precise_mode', lambda mode: mode)
+    stalled, _ = _controller('baseline', hpipm_mu0=99.0)  # a new QP twin (not the cache's)
+    stats = full_sqp(stalled, x_ne, refs, max_iterations=30, tolerance=1e-4,
+                     line_search=True, guess='interpolated')
+    assert stats.status == 'max_iter', stats.status
+
+
+_unit = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(np.array).filter(
+    lambda v: 0.1 < np.linalg.norm(v))
+
+
+@given(position=st.lists(st.floats(-5.0, 5.0), min_size=3, max_size=3),
+       axis=_unit, angle=st.floats(0.0, 3.1), target_axis=_unit,
+       target_angle=st.floats(0.0, 3.1), count=st.integers(2, 30))
+def test_interpolated_states_follow_a_constant_twist(position, axis, angle, target_axis,
+                                                      target_angle, count):
+    rotation = quat_exp(axis / np.linalg.norm(axis) * angle)
+    x_ne = np.concatenate([position, [0.1, 0.2, 0.3], rotation, [0.3, -0.2, 0.1]])
+    target = quat_exp(target_axis / np.linalg.norm(target_axis) * target_angle)
+    reference = np.concatenate([[1.0, 2.0, 3.0], np.zeros(3), target, np.zeros(3),
+                                [9.81], np.zeros(3)])
+    states = interpolated_states(x_ne, reference, 1.5, count)
+    assert states.shape == (count, 13)
+    np.testing.assert_array_equal(states[0], x_ne)
+    np.testing.assert_allclose(states[-1, 0:3], reference[0:3], atol=1e-12)
+    assert abs(abs(np.dot(states[-1, 6:10], target)) - 1.0) < 1e-9  # the same rotation
+    np.testing.assert_allclose(states[-1, 3:6], 0.0)
+    np.testing.assert_allclose(np.linalg.norm(states[:, 6:10], axis=1), 1.0, atol=1e-12)
+    dt = 1.5 / (count - 1)
+    for k in range(1, count - 1):
+        np.testing.assert_allclose(states[k + 1, 0:3] - states[k, 0:3], states[k, 3:6] * dt,
+                                   atol=1e-9)
+        step = np.asarray(rotation_between(states[k, 6:10], states[k + 1, 6:10]))
+        np.testing.assert_allclose(step, states[k, 10:13] * dt, atol=1e-9)
+    # The body rate is the short-way rotation from the start to the target.
+    phi = np.asarray(quat_log(quat_multiply(np.array([1.0, 0, 0, 0]), target)))
+    if count > 2 and np.linalg.norm(phi) < 3.0 and angle == 0.0:
+        np.testing.assert_allclose(states[1, 10:13] * 1.5, phi, atol=1e-9)
+
+
+@pytest.mark.parametrize('bad', [dict(x_ne=np.zeros(12)), dict(reference=np.zeros(16)),
+                                 dict(duration_s=0.0), dict(count=1)])
+def test_interpolated_states_refuse_bad_input(bad):
+    args = dict(x_ne=np.r_[np.zeros(6), 1.0, np.zeros(6)],
+                reference=np.r_[np.zeros(6), 1.0, np.zeros(10)], duration_s=1.5, count=5)
+    args.update(bad)
+    with pytest.raises(ValueError):
+        interpolated_states(**args)
+
+
+def test_start_from_refuses_an_unknown_guess():
+    controller, refs = _controller('baseline')
+    with pytest.raises(ValueError, match="guess must be one of"):
+        start_from(controller, _pose(0), refs, 'zeros')
+
+
+def test_daqp_newton_hessian_is_mirrored_only_when_needed():
+    rng = np.random.default_rng(5)
+    basis, _ = np.linalg.qr(rng.standard_normal((6, 6)))
+    definite = (basis * np.array([1.0, 2, 3, 4, 5, 6])) @ basis.T
+    assert qp_module._mirrored(definite, 1e-8) is definite
+    indefinite = (basis * np.array([-3.0, 1e-12, 1, 2, 5, 9])) @ basis.T
+    mirrored = qp_module._mirrored(indefinite, 1e-8)
+    np.testing.assert_allclose(np.linalg.eigvalsh(mirrored), [9e-8, 1, 2, 3, 5, 9],
+                               rtol=1e-9, atol=1e-12)
