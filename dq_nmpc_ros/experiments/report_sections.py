@@ -32,6 +32,17 @@ def _section_start(lines, title, command):
     _command_block(lines, command)
 
 
+#: How the page names the SQP's Hessians and initial guesses.
+HESSIAN_WORDS = {
+    'gauss_newton': 'Gauss-Newton Hessian',
+    'exact_cost': "the cost's exact Hessian, convexified per stage",
+    'exact': "the Lagrangian's exact Hessian (Newton steps; Gauss-Newton where a Newton step "
+             'is refused)'}
+GUESS_WORDS = {'hover': 'hover guess at the initial state',
+               'interpolated': 'interpolated guess (a constant-twist path to the target over '
+                               'the horizon)'}
+
+
 def _command_block(lines, command):
     lines += ['```', command, '```', '']
 
@@ -46,8 +57,11 @@ def _regulation_section(lines, r, command, figures, out):
         f'{st["trials"]} random initial poses (position uniform in [-4,-4,0]-[4,4,4] m, axis '
         f'uniform, angle uniform in [0, π]), target the origin; ideal model, '
         f'`{st["input_mode"]}` mode, {st["duration_s"]} s at {st["control_rate_hz"]:.0f} Hz. '
-        f'Solver schedule: **{st["schedule"]}** (full SQP: Gauss-Newton, {search}, to KKT < '
-        f'{st["sqp_tolerance"]:g}, at most {st["sqp_max_iterations"]} iterations). '
+        f'Solver schedule: **{st["schedule"]}** (full SQP: '
+        f'{HESSIAN_WORDS[st.get("sqp_hessian", "gauss_newton")]}, from the '
+        f'{st.get("initial_guess", "hover")} guess, {search}, to KKT < '
+        f'{st["sqp_tolerance"]:g}, at most {st["sqp_max_iterations"]} iterations; RTI: '
+        'Gauss-Newton). '
         'The paper ran SQP throughout; full SQP at every step does not fit 600 '
         'trials in 10 minutes here. Converged: errors below 5 cm and 0.05 rad over the last '
         f'{st["hold_s"]} s. The weights were not re-tuned for similar settling times (one '
@@ -138,8 +152,9 @@ def _sqp_section(lines, r, command, figures, out):
               else 'full steps, no line search')
     lines += [
         f'{st["poses"]} random poses at >= {st["min_distance_m"]} m and >= '
-        f'{st["min_angle_deg"]}°, one full SQP solve each from a hover guess at the initial '
-        f'state ({search}, {st.get("hessian", "gauss_newton")} Hessian), until every KKT '
+        f'{st["min_angle_deg"]}°, one full SQP solve each from the '
+        f'{GUESS_WORDS[st.get("initial_guess", "hover")]} ({search}, '
+        f'{HESSIAN_WORDS[st.get("hessian", "gauss_newton")]}), until every KKT '
         f'residual < {st["tolerance"]:g} (cap {st["max_iterations"]}). A solve converged only '
         'with status `ok`; every other status is a failure. Mean, std and median are over '
         '**all** poses, a failure counted at the cap, so both formulations are compared on the '
@@ -147,10 +162,12 @@ def _sqp_section(lines, r, command, figures, out):
         '',
         common.markdown_table(
             ['', 'QP solver', 'iterations mean ± std (all poses)', 'median (all poses)',
-             'mean (converged only)', 'converged', 'statuses', 'solve time median (ms)'],
+             'mean (converged only)', 'converged', 'statuses', 'Newton steps',
+             'solve time median (ms)'],
             [[common.LABELS[c], q, common.mean_std(r[c][q], 1), _f(r[c][q]['median'], 1),
               _f(r[c][q].get('converged_mean'), 1),
               f'{r[c][q]["converged"]}/{r[c][q]["trials"]}', r[c][q]['statuses'],
+              f'{r[c][q].get("exact_steps", 0)}/{sum(r[c][q]["iterations"])}',
               _f(r[c][q]['solve_ms']['median'], 1)]
              for c in common.CONTROLLERS for q in solvers]),
         '']
@@ -195,21 +212,20 @@ def _sqp_reference_lines(lines, r, qp_solver):
                      _f(above['median'], 2), _f(above['max'], 1)])
     dq, base = r['dq']['reference'], r['baseline']['reference']
     fewer = dq['iterations']['median'] < base['iterations']['median']
+    guess = GUESS_WORDS[r['settings'].get('initial_guess', 'hover')]
     lines += [
         '### Reference: the same NLP solved by IPOPT with the exact Hessian', '',
         'Each pose\'s NLP (the same dynamics, residuals, weights and bounds, built from the '
         'linearization\'s own stage model: `controllers/reference_nlp.py`) solved by CasADi\'s '
-        'IPOPT with the exact Hessian of the Lagrangian (tolerance 1e-9) from the same hover '
-        'guess. Then the Gauss-Newton SQP is started at IPOPT\'s solution and takes full steps: '
+        f'IPOPT with the exact Hessian of the Lagrangian (tolerance 1e-9) from the same {guess}. '
+        'Then a Gauss-Newton SQP is started at IPOPT\'s solution and takes full steps: '
         '"growth" is the median ratio of successive step sizes. Above 1 the solution **repels** '
         'the full-step Gauss-Newton iteration: the second-order terms it neglects (residual '
-        'times curvature, large at these errors) outweigh JᵀJ, so each full step overshoots. '
-        'Only a shortened step (length below 2/(1 + growth) in the dominant direction) '
-        'contracts there, and then linearly; the line search, which judges a step by cost and '
-        'infeasibility, does not choose that length, and the iterates stay near the solution '
-        'with steps that do not vanish (the `max_iter` rows above). The last two columns '
-        'compare the SQP\'s final cost with IPOPT\'s '
-        f'({qp_solver}).', '',
+        'times curvature, and the multipliers times the dynamics\' curvature, large at these '
+        'errors) outweigh JᵀJ, so each full step overshoots. A Gauss-Newton SQP then stays '
+        'near the solution with steps that do not vanish, and no line search on cost and '
+        'infeasibility cures that; Newton steps (the `exact` Hessian) converge there. The last '
+        f'two columns compare the SQP\'s final cost with IPOPT\'s ({qp_solver}).', '',
         common.markdown_table(
             ['', 'IPOPT iterations mean ± std', 'median', 'max', 'converged', 'statuses',
              'optimum repels Gauss-Newton', 'growth min / median',
@@ -217,13 +233,10 @@ def _sqp_reference_lines(lines, r, qp_solver):
         f'- With the exact Hessian, DQ-NMPC needs a median {dq["iterations"]["median"]:.0f} '
         f'IPOPT iterations, the baseline {base["iterations"]["median"]:.0f}: '
         + ('DQ-NMPC needs fewer, **as the paper says**.' if fewer else
-           '**DQ-NMPC does not need fewer** (the paper\'s claim is not reproduced with an exact '
-           'Hessian either).'),
-        f'- Issue 13\'s iteration targets ask the Gauss-Newton SQP for KKT < '
-        f'{r["settings"]["tolerance"]:g}. On {dq["repelling"] + base["repelling"]} of the '
-        f'{dq["trials"] + base["trials"]} poses the optimum repels full Gauss-Newton steps; '
-        'reaching that tolerance there needs second-order information (an exact or quasi-Newton '
-        'Hessian) or a step length controlled by contraction, which a line search on cost and '
-        'infeasibility does not provide. (A negative cost difference: the SQP\'s last iterate '
-        'is slightly infeasible.)',
+           '**DQ-NMPC does not need fewer** (the paper\'s claim is not reproduced by IPOPT '
+           'either).'),
+        f'- On {dq["repelling"] + base["repelling"]} of the {dq["trials"] + base["trials"]} '
+        'poses the optimum repels full Gauss-Newton steps. (A cost slightly below IPOPT\'s: '
+        'the SQP\'s last iterate is feasible only to the tolerance; a cost well above it: '
+        'another local minimum, or a solve that did not converge.)',
         '']

@@ -46,7 +46,7 @@ def add_arguments(parser):
     parser.add_argument('--line-search', action=argparse.BooleanOptionalAction, default=True,
                         help='backtracking line search (default on; --no-line-search: full '
                              'Gauss-Newton steps, as acados\' default SQP)')
-    parser.add_argument('--hessian', choices=SQP_HESSIANS, default='exact',
+    parser.add_argument('--sqp-hessian', choices=SQP_HESSIANS, default='exact',
                         help="QP Hessian (default exact: the Lagrangian's, Gauss-Newton where "
                              'its step is refused; see controllers/sqp.py)')
     parser.add_argument('--initial-guess', choices=GUESSES, default='interpolated',
@@ -115,7 +115,7 @@ def run(args):
                          min_distance_m=args.min_distance) for _ in range(args.poses)]
     tasks = [{'controller': c, 'qp_solver': q, 'index': i, 'position': p, 'rotation': r,
               'max_iterations': args.max_iterations, 'tolerance': args.tolerance,
-              'line_search': args.line_search, 'hessian': args.hessian,
+              'line_search': args.line_search, 'hessian': args.sqp_hessian,
               'guess': args.initial_guess}
              for c in common.CONTROLLERS for q in args.qp_solvers
              for i, (p, r, _) in enumerate(poses)]
@@ -154,7 +154,7 @@ def run(args):
         'tolerance': args.tolerance, 'line_search': args.line_search,
         'reference': 'IPOPT, exact Hessian' if args.reference else None,
         'globalization': common.controller_config('dq').sqp_globalization,
-        'hessian': args.hessian, 'initial_guess': args.initial_guess,
+        'hessian': args.sqp_hessian, 'initial_guess': args.initial_guess,
         'seed': args.seed, 'initial_distance_m': [float(np.linalg.norm(p)) for p, _, _ in poses],
         'initial_angle_rad': [a for _, _, a in poses]}
     return result
