@@ -36,6 +36,7 @@ READY_TIMEOUT_S = 60.0
 VEHICLE = load_vehicle('paper_quad')
 HOVER = np.concatenate([[0.0, 0.0, 1.0], np.zeros(3), [1.0, 0.0, 0.0, 0.0], np.zeros(3)])
 FEED_PERIOD_S = 0.01  # 100 Hz crafted odometry
+STARTUP_TIMEOUT_S = 30.0  # the first 20 setpoints (discovery, first solves)
 
 
 # --- helpers ---------------------------------------------------------------------------------
@@ -143,7 +144,18 @@ class Rig:
         self.probe.spin_for(seconds, every=self._feed, period=FEED_PERIOD_S)
 
     def wait_for(self, predicate, timeout, what):
-        self.probe.wait_for(predicate, timeout, what, every=self._feed, period=FEED_PERIOD_S)
+        try:
+            self.probe.wait_for(predicate, timeout, what, every=self._feed,
+                                period=FEED_PERIOD_S)
+        except AssertionError as error:
+            raise AssertionError(f'{error} ({self.sent} odometry sent, {len(self.cmds)} '
+                                 f'setpoints seen); controller log:\n'
+                                 f'{self.controller.log_text()[-3000:]}') from None
+
+    def wait_for_setpoints(self, what='setpoints'):
+        """Feed until the controller has answered with 20 setpoints (discovery and start-up
+        included, so the wait is generous: it is not a timing assertion)."""
+        self.wait_for(lambda: len(self.cmds) > 20, STARTUP_TIMEOUT_S, what)
 
     def diag(self):
         """The latest controller diagnostics (dict of strings), or {}."""
@@ -218,7 +230,7 @@ def no_setpoints_while(rig, seconds, mutate):
 # --- 1. NaN / inf ----------------------------------------------------------------------------
 def test_nan_and_inf_odometry_and_references_are_refused(rig_factory):
     rig = rig_factory()
-    rig.wait_for(lambda: len(rig.cmds) > 20, 10.0, 'setpoints from valid odometry')
+    rig.wait_for_setpoints('setpoints from valid odometry')
     fields = [('pose.pose.position', 'x', math.nan), ('pose.pose.position', 'z', math.inf),
               ('pose.pose.orientation', 'w', math.nan), ('pose.pose.orientation', 'y', -math.inf),
               ('twist.twist.linear', 'y', math.nan), ('twist.twist.angular', 'z', math.inf)]
@@ -355,7 +367,7 @@ def test_quaternion_norm_policy_sign_flips_and_refused_runtime_parameters(rig_fa
 @pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_stale_odometry_stops_setpoints_and_resumes(rig_factory):
     rig = rig_factory()
-    rig.wait_for(lambda: len(rig.cmds) > 20, 10.0, 'setpoints')
+    rig.wait_for_setpoints()
     for episode in (1, 2):
         rig.feeding = False
         stopped = time.perf_counter()
@@ -390,7 +402,7 @@ def test_stale_odometry_stops_setpoints_and_resumes(rig_factory):
 # --- 4. stamps -------------------------------------------------------------------------------
 def test_duplicate_out_of_order_and_far_stamps_are_refused(rig_factory):
     rig = rig_factory()
-    rig.wait_for(lambda: len(rig.cmds) > 20, 10.0, 'setpoints')
+    rig.wait_for_setpoints()
     last = rig.last_stamp
     cases = {
         'duplicate_stamp': lambda m: setattr(m.header, 'stamp', conv.seconds_to_stamp(last)),
@@ -423,7 +435,7 @@ def test_duplicate_out_of_order_and_far_stamps_are_refused(rig_factory):
 # --- 5. malformed references -----------------------------------------------------------------
 def test_malformed_references_are_refused_or_filled_in(rig_factory):
     rig = rig_factory()
-    rig.wait_for(lambda: len(rig.cmds) > 20, 10.0, 'setpoints')
+    rig.wait_for_setpoints()
     hover_thrust = rig.steady_command('the hold command')[0]
     assert hover_thrust == pytest.approx(VEHICLE.gravity_m_s2, abs=0.05)
 
@@ -474,7 +486,7 @@ def test_malformed_references_are_refused_or_filled_in(rig_factory):
 # --- 6. extreme references -------------------------------------------------------------------
 def test_extreme_references_keep_commands_within_bounds(rig_factory):
     rig = rig_factory()
-    rig.wait_for(lambda: len(rig.cmds) > 20, 10.0, 'setpoints')
+    rig.wait_for_setpoints()
     p = (0.0, 0.0, 1.0)
     cases = {
         'step of 40 m': dict(positions=[(30.0, -20.0, 18.0)]),
@@ -511,7 +523,7 @@ def test_extreme_references_keep_commands_within_bounds(rig_factory):
 # --- 7. solver failure -----------------------------------------------------------------------
 def test_solver_failure_uses_the_failure_policy_and_recovers(rig_factory):
     rig = rig_factory()
-    rig.wait_for(lambda: len(rig.cmds) > 20, 10.0, 'setpoints')
+    rig.wait_for_setpoints()
     rig.steady_command('the hold command')
     assert rig.count('solver_failures') == 0
     # 30 rad/s about body x: no command can bring the rate under the 10 rad/s bound within
@@ -632,7 +644,7 @@ def test_cpu_starvation_reports_missed_deadlines_and_stays_bounded(ros_domain_en
                                  name='controller',
                                  ready_pattern='controller ready',
                                  timeout_ready=READY_TIMEOUT_S)
-        probe.wait_for(lambda: len(cmds) > 100, 10.0, 'setpoints')
+        probe.wait_for(lambda: len(cmds) > 100, 30.0, 'setpoints')
         busy = [group.start(_pinned([sys.executable, '-c', 'while True: pass'], cpu),
                             name=f'busy{k}') for k in range(2)]
         starved = time.perf_counter()

@@ -132,7 +132,7 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
 
         group.start(node_argv('sim', overrides={'initial_position': CIRCLE_START}),
                     name='sim', ready_pattern='sim ready')
-        probe.wait_for(lambda: len(cmds) > 50, 10.0, 'setpoints after the first odometry')
+        probe.wait_for(lambda: len(cmds) > 50, 30.0, 'setpoints after the first odometry')
         # Holding the first odometry's pose: level hover thrust, tiny rates.
         hold = cmds[-1][1].twist
         assert abs(hold.linear.z - vehicle.gravity_m_s2) < 0.5
@@ -194,7 +194,7 @@ def test_timer_trigger_rate_and_odometry_pause(ros_domain_env, tmp_path):
             name='controller', ready_pattern='controller ready', timeout_ready=READY_TIMEOUT_S)
         group.start(node_argv('reference', overrides=CIRCLE), name='reference',
                     ready_pattern='reference ready')
-        probe.wait_for(lambda: len(cmds) > 50, 10.0, 'setpoints')
+        probe.wait_for(lambda: len(cmds) > 50, 30.0, 'setpoints')
         # Before the first command the sim held hover thrust: the vehicle waited in the air.
         first_cmd = cmds[0][0]
         waiting = [conv.odometry_to_state(m)[1] for t, m in truth if t < first_cmd]
@@ -271,7 +271,7 @@ def test_mocap_pose_input_goal_pose_and_refused_odometry(ros_domain_env, tmp_pat
             last['stamp'] = conv.stamp_to_seconds(msg.header.stamp)
             pose_pub.publish(msg)
 
-        probe.wait_for(lambda: len(cmds) > 20, 10.0, 'setpoints from mocap poses', every=feed,
+        probe.wait_for(lambda: len(cmds) > 20, 30.0, 'setpoints from mocap poses', every=feed,
                        period=0.01)
         hold = cmds[-1][1].twist.linear.z
         assert abs(hold - 9.81) < 0.3, hold

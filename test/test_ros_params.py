@@ -132,7 +132,7 @@ def test_live_retune_and_refused_changes(ros_domain_env, tmp_path):
                                  ready_pattern='controller ready',
                                  timeout_ready=READY_TIMEOUT_S)
         feed = FrozenInput(probe, vehicle)
-        probe.wait_for(lambda: len(cmds) > 5, 10.0, 'setpoints', every=feed, period=0.02)
+        probe.wait_for(lambda: len(cmds) > 5, 30.0, 'setpoints', every=feed, period=0.02)
         # Fed while waiting: the subscription is volatile, so a window published before it
         # matched is gone, and without odometry the controller would time out meanwhile.
         probe.wait_for(lambda: 'tracking reference/trajectory' in controller.log_text(), 15.0,
