@@ -1,8 +1,9 @@
 """The full SQP's globalization: a filter or an l1-merit line search, one second-order correction.
 
 :class:`LineSearch` is a mixin of :class:`~.sqp.SqpSolver` (it uses the solver's
-``w``, ``qp``, ``config``, ``_linearize`` and its line-search state ``_filter``,
-``_theta_max``, ``_theta_min``, ``_merit_penalty``). See the module docstring of
+``w``, ``qp``, ``config``, ``_linearize``, the row indices of A (``_a_rows``, ``_a_cols``,
+``_a_size``, ``_gap_rows``) and its line-search state ``_filter``, ``_theta_max``,
+``_theta_min``, ``_merit_penalty``). See the module docstring of
 :mod:`~.sqp` for what the searches do; each returns ``(step, alpha)`` to take, or None
 when no step length down to :data:`ALPHA_MIN` passes.
 """
