@@ -187,6 +187,26 @@ class Probe:
             self.spin_for(0.1)
         assert process.returncode == 0, process.log_text()
 
+    def first_answer(self, call, what, attempt_s=3.0, timeout=60.0):
+        """The result of an idempotent service ``call()`` (returns a future), retried.
+
+        A service can look ready while its replies to this client are not yet matched (DDS
+        discovery of the reply path lags the request path), and such a reply is lost: the
+        future never completes. The first contact with a service therefore repeats the call
+        every ``attempt_s`` until one is answered. AssertionError after ``timeout`` s.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            future = call()
+            end = min(time.monotonic() + attempt_s, deadline)
+            while not future.done() and time.monotonic() < end:
+                self.spin_for(0.02)
+            if future.done():
+                return future.result()
+            future.cancel()
+            if time.monotonic() >= deadline:
+                raise AssertionError(f'no answer within {timeout} s from {what}')
+
     # --- parameters ---------------------------------------------------------------------
     def _client(self, node_name):
         from rclpy.parameter_client import AsyncParameterClient
@@ -195,6 +215,8 @@ class Probe:
             client = AsyncParameterClient(self.node, node_name)
             self.wait_for(lambda: client.services_are_ready(), 10.0,
                           f'parameter services of {node_name}')
+            self.first_answer(lambda: client.list_parameters([], 1),
+                              f'the parameter services of {node_name}')
             self._clients[node_name] = client
         return self._clients[node_name]
 

@@ -51,6 +51,10 @@ class Lifecycle:
         self.get = probe.node.create_client(GetState, f'{node}/get_state')
         probe.wait_for(lambda: self.change.service_is_ready() and self.get.service_is_ready(),
                        30.0, f'the lifecycle services of {node}')
+        # GetState is idempotent: it is retried until answered, so that the reply path is
+        # matched before the first (non-idempotent) ChangeState goes out.
+        probe.first_answer(lambda: self.get.call_async(GetState.Request()),
+                           f'{node}/get_state')
 
     def _call(self, client, request, timeout=READY_TIMEOUT_S):
         future = client.call_async(request)
