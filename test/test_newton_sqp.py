@@ -25,7 +25,8 @@ from dq_nmpc_ros.controllers.ocp import hover_reference, interpolated_states, ma
 from dq_nmpc_ros.controllers.reference_nlp import gauss_newton_growth, solve_reference
 from dq_nmpc_ros.controllers.sqp import SqpSolver
 from dq_nmpc_ros.experiments import common
-from dq_nmpc_ros.experiments.regulation import full_sqp, random_pose, start_from
+from dq_nmpc_ros.experiments.regulation import full_sqp, start_from
+from dq_nmpc_ros.experiments.sqp_iterations import large_error_poses
 from dq_nmpc_ros.vehicles import VehicleConfig
 
 VEHICLE = VehicleConfig()
@@ -34,10 +35,7 @@ N = ControllerConfig().horizon_steps
 
 def _pose(index):
     """Pose ``index`` of sqp-iterations' default draw (seed 0, >= 3 m, >= 120°)."""
-    rng = np.random.default_rng(0)
-    poses = [random_pose(rng, angle_range=(np.radians(120.0), np.pi), min_distance_m=3.0)
-             for _ in range(index + 1)]
-    position, rotation, _ = poses[index]
+    position, rotation, _ = large_error_poses(0, index + 1)[index]
     return np.concatenate([position, np.zeros(3), rotation, np.zeros(3)])
 
 

@@ -137,9 +137,9 @@ class ControllerConfig(ConfigBase):
     #: QP Hessian: 'gauss_newton' (JᵀJ of the residual), 'exact_cost' (the cost's exact
     #: Hessian, the dynamics' second-order terms dropped, each stage block convexified) or
     #: 'exact' (full SQP only: the Lagrangian's exact Hessian, dynamics' second-order terms
-    #: with the last QP's multipliers, solved by HPIPM's classical Riccati; a step that fails
-    #: or is cut below half length is replaced by the Gauss-Newton step; RTI stays
-    #: Gauss-Newton).
+    #: with the last QP's multipliers, solved by HPIPM's classical Riccati; a refused Newton
+    #: step is retried regularized, then replaced by the Gauss-Newton step: controllers/sqp.py;
+    #: RTI stays Gauss-Newton).
     sqp_hessian: str = 'gauss_newton'
     #: Full-SQP line search: 'merit' (Armijo on the l1 merit, second-order correction) or
     #: 'filter' (IPOPT's filter line search, second-order correction).

@@ -257,9 +257,10 @@ class CondensedDaqp:
 
         ``precise`` is accepted for the interface; DAQP is always solved to its tolerance.
         ``newton`` (an indefinite Hessian is possible): DAQP needs a positive definite
-        condensed Hessian, so its eigenvalues below 1e-8 of the largest are mirrored
-        (|λ|, at least that floor). Where the active bounds fix a direction, HPIPM's barrier
-        supplies that curvature; an active-set solver needs it in the Hessian.
+        condensed Hessian, so its eigenvalues below :data:`NEWTON_EIGENVALUE_FLOOR` times the
+        largest are mirrored (|λ|, at least that floor). Where the active bounds fix a
+        direction, HPIPM's barrier supplies that curvature; an active-set solver needs it in
+        the Hessian.
         """
         lin = self.lin
         hessian = dense(lin.sparsity_h, out['H'])

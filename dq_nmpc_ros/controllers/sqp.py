@@ -198,6 +198,15 @@ class SqpSolver(LineSearch):
         inputs['lam_x'][:] = self.lam_x
         return self.lin_call()
 
+    def _evaluate(self, x0, refs, stats):
+        """Linearize at the iterate (timed); ``stats`` takes its KKT residuals and cost."""
+        t0 = time.perf_counter()
+        out = self._linearize(self.w, x0, refs)
+        stats.linearization_ms += (time.perf_counter() - t0) * 1e3
+        stats.kkt = self.kkt_residuals(out)
+        stats.cost = float(out['cost'][0])
+        return out
+
     @staticmethod
     def kkt_residuals(out):
         """KKT residuals of a linearization's outputs, as a dict of floats."""
@@ -245,13 +254,7 @@ class SqpSolver(LineSearch):
         (saves evaluating it again). Returns the QP solution (None if the QP failed, or the
         line search found no step: see ``stats.status``). On failure the iterate is unchanged.
         """
-        out = linearized
-        if out is None:
-            t0 = time.perf_counter()
-            out = self._linearize(self.w, x0, refs)
-            stats.linearization_ms += (time.perf_counter() - t0) * 1e3
-        stats.kkt = self.kkt_residuals(out)
-        stats.cost = float(out['cost'][0])
+        out = self._evaluate(x0, refs, stats) if linearized is None else linearized
         if precise and self.config.sqp_hessian == 'exact' and not gauss_newton:
             if self._newton_pause == 0:
                 return self._newton_step(out, x0, refs, stats, damping, line_search)
@@ -350,11 +353,7 @@ class SqpSolver(LineSearch):
             successes += 1
             saved = (self.w.copy(), self.lam_a, self.lam_x)
             if tolerance is not None:
-                t0 = time.perf_counter()
-                linearized = self._linearize(self.w, x0, refs)  # at the new iterate
-                stats.linearization_ms += (time.perf_counter() - t0) * 1e3
-                stats.kkt = self.kkt_residuals(linearized)
-                stats.cost = float(linearized['cost'][0])
+                linearized = self._evaluate(x0, refs, stats)  # at the new iterate
                 if stats.kkt_max < tolerance:
                     break
         else:

@@ -57,6 +57,17 @@ def add_arguments(parser):
     common.add_common_arguments(parser)
 
 
+def large_error_poses(seed, count, min_distance_m=3.0, min_angle_deg=120.0):
+    """The experiment's ``count`` poses, drawn from ``default_rng(seed)``.
+
+    Each is ``random_pose``'s (position (3,) m, rotation (4,), angle rad), at least
+    ``min_distance_m`` from the origin and ``min_angle_deg`` from level.
+    """
+    rng = np.random.default_rng(seed)
+    return [random_pose(rng, angle_range=(np.radians(min_angle_deg), np.pi),
+                        min_distance_m=min_distance_m) for _ in range(count)]
+
+
 def _setup(task):
     """The controller of ``task``, its references and its initial state in the OCP's form."""
     config = common.controller_config(task['controller'], qp_solver=task['qp_solver'],
@@ -110,9 +121,7 @@ def _solve(task):
 
 def run(args):
     """Solve from every pose with every controller and QP solver."""
-    rng = np.random.default_rng(args.seed)
-    poses = [random_pose(rng, angle_range=(np.radians(args.min_angle_deg), np.pi),
-                         min_distance_m=args.min_distance) for _ in range(args.poses)]
+    poses = large_error_poses(args.seed, args.poses, args.min_distance, args.min_angle_deg)
     tasks = [{'controller': c, 'qp_solver': q, 'index': i, 'position': p, 'rotation': r,
               'max_iterations': args.max_iterations, 'tolerance': args.tolerance,
               'line_search': args.line_search, 'hessian': args.sqp_hessian,
