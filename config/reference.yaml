@@ -13,8 +13,10 @@ reference:
     start_delay_s: 0.0
     # Published window: window_points samples window_dt_s apart (31 x 0.06 s spans 1.8 s,
     # more than the controller's 1.5 s horizon), published at publish_rate_hz (>= 20). A
-    # window costs 3-12 ms of CPU to build (and as much to read): 25 Hz keeps the reference
-    # node light, and the 0.3 s beyond the horizon covers a window 40 ms old many times over.
+    # window costs about 2.2 ms of CPU to build (Intel Xeon: sampling 1.7 ms, the message
+    # 0.5 ms); the controller reads it from its CDR bytes in about 0.2 ms, after a setpoint.
+    # 25 Hz keeps the reference node light, and the 0.3 s beyond the horizon covers a window
+    # 40 ms old many times over.
     window_points: 31
     window_dt_s: 0.06
     publish_rate_hz: 25.0

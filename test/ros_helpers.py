@@ -12,7 +12,9 @@
 """
 
 import collections
+import contextlib
 import os
+import random
 import sys
 import time
 
@@ -35,6 +37,35 @@ SIM_RATE_FRACTION = 0.8
 #: the PX4 chain at 0.6 m RMSE).
 REFERENCE_PROBE_MS = 19.0
 SLOW_PROBE_MS = 1.5 * REFERENCE_PROBE_MS
+
+
+@contextlib.contextmanager
+def in_process_context():
+    """An rclpy Context of its own for nodes built in this process (loopback, random domain).
+
+    Sets the discovery range, domain and Fast DDS profile in ``os.environ`` while it lasts
+    (rmw reads them there) and restores them after.
+    """
+    import rclpy
+
+    from dq_nmpc_ros.ros.processes import FASTDDS_PROFILE
+
+    saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID',
+                                            'FASTRTPS_DEFAULT_PROFILES_FILE')}
+    domain = random.SystemRandom().randint(1, 100)
+    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain),
+                      FASTRTPS_DEFAULT_PROFILES_FILE=str(FASTDDS_PROFILE))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 def stamp_rate_hz(stamps_s):

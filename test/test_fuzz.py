@@ -16,8 +16,6 @@ and through the MAVLink link's parser over real loopback UDP. Properties:
 
 import collections
 import math
-import os
-import random
 import socket
 import time
 
@@ -33,6 +31,7 @@ from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messa
 from dq_nmpc_ros.mavlink.link import MavlinkLink
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.vehicles import load_vehicle
+from ros_helpers import in_process_context
 
 VEHICLE = load_vehicle('paper_quad')
 EDGE = [math.nan, math.inf, -math.inf, 1e300, -1e300, 1e-300, -1e-300, 5e-324, 0.0, -0.0,
@@ -109,48 +108,34 @@ def free_udp_port():
 @pytest.fixture(scope='module')
 def nodes():
     """A ControllerNode and a BridgeNode (own context, loopback, random domain) and a fake PX4."""
-    import rclpy
     from rclpy.parameter import Parameter
 
     from dq_nmpc_ros.ros.bridge_node import BridgeNode
     from dq_nmpc_ros.ros.controller_node import ControllerNode
-    from dq_nmpc_ros.ros.processes import FASTDDS_PROFILE
 
-    saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID',
-                                            'FASTRTPS_DEFAULT_PROFILES_FILE')}
-    domain = random.SystemRandom().randint(1, 100)
-    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain),
-                      FASTRTPS_DEFAULT_PROFILES_FILE=str(FASTDDS_PROFILE))
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
     port = free_udp_port()
     controller = bridge = px4 = None
-    try:
-        controller = ControllerNode(context=context)
-        bridge = BridgeNode(context=context, parameter_overrides=[
-            Parameter('url', value=f'udpin:127.0.0.1:{port}'),
-            Parameter('vehicle', value='paper_quad')])
-        px4 = open_connection(f'udpout:127.0.0.1:{port}', 1, 1)
-        px4.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0,
-                               6 << 16, 3)
-        deadline = time.monotonic() + 5.0
-        while not bridge.link.state.connected and time.monotonic() < deadline:
-            bridge._on_poll()  # learns PX4's address from its heartbeat
-            time.sleep(0.01)
-        assert bridge.link.state.connected
-        yield controller, bridge, px4
-    finally:
-        for node in (controller, bridge):
-            if node is not None:
-                node.destroy_node()
-        if px4 is not None:
-            px4.close()
-        rclpy.try_shutdown(context=context)
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
+    with in_process_context() as context:
+        try:
+            controller = ControllerNode(context=context)
+            bridge = BridgeNode(context=context, parameter_overrides=[
+                Parameter('url', value=f'udpin:127.0.0.1:{port}'),
+                Parameter('vehicle', value='paper_quad')])
+            px4 = open_connection(f'udpout:127.0.0.1:{port}', 1, 1)
+            px4.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0,
+                                   6 << 16, 3)
+            deadline = time.monotonic() + 5.0
+            while not bridge.link.state.connected and time.monotonic() < deadline:
+                bridge._on_poll()  # learns PX4's address from its heartbeat
+                time.sleep(0.01)
+            assert bridge.link.state.connected
+            yield controller, bridge, px4
+        finally:
+            for node in (controller, bridge):
+                if node is not None:
+                    node.destroy_node()
+            if px4 is not None:
+                px4.close()
 
 
 def _now(node):

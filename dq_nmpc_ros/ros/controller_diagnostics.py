@@ -216,8 +216,9 @@ def window_samples(text):
 class ControllerOutputs:
     """The controller node's off-path outputs, a mixin of ``ControllerCore``.
 
-    The diagnostics values and their timer, and the RViz topics' timer (see
-    :mod:`dq_nmpc_ros.ros.visualization`); both run outside the control callbacks.
+    The diagnostics values and the RViz topics (see :mod:`dq_nmpc_ros.ros.visualization`):
+    both are off-path jobs (:mod:`dq_nmpc_ros.ros.off_path`), run after a setpoint's publish
+    or, with no setpoints, from the watchdog timer.
     """
 
     def target_rate_hz(self):
@@ -299,7 +300,7 @@ class ControllerOutputs:
         self._diag_timeouts = self.counts['odometry_timeouts']
         self._deadline_ms = 1e3 / self.target_rate_hz()
 
-    def _on_diagnostics(self):
+    def _publish_diagnostics(self):
         self._count_missed_ticks()
         values = self.diagnostics_values()
         if not self._active:
@@ -313,8 +314,8 @@ class ControllerOutputs:
         self._diag_time = time.monotonic()
         self._diag_published = self.counts['setpoints']
 
-    # --- RViz (off the control path: a timer of its own, only with subscribers) -----------
-    def _on_visualization(self):
+    # --- RViz (an off-path job at visualization_rate_hz, only with subscribers) -----------
+    def _publish_visualization(self):
         if self._latest is None or self._last_command is None or not self._active:
             return
         stamp_s, state, _ = self._latest

@@ -7,7 +7,8 @@ checks, refusal counting, odometry timeout and the rate cap that decide when
 docstring). The odometry callback calls ``_control_step`` directly: no queue, no extra hop.
 
 Needs from the node: ``config`` (ControllerNodeConfig), ``vehicle``, ``controller``,
-``counts`` (a Counter), ``_tick_pending``, ``_control_step()`` and rclpy's ``get_clock`` /
+``counts`` (a Counter), ``_tick_pending``, ``_off_path`` (an OffPathQueue: reference windows
+are read off the control path), ``_control_step()`` and rclpy's ``get_clock`` /
 ``get_logger``. State (``_init_inputs``): ``_latest`` ``(stamp_s, x13, perf_counter at
 receipt)``, ``_reference`` ``('hold', refs) | ('trajectory' | 'goal', samples)``,
 ``refused`` (count per :data:`REFUSAL_KINDS`), ``_timed_out``, ``odometry_lag_s`` (s).
@@ -18,11 +19,14 @@ import math
 import time
 
 import numpy as np
+from rclpy.serialization import deserialize_message
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from dq_nmpc_ros.algebra import quat_from_axis_angle, yaw_of
 from dq_nmpc_ros.controllers.ocp import hover_reference, window_references
 from dq_nmpc_ros.estimation.mocap import MocapStateEstimator
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros.trajectory_cdr import TrajectoryArrays, trajectory_arrays_from_cdr
 from dq_nmpc_ros.trajectories.goal import plan_goal
 
 #: The rate limiter's token bucket holds this many seconds of the cap (at least 2 tokens): the
@@ -177,8 +181,26 @@ class ControllerInputs:
         self.counts['skipped_rate_cap'] += 1
         return False
 
+    def _on_trajectory_bytes(self, data):
+        """A reference window as CDR ``bytes``: read after the next setpoint (off_path)."""
+        self._off_path.defer('reference', lambda: self._read_trajectory(data))
+
+    def _read_trajectory(self, data):
+        """Read the CDR bytes directly (trajectory_cdr), else through rclpy's message."""
+        msg = trajectory_arrays_from_cdr(data)
+        if msg is None:
+            try:
+                msg = deserialize_message(data, MultiDOFJointTrajectory)
+            except Exception as error:  # rclpy does not document what it raises here
+                self._refuse('invalid_reference', f'reference could not be deserialized: '
+                                                  f'{error}')
+                return
+        self._on_trajectory(msg)
+
     def _on_trajectory(self, msg):
-        if not self._frames_ok('reference', msg.header.frame_id):
+        """A reference: the message or its :class:`TrajectoryArrays` (see conversions)."""
+        frame_id = msg.frame_id if isinstance(msg, TrajectoryArrays) else msg.header.frame_id
+        if not self._frames_ok('reference', frame_id):
             return
         samples, note = conv.trajectory_to_samples(msg, self.vehicle,
                                                    self.config.quaternion_tolerance,
@@ -227,6 +249,7 @@ class ControllerInputs:
         return time.monotonic() - self._last_valid_mono
 
     def _on_watchdog(self):
+        self._off_path.tick()
         if self._latest is not None and not self._timed_out and \
                 self._odometry_age() > self.config.odom_timeout_s:
             self._declare_timeout()

@@ -28,8 +28,11 @@ Behaviour:
   a stamp); a tick delayed past the next one by the scheduler is counted in
   ``missed_timer_ticks`` and never replayed.
 - **Publishing**: the setpoint (``cmd/rates_thrust``) first, into a reused message; then the
-  wrench, the disturbance estimate and the bookkeeping; ``predicted_path`` from its own timer
-  (the newest prediction).
+  wrench, the disturbance estimate and the bookkeeping. Then one job off the control path
+  (:mod:`dq_nmpc_ros.ros.off_path`): reading a new reference window (it arrives as CDR
+  bytes), or, when due at its rate, the diagnostics, ``predicted_path`` (the newest
+  prediction) or the RViz topics. These have no timers of their own: with no setpoint for
+  ``max(0.02 s, 3 periods)`` the 20 Hz watchdog timer runs them (at most at 20 Hz).
 - **Before the first valid odometry** nothing is published. Until a reference arrives the
   node holds the first valid odometry's position and yaw, level and at rest.
 - **Odometry timeout**: no valid odometry for ``odom_timeout_s`` -> no setpoints (logged
@@ -88,12 +91,18 @@ from dq_nmpc_ros.ros.disturbance_topic import DisturbancePublisher
 from dq_nmpc_ros.ros.node_config import (
     CONTROLLER_RANGES, CONTROLLER_READ_ONLY, ControllerNodeConfig,
 )
+from dq_nmpc_ros.ros.off_path import OffPathQueue
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.ros.throttle import LogThrottle
 from dq_nmpc_ros.vehicles import load_vehicle
 
-#: Rate (Hz) of the odometry watchdog that logs timeouts.
+#: Rate (Hz) of the odometry watchdog that logs timeouts and, while no setpoints flow, runs
+#: the off-path jobs (so then no periodic output runs faster than this).
 WATCHDOG_RATE_HZ = 20.0
+#: Off-path jobs (:mod:`dq_nmpc_ros.ros.off_path`) run at once when no setpoint was published
+#: for this many periods of the target rate, and at least this long (s).
+OFF_PATH_IDLE_PERIODS = 3.0
+OFF_PATH_IDLE_MIN_S = 0.02
 
 
 class ControllerCore(ControllerInputs, ControllerOutputs):
@@ -159,8 +168,10 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
                                                 qos.sensor_qos(cfg.odom_queue_depth))
         self._subscriptions_made = [
             odometry,
+            # Raw: the take copies CDR bytes; the message is built off the control path.
             self.create_subscription(MultiDOFJointTrajectory, qos.TOPIC_REFERENCE_TRAJECTORY,
-                                     self._on_trajectory, qos.REFERENCE_SUBSCRIPTION_QOS),
+                                     self._on_trajectory_bytes, qos.REFERENCE_SUBSCRIPTION_QOS,
+                                     raw=True),
             self.create_subscription(PoseStamped, qos.TOPIC_REFERENCE_POSE, self._on_goal,
                                      qos.REFERENCE_SUBSCRIPTION_QOS)]
         self._timers_made = []
@@ -177,14 +188,16 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
         self._twist_msg = TwistStamped()
         self._wrench_msg = WrenchStamped()
         self._path_msg = Path()
-        self._path_timer = self.create_timer(1.0 / cfg.predicted_path_rate_hz,
-                                             self._on_path_timer)
-        self._timers_made += [self._path_timer,
-            self.create_timer(1.0 / WATCHDOG_RATE_HZ, self._on_watchdog),
-            self.create_timer(1.0 / cfg.diagnostics_rate_hz, self._on_diagnostics)]
+        # Periodic outputs run after setpoints (off_path), not from timers of their own; the
+        # watchdog's timer serves them while no setpoints flow.
+        self._off_path.every('predicted_path', 1.0 / cfg.predicted_path_rate_hz,
+                             self._publish_path)
+        self._off_path.every('diagnostics', 1.0 / cfg.diagnostics_rate_hz,
+                             self._publish_diagnostics)
         if cfg.publish_visualization:
-            self._timers_made.append(self.create_timer(1.0 / cfg.visualization_rate_hz,
-                                                       self._on_visualization))
+            self._off_path.every('visualization', 1.0 / cfg.visualization_rate_hz,
+                                 self._publish_visualization)
+        self._timers_made.append(self.create_timer(1.0 / WATCHDOG_RATE_HZ, self._on_watchdog))
         self.get_logger().info(
             f'controller ready: {cfg.nmpc.controller_type} NMPC, trigger {cfg.trigger} '
             f'({cfg.timer_rate_hz if cfg.trigger == "timer" else cfg.rate_cap_hz:g} Hz'
@@ -203,6 +216,8 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
             else:
                 self.destroy_publisher(publisher)
         self._timers_made, self._subscriptions_made, self._publishers = [], [], []
+        if getattr(self, '_off_path', None) is not None:
+            self._off_path.clear()
 
     # --- set-up -----------------------------------------------------------------------------
     def _warm_up(self):
@@ -233,6 +248,8 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
         self._path_pending = None      # stamp (s) of a prediction not yet published
         self._last_solved_stamp = None
         self._tick_pending = False     # timer mode: a tick waiting for new odometry
+        self._off_path = OffPathQueue(max(OFF_PATH_IDLE_MIN_S, OFF_PATH_IDLE_PERIODS
+                                          * self._deadline_ms * 1e-3))
 
     def _apply_config(self, config):
         """Take a validated new config live (ValueError if it needs a rebuild)."""
@@ -242,12 +259,9 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
             self._mocap.cutoff_hz = config.mocap_filter_cutoff_hz
         rate_changed = config.predicted_path_rate_hz != self.config.predicted_path_rate_hz
         self.config = config
-        if rate_changed and getattr(self, '_path_timer', None) in self._timers_made:
-            self._timers_made.remove(self._path_timer)
-            self.destroy_timer(self._path_timer)
-            self._path_timer = self.create_timer(1.0 / config.predicted_path_rate_hz,
-                                                 self._on_path_timer)
-            self._timers_made.append(self._path_timer)
+        if rate_changed and getattr(self, '_timers_made', None):  # interfaces exist
+            self._off_path.every('predicted_path', 1.0 / config.predicted_path_rate_hz,
+                                 self._publish_path)
 
     # --- control ----------------------------------------------------------------------------
     def _on_control_timer(self):
@@ -311,9 +325,10 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
         self._check_deadline((published - started) * 1e3)
         # The safe command has no prediction; else the iterate stays until the next step.
         self._path_pending = None if command.safe else stamp_s
+        self._off_path.after_publish()
 
-    def _on_path_timer(self):
-        """The newest prediction on ``predicted_path`` (its own timer: off the control path).
+    def _publish_path(self):
+        """The newest prediction on ``predicted_path`` (an off-path job at its rate).
 
         The controller's iterate is the last step's solution: callbacks never overlap.
         """

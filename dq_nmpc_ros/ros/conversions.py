@@ -43,6 +43,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 
 from dq_nmpc_ros.algebra import rotate, rotate_inverse
 from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
+from dq_nmpc_ros.ros.trajectory_cdr import TrajectoryArrays
 from dq_nmpc_ros.trajectories.flatness import ReferenceSamples, feedforward_inputs
 
 #: The single joint of a reference trajectory: the body frame.
@@ -225,64 +226,87 @@ def samples_to_trajectory(samples, stamp_s, frame_id='world', joint_name=JOINT_N
     return msg
 
 
-def _twist_or_zero(items, what, index, notes):
-    if len(items) == 0:
-        notes.add(f'missing {what} filled with zeros')
-        return np.zeros(3), np.zeros(3), ''
-    if len(items) != 1:
-        return None, None, f'point {index} has {len(items)} {what} (need 1)'
-    return vector_from_ros(items[0].linear), vector_from_ros(items[0].angular), ''
-
-
 def trajectory_to_samples(msg, vehicle, quaternion_tolerance=QUATERNION_NORM_TOLERANCE,
                           joint_name=JOINT_NAME):
     """``MultiDOFJointTrajectory`` -> ``(ReferenceSamples, note)`` or ``(None, reason)``.
 
-    Sample times are absolute: ``header.stamp + time_from_start`` (s). ``vehicle`` (a
-    VehicleConfig) gives m, g and J for the recomputed thrust and torque. ``note`` is ``''``
-    or says what was filled in (missing velocities/accelerations -> zeros). See the module
-    docstring for what is refused.
+    ``msg``: the message, or its numbers as :class:`~dq_nmpc_ros.ros.trajectory_cdr.
+    TrajectoryArrays` (read from its CDR bytes). Sample times are absolute: ``header.stamp +
+    time_from_start`` (s). ``vehicle`` (a VehicleConfig) gives m, g and J for the recomputed
+    thrust and torque. ``note`` is ``''`` or says what was filled in (missing
+    velocities/accelerations -> zeros). See the module docstring for what is refused.
     """
     try:
-        return _trajectory_to_samples(msg, vehicle, quaternion_tolerance, joint_name)
+        names = list(msg.joint_names)
+        if names != [joint_name]:
+            return None, f'reference joint_names must be [{joint_name!r}], got {names}'
+        if isinstance(msg, TrajectoryArrays):
+            arrays, note = msg, ''
+        else:
+            arrays, note = _message_arrays(msg)
+            if arrays is None:
+                return None, note
+        return _arrays_to_samples(arrays, note, vehicle, quaternion_tolerance)
     except (ValueError, TypeError, OverflowError) as error:  # malformed beyond the checks
         return None, f'reference refused: {error}'
 
 
-def _trajectory_to_samples(msg, vehicle, tolerance, joint_name):
-    names = list(msg.joint_names)
-    if names != [joint_name]:
-        return None, f'reference joint_names must be [{joint_name!r}], got {names}'
+def _twist_or_zero(items, what, index, notes):
+    if len(items) == 0:
+        notes.add(f'missing {what} filled with zeros')
+        return (0.0,) * 6, ''
+    if len(items) != 1:
+        return None, f'point {index} has {len(items)} {what} (need 1)'
+    twist = items[0]
+    return (twist.linear.x, twist.linear.y, twist.linear.z, twist.angular.x, twist.angular.y,
+            twist.angular.z), ''
+
+
+def _message_arrays(msg):
+    """The message's numbers as TrajectoryArrays, and a note; or ``(None, reason)``."""
     count = len(msg.points)
-    if count == 0:
-        return None, 'reference has no points'
-    stamp_s = stamp_to_seconds(msg.header.stamp)
-    times = np.empty(count)
-    position = np.empty((count, 3))
-    rotation = np.empty((count, 4))
-    velocity = np.empty((count, 3))
-    rates = np.empty((count, 3))
-    acceleration = np.empty((count, 3))
-    angular_acceleration = np.empty((count, 3))
+    transforms = np.empty((count, 7))
+    velocities = np.empty((count, 6))
+    accelerations = np.empty((count, 6))
+    time_from_start = np.empty(count)
     notes = set()
     for k, point in enumerate(msg.points):
         if len(point.transforms) != 1:
             return None, f'reference point {k} has {len(point.transforms)} transforms (need 1)'
-        times[k] = stamp_s + stamp_to_seconds(point.time_from_start)
-        transform = point.transforms[0]
-        position[k] = vector_from_ros(transform.translation)
-        q, reason = checked_quaternion(quaternion_from_ros(transform.rotation), tolerance,
-                                       f'reference point {k} rotation')
-        if q is None:
-            return None, reason
-        rotation[k] = q
-        velocity[k], rates[k], reason = _twist_or_zero(point.velocities, 'velocities', k, notes)
-        if reason:
-            return None, 'reference ' + reason
-        acceleration[k], angular_acceleration[k], reason = _twist_or_zero(
-            point.accelerations, 'accelerations', k, notes)
-        if reason:
-            return None, 'reference ' + reason
+        time_from_start[k] = stamp_to_seconds(point.time_from_start)
+        t, r = point.transforms[0].translation, point.transforms[0].rotation
+        transforms[k] = (t.x, t.y, t.z, r.x, r.y, r.z, r.w)
+        for rows, items, what in ((velocities, point.velocities, 'velocities'),
+                                  (accelerations, point.accelerations, 'accelerations')):
+            values, reason = _twist_or_zero(items, what, k, notes)
+            if reason:
+                return None, 'reference ' + reason
+            rows[k] = values
+    arrays = TrajectoryArrays(
+        stamp_s=stamp_to_seconds(msg.header.stamp), frame_id=msg.header.frame_id,
+        joint_names=list(msg.joint_names), time_from_start_s=time_from_start,
+        transforms=transforms, velocities=velocities, accelerations=accelerations)
+    return arrays, '; '.join(sorted(notes))
+
+
+def _arrays_to_samples(arrays, note, vehicle, tolerance):
+    count = len(arrays.time_from_start_s)
+    if count == 0:
+        return None, 'reference has no points'
+    times = arrays.stamp_s + arrays.time_from_start_s
+    rotation = arrays.transforms[:, [6, 3, 4, 5]]  # (x, y, z, w) -> scalar-first
+    with np.errstate(over='ignore', invalid='ignore'):
+        norms = np.linalg.norm(rotation, axis=1)
+    bad = np.flatnonzero(~(np.abs(norms - 1.0) <= tolerance))  # NaN norms are bad too
+    if bad.size:
+        k = int(bad[0])
+        return None, checked_quaternion(rotation[k], tolerance,
+                                        f'reference point {k} rotation')[1]
+    rotation = rotation / norms[:, None]
+    position = arrays.transforms[:, :3]
+    velocity, rates = arrays.velocities[:, :3], arrays.velocities[:, 3:]
+    acceleration = arrays.accelerations[:, :3]
+    angular_acceleration = arrays.accelerations[:, 3:]
     for name, values in (('position', position), ('velocity', velocity),
                          ('angular velocity', rates), ('acceleration', acceleration),
                          ('angular acceleration', angular_acceleration)):
@@ -291,7 +315,7 @@ def _trajectory_to_samples(msg, vehicle, tolerance, joint_name):
             return None, reason
     if np.any(np.diff(times) <= 0.0):
         return None, f'reference time_from_start must be strictly increasing, got ' \
-                     f'{(times - stamp_s).tolist()}'
+                     f'{arrays.time_from_start_s.tolist()}'
     with np.errstate(over='ignore', invalid='ignore'):
         thrust, torque = feedforward_inputs(vehicle, acceleration, rates, angular_acceleration)
     reason = _finite('reference thrust/torque (from the accelerations)',
@@ -299,10 +323,10 @@ def _trajectory_to_samples(msg, vehicle, tolerance, joint_name):
     if reason:
         return None, reason
     samples = ReferenceSamples(
-        time_s=times, position=position, velocity=velocity, acceleration=acceleration,
-        rotation=rotation, body_rates=rates, angular_acceleration=angular_acceleration,
-        thrust_n=thrust, torque_n_m=torque)
-    return samples, '; '.join(sorted(notes))
+        time_s=times, position=position.copy(), velocity=velocity.copy(),
+        acceleration=acceleration.copy(), rotation=rotation, body_rates=rates.copy(),
+        angular_acceleration=angular_acceleration.copy(), thrust_n=thrust, torque_n_m=torque)
+    return samples, note
 
 
 # --- commands --------------------------------------------------------------------------------

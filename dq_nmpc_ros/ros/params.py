@@ -22,6 +22,7 @@ the node refuses its parameters.
 """
 
 import signal
+import socket
 import sys
 import threading
 
@@ -35,7 +36,7 @@ from rclpy.signals import SignalHandlerOptions
 from dq_nmpc_ros.ros.node_config import describe
 
 #: Longest time (s) between a SIGINT/SIGTERM and the spin loop noticing it.
-SIGNAL_POLL_PERIOD_S = 0.1
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: Parameters every rclpy node declares itself.
 BUILTIN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
 
@@ -159,21 +160,52 @@ def run_node(make_node, args=None, name='node'):
     node refuses its parameters or configuration (``ValueError``/``FileNotFoundError`` while
     it is built), with the message on stderr and in the ROS log.
 
-    SIGINT and SIGTERM set a flag that the spin loop (a single-threaded executor, woken at
-    least every 0.1 s) checks; the node is then destroyed and the context shut down from the main
-    thread, so no callback is cut off mid-way by a context shut down under it (rclpy's own
-    handlers can make a subscription's take fail during shutdown). A context shut down from
-    elsewhere (``ExternalShutdownException``) also ends the loop cleanly.
+    SIGINT and SIGTERM set a stop flag. Python runs signal handlers only between bytecodes of
+    the main thread, which sleeps in the executor's wait, so the C-level handler's wakeup fd
+    (``signal.set_wakeup_fd``) is read by a waiter thread: it sets the flag and triggers a guard
+    condition that wakes the spin loop, a single-threaded executor. The node is then destroyed
+    and the context shut down from the main thread, so no callback is cut off mid-way by a
+    context shut down under it (rclpy's own handlers can make a subscription's take fail during
+    shutdown). The loop has no polling timer: every timer costs the executor a round and can
+    delay a subscription (:mod:`dq_nmpc_ros.ros.off_path`). A context shut down from elsewhere
+    (``ExternalShutdownException``) also ends the loop cleanly. Call it from the main thread.
     """
+    stop = threading.Event()
+    wake = []                          # the guard condition, once the node exists
+    reader, writer = socket.socketpair()
+    writer.setblocking(False)
+
+    def wait_for_signal():
+        while reader.recv(64):         # b'' once the writer is closed
+            stop.set()
+            for guard in list(wake):
+                try:
+                    guard.trigger()
+                except Exception:  # destroyed with its node meanwhile
+                    pass
+
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in STOP_SIGNALS}
+    previous_fd = signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False)
+    waiter = threading.Thread(target=wait_for_signal, name=f'{name}-signals', daemon=True)
+    waiter.start()
+    try:
+        return _spin_node(make_node, args, name, stop, wake)
+    finally:
+        signal.set_wakeup_fd(previous_fd)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        writer.close()
+        waiter.join()
+        reader.close()
+
+
+def _spin_node(make_node, args, name, stop, wake):
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # e.g. an unreadable or malformed --params-file
         print(f'{name}: refusing to start: cannot initialize ROS: {error}', file=sys.stderr,
               flush=True)
         return 1
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     try:
         try:
@@ -183,9 +215,11 @@ def run_node(make_node, args=None, name='node'):
             rclpy.logging.get_logger(name).fatal(message)
             print(message, file=sys.stderr, flush=True)
             return 1
-        # spin_once without a timeout (with one, rclpy creates a timer per wait); this 10 Hz
-        # timer wakes the loop so that a signal's flag is seen within 0.1 s.
-        node.create_timer(SIGNAL_POLL_PERIOD_S, lambda: None)
+        # spin_once without a timeout (with one, rclpy creates a timer per wait); the signal
+        # waiter wakes it through this guard condition.
+        wake.append(node.create_guard_condition(lambda: None))
+        if stop.is_set():              # a signal came while the node was being built
+            wake[0].trigger()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
@@ -198,12 +232,11 @@ def run_node(make_node, args=None, name='node'):
         if stop.is_set():
             node.get_logger().info(f'{name}: shutting down (signal)')
     finally:
+        wake.clear()
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     return 0

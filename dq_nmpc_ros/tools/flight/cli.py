@@ -54,7 +54,8 @@ def build_parser():
                         help='circle speed / Lissajous peak speed (m/s)')
     parser.add_argument('--seed', type=int, default=None, help='plant noise seed')
     parser.add_argument('--skip', type=float, default=1.0, metavar='S',
-                        help='seconds after each reference start left out of the metrics')
+                        help='seconds after each reference start left out of the metrics '
+                             '(a flight first holds the start for 1 s, not counted either)')
     parser.add_argument('--domain-id', type=int, default=None, metavar='N',
                         help='ROS_DOMAIN_ID of the flight (default: a random one in 1..100)')
     parser.add_argument('--ready-timeout', type=float, default=60.0, metavar='S',

@@ -20,7 +20,16 @@ from dq_nmpc_ros.tools.flight.metrics import (
     median, missed_ticks, step_time_summaries,
 )
 from dq_nmpc_ros.tools.flight.monitor import Monitor
+from dq_nmpc_ros.tools.flight.params import P_START_DELAY
 from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
+
+#: The reference holds its start at least this long (s) before it moves (``start_delay_s``).
+#: The controller, already holding that pose, then has the reference before the motion:
+#: discovery between a new reference node and the controller took up to 0.54 s here
+#: (2026-12-16, Intel Xeon), and a reference that moved off meanwhile showed up as 0.2-0.4 m
+#: of tracking error after the ``--skip`` second.
+START_HOLD_S = 1.0
+
 
 def scheduling(process):
     """``', nice N, CPUs a,b, slice X ms'`` of a started child (what it asked for and got)."""
@@ -205,9 +214,12 @@ class Flight:
         """Fly ``--trajectory`` for ``--duration`` s; returns the summary dict."""
         args = self.args
         self.bring_up()
-        started = self.start_reference(args.trajectory)
-        self.say(f'flying {args.trajectory} for {args.duration:g} s')
-        self.sleep(args.duration)
+        hold_s = max(START_HOLD_S, float(self.plan.reference_parameters(args.trajectory).get(
+            P_START_DELAY, 0.0)))
+        started = self.start_reference(args.trajectory, {P_START_DELAY: hold_s})
+        self.say(f'flying {args.trajectory} for {args.duration:g} s (after holding its start '
+                 f'for {hold_s:g} s)')
+        self.sleep(hold_s + args.duration)
         self.end_segment()
         ended = time.time()
         self.stop()
@@ -215,7 +227,7 @@ class Flight:
         data = FlightData(self.plan.bag, self.plan.truth_topic, self.plan.vehicle,
                           self.plan.input_topic)
         origin = data.first_reference_after(started - 2.0) or started
-        t_from = origin + args.skip
+        t_from = origin + hold_s + args.skip  # from the motion's start
         pos_err, ori_err = data.tracking_errors(t_from, ended)
         if not pos_err.size:
             raise FlightError(f'no {self.plan.truth_topic} samples with a reference in the bag '
