@@ -125,6 +125,19 @@ def test_linearization_matches_an_independent_evaluation(solver):
     np.testing.assert_allclose(out['ubx'].reshape(-1)[:lin.nx], x0 - w[:lin.nx], atol=1e-15)
 
 
+@pytest.mark.parametrize('seed', [3, 4])
+def test_trial_values_equal_the_linearization(solver, seed):
+    # The line search's derivative-free evaluation is the same cost and bounds (round-off).
+    lin = solver.lin
+    w = _random_iterate(solver, seed)
+    x0 = w[:lin.nx] + 0.01
+    full = {k: v.copy() for k, v in solver._linearize(w, x0, REFS).items()}
+    values = solver._trial_values(w, x0, REFS)
+    assert set(values) == {'lba', 'uba', 'lbx', 'ubx', 'cost'}
+    for name, value in values.items():
+        np.testing.assert_allclose(value, full[name], rtol=1e-13, atol=1e-13, err_msg=name)
+
+
 def test_gradient_and_constraint_jacobian_match_finite_differences(solver):
     lin = solver.lin
     w = _random_iterate(solver, 2)

@@ -1,9 +1,9 @@
 """The full SQP's globalization: a filter or an l1-merit line search, one second-order correction.
 
 :class:`LineSearch` is a mixin of :class:`~.sqp.SqpSolver` (it uses the solver's
-``w``, ``qp``, ``config``, ``_linearize``, the row indices of A (``_a_rows``, ``_a_cols``,
-``_a_size``, ``_gap_rows``) and its line-search state ``_filter``, ``_theta_max``,
-``_theta_min``, ``_merit_penalty``). See the module docstring of
+``w``, ``qp``, ``config``, ``_trial_values`` (cost and bounds at a trial point), the row
+indices of A (``_a_rows``, ``_a_cols``, ``_a_size``, ``_gap_rows``) and its line-search
+state ``_filter``, ``_theta_max``, ``_theta_min``, ``_merit_penalty``). See the module docstring of
 :mod:`~.sqp` for what the searches do; each returns ``(step, alpha)`` to take, or None
 when no step length down to :data:`ALPHA_MIN` passes.
 """
@@ -85,7 +85,7 @@ class LineSearch:
         saved = {name: value.copy() for name, value in out.items()}
         alpha = 1.0
         while alpha >= ALPHA_MIN:
-            trial = self._linearize(self.w + alpha * solution.step, x0, refs)
+            trial = self._trial_values(self.w + alpha * solution.step, x0, refs)
             stats.line_search_evaluations += 1
             f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
             kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
@@ -93,7 +93,7 @@ class LineSearch:
             if kind is None and alpha == 1.0 and theta >= theta0:
                 corrected = self._second_order_correction(saved, trial, solution, out)
                 if corrected is not None:
-                    trial = self._linearize(self.w + corrected, x0, refs)
+                    trial = self._trial_values(self.w + corrected, x0, refs)
                     stats.line_search_evaluations += 1
                     f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
                     kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
@@ -128,20 +128,20 @@ class LineSearch:
         if slope > -slack:  # a negligible (or non-descent) step: nothing left to gain
             return (solution.step, 1.0) if slope <= slack else None
         saved = {name: value.copy() for name, value in out.items()}
-        trial = self._linearize(self.w + solution.step, x0, refs)
+        trial = self._trial_values(self.w + solution.step, x0, refs)
         stats.line_search_evaluations += 1
         if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
             return solution.step, 1.0
         corrected = self._second_order_correction(saved, trial, solution, out)
         if corrected is not None:
-            trial = self._linearize(self.w + corrected, x0, refs)
+            trial = self._trial_values(self.w + corrected, x0, refs)
             stats.line_search_evaluations += 1
             if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
                 stats.second_order_corrections += 1
                 return corrected, 1.0
         alpha = 0.5
         while alpha >= ALPHA_MIN:
-            trial = self._linearize(self.w + alpha * solution.step, x0, refs)
+            trial = self._trial_values(self.w + alpha * solution.step, x0, refs)
             stats.line_search_evaluations += 1
             if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * alpha * slope + slack:
                 return solution.step, alpha

@@ -45,6 +45,8 @@ from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE
 INPUTS = ('w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds', 'lam_a', 'lam_x',
           'disturbance')
 OUTPUTS = ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx', 'cost', 'kkt', 'gaps', 'jac_x', 'jac_u')
+#: Outputs of the values function (:meth:`Linearization._values_function`), a subset of OUTPUTS.
+VALUE_OUTPUTS = ('lba', 'uba', 'lbx', 'ubx', 'cost')
 #: The extra output of ``sqp_hessian: exact``: the Lagrangian's Hessian, H's sparsity.
 LAGRANGIAN_HESSIAN = 'H_lagrangian'
 
@@ -67,11 +69,13 @@ class Linearization:
         self.terminal_weight_size = len(ocp.terminal_weights()) + 1
         stage, terminal = self._stage_functions()
         self.function = self._horizon_function(stage, terminal)
+        self.values = self._values_function()
         self.compiled = False
         if compile_code:
             compiled = compile_function(self.function)
             self.compiled = compiled is not self.function
             self.function = compiled
+            self.values = compile_function(self.values)
         lbu, ubu = ocp.input_bounds()
         lbs, ubs = ocp.state_bounds()
         self.lbu, self.ubu, self.lbs, self.ubs = lbu, ubu, lbs, ubs
@@ -173,35 +177,20 @@ class Linearization:
         gradient = ca.vertcat(ca.vec(grad), grad_n)
 
         minus_eye = -ca.MX.eye(nx)
-        rows, lower, upper = [], [], []
+        rows = []
         for k in range(N):
             left = ca.MX(nx, k * nz)
             right = ca.MX(nx, self.nw - (k + 1) * nz - nx)
             block = ca.horzcat(jac_x[:, k * nx:(k + 1) * nx], jac_u[:, k * nu:(k + 1) * nu])
             rows.append(ca.horzcat(left, block, minus_eye, right))
-            lower.append(-gaps[:, k])
-            upper.append(-gaps[:, k])
             if nh and k > 0:
-                c_row = ca.horzcat(ca.MX(nh, k * nz), jac_h[:, k * nx:(k + 1) * nx],
-                                   ca.MX(nh, self.nw - k * nz - nx))
-                rows.append(c_row)
-                lower.append(norm_bounds[0] - h[:, k])
-                upper.append(norm_bounds[1] - h[:, k])
+                rows.append(ca.horzcat(ca.MX(nh, k * nz), jac_h[:, k * nx:(k + 1) * nx],
+                                       ca.MX(nh, self.nw - k * nz - nx)))
         if nh:
             rows.append(ca.horzcat(ca.MX(nh, N * nz), jac_h_n))
-            lower.append(norm_bounds[0] - h_n)
-            upper.append(norm_bounds[1] - h_n)
         a_matrix = ca.vertcat(*rows)
-
-        lbu, ubu = bounds[0, 0:nu].T, bounds[1, 0:nu].T
-        lbs, ubs = bounds[2, 0:nx].T, bounds[3, 0:nx].T
-        lower_w = ca.vertcat(ca.repmat(ca.vertcat(lbs, lbu), N, 1), lbs) - w
-        upper_w = ca.vertcat(ca.repmat(ca.vertcat(ubs, ubu), N, 1), ubs) - w
-        step_x0 = x0 - w[0:nx]
-        lower_w = ca.vertcat(step_x0, lower_w[nx:])
-        upper_w = ca.vertcat(step_x0, upper_w[nx:])
+        lba, uba, lower_w, upper_w = self._bounds(w, x0, bounds, norm_bounds, gaps, h, h_n)
         cost = ca.sum2(costs) + cost_n
-        lba, uba = ca.vertcat(*lower), ca.vertcat(*upper)
         kkt = self._kkt(gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps)
         return ca.Function(
             f'lin_{self.ocp.name}_n{N}_{self.unit_norm}_{self.hessian}',
@@ -209,6 +198,56 @@ class Linearization:
             [hessian, gradient, a_matrix, lba, uba, lower_w, upper_w, cost, kkt, gaps, jac_x,
              jac_u, *extra_outputs], list(INPUTS),
             list(OUTPUTS) + [LAGRANGIAN_HESSIAN] * len(extra_outputs))
+
+    def _bounds(self, w, x0, bounds, norm_bounds, gaps, h, h_n):
+        """The QP's row bounds (lba, uba) and step bounds (lbx, ubx) at ``w``.
+
+        Rows: each stage's gap row (``-gap`` on both sides), then its unit-norm row if any
+        (stages 1..N). The first state's step is pinned to ``x0 - x_0``.
+        """
+        N, nx, nu, nh = self.N, self.nx, self.nu, self.nh
+        lower, upper = [], []
+        for k in range(N):
+            lower.append(-gaps[:, k])
+            upper.append(-gaps[:, k])
+            if nh and k > 0:
+                lower.append(norm_bounds[0] - h[:, k])
+                upper.append(norm_bounds[1] - h[:, k])
+        if nh:
+            lower.append(norm_bounds[0] - h_n)
+            upper.append(norm_bounds[1] - h_n)
+        lbu, ubu = bounds[0, 0:nu].T, bounds[1, 0:nu].T
+        lbs, ubs = bounds[2, 0:nx].T, bounds[3, 0:nx].T
+        lower_w = ca.vertcat(ca.repmat(ca.vertcat(lbs, lbu), N, 1), lbs) - w
+        upper_w = ca.vertcat(ca.repmat(ca.vertcat(ubs, ubu), N, 1), ubs) - w
+        step_x0 = x0 - w[0:nx]
+        lower_w = ca.vertcat(step_x0, lower_w[nx:])
+        upper_w = ca.vertcat(step_x0, upper_w[nx:])
+        return ca.vertcat(*lower), ca.vertcat(*upper), lower_w, upper_w
+
+    def _values_function(self):
+        """The cost and the QP's bounds at ``w``, without derivatives (:data:`VALUE_OUTPUTS`).
+
+        What a line search needs at a trial point, at a fraction of the linearization's cost.
+        Inputs: the linearization's, less the multipliers.
+        """
+        N, nx, nz = self.N, self.nx, self.nz
+        symbols = {name: ca.MX.sym(name, self.function.sparsity_in(name))
+                   for name in INPUTS if name not in ('lam_a', 'lam_x')}
+        w, refs, disturbance = symbols['w'], symbols['refs'], symbols['disturbance']
+        z = ca.reshape(w[0:N * nz], nz, N)
+        xs, us = z[0:nx, :], z[nx:nz, :]
+        x_last = w[N * nz:]
+        x_plus, costs, h = self.stage_model.map(N)(xs, us, refs[:, 0:N], symbols['sqrt_w'],
+                                                   disturbance)
+        cost_n, h_n = self.terminal_model(x_last, refs[:, N], symbols['sqrt_wn'],
+                                          disturbance[:, N - 1])
+        gaps = x_plus - ca.horzcat(xs[:, 1:], x_last)
+        bounds = self._bounds(w, symbols['x0'], symbols['bounds'], symbols['norm_bounds'], gaps,
+                              h, h_n)
+        return ca.Function(f'values_{self.function.name()}', list(symbols.values()),
+                           [*bounds, ca.sum2(costs) + cost_n], list(symbols),
+                           list(VALUE_OUTPUTS))
 
     def _kkt(self, gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps):
         """KKT residuals (4,) at Δw = 0: see the module docstring."""

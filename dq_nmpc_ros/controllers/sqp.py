@@ -127,6 +127,9 @@ class SqpSolver(LineSearch):
         compile_code = config.compile if compile_code is None else compile_code
         self.lin = Linearization(ocp, compile_code=compile_code)
         self.lin_call = BufferedFunction(self.lin.function, rebind_results=False)
+        # The line search's trial points: the same inputs (shared arrays), no derivatives.
+        self.values_call = BufferedFunction(self.lin.values, shared_inputs=self.lin_call.inputs,
+                                            rebind_results=False)
         self.qp = make_qp(self.lin, config, self.lin_call.outputs)
         inputs = self.lin_call.inputs
         inputs['bounds'][:] = self.lin.bounds_matrix().reshape(-1, order='F')
@@ -197,6 +200,19 @@ class SqpSolver(LineSearch):
         inputs['lam_a'][:] = self.lam_a
         inputs['lam_x'][:] = self.lam_x
         return self.lin_call()
+
+    def _trial_values(self, w, x0, refs):
+        """Cost and QP bounds at ``w`` (VALUE_OUTPUTS; overwritten next call).
+
+        Sets the linearization's inputs as :meth:`_linearize` does, without the multipliers.
+        """
+        inputs = self.values_call.inputs
+        inputs['w'][:] = w
+        inputs['x0'][:] = x0
+        refs = np.asarray(refs)
+        inputs['refs'][:] = (refs.reshape(-1, order='F') if refs.shape[0] != self.lin.N + 1
+                             else refs.reshape(-1))
+        return self.values_call()
 
     def _evaluate(self, x0, refs, stats):
         """Linearize at the iterate (timed); ``stats`` takes its KKT residuals and cost."""
