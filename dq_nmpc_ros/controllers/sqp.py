@@ -186,8 +186,8 @@ class SqpSolver(LineSearch):
         return self.lin.split(self.w)
 
     # --- one iteration ------------------------------------------------------------------
-    def _linearize(self, w, x0, refs):
-        """Evaluate the linearization at ``w``; returns its output arrays (overwritten next call).
+    def _set_point(self, w, x0, refs):
+        """Write ``w``, ``x0`` and ``refs`` into the linearization's (shared) input arrays.
 
         ``refs`` (17, N+1) column per node, or (N+1, 17) row per node.
         """
@@ -197,21 +197,17 @@ class SqpSolver(LineSearch):
         refs = np.asarray(refs)
         inputs['refs'][:] = (refs.reshape(-1, order='F') if refs.shape[0] != self.lin.N + 1
                              else refs.reshape(-1))
-        inputs['lam_a'][:] = self.lam_a
-        inputs['lam_x'][:] = self.lam_x
+
+    def _linearize(self, w, x0, refs):
+        """Evaluate the linearization at ``w``; returns its outputs (overwritten next call)."""
+        self._set_point(w, x0, refs)
+        self.lin_call.inputs['lam_a'][:] = self.lam_a
+        self.lin_call.inputs['lam_x'][:] = self.lam_x
         return self.lin_call()
 
     def _trial_values(self, w, x0, refs):
-        """Cost and QP bounds at ``w`` (VALUE_OUTPUTS; overwritten next call).
-
-        Sets the linearization's inputs as :meth:`_linearize` does, without the multipliers.
-        """
-        inputs = self.values_call.inputs
-        inputs['w'][:] = w
-        inputs['x0'][:] = x0
-        refs = np.asarray(refs)
-        inputs['refs'][:] = (refs.reshape(-1, order='F') if refs.shape[0] != self.lin.N + 1
-                             else refs.reshape(-1))
+        """Cost and QP bounds at ``w`` (VALUE_OUTPUTS, no derivatives; overwritten next call)."""
+        self._set_point(w, x0, refs)
         return self.values_call()
 
     def _evaluate(self, x0, refs, stats):
