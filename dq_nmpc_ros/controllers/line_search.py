@@ -82,7 +82,6 @@ class LineSearch:
         slope = float(out['g'] @ solution.step)
         if np.max(np.abs(solution.step) / (1.0 + np.abs(self.w))) < TINY_STEP:
             return solution.step, 1.0  # nothing left to decide (IPOPT's tiny-step rule)
-        saved = {name: value.copy() for name, value in out.items()}
         alpha = 1.0
         while alpha >= ALPHA_MIN:
             trial = self._trial_values(self.w + alpha * solution.step, x0, refs)
@@ -91,7 +90,7 @@ class LineSearch:
             kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
             step = solution.step
             if kind is None and alpha == 1.0 and theta >= theta0:
-                corrected = self._second_order_correction(saved, trial, solution, out)
+                corrected = self._second_order_correction(trial, solution, out)
                 if corrected is not None:
                     trial = self._trial_values(self.w + corrected, x0, refs)
                     stats.line_search_evaluations += 1
@@ -127,12 +126,11 @@ class LineSearch:
             return None
         if slope > -slack:  # a negligible (or non-descent) step: nothing left to gain
             return (solution.step, 1.0) if slope <= slack else None
-        saved = {name: value.copy() for name, value in out.items()}
         trial = self._trial_values(self.w + solution.step, x0, refs)
         stats.line_search_evaluations += 1
         if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
             return solution.step, 1.0
-        corrected = self._second_order_correction(saved, trial, solution, out)
+        corrected = self._second_order_correction(trial, solution, out)
         if corrected is not None:
             trial = self._trial_values(self.w + corrected, x0, refs)
             stats.line_search_evaluations += 1
@@ -148,18 +146,17 @@ class LineSearch:
             alpha *= 0.5
         return None
 
-    def _second_order_correction(self, saved, trial, solution, out):
+    def _second_order_correction(self, trial, solution, out):
         """The QP at the iterate with its rows shifted to their values at the trial point.
 
         Solves ``A d = c(w + Δw) - A Δw`` style rows (bounds, linear, stay) and returns
-        the corrected step, or None if that QP failed. Leaves ``out`` holding the
-        iterate's data with the shifted rows.
+        the corrected step, or None if that QP failed. ``out``: the iterate's QP data (trial
+        points are evaluated into other arrays, so it still holds them); it is left with the
+        shifted rows. Called at most once per line search, before any other change to ``out``.
         """
-        shift = self._constraint_product(saved, solution.step)
+        shift = self._constraint_product(out, solution.step)
         lba = trial['lba'] + shift
         uba = trial['uba'] + shift
-        for name, value in saved.items():
-            out[name][:] = value
         out['lba'][:] = lba
         out['uba'][:] = uba
         out['gaps'][:] = -lba[self._gap_rows]
