@@ -184,3 +184,71 @@ def test_daqp_newton_hessian_is_mirrored_only_when_needed():
     mirrored = qp_module._mirrored(indefinite, 1e-8)
     np.testing.assert_allclose(np.linalg.eigvalsh(mirrored), [9e-8, 1, 2, 3, 5, 9],
                                rtol=1e-9, atol=1e-12)
+
+
+def _symmetric(rng, eigenvalues):
+    basis, _ = np.linalg.qr(rng.standard_normal((len(eigenvalues), len(eigenvalues))))
+    return (basis * np.asarray(eigenvalues, dtype=float)) @ basis.T
+
+
+def _face_solution(hessian, gradient, row, target):
+    """Minimizer and multiplier of ½xᵀHx + gᵀx on the face ``row x = target`` (KKT)."""
+    n = len(gradient)
+    kkt = np.block([[hessian, row[:, None]], [row[None, :], np.zeros((1, 1))]])
+    solution = np.linalg.solve(kkt, np.append(-gradient, target))
+    return solution[:n], solution[n]
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_daqp_newton_qp_adds_curvature_only_on_the_active_face(seed):
+    """Indefinite only along an active row: positive definite, the same solution on its face."""
+    rng = np.random.default_rng(seed)
+    n = 6
+    row = rng.standard_normal(n)
+    null_space = np.linalg.svd(row[None, :])[2][1:].T  # (n, n-1), orthogonal to row
+    reduced = _symmetric(rng, rng.uniform(1.0, 10.0, n - 1))
+    unit = row / np.linalg.norm(row)
+    hessian = null_space @ reduced @ null_space.T - 2.0 * np.outer(unit, unit)
+    gradient = rng.standard_normal(n)
+    others = rng.standard_normal((2, n))
+    rows = np.vstack([row, others])
+    lower, upper = np.array([0.3, -np.inf, -1.0]), np.array([np.inf, 1.0, 1.0])
+    active = np.array([-1.0, 0.0, 0.0])  # the first row at its lower bound
+    convex, shifted = qp_module.convexified_newton_qp(hessian, gradient, rows, lower, upper,
+                                                      active)
+    assert np.linalg.eigvalsh(convex)[0] > 0.0
+    x_exact, lam_exact = _face_solution(hessian, gradient, row, lower[0])
+    x_convex, lam_convex = _face_solution(convex, shifted, row, lower[0])
+    np.testing.assert_allclose(x_convex, x_exact, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(lam_convex, lam_exact, rtol=1e-6, atol=1e-8)
+
+
+def test_daqp_newton_qp_is_kept_when_definite_and_mirrored_without_an_active_face():
+    rng = np.random.default_rng(11)
+    rows, lower, upper = np.eye(4), np.full(4, -1.0), np.full(4, 1.0)
+    gradient = rng.standard_normal(4)
+    definite = _symmetric(rng, [1.0, 2.0, 3.0, 4.0])
+    kept = qp_module.convexified_newton_qp(definite, gradient, rows, lower, upper, np.zeros(4))
+    assert kept[0] is definite and kept[1] is gradient
+    indefinite = _symmetric(rng, [-2.0, 1.0, 3.0, 4.0])
+    mirrored, same = qp_module.convexified_newton_qp(indefinite, gradient, rows, lower, upper,
+                                                     np.zeros(4))
+    np.testing.assert_allclose(np.linalg.eigvalsh(mirrored), [1.0, 2.0, 3.0, 4.0], rtol=1e-9)
+    assert same is gradient
+
+
+def test_dense_scatter_matches_casadi():
+    rng = np.random.default_rng(2)
+    pattern = ca.DM(rng.standard_normal((7, 5)) * (rng.uniform(size=(7, 5)) < 0.4)).sparsity()
+    nonzeros = rng.standard_normal(pattern.nnz())
+    np.testing.assert_array_equal(qp_module.DenseScatter(pattern)(nonzeros),
+                                  ca.DM(pattern, nonzeros).full())
+
+
+def test_daqp_newton_sqp_converges_from_a_large_error():
+    """sqp-iterations' pose 3 (4.9 m, 163°), where DAQP's Newton SQP used to end in max_iter."""
+    controller, refs = _controller('dq', qp_solver='daqp')
+    stats = full_sqp(controller, _pose(3), refs, max_iterations=50, tolerance=1e-4,
+                     line_search=True, guess='interpolated')
+    assert stats.status == 'ok', (stats.status, stats.kkt, stats.sqp_iterations)
+    assert stats.kkt_max < 1e-4 and stats.exact_steps >= 5

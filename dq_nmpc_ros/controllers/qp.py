@@ -44,9 +44,23 @@ def _failed(linearization, message):
                       np.zeros(linearization.nw), False, 0, message)
 
 
-def dense(sparsity, nonzeros):
-    """Dense numpy matrix of a sparsity pattern and its nonzeros."""
-    return ca.DM(sparsity, nonzeros).full()
+class DenseScatter:
+    """Dense numpy matrices of one sparsity pattern from its nonzeros (CasADi's order).
+
+    A numpy scatter with the pattern's indices found once: ``ca.DM(...).full()`` costs
+    about 2.5 ms per call on the condensed QP's matrices.
+    """
+
+    def __init__(self, sparsity):
+        rows, cols = sparsity.get_triplet()
+        self.shape = (sparsity.size1(), sparsity.size2())
+        self.index = (np.asarray(rows, dtype=int), np.asarray(cols, dtype=int))
+
+    def __call__(self, nonzeros):
+        """The (size1, size2) matrix whose nonzeros are ``nonzeros`` (nnz,)."""
+        matrix = np.zeros(self.shape)
+        matrix[self.index] = nonzeros
+        return matrix
 
 
 class _RetriedQp:
@@ -132,8 +146,12 @@ class SparseQp(_RetriedQp):
 
 
 #: DAQP with a Newton Hessian: eigenvalue floor of the condensed Hessian, relative to its
-#: largest (sqp-iterations: 1e-8 converged on more poses than 1e-4).
-NEWTON_EIGENVALUE_FLOOR = 1e-8
+#: largest. sqp-iterations, with the augmentation: DQ-NMPC 20/20 at 1e-12; at 1e-8 a pose's
+#: last iterations mirrored eigenvalues of -1.4e3 (largest 2.8e8) and converged linearly.
+NEWTON_EIGENVALUE_FLOOR = 1e-12
+#: DAQP with a Newton Hessian: weights, relative to the largest eigenvalue, tried in turn
+#: on the active constraints' curvature (:func:`convexified_newton_qp`).
+AUGMENTATION_WEIGHTS = (1e-3, 1e-2, 1e-1, 1.0)
 
 
 def _mirrored(matrix, relative_floor):
@@ -143,6 +161,42 @@ def _mirrored(matrix, relative_floor):
     if values[0] >= floor:
         return matrix
     return (vectors * np.maximum(np.abs(values), floor)) @ vectors.T
+
+
+def convexified_newton_qp(hessian, gradient, rows, lower, upper, active):
+    """A positive definite Newton QP ``(H, g)`` with, where it can, the same solution.
+
+    The QP is ``min ½ xᵀ hessian x + gradientᵀ x`` s.t. ``lower <= rows x <= upper``;
+    shapes (n, n), (n,), (m, n), (m,), (m,), and ``active`` (m,) the signs of the last QP's
+    multipliers (CasADi's: + upper bound active, - lower, 0 inactive; equalities count as
+    active). Returns ``(hessian, gradient)`` themselves when the Hessian's smallest
+    eigenvalue is at least :data:`NEWTON_EIGENVALUE_FLOOR` times its largest.
+
+    Where active constraints fix a direction, HPIPM's barrier supplies its curvature; an
+    active-set solver needs it in the Hessian. So ``ρ Σ (aᵢᵀx - bᵢ)²`` (rows normalized, bᵢ
+    the active side) is added: zero on that face, so the solution is unchanged while the
+    active set holds, and Newton's convergence is kept (without it DAQP converged on 12/20
+    and 17/20 sqp-iterations poses). ρ takes :data:`AUGMENTATION_WEIGHTS` times the largest
+    eigenvalue in turn until the Hessian is positive definite; failing that, its eigenvalues
+    are mirrored (:func:`_mirrored`) and the gradient kept.
+    """
+    values = np.linalg.eigvalsh(hessian)
+    scale = max(values[-1], 1e-300)
+    floor = NEWTON_EIGENVALUE_FLOOR * scale
+    if values[0] >= floor:
+        return hessian, gradient
+    active = np.where(lower == upper, 1.0, np.sign(active))
+    chosen = active != 0
+    targets = np.where(active > 0, upper, lower)[chosen]
+    if chosen.any() and np.all(np.isfinite(targets)):
+        norms = np.maximum(np.linalg.norm(rows[chosen], axis=1), 1e-300)
+        normalized, targets = rows[chosen] / norms[:, None], targets / norms
+        curvature, pull = normalized.T @ normalized, normalized.T @ targets
+        for weight in AUGMENTATION_WEIGHTS:
+            augmented = hessian + weight * scale * curvature
+            if np.linalg.eigvalsh(augmented)[0] >= floor:
+                return augmented, gradient - weight * scale * pull
+    return _mirrored(hessian, NEWTON_EIGENVALUE_FLOOR), gradient
 
 
 def precise_mode(mode):
@@ -227,6 +281,10 @@ class CondensedDaqp:
             [k * self.nz + np.flatnonzero(bounded) for k in range(1, self.N)]
             + [self.N * self.nz + np.flatnonzero(bounded)]).astype(int)
         n_general = len(self.state_index) + self.N * self.nh
+        self.dense = {'H': DenseScatter(lin.sparsity_h), 'A': DenseScatter(lin.sparsity_a),
+                      **{name: DenseScatter(lin.function.sparsity_out(name))
+                         for name in ('jac_x', 'jac_u')}}
+        self._active = None  # signs of the last QP's multipliers (inputs, general rows)
         self.solver = ca.conic('qp_daqp', 'daqp', {
             'h': ca.Sparsity.dense(self.n_inputs, self.n_inputs),
             'a': ca.Sparsity.dense(n_general, self.n_inputs)}, {'error_on_fail': False})
@@ -257,19 +315,17 @@ class CondensedDaqp:
 
         ``precise`` is accepted for the interface; DAQP is always solved to its tolerance.
         ``newton`` (an indefinite Hessian is possible): DAQP needs a positive definite
-        condensed Hessian, so its eigenvalues below :data:`NEWTON_EIGENVALUE_FLOOR` times the
-        largest are mirrored (|λ|, at least that floor). Where the active bounds fix a
-        direction, HPIPM's barrier supplies that curvature; an active-set solver needs it in
-        the Hessian.
+        condensed Hessian, which :func:`convexified_newton_qp` makes, on the active set of
+        this solver's last QP.
         """
         lin = self.lin
-        hessian = dense(lin.sparsity_h, out['H'])
+        hessian = self.dense['H'](out['H'])
         gradient = out['g']
         lbx, ubx = out['lbx'], out['ubx']
         nx, N = self.nx, self.N
         function = lin.function
-        jac_x = dense(function.sparsity_out('jac_x'), out['jac_x'])
-        jac_u = dense(function.sparsity_out('jac_u'), out['jac_u'])
+        jac_x = self.dense['jac_x'](out['jac_x'])
+        jac_u = self.dense['jac_u'](out['jac_u'])
         gaps = out['gaps'].reshape((nx, N), order='F')
         if not (np.all(np.isfinite(hessian)) and np.all(np.isfinite(gradient))):
             return _failed(lin, 'non-finite QP data')
@@ -281,7 +337,7 @@ class CondensedDaqp:
             rows_a.append(matrix[self.state_index])
             lower_a.append(lbx[self.state_index] - offset[self.state_index])
             upper_a.append(ubx[self.state_index] - offset[self.state_index])
-        a_full = dense(lin.sparsity_a, out['A'])
+        a_full = self.dense['A'](out['A'])
         lba, uba = out['lba'], out['uba']
         norm_rows = np.asarray(self.lin.norm_rows(), dtype=int)
         if len(norm_rows):
@@ -293,15 +349,24 @@ class CondensedDaqp:
         lower_c = np.concatenate(lower_a) if lower_a else np.zeros(0)
         upper_c = np.concatenate(upper_a) if upper_a else np.zeros(0)
         h_c = 0.5 * (h_c + h_c.T)
+        lower_u, upper_u = lbx[self.input_index], ubx[self.input_index]
         if newton:
-            h_c = _mirrored(h_c, NEWTON_EIGENVALUE_FLOOR)
+            active = (np.concatenate(self._active) if self._active is not None
+                      else np.zeros(self.n_inputs + len(lower_c)))
+            h_c, g_c = convexified_newton_qp(
+                h_c, g_c, np.vstack([np.eye(self.n_inputs), a_c]),
+                np.concatenate([lower_u, lower_c]), np.concatenate([upper_u, upper_c]), active)
+            if h_c is None:
+                return _failed(lin, 'indefinite condensed Newton Hessian')
         try:
             sol = self.solver(h=h_c, g=g_c, a=a_c, lba=lower_c, uba=upper_c,
-                              lbx=lbx[self.input_index], ubx=ubx[self.input_index])
+                              lbx=lower_u, ubx=upper_u)
         except RuntimeError as error:
             return _failed(lin, str(error).splitlines()[-1][:200])
         stats = self.solver.stats()
         du = np.asarray(sol['x'].nonzeros())
+        self._active = (np.sign(np.asarray(sol['lam_x'].nonzeros())),
+                        np.sign(np.asarray(sol['lam_a'].nonzeros())))
         step = matrix @ du + offset
         lam_x, lam_a = self._multipliers(hessian, gradient, a_full, step,
                                          np.asarray(sol['lam_x'].nonzeros()),

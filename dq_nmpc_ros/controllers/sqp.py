@@ -33,8 +33,9 @@ is the next one (:data:`NEWTON_PAUSE`). ``SolveStats.exact_steps`` counts the
 Newton steps taken; refused attempts' QP iterations and line-search evaluations
 count as work done. HPIPM solves these
 QPs with its classical Riccati recursion, which needs only the reduced Hessians
-positive definite; DAQP gets the condensed Hessian with its negative eigenvalues
-mirrored (:meth:`~.qp.CondensedDaqp.solve`).
+positive definite; DAQP gets the condensed Hessian with curvature added along the
+last QP's active constraints (same solution on their face), mirrored where that does
+not make it positive definite (:func:`~.qp.convexified_newton_qp`).
 
 Statuses (:class:`SolveStats`.status) mean what they say:
 

@@ -305,7 +305,8 @@ def steal_fraction(before, after):
 
 
 def machine_info():
-    """Dict: CPU model, cores, load average, OS, Python, numpy and CasADi versions, speed.
+    """Dict: CPU model, cores, load average, OS, Python, numpy and CasADi versions, BLAS
+    threads (``OPENBLAS_NUM_THREADS``, set by the package), speed.
 
     The speed is :func:`speed_probe_ms`, with the :func:`cpu_times` beside it.
     """
@@ -317,6 +318,7 @@ def machine_info():
     return {'cpu': cpu_model(), 'cores': os.cpu_count(), 'load_average': load,
             'platform': platform.platform(), 'python': platform.python_version(),
             'numpy': np.__version__, 'casadi': casadi.__version__,
+            'blas_threads': os.environ.get('OPENBLAS_NUM_THREADS'),
             'speed_probe_ms': speed_probe_ms(), 'cpu_times': cpu_times()}
 
 
