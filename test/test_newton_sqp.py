@@ -252,3 +252,25 @@ def test_daqp_newton_sqp_converges_from_a_large_error():
                      line_search=True, guess='interpolated')
     assert stats.status == 'ok', (stats.status, stats.kkt, stats.sqp_iterations)
     assert stats.kkt_max < 1e-4 and stats.exact_steps >= 5
+
+
+@pytest.mark.parametrize('controller_type', ['dq', 'baseline'])
+def test_start_up_solve_begins_at_the_interpolated_guess(controller_type):
+    """The controller's first step iterates from the constant-twist path, not a held state."""
+    controller, refs = _controller(controller_type, recovery_sqp_iterations=1)
+    x_ne = _pose(1)
+    guess = controller.interpolated_guess(x_ne, refs)
+    assert guess.shape == (N + 1, controller.ocp.nx)
+    np.testing.assert_allclose(guess[0], controller.to_ocp_state(x_ne), atol=1e-12)
+    controller.reset()
+    command = controller.step(x_ne, refs, time_s=0.0)
+    assert command.stats.sqp_iterations == 1
+    stepped = controller.solver.w.copy()
+    x0 = controller.to_ocp_state(x_ne)
+    controller.reset()
+    controller.solver.initialize(x0, states=guess)
+    controller.solver.solve(x0, refs.T, max_iterations=1)
+    # The QP solves to its tolerance: the held-state guess differs by orders more.
+    np.testing.assert_allclose(stepped, controller.solver.w, rtol=0,
+                               atol=1e-6 * np.max(np.abs(stepped)))
+    controller.reset()

@@ -323,7 +323,6 @@ class CondensedDaqp:
         gradient = out['g']
         lbx, ubx = out['lbx'], out['ubx']
         nx, N = self.nx, self.N
-        function = lin.function
         jac_x = self.dense['jac_x'](out['jac_x'])
         jac_u = self.dense['jac_u'](out['jac_u'])
         gaps = out['gaps'].reshape((nx, N), order='F')

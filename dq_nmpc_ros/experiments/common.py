@@ -305,8 +305,9 @@ def steal_fraction(before, after):
 
 
 def machine_info():
-    """Dict: CPU model, cores, load average, OS, Python, numpy and CasADi versions, BLAS
-    threads (``OPENBLAS_NUM_THREADS``, set by the package), speed.
+    """Dict: CPU model, cores, load, OS, Python, numpy, CasADi, BLAS threads, speed.
+
+    BLAS threads: ``OPENBLAS_NUM_THREADS`` (the experiments package sets 1).
 
     The speed is :func:`speed_probe_ms`, with the :func:`cpu_times` beside it.
     """

@@ -38,7 +38,7 @@ import numpy as np
 
 from dq_nmpc_ros.algebra import quat_exp
 from dq_nmpc_ros.controllers.config import SQP_HESSIANS
-from dq_nmpc_ros.controllers.ocp import hover_reference, interpolated_states
+from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.simulation.metrics import orientation_errors
 
@@ -118,12 +118,9 @@ def start_from(controller, x_ne, refs, guess='hover'):
     """
     if guess not in GUESSES:
         raise ValueError(f'guess must be one of {GUESSES}, got {guess!r}')
-    ocp = controller.ocp
-    x0 = np.asarray(ocp.from_ne_state(np.asarray(x_ne, dtype=float)), dtype=float).reshape(-1)
-    states = None
-    if guess == 'interpolated':
-        path = interpolated_states(x_ne, refs[-1], ocp.config.horizon_s, controller.N + 1)
-        states = [np.asarray(ocp.from_ne_state(x), dtype=float).reshape(-1) for x in path]
+    x_ne = np.asarray(x_ne, dtype=float)
+    x0 = controller.to_ocp_state(x_ne)
+    states = controller.interpolated_guess(x_ne, refs) if guess == 'interpolated' else None
     controller.reset()
     controller.solver.initialize(x0, states=states)
     return x0
@@ -219,6 +216,10 @@ def _trial(task):
     }
 
 
+#: The summary lists this many slowest-settling trials (worst cases to look at).
+SLOWEST = 10
+
+
 def make_tasks(args):
     """The trials: the same random initial poses for every controller."""
     rng = np.random.default_rng(args.seed)
@@ -259,6 +260,10 @@ def summarize(trials):
                            'final_pos_err_m': t['final_pos_err_m'],
                            'final_ori_err_rad': t['final_ori_err_rad']}
                           for t in trials if not t['converged']],
+        'slowest': [{'index': t['index'], 'initial_distance_m': t['initial_distance_m'],
+                     'initial_angle_rad': t['initial_angle_rad'],
+                     'settling_time_s': t['settling_time_s']}
+                    for t in sorted(converged, key=lambda t: -t['settling_time_s'])[:SLOWEST]],
     }
 
 
