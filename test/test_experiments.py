@@ -99,6 +99,13 @@ def test_regulation_in_a_process_pool(tmp_path):
         assert 0.0 <= summary['final_ori_err_rad']['max'] < 0.5
         if summary['converged']:
             assert 0.0 <= summary['settling_time_s']['max'] <= 4.0
+        # The slowest converged trials, slowest first, with their settling times.
+        slowest = summary['slowest']
+        assert len(slowest) == summary['converged']
+        assert [t['settling_time_s'] for t in slowest] == sorted(
+            (t['settling_time_s'] for t in slowest), reverse=True)
+        if slowest:
+            assert slowest[0]['settling_time_s'] == summary['settling_time_s']['max']
         if summary['converged'] == 2:  # converged: inside 5 cm and 0.05 rad at the end
             assert summary['final_pos_err_m']['max'] < regulation.POSITION_TOLERANCE_M
             assert summary['final_ori_err_rad']['max'] < regulation.ANGLE_TOLERANCE_RAD
@@ -320,3 +327,12 @@ def test_common_helpers():
     assert '1.235' in table and table.count('\n') == 3
     s = common.summary([1.0, 3.0, float('nan')])
     assert s['mean'] == 2.0 and s['count'] == 2
+
+
+def test_report_names_the_slowest_regulation_trials():
+    from dq_nmpc_ros.experiments import report_sections
+    slow = {'slowest': [{'index': 504, 'initial_distance_m': 4.54, 'initial_angle_rad': np.pi / 2,
+                         'settling_time_s': 4.16}]}
+    line = report_sections._slowest_lines({'dq': slow, 'baseline': {'slowest': []}})[0]
+    assert 'DQ-NMPC 504 (4.5 m, 90°: 4.16 s)' in line and 'Baseline' not in line
+    assert report_sections._slowest_lines({'dq': {}, 'baseline': {}}) == []

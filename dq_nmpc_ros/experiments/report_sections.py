@@ -93,6 +93,7 @@ def _regulation_section(lines, r, command, figures, out):
     if 'dq' in c and 'baseline' in c:
         dq, base = c['dq'], c['baseline']
         lines += [_regulation_verdict(dq, base), '']
+        lines += _slowest_lines(c)
         dq_kkt = dq['kkt']['stationarity']['median_of_trial_medians']
         base_kkt = base['kkt']['stationarity']['median_of_trial_medians']
         if dq_kkt is not None and base_kkt is not None:
@@ -104,6 +105,20 @@ def _regulation_section(lines, r, command, figures, out):
                       'comparison is indicative only).', '']
     _figure(lines, figures, out, 'regulation.png', 'regulation error histories')
     _figure(lines, figures, out, 'regulation_kkt.png', 'KKT residuals per trial')
+
+
+def _slowest_lines(controllers, count=5):
+    """The slowest-settling trials of each controller (index: distance, angle, time)."""
+    parts = []
+    for key, s in controllers.items():
+        slowest = s.get('slowest') or []
+        if slowest:
+            parts.append(f'{common.LABELS[key]} ' + ', '.join(
+                f'{t["index"]} ({t["initial_distance_m"]:.1f} m, '
+                f'{math.degrees(t["initial_angle_rad"]):.0f}°: {t["settling_time_s"]:.2f} s)'
+                for t in slowest[:count]))
+    return [f'Slowest trials (index: initial distance, angle: settling): {"; ".join(parts)}.',
+            ''] if parts else []
 
 
 def _regulation_verdict(dq, base):
@@ -142,6 +157,7 @@ def _regulation_schedule_section(lines, r, command):
               s['initial_sqp']['statuses']] for k, s in c.items()]), '']
     if 'dq' in c and 'baseline' in c:
         lines += [_regulation_verdict(c['dq'], c['baseline']), '']
+        lines += _slowest_lines(c)
 
 
 def _sqp_section(lines, r, command, figures, out):
