@@ -391,6 +391,7 @@ def test_stale_odometry_stops_setpoints_and_resumes(rig_factory):
 
     no_setpoints_while(rig, 0.5, old)
     assert rig.log_count('odometry timeout') == 3
+    assert rig.log_count('odometry arrives') == 1  # says why it does not resume, once
     rig.mutate = old
     rig.wait_for(lambda: rig.diag().get('odometry_timed_out') == 'True', 3.0,
                  'odometry_timed_out with late odometry')

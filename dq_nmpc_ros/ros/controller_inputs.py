@@ -46,6 +46,7 @@ class ControllerInputs:
         self._last_stamp = None
         self._last_valid_mono = None
         self._timed_out = False
+        self._late_logged = False      # the late-odometry line of this outage was logged
         self._reference = None         # ('hold', refs) | ('trajectory' | 'goal', samples)
         self._tokens = 2.0
         self._tokens_time = None
@@ -148,9 +149,15 @@ class ControllerInputs:
                 f'until a reference arrives')
         if lag > self.config.odom_timeout_s:  # arrived, but already too old to act on
             self._declare_timeout()
+            if not self._late_logged:  # once per outage: why it does not resume
+                self._late_logged = True
+                self.get_logger().warning(
+                    f'odometry arrives {lag:.3f} s after its stamp (more than odom_timeout_s '
+                    f'= {self.config.odom_timeout_s:g}): not acted on, setpoints stay stopped')
             return
         if self._timed_out:
             self._timed_out = False
+            self._late_logged = False
             reset = gap > self.config.warm_start_reset_gap_s
             if reset:
                 self.controller.reset()
