@@ -284,7 +284,8 @@ class CondensedDaqp:
         self.dense = {'H': DenseScatter(lin.sparsity_h), 'A': DenseScatter(lin.sparsity_a),
                       **{name: DenseScatter(lin.function.sparsity_out(name))
                          for name in ('jac_x', 'jac_u')}}
-        self._active = None  # signs of the last QP's multipliers (inputs, general rows)
+        # Signs of the last QP's multipliers, inputs then general rows (none active at first).
+        self._active = np.zeros(self.n_inputs + n_general)
         self.solver = ca.conic('qp_daqp', 'daqp', {
             'h': ca.Sparsity.dense(self.n_inputs, self.n_inputs),
             'a': ca.Sparsity.dense(n_general, self.n_inputs)}, {'error_on_fail': False})
@@ -350,13 +351,10 @@ class CondensedDaqp:
         h_c = 0.5 * (h_c + h_c.T)
         lower_u, upper_u = lbx[self.input_index], ubx[self.input_index]
         if newton:
-            active = (np.concatenate(self._active) if self._active is not None
-                      else np.zeros(self.n_inputs + len(lower_c)))
             h_c, g_c = convexified_newton_qp(
                 h_c, g_c, np.vstack([np.eye(self.n_inputs), a_c]),
-                np.concatenate([lower_u, lower_c]), np.concatenate([upper_u, upper_c]), active)
-            if h_c is None:
-                return _failed(lin, 'indefinite condensed Newton Hessian')
+                np.concatenate([lower_u, lower_c]), np.concatenate([upper_u, upper_c]),
+                self._active)
         try:
             sol = self.solver(h=h_c, g=g_c, a=a_c, lba=lower_c, uba=upper_c,
                               lbx=lower_u, ubx=upper_u)
@@ -364,12 +362,12 @@ class CondensedDaqp:
             return _failed(lin, str(error).splitlines()[-1][:200])
         stats = self.solver.stats()
         du = np.asarray(sol['x'].nonzeros())
-        self._active = (np.sign(np.asarray(sol['lam_x'].nonzeros())),
-                        np.sign(np.asarray(sol['lam_a'].nonzeros())))
+        lam_inputs = np.asarray(sol['lam_x'].nonzeros())
+        lam_general = np.asarray(sol['lam_a'].nonzeros())
+        self._active = np.sign(np.concatenate([lam_inputs, lam_general]))
         step = matrix @ du + offset
-        lam_x, lam_a = self._multipliers(hessian, gradient, a_full, step,
-                                         np.asarray(sol['lam_x'].nonzeros()),
-                                         np.asarray(sol['lam_a'].nonzeros()), norm_rows)
+        lam_x, lam_a = self._multipliers(hessian, gradient, a_full, step, lam_inputs,
+                                         lam_general, norm_rows)
         success = bool(stats.get('success', False)) and bool(np.all(np.isfinite(step)))
         return QpSolution(step, lam_a, lam_x, success, int(stats.get('iter_count', -1) or 0),
                           str(stats.get('return_status', '')))
