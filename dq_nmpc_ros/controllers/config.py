@@ -14,10 +14,11 @@ REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_s
                   'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build', 'hpipm_mu0',
                   'hpipm_tol_comp', 'body_rate_slack_l1', 'body_rate_slack_l2', 'qp_max_iter',
                   'qp_inf', 'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile',
-                  'manifold_projection', 'sqp_hessian')
+                  'manifold_projection', 'sqp_hessian', 'pose_error_branch')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
 MANIFOLD_PROJECTIONS = ('normalize', 'none')
 SQP_HESSIANS = ('gauss_newton', 'exact_cost', 'exact')
+POSE_ERROR_BRANCHES = ('short_way', 'hysteresis')
 
 
 #: Sun et al.'s R = 6 I on four rotor thrusts, mapped to (f, τ) through the paper vehicle's
@@ -172,6 +173,16 @@ class ControllerConfig(ConfigBase):
     #: (logged). 0, 0: hard bounds.
     body_rate_slack_l1: float = 0.0
     body_rate_slack_l2: float = 0.0
+    #: DQ-NMPC's pose-error branch (controllers/dq_ocp.py): 'short_way' (the log of the
+    #: shorter of q̂ and -q̂ at every linearization, the paper's) or 'hysteresis' (each node
+    #: keeps its branch through π until the other is shorter by attitude_hysteresis, the
+    #: margin on the error quaternion's scalar part: up to π + 2 asin(h), 0.1: 191.5°).
+    #: Measured (regulation, 600 poses, worst settling, seeds 0 / 1), short_way against
+    #: hysteresis 0.1: experiment's schedule 4.16 / 3.36 s against 2.82 / 3.36 s,
+    #: controller's 2.78 / 2.90 s against 2.92 / 2.96 s; all 600/600. sqp-iterations (HPIPM):
+    #: 20/20 and mean 24.4 against 19/20 and 25.8. No better on fresh poses: not the default.
+    pose_error_branch: str = 'short_way'
+    attitude_hysteresis: float = 0.1
     #: Full SQP from the current guess whenever the position error exceeds this (m) or the
     #: attitude error exceeds start_sqp_angle_rad; RTI alone diverges from large errors.
     start_sqp_position_m: float = 1.0
@@ -238,6 +249,11 @@ class ControllerConfig(ConfigBase):
                 f'unit_norm_weight must be >= 0, got {self.unit_norm_weight}')
         require(0.0 < self.unit_norm_band < 0.5,
                 f'unit_norm_band must be in (0, 0.5), got {self.unit_norm_band}')
+        require(self.pose_error_branch in POSE_ERROR_BRANCHES,
+                f'pose_error_branch must be one of {POSE_ERROR_BRANCHES}, got '
+                f'{self.pose_error_branch!r}')
+        require(0.0 <= self.attitude_hysteresis < 1.0,
+                f'attitude_hysteresis must be in [0, 1), got {self.attitude_hysteresis}')
         require(self.start_sqp_position_m > 0.0 and self.start_sqp_angle_rad > 0.0,
                 f'start_sqp thresholds must be positive, got {self.start_sqp_position_m}, '
                 f'{self.start_sqp_angle_rad}')

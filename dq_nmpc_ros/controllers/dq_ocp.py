@@ -14,6 +14,19 @@ reference's world velocity. With the isotropic twist weights this is the world-f
 velocity error (as in the authors' acados code) and the world-frame rate error. At
 zero pose error both forms coincide, so the tuning rule (the same quadratic
 approximation as the baseline's) is unchanged; regulation (ω̂_d = 0) is unaffected.
+
+The short-way log jumps where the error rotation crosses π: ``½φ`` goes from ``+½π n`` to
+``-½π n``, so the cost has a ridge there, and a Gauss-Newton model built on one side knows
+nothing of the other. With ``pose_error_branch: hysteresis`` the residual the OCP minimizes
+(:meth:`DqOcp.stage_residual`) is the log of ``q̂_d* ⊠ q̂`` as it comes, without the
+short-way pick. Its branch is the sign of the reference's rotation, set per node from the
+iterate before each SQP iteration (:meth:`DqOcp.pose_error_signs`,
+``SqpSolver.oriented_references``) with hysteresis, as in hybrid attitude control (Mayhew,
+Sanfelice and Teel, IEEE TAC 2011): a node keeps its branch through π until the other one
+is shorter by the margin, and its residual stays continuous. Measured no better than the
+short way on fresh poses, so it is not the default (controllers/config.py). The
+baseline's ``sin(θ/2) n`` error needs none of this: its cost ``sin²(θ/2)`` is smooth at π,
+and so are its Gauss-Newton terms.
 """
 
 import numpy as np
@@ -54,10 +67,10 @@ class DqOcp(OcpDefinition):
         """(q̂, ω, v_b) -> (p, v, r, ω)."""
         return dq_to_ne_state(x)
 
-    def _pose_and_twist_error(self, x, ref):
+    def _pose_and_twist_error(self, x, ref, short_way=True):
         position_d, velocity_d, rotation_d, rates_d, _, _ = split_reference(ref)
         pose_error = dq_log(dq_error(dq_from_pose(position_d, rotation_d), x[0:8]),
-                            short_way=True)
+                            short_way=short_way)
         r = x[0:4]
         # The desired twist in the current body frame (see the module docstring).
         rates_error = rotate_inverse(r, rotate(rotation_d, rates_d)) - x[8:11]
@@ -71,6 +84,37 @@ class DqOcp(OcpDefinition):
     def terminal_error(self, x, ref):
         """(Ln(q̂_d* ⊠ q̂), ω̂_d - ω̂), (12,)."""
         return self._pose_and_twist_error(x, ref)
+
+    @property
+    def branched_pose_error(self):
+        """True with ``pose_error_branch: hysteresis`` (see the module docstring)."""
+        return self.config.pose_error_branch == 'hysteresis'
+
+    def stage_residual(self, x, u, ref):
+        """:meth:`stage_error`; with ``hysteresis`` on the branch of ``ref``'s sign."""
+        twist_error = self._pose_and_twist_error(x, ref, not self.branched_pose_error)
+        return ops_for(x).concat([twist_error, self.input_error(u, ref)])
+
+    def terminal_residual(self, x, ref):
+        """:meth:`terminal_error`; with ``hysteresis`` on the branch of ``ref``'s sign."""
+        return self._pose_and_twist_error(x, ref, not self.branched_pose_error)
+
+    def pose_error_signs(self, states, refs, previous, hysteresis):
+        """Each node's branch: the short way, unless the last solve's branch is kept.
+
+        ``w_k = r_d,k · r_k`` is the scalar part of the node's error quaternion
+        ``r_d,k* ⊗ r_k``. A node keeps its previous sign ``s`` while ``s w_k >= -hysteresis``
+        (on that branch the error angle is at most ``π + 2 asin(hysteresis)``), else takes
+        the short way's, ``sign(w_k)``. Shapes: see the base class. None with
+        ``pose_error_branch: short_way`` (the residual picks the short way itself).
+        """
+        if not self.branched_pose_error:
+            return None
+        scalar = np.einsum('ij,ji->i', np.asarray(states)[:, 0:4], np.asarray(refs)[6:10, :])
+        short = np.where(scalar >= 0.0, 1.0, -1.0)
+        if previous is None:
+            return short
+        return np.where(previous * scalar >= -hysteresis, previous, short)
 
     def stage_weights(self):
         """(pose (6), twist (6), input (4))."""

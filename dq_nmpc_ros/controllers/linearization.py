@@ -101,7 +101,7 @@ class Linearization:
         z = ca.vertcat(x, u)
         x_plus = ocp.discrete_dynamics(x, u, disturbance)
         ref_d = offset_free_reference(ref, disturbance)
-        residual = self._residual(ocp.stage_error(x, u, ref_d), sqrt_w, x)
+        residual = self._residual(ocp.stage_residual(x, u, ref_d), sqrt_w, x)
         jac = ca.jacobian(residual, z)
         norm_value = ocp.unit_norm_residual(x) - 1.0
         inputs = [x, u, x_next, ref, sqrt_w, disturbance]
@@ -116,8 +116,8 @@ class Linearization:
             lagrangian = 0.5 * ca.sumsqr(residual) + ca.dot(lam_gap, x_plus)
             outputs.append(ca.densify(ca.hessian(lagrangian, z)[0]))
         stage = ca.Function('stage', inputs, outputs)
-        residual_n = self._residual(ocp.terminal_error(x, offset_free_reference(ref, disturbance)),
-                                    sqrt_wn, x)
+        residual_n = self._residual(
+            ocp.terminal_residual(x, offset_free_reference(ref, disturbance)), sqrt_wn, x)
         jac_n = ca.jacobian(residual_n, x)
         # The same model and cost, without derivatives, for a reference NLP solver.
         self.stage_model = ca.Function('stage_model', [x, u, ref, sqrt_w, disturbance],

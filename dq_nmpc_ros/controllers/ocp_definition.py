@@ -135,3 +135,25 @@ class OcpDefinition:
 
     #: Part of the state whose sign flips together (the whole dual quaternion for DQ).
     sign_slice = slice(0, 0)
+
+    # --- the residual the OCP minimizes ------------------------------------------------
+    #: Whether the residual's pose error takes its branch from the reference's sign.
+    branched_pose_error = False
+
+    def stage_residual(self, x, u, ref):
+        """The stage error the OCP minimizes (:meth:`stage_error`, :attr:`branched_pose_error`)."""
+        return self.stage_error(x, u, ref)
+
+    def terminal_residual(self, x, ref):
+        """The terminal error the OCP minimizes (see :meth:`stage_residual`)."""
+        return self.terminal_error(x, ref)
+
+    def pose_error_signs(self, states, refs, previous, hysteresis):
+        """Signs (N+1,) to multiply each node's reference rotation by, or None (no branch).
+
+        ``states`` (N+1, nx) the iterate, ``refs`` (17, N+1), ``previous`` (N+1,) the
+        signs of the last solve (shifted with the iterate) or None, ``hysteresis`` the
+        margin on the error quaternion's scalar part before a node changes branch. This
+        formulation's error is smooth: None.
+        """
+        return None

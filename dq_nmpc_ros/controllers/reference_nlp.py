@@ -44,8 +44,7 @@ def _nlp(solver, x0, refs):
     inputs = solver.lin_call.inputs
     N, nx, nz = lin.N, lin.nx, lin.nz
     w = ca.MX.sym('w', lin.nw)
-    refs = np.asarray(refs, dtype=float)
-    refs = refs if refs.shape[0] == N + 1 else refs.T  # (N+1, 17)
+    refs = solver.oriented_references(refs).T  # (N+1, 17), the SQP's pose-error branches
     sqrt_w, sqrt_wn = inputs['sqrt_w'], inputs['sqrt_wn']
     disturbance = inputs['disturbance'].reshape(-1, N, order='F')
     cost, rows, lower, upper = 0.0, [w[0:nx] - x0], [np.zeros(nx)], [np.zeros(nx)]
@@ -113,6 +112,7 @@ def gauss_newton_growth(solver, x0, refs, w, steps=6):
     """
     solver.initialize(np.asarray(x0, dtype=float).reshape(-1))
     solver.w = np.array(w, dtype=float)
+    refs = solver.oriented_references(refs)
     sizes = []
     for _ in range(steps):
         before = solver.w.copy()

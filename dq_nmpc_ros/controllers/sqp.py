@@ -150,6 +150,7 @@ class SqpSolver(LineSearch):
         self._gap_rows = np.concatenate(self.lin.gap_rows())
         self._newton_pause = 0  # iterations left without a Newton attempt
         self.step_length = 1.0  # of the last iteration's step (the line search's alpha)
+        self._signs = None  # each node's pose-error branch in the last solve (DQ-NMPC)
 
     # --- set-up ---------------------------------------------------------------------------
     def set_weights(self, config):
@@ -173,6 +174,7 @@ class SqpSolver(LineSearch):
         self.w = self.lin.join(xs, us)
         self.lam_a = np.zeros(self.lin.sparsity_a.size1())
         self.lam_x = np.zeros(self.lin.nw)
+        self._signs = None
 
     def shift(self):
         """Warm start: move the iterate one stage forward, repeating the last node."""
@@ -180,11 +182,35 @@ class SqpSolver(LineSearch):
         xs = np.vstack([xs[1:], xs[-1:]])
         us = np.vstack([us[1:], us[-1:]])
         self.w = self.lin.join(xs, us)
+        if self._signs is not None:
+            self._signs = np.append(self._signs[1:], self._signs[-1])
 
     @property
     def trajectory(self):
         """Predicted states (N+1, nx) and inputs (N, 4) of the current iterate."""
         return self.lin.split(self.w)
+
+    def oriented_references(self, refs):
+        """``refs`` (17, N+1) or (N+1, 17) -> (17, N+1), each node's pose-error branch set.
+
+        DQ-NMPC with ``pose_error_branch: hysteresis``: its residual takes the branch of the
+        reference rotation's sign, and the signs are chosen here from the current iterate
+        (:meth:`.DqOcp.pose_error_signs`): a node keeps the last branch until the other is
+        shorter by ``attitude_hysteresis``. Otherwise (the short way, or the baseline, whose
+        error is smooth at π) the references are returned as they are.
+        """
+        refs = np.asarray(refs, dtype=float)
+        columns = refs if refs.shape[0] != self.lin.N + 1 else refs.T
+        if not self.ocp.branched_pose_error:
+            return columns
+        signs = self.ocp.pose_error_signs(self.trajectory[0], columns, self._signs,
+                                          self.config.attitude_hysteresis)
+        if signs is None:
+            return columns
+        self._signs = signs
+        oriented = columns.copy()
+        oriented[6:10] *= signs
+        return oriented
 
     # --- one iteration ------------------------------------------------------------------
     def _set_point(self, w, x0, refs):
@@ -350,7 +376,12 @@ class SqpSolver(LineSearch):
         self._filter, self._theta_max, self._theta_min = [], None, None
         self._newton_pause = 0
         linearized = None
+        given = refs
         for _ in range(max_iterations):
+            signs = self._signs
+            refs = self.oriented_references(given)
+            if signs is not None and np.any(signs != self._signs):
+                linearized = None  # a node's branch changed: linearize again
             solution = self.iterate(x0, refs, stats, damping, line_search, full_sqp, linearized)
             if solution is not None and not np.all(np.isfinite(self.w)):
                 stats.status = STATUS_NONFINITE

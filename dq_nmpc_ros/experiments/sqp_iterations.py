@@ -24,7 +24,7 @@ Gauss-Newton SQP).
 import argparse
 import numpy as np
 
-from dq_nmpc_ros.controllers.config import SQP_HESSIANS
+from dq_nmpc_ros.controllers.config import POSE_ERROR_BRANCHES, SQP_HESSIANS
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.controllers.reference_nlp import gauss_newton_growth, solve_reference
 from dq_nmpc_ros.experiments import common
@@ -52,6 +52,9 @@ def add_arguments(parser):
     parser.add_argument('--initial-guess', choices=GUESSES, default='interpolated',
                         help='initial guess (default interpolated: a constant-twist path to '
                              'the target over the horizon; hover: the initial state held)')
+    parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES, default='short_way',
+                        help="DQ-NMPC's pose-error branch (default short_way; hysteresis: "
+                             'controllers/dq_ocp.py)')
     parser.add_argument('--reference', action=argparse.BooleanOptionalAction, default=True,
                         help='also solve each pose with IPOPT, exact Hessian (default on)')
     common.add_common_arguments(parser)
@@ -71,7 +74,8 @@ def large_error_poses(seed, count, min_distance_m=3.0, min_angle_deg=120.0):
 def _setup(task):
     """The controller of ``task``, its references and its initial state in the OCP's form."""
     config = common.controller_config(task['controller'], qp_solver=task['qp_solver'],
-                                      sqp_hessian=task['hessian'])
+                                      sqp_hessian=task['hessian'],
+                                      pose_error_branch=task.get('branch', 'short_way'))
     controller = common.get_controller(config)
     v = common.vehicle()
     refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
@@ -125,7 +129,7 @@ def run(args):
     tasks = [{'controller': c, 'qp_solver': q, 'index': i, 'position': p, 'rotation': r,
               'max_iterations': args.max_iterations, 'tolerance': args.tolerance,
               'line_search': args.line_search, 'hessian': args.sqp_hessian,
-              'guess': args.initial_guess}
+              'guess': args.initial_guess, 'branch': args.pose_error_branch}
              for c in common.CONTROLLERS for q in args.qp_solvers
              for i, (p, r, _) in enumerate(poses)]
     solves = common.run_trials(_solve, tasks, args.jobs, label=NAME)
@@ -164,6 +168,7 @@ def run(args):
         'reference': 'IPOPT, exact Hessian' if args.reference else None,
         'globalization': common.controller_config('dq').sqp_globalization,
         'hessian': args.sqp_hessian, 'initial_guess': args.initial_guess,
+        'pose_error_branch': args.pose_error_branch,
         'seed': args.seed, 'initial_distance_m': [float(np.linalg.norm(p)) for p, _, _ in poses],
         'initial_angle_rad': [a for _, _, a in poses]}
     return result
