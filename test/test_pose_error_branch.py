@@ -146,8 +146,9 @@ def test_the_inverted_regulation_trial_settles():
     """Regulation trial 504 (seed 0: 4.5 m, 154°), the experiment's schedule (pure RTI).
 
     With the short way at every linearization its predicted nodes near 180° changed sides
-    between RTI steps, the vehicle flew out to 8.6 m and settled at 4.16 s; with the branch
-    held (``pose_error_branch: hysteresis``, attitude_hysteresis 0.1) it settles in 2.7 s.
+    between RTI steps, the vehicle flew out to 8.6 m and settled at 4.16 s (round-off
+    decides how badly: see below); with the branch
+    held (``pose_error_branch: hysteresis``, attitude_hysteresis 0.1) it settles in 2.72 s.
     """
     args = argparse.Namespace(
         seed=0, trials=505, controllers=['dq'], duration=6.0, control_rate_hz=50.0,
@@ -157,3 +158,6 @@ def test_the_inverted_regulation_trial_settles():
     assert np.degrees(task['angle']) == pytest.approx(154.3, abs=0.1)
     trial = regulation._trial(task)
     assert trial['converged'] and trial['settling_time_s'] < 3.0, trial['settling_time_s']
+    # It never gets farther than it started (with the short way: 8.6 m on the Haswell
+    # BLASFEO build, 4.81 m and 3.14 s on the generic one).
+    assert max(trial['pos_history']) < trial['initial_distance_m'] + 0.05
