@@ -38,6 +38,7 @@ controller:
       hpipm_build: auto             # auto (Haswell BLASFEO if the CPU has AVX2+FMA), generic
       hpipm_mu0: 100.0              # HPIPM's initial barrier parameter
       hpipm_tol_comp: 1.0e-05       # HPIPM's complementarity tolerance (speed_abs exit test)
+      hpipm_newton_mu0: 10.0        # sqp_hessian exact: HPIPM's mu0 for the Newton QPs
       qp_max_iter: 50
       qp_inf: 10000.0
       sqp_mode: rti

@@ -126,6 +126,31 @@ def test_tight_qp_twin_checks_its_residuals(monkeypatch):
     assert stats.status == 'max_iter', stats.status
 
 
+
+def test_newton_qps_start_at_their_own_barrier_parameter():
+    """hpipm_newton_mu0 reaches the Newton QPs (their own HPIPM twin), and only them."""
+    config = ControllerConfig(sqp_hessian='exact', hpipm_newton_mu0=1000.0)
+    assert qp_module.hpipm_options(config, 'speed', precise=True, newton=True)['mu0'] == 1000.0
+    assert 'mu0' not in qp_module.hpipm_options(config, 'speed', precise=True)
+    assert SqpSolver(make_ocp(ControllerConfig(), VEHICLE)).qp.newton is None  # Gauss-Newton
+    x_ne = _pose(3)
+    iterations = {}
+    for mu0 in (10.0, 1000.0):
+        controller, refs = _controller('dq', hpipm_newton_mu0=mu0)
+        solver = controller.solver
+        assert solver.qp.newton is not None
+        x0 = start_from(controller, x_ne, refs, 'interpolated')
+        out = solver._linearize(solver.w, x0, refs.T)
+        gauss_newton = solver.qp.solve(out, precise=True)
+        out['H'][:] = out[LAGRANGIAN_HESSIAN]
+        newton = solver.qp.solve(out, precise=True, newton=True)
+        iterations[mu0] = (gauss_newton.iterations, newton.iterations)
+    # The same Gauss-Newton QP either way; the Newton QP starts elsewhere and takes its own path.
+    assert iterations[10.0][0] == iterations[1000.0][0]
+    assert iterations[10.0][1] != iterations[1000.0][1], iterations
+    with pytest.raises(ValueError, match='hpipm_newton_mu0'):
+        ControllerConfig(hpipm_newton_mu0=0.0)
+
 _unit = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(np.array).filter(
     lambda v: 0.1 < np.linalg.norm(v))
 

@@ -74,6 +74,8 @@ class _RetriedQp:
     retry = None
     #: The primary's twin with HPIPM's own (tight) mu0 and tolerance, for full SQP (or None).
     precise = None
+    #: The precise twin with hpipm_newton_mu0, for the Newton QPs of sqp_hessian 'exact'.
+    newton = None
     #: The BLASFEO build HPIPM runs on ('x64-haswell', 'generic'), or None (not HPIPM).
     blasfeo_build = None
 
@@ -85,7 +87,10 @@ class _RetriedQp:
         Lagrangian's and may be indefinite; a failure is final (the SQP falls back to
         Gauss-Newton), not retried in robust mode.
         """
-        solution = self._solve(self.precise if precise and self.precise else self.primary)
+        chosen = self.precise if precise and self.precise else self.primary
+        if newton and self.newton is not None:
+            chosen = self.newton
+        solution = self._solve(chosen)
         if not solution.success and not newton and self.retry is not None:
             retried = self._solve(self.retry)
             retried.iterations += solution.iterations
@@ -108,16 +113,19 @@ class SparseQp(_RetriedQp):
             self.blasfeo_build = 'generic'  # CasADi's own HPIPM
             self.precise = BufferedFunction(
                 self._conic(config, precise_mode(config.hpipm_mode), True), shared)
+            if config.sqp_hessian == 'exact':
+                self.newton = BufferedFunction(
+                    self._conic(config, precise_mode(config.hpipm_mode), True, True), shared)
             if config.hpipm_mode != 'robust':
                 self.retry = BufferedFunction(self._conic(config, 'robust'), shared)
 
-    def _conic(self, config, hpipm_mode, precise=False):
+    def _conic(self, config, hpipm_mode, precise=False, newton=False):
         plugin, linearization = self.plugin, self.lin
         options = {'error_on_fail': False}
         if plugin == 'hpipm':
             options.update(linearization.structure())
             options['inf'] = config.qp_inf
-            hpipm = hpipm_options(config, hpipm_mode, precise)
+            hpipm = hpipm_options(config, hpipm_mode, precise, newton)
             if 'tol_comp' in hpipm:  # CasADi takes HPIPM's struct field names
                 hpipm['res_m_max'] = hpipm.pop('tol_comp')
             hpipm.pop('ric_alg', None)  # not among CasADi's options: see make_qp
@@ -128,7 +136,9 @@ class SparseQp(_RetriedQp):
         elif plugin == 'qrqp':
             options.update({'print_iter': False, 'print_header': False,
                             'max_iter': config.qp_max_iter * 20})
-        return ca.conic(f'qp_{plugin}_{hpipm_mode}{"_precise" if precise else ""}', plugin, {
+        twin = ('_precise' if precise else '') + ('_newton' if newton else '')
+        name = f'qp_{plugin}_{hpipm_mode}{twin}'
+        return ca.conic(name, plugin, {
             'h': linearization.sparsity_h, 'a': linearization.sparsity_a}, options)
 
     def _solve(self, call):
@@ -209,13 +219,14 @@ def precise_mode(mode):
     return 'speed' if mode == 'speed_abs' else mode
 
 
-def hpipm_options(config, mode, precise=False):
+def hpipm_options(config, mode, precise=False, newton=False):
     """HPIPM options beyond the mode ``mode`` (names of HPIPM's ``d_ocp_qp_ipm_arg_set``).
 
     comp_dual_sol_eq: the fast modes skip the equality multipliers otherwise, and the KKT
     residuals need them. ric_alg 0 with ``sqp_hessian: exact``. mu0 and tol_comp
     (config.hpipm_mu0, hpipm_tol_comp) apply to the fast modes; the 'robust' retry and the
-    ``precise`` twin keep HPIPM's own values.
+    ``precise`` twin keep HPIPM's own values, except that ``newton`` (the precise twin of the
+    Newton QPs) starts at config.hpipm_newton_mu0.
     """
     options = {'iter_max': config.qp_max_iter, 'comp_dual_sol_eq': 1}
     if config.sqp_hessian == 'exact':
@@ -225,6 +236,8 @@ def hpipm_options(config, mode, precise=False):
         options['ric_alg'] = 0
     if mode != 'robust' and not precise:
         options.update(mu0=config.hpipm_mu0, tol_comp=config.hpipm_tol_comp)
+    if newton:
+        options['mu0'] = config.hpipm_newton_mu0
     return options
 
 
@@ -242,18 +255,20 @@ class DirectHpipmQp(_RetriedQp):
         self.lin = linearization
         self.out = lin_outputs
 
-        def make(mode, precise=False):
+        def make(mode, precise=False, newton=False):
             chosen = library
             if mode == 'robust' and library.hpipm_build.name != 'generic':
                 chosen = hpipm_direct.load_library('generic') or library
             return hpipm_direct.DirectHpipm(chosen, linearization, lin_outputs, mode,
-                                            hpipm_options(config, mode, precise),
+                                            hpipm_options(config, mode, precise, newton),
                                             config.qp_inf, soft_rates)
 
         soft_rates = (config.body_rate_slack_l1, config.body_rate_slack_l2)
 
         self.primary = make(config.hpipm_mode)
         self.precise = make(precise_mode(config.hpipm_mode), precise=True)
+        if config.sqp_hessian == 'exact':
+            self.newton = make(precise_mode(config.hpipm_mode), precise=True, newton=True)
         self.blasfeo_build = self.primary.build.name
         if config.hpipm_mode != 'robust':
             self.retry = make('robust')

@@ -52,6 +52,9 @@ def add_arguments(parser):
     parser.add_argument('--initial-guess', choices=GUESSES, default='interpolated',
                         help='initial guess (default interpolated: a constant-twist path to '
                              'the target over the horizon; hover: the initial state held)')
+    parser.add_argument('--hpipm-newton-mu0', type=common.positive_float, default=10.0,
+                        help="HPIPM's initial barrier parameter for the Newton QPs (default 10, "
+                             "HPIPM's own; see hpipm_newton_mu0 in controllers/config.py)")
     parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES, default='short_way',
                         help="DQ-NMPC's pose-error branch (default short_way; hysteresis: "
                              'controllers/dq_ocp.py)')
@@ -75,7 +78,8 @@ def _setup(task):
     """The controller of ``task``, its references and its initial state in the OCP's form."""
     config = common.controller_config(task['controller'], qp_solver=task['qp_solver'],
                                       sqp_hessian=task['hessian'],
-                                      pose_error_branch=task.get('branch', 'short_way'))
+                                      pose_error_branch=task.get('branch', 'short_way'),
+                                      hpipm_newton_mu0=task.get('newton_mu0', 10.0))
     controller = common.get_controller(config)
     v = common.vehicle()
     refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
@@ -129,7 +133,8 @@ def run(args):
     tasks = [{'controller': c, 'qp_solver': q, 'index': i, 'position': p, 'rotation': r,
               'max_iterations': args.max_iterations, 'tolerance': args.tolerance,
               'line_search': args.line_search, 'hessian': args.sqp_hessian,
-              'guess': args.initial_guess, 'branch': args.pose_error_branch}
+              'guess': args.initial_guess, 'branch': args.pose_error_branch,
+              'newton_mu0': args.hpipm_newton_mu0}
              for c in common.CONTROLLERS for q in args.qp_solvers
              for i, (p, r, _) in enumerate(poses)]
     solves = common.run_trials(_solve, tasks, args.jobs, label=NAME)
@@ -168,7 +173,7 @@ def run(args):
         'reference': 'IPOPT, exact Hessian' if args.reference else None,
         'globalization': common.controller_config('dq').sqp_globalization,
         'hessian': args.sqp_hessian, 'initial_guess': args.initial_guess,
-        'pose_error_branch': args.pose_error_branch,
+        'pose_error_branch': args.pose_error_branch, 'hpipm_newton_mu0': args.hpipm_newton_mu0,
         'seed': args.seed, 'initial_distance_m': [float(np.linalg.norm(p)) for p, _, _ in poses],
         'initial_angle_rad': [a for _, _, a in poses]}
     return result
