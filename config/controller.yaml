@@ -39,7 +39,8 @@ controller:
       hpipm_mu0: 100.0              # HPIPM's initial barrier parameter
       hpipm_tol_comp: 1.0e-05       # HPIPM's complementarity tolerance (speed_abs exit test)
       hpipm_newton_mu0: 10.0        # sqp_hessian exact: HPIPM's mu0 for the Newton QPs
-      qp_max_iter: 50
+      qp_max_iter: 50               # HPIPM's iteration cap in the RTI
+      sqp_qp_max_iter: 100          #   and in multi-iteration SQPs (start-up, recovery, sqp mode)
       qp_inf: 10000.0
       sqp_mode: rti
       sqp_max_iter: 100

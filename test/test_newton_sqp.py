@@ -151,6 +151,27 @@ def test_newton_qps_start_at_their_own_barrier_parameter():
     with pytest.raises(ValueError, match='hpipm_newton_mu0'):
         ControllerConfig(hpipm_newton_mu0=0.0)
 
+
+def test_full_sqp_qps_get_their_own_iteration_cap():
+    """The tight twins stop at sqp_qp_max_iter (100), the RTI's QPs at qp_max_iter (50).
+
+    sqp-iterations' seed-1 pose 19: with 50 for both, one Gauss-Newton QP ended in MAX_ITER
+    (in robust mode too) after 18 good SQP iterations on the Haswell BLASFEO build.
+    """
+    config = ControllerConfig(sqp_hessian='exact')
+    assert qp_module.hpipm_options(config, 'speed', precise=True)['iter_max'] == 100
+    assert qp_module.hpipm_options(config, 'speed', precise=True, newton=True)['iter_max'] == 100
+    assert qp_module.hpipm_options(config, 'speed_abs')['iter_max'] == 50
+    assert qp_module.hpipm_options(config, 'robust')['iter_max'] == 50
+    position, rotation, _ = large_error_poses(1, 20)[19]
+    controller, refs = _controller('dq')
+    stats = full_sqp(controller, np.concatenate([position, np.zeros(3), rotation, np.zeros(3)]),
+                     refs, max_iterations=50, tolerance=1e-4, line_search=True,
+                     guess='interpolated')
+    assert stats.status == 'ok', (stats.status, stats.qp_message)
+    with pytest.raises(ValueError, match='sqp_qp_max_iter'):
+        ControllerConfig(sqp_qp_max_iter=0)
+
 _unit = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(np.array).filter(
     lambda v: 0.1 < np.linalg.norm(v))
 

@@ -13,7 +13,7 @@ HPIPM_BUILDS = ('auto', 'x64-haswell', 'generic')
 REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
                   'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build', 'hpipm_mu0',
                   'hpipm_tol_comp', 'hpipm_newton_mu0', 'body_rate_slack_l1', 'body_rate_slack_l2',
-                  'qp_max_iter',
+                  'qp_max_iter', 'sqp_qp_max_iter',
                   'qp_inf', 'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile',
                   'manifold_projection', 'sqp_hessian', 'pose_error_branch')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
@@ -130,13 +130,20 @@ class ControllerConfig(ConfigBase):
     hpipm_tol_comp: float = 1.0e-5
     #: sqp_hessian 'exact': HPIPM's initial barrier parameter for the Newton QPs (the
     #: Lagrangian's Hessian, tolerances of the full SQP's precise twin). 10 is HPIPM's own.
-    #: sqp-iterations, 5 seeds x 20 poses: 1000 converges DQ-NMPC on 99/100 (10: 94/100),
+    #: sqp-iterations, 5 seeds x 20 poses: 1000 converges DQ-NMPC on 99/100 (10: 96/100),
     #: per-seed medians 20-21.5 iterations (10: 21-24), but its solves take about 13 % longer
     #: (more interior-point iterations per QP) and the baseline converges on 98/100 (10: 99).
     #: In regulation's first full SQP (600 poses, experiment's schedule) DQ-NMPC then
     #: converges on 599/600 trials (10: 600/600). So 1000 is an option, not the default.
     hpipm_newton_mu0: float = 10.0
+    #: HPIPM's iteration cap: qp_max_iter for the RTI's QPs (they take 2-4), sqp_qp_max_iter
+    #: for the tight twins of every multi-iteration SQP (start-up, recovery, sqp_mode 'sqp',
+    #: the experiments). sqp-iterations, seeds 0-4: at 50 DQ-NMPC's full SQP ended in
+    #: qp_failed (MAX_ITER, in robust mode too) on 2 of 100 poses; at 100 both converge (96/100
+    #: against 94/100; 200: the same), the baseline's 99/100 and both solve times unchanged.
+    #: Seed 0's sqp-iterations and regulation (both schedules) are the same at 50 and 100.
     qp_max_iter: int = 50
+    sqp_qp_max_iter: int = 100
     qp_inf: float = 1.0e4
     #: 'rti': one QP per control step (plus recovery_sqp_iterations at start-up and on
     #: large errors). 'sqp': a full SQP at every control step, with the line search, until
@@ -240,6 +247,8 @@ class ControllerConfig(ConfigBase):
                 f'integrator_substeps must be in [1, 20], got {self.integrator_substeps}')
         require(1 <= self.qp_max_iter <= 1000,
                 f'qp_max_iter must be in [1, 1000], got {self.qp_max_iter}')
+        require(1 <= self.sqp_qp_max_iter <= 1000,
+                f'sqp_qp_max_iter must be in [1, 1000], got {self.sqp_qp_max_iter}')
         require(self.hpipm_newton_mu0 > 0.0,
                 f'hpipm_newton_mu0 must be positive, got {self.hpipm_newton_mu0}')
         require(self.hpipm_mu0 > 0.0 and self.hpipm_tol_comp > 0.0,

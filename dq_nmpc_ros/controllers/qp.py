@@ -226,9 +226,11 @@ def hpipm_options(config, mode, precise=False, newton=False):
     residuals need them. ric_alg 0 with ``sqp_hessian: exact``. mu0 and tol_comp
     (config.hpipm_mu0, hpipm_tol_comp) apply to the fast modes; the 'robust' retry and the
     ``precise`` twin keep HPIPM's own values, except that ``newton`` (the precise twin of the
-    Newton QPs) starts at config.hpipm_newton_mu0.
+    Newton QPs) starts at config.hpipm_newton_mu0. The precise twins stop at
+    config.sqp_qp_max_iter iterations, the others at qp_max_iter.
     """
-    options = {'iter_max': config.qp_max_iter, 'comp_dual_sol_eq': 1}
+    options = {'iter_max': config.sqp_qp_max_iter if precise else config.qp_max_iter,
+               'comp_dual_sol_eq': 1}
     if config.sqp_hessian == 'exact':
         # Classical Riccati: needs only each stage's reduced Hessian R + BᵀPB positive
         # definite, which the Lagrangian's Hessian meets near a strict minimum; the
