@@ -2,7 +2,9 @@
 
 The full SQP can also take Newton steps (``sqp_hessian: exact``, below).
 
-One RTI step = one linearization (compiled, all stages in one call) + one QP.
+One RTI step = one linearization (compiled, all stages in one call) + one QP. Before every
+iteration the references pass through :meth:`SqpSolver.oriented_references` (DQ-NMPC's
+optional pose-error branch; as given otherwise).
 The iterate is warm-started from the previous solution shifted by one stage;
 the measured state enters as the initial-state constraint ``Δx_0 = x_0 - w_x0``.
 
@@ -205,8 +207,6 @@ class SqpSolver(LineSearch):
             return columns
         signs = self.ocp.pose_error_signs(self.trajectory[0], columns, self._signs,
                                           self.config.attitude_hysteresis)
-        if signs is None:
-            return columns
         self._signs = signs
         oriented = columns.copy()
         oriented[6:10] *= signs

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from dq_nmpc_ros.algebra import quat_exp
-from dq_nmpc_ros.controllers.config import POSE_ERROR_BRANCHES, SQP_HESSIANS
+from dq_nmpc_ros.controllers.config import POSE_ERROR_BRANCHES, SQP_HESSIANS, ControllerConfig
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.simulation.metrics import orientation_errors
@@ -78,7 +78,8 @@ def add_arguments(parser):
     parser.add_argument('--initial-guess', choices=GUESSES, default='interpolated',
                         help="the experiment schedule's full SQP: initial guess (default "
                              'interpolated)')
-    parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES, default='short_way',
+    parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES,
+                        default=ControllerConfig.pose_error_branch,
                         help="DQ-NMPC's pose-error branch (default short_way; hysteresis: "
                              'controllers/dq_ocp.py)')
     parser.add_argument('--schedule', choices=tuple(SCHEDULES), default='experiment',
@@ -141,21 +142,25 @@ def full_sqp(controller, x_ne, refs, max_iterations=SQP_MAX_ITERATIONS,
                                    tolerance=tolerance, line_search=line_search)
 
 
-def regulation_config(controller_type, sqp_hessian='exact', pose_error_branch='short_way'):
-    """Default config with the large-error SQP switch off (pure RTI after the first step)."""
+def regulation_config(controller_type, sqp_hessian='exact', **options):
+    """Default config with the large-error SQP switch off (pure RTI after the first step).
+
+    ``options``: other ControllerConfig fields to set.
+    """
     return common.controller_config(controller_type, start_sqp_position_m=1.0e6,
                                     start_sqp_angle_rad=10.0, sqp_hessian=sqp_hessian,
-                                    pose_error_branch=pose_error_branch)
+                                    **options)
 
 
 def _trial(task):
     """Worker: one regulation flight (top level, for the process pool)."""
     from dq_nmpc_ros.simulation.plant import Plant
     schedule = task.get('schedule', 'experiment')
-    branch = task.get('pose_error_branch', 'short_way')
-    config = (regulation_config(task['controller'], task['sqp_hessian'], branch)
+    options = ({'pose_error_branch': task['pose_error_branch']}
+               if 'pose_error_branch' in task else {})
+    config = (regulation_config(task['controller'], task['sqp_hessian'], **options)
               if schedule == 'experiment'
-              else common.controller_config(task['controller'], pose_error_branch=branch))
+              else common.controller_config(task['controller'], **options))
     controller = common.get_controller(config)
     v = common.vehicle()
     refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
@@ -234,7 +239,7 @@ def make_tasks(args):
              'input_mode': args.input_mode, 'seed': args.seed + i,
              'line_search': args.line_search, 'schedule': args.schedule,
              'sqp_hessian': args.sqp_hessian, 'initial_guess': args.initial_guess,
-             'pose_error_branch': getattr(args, 'pose_error_branch', 'short_way')}
+             'pose_error_branch': args.pose_error_branch}
             for c in args.controllers for i, (p, r, a) in enumerate(poses)]
 
 
@@ -286,7 +291,7 @@ def run(args):
                      'sqp_max_iterations': SQP_MAX_ITERATIONS,
                      'line_search': args.line_search, 'sqp_hessian': args.sqp_hessian,
                      'initial_guess': args.initial_guess,
-                     'pose_error_branch': getattr(args, 'pose_error_branch', 'short_way'),
+                     'pose_error_branch': args.pose_error_branch,
                      'position_tolerance_m': POSITION_TOLERANCE_M,
                      'angle_tolerance_rad': ANGLE_TOLERANCE_RAD, 'hold_s': HOLD_S,
                      'schedule': SCHEDULES[args.schedule], 'schedule_name': args.schedule},

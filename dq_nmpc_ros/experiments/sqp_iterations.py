@@ -24,7 +24,7 @@ Gauss-Newton SQP).
 import argparse
 import numpy as np
 
-from dq_nmpc_ros.controllers.config import POSE_ERROR_BRANCHES, SQP_HESSIANS
+from dq_nmpc_ros.controllers.config import POSE_ERROR_BRANCHES, SQP_HESSIANS, ControllerConfig
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.controllers.reference_nlp import gauss_newton_growth, solve_reference
 from dq_nmpc_ros.experiments import common
@@ -33,6 +33,8 @@ from dq_nmpc_ros.experiments.regulation import GUESSES, full_sqp, random_pose, s
 NAME = 'sqp-iterations'
 HELP = 'full-SQP iterations to convergence on random large-error poses (Fig. SQP)'
 QP_SOLVERS = ('hpipm', 'daqp')
+#: Optional task keys and the ControllerConfig fields they set.
+TASK_OPTIONS = {'branch': 'pose_error_branch', 'newton_mu0': 'hpipm_newton_mu0'}
 
 
 def add_arguments(parser):
@@ -52,10 +54,12 @@ def add_arguments(parser):
     parser.add_argument('--initial-guess', choices=GUESSES, default='interpolated',
                         help='initial guess (default interpolated: a constant-twist path to '
                              'the target over the horizon; hover: the initial state held)')
-    parser.add_argument('--hpipm-newton-mu0', type=common.positive_float, default=10.0,
-                        help="HPIPM's initial barrier parameter for the Newton QPs (default 10, "
+    parser.add_argument('--hpipm-newton-mu0', type=common.positive_float,
+                        default=ControllerConfig.hpipm_newton_mu0,
+                        help="HPIPM's initial barrier parameter for the Newton QPs (default: "
                              "HPIPM's own; see hpipm_newton_mu0 in controllers/config.py)")
-    parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES, default='short_way',
+    parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES,
+                        default=ControllerConfig.pose_error_branch,
                         help="DQ-NMPC's pose-error branch (default short_way; hysteresis: "
                              'controllers/dq_ocp.py)')
     parser.add_argument('--reference', action=argparse.BooleanOptionalAction, default=True,
@@ -76,10 +80,9 @@ def large_error_poses(seed, count, min_distance_m=3.0, min_angle_deg=120.0):
 
 def _setup(task):
     """The controller of ``task``, its references and its initial state in the OCP's form."""
+    options = {name: task[key] for key, name in TASK_OPTIONS.items() if key in task}
     config = common.controller_config(task['controller'], qp_solver=task['qp_solver'],
-                                      sqp_hessian=task['hessian'],
-                                      pose_error_branch=task.get('branch', 'short_way'),
-                                      hpipm_newton_mu0=task.get('newton_mu0', 10.0))
+                                      sqp_hessian=task['hessian'], **options)
     controller = common.get_controller(config)
     v = common.vehicle()
     refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
