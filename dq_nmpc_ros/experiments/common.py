@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from dq_nmpc_ros.controllers.config import ControllerConfig
+from dq_nmpc_ros.controllers.config import POSE_ERROR_BRANCHES, ControllerConfig
 from dq_nmpc_ros.trajectories.base import TrajectorySource
 from dq_nmpc_ros.vehicles.config import load_vehicle
 
@@ -350,6 +350,19 @@ def add_common_arguments(parser, jobs=True, plot=True, seed=0):
                             help='worker processes (default %(default)s)')
     if plot:
         parser.add_argument('--plot', metavar='FILE.png', help='write a figure to FILE.png')
+
+
+def add_pose_error_branch_argument(parser):
+    """Add ``--pose-error-branch`` (DQ-NMPC's ControllerConfig.pose_error_branch)."""
+    parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES,
+                        default=ControllerConfig.pose_error_branch,
+                        help="DQ-NMPC's pose-error branch (default short_way; hysteresis: "
+                             'controllers/dq_ocp.py)')
+
+
+def config_options(task, fields):
+    """The ControllerConfig fields a task sets: ``{fields[key]: task[key]}`` for its keys."""
+    return {name: task[key] for key, name in fields.items() if key in task}
 
 
 def positive_int(text):

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from dq_nmpc_ros.algebra import quat_exp
-from dq_nmpc_ros.controllers.config import POSE_ERROR_BRANCHES, SQP_HESSIANS, ControllerConfig
+from dq_nmpc_ros.controllers.config import SQP_HESSIANS
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.simulation.metrics import orientation_errors
@@ -55,6 +55,8 @@ SCHEDULES = {'experiment': 'full SQP at the first step, then RTI',
              'controller': "the controller's own (SQP iterations at start-up and on large "
                            'errors, RTI otherwise)'}
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
+#: Optional task keys and the ControllerConfig fields they set.
+TASK_OPTIONS = {'pose_error_branch': 'pose_error_branch'}
 #: Diverged: the state became non-finite or the vehicle is this far from the target (m).
 DIVERGED_DISTANCE_M = 50.0
 #: Error histories for the plot are kept every this many control steps.
@@ -78,10 +80,7 @@ def add_arguments(parser):
     parser.add_argument('--initial-guess', choices=GUESSES, default='interpolated',
                         help="the experiment schedule's full SQP: initial guess (default "
                              'interpolated)')
-    parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES,
-                        default=ControllerConfig.pose_error_branch,
-                        help="DQ-NMPC's pose-error branch (default short_way; hysteresis: "
-                             'controllers/dq_ocp.py)')
+    common.add_pose_error_branch_argument(parser)
     parser.add_argument('--schedule', choices=tuple(SCHEDULES), default='experiment',
                         help='experiment: one full SQP, then pure RTI (default); controller: '
                              "the controller's own schedule")
@@ -156,8 +155,7 @@ def _trial(task):
     """Worker: one regulation flight (top level, for the process pool)."""
     from dq_nmpc_ros.simulation.plant import Plant
     schedule = task.get('schedule', 'experiment')
-    options = ({'pose_error_branch': task['pose_error_branch']}
-               if 'pose_error_branch' in task else {})
+    options = common.config_options(task, TASK_OPTIONS)
     config = (regulation_config(task['controller'], task['sqp_hessian'], **options)
               if schedule == 'experiment'
               else common.controller_config(task['controller'], **options))

@@ -24,7 +24,7 @@ Gauss-Newton SQP).
 import argparse
 import numpy as np
 
-from dq_nmpc_ros.controllers.config import POSE_ERROR_BRANCHES, SQP_HESSIANS, ControllerConfig
+from dq_nmpc_ros.controllers.config import SQP_HESSIANS, ControllerConfig
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.controllers.reference_nlp import gauss_newton_growth, solve_reference
 from dq_nmpc_ros.experiments import common
@@ -58,10 +58,7 @@ def add_arguments(parser):
                         default=ControllerConfig.hpipm_newton_mu0,
                         help="HPIPM's initial barrier parameter for the Newton QPs (default: "
                              "HPIPM's own; see hpipm_newton_mu0 in controllers/config.py)")
-    parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES,
-                        default=ControllerConfig.pose_error_branch,
-                        help="DQ-NMPC's pose-error branch (default short_way; hysteresis: "
-                             'controllers/dq_ocp.py)')
+    common.add_pose_error_branch_argument(parser)
     parser.add_argument('--reference', action=argparse.BooleanOptionalAction, default=True,
                         help='also solve each pose with IPOPT, exact Hessian (default on)')
     common.add_common_arguments(parser)
@@ -80,7 +77,7 @@ def large_error_poses(seed, count, min_distance_m=3.0, min_angle_deg=120.0):
 
 def _setup(task):
     """The controller of ``task``, its references and its initial state in the OCP's form."""
-    options = {name: task[key] for key, name in TASK_OPTIONS.items() if key in task}
+    options = common.config_options(task, TASK_OPTIONS)
     config = common.controller_config(task['controller'], qp_solver=task['qp_solver'],
                                       sqp_hessian=task['hessian'], **options)
     controller = common.get_controller(config)
