@@ -18,7 +18,8 @@ from dq_nmpc_ros.algebra import backend
 from dq_nmpc_ros.algebra import dual_quaternion as dqm
 from dq_nmpc_ros.algebra import quaternion as qm
 from dq_nmpc_ros.algebra import (
-    as_finite_vector, as_unit_dual_quaternion, as_unit_quaternion, cross, dq_conjugate,
+    angle_between, as_finite_vector, as_unit_dual_quaternion, as_unit_quaternion, cross,
+    dq_conjugate,
     dq_dual_number_conjugate, dq_error, dq_exp, dq_from_pose, dq_log, dq_multiply, dq_norm,
     dq_rotation, dq_translation, pure, quat_conjugate, quat_exp, quat_from_axis_angle,
     quat_from_matrix, quat_log, quat_multiply, quat_norm, quat_slerp, quat_to_matrix, rotate,
@@ -208,6 +209,25 @@ def test_rotation_between_is_the_body_frame_rotation_vector(a, phi):
     np.testing.assert_allclose(np.asarray(symbolic(a, b)).ravel(), phi, atol=1e-9)
 
 
+@PROPERTY
+@given(unit_quaternions, rotation_vectors())
+def test_angle_between_is_the_norm_of_rotation_between(a, phi):
+    b = quat_multiply(a, quat_exp(phi))
+    angle = float(np.linalg.norm(rotation_between(a, b)))
+    assert 0.0 <= angle_between(a, b) <= np.pi
+    # acos loses digits near 0 (cos(θ/2) = 1 - θ²/8): about 1e-8 rad there, 1e-12 elsewhere
+    assert angle_between(a, b) == pytest.approx(angle, abs=1e-7)
+    assert angle_between(a, -b) == angle_between(a, b)  # sign-blind, as the short way
+
+
+def test_angle_between_at_the_ends():
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    assert angle_between(identity, identity) == 0.0
+    assert angle_between(identity, [0.0, 1.0, 0.0, 0.0]) == pytest.approx(np.pi, abs=1e-12)
+    assert angle_between(identity, quat_from_axis_angle([0.0, 1.0, 0.0], 2.0)) == \
+        pytest.approx(2.0, abs=1e-12)
+
+
 @pytest.mark.parametrize('yaw', [0.0, 1.0, -2.5, np.pi])
 def test_yaw_of_is_the_heading_and_ignores_roll_and_pitch(yaw):
     level = quat_from_axis_angle([0.0, 0.0, 1.0], yaw)
@@ -394,8 +414,8 @@ _PUBLIC_FUNCTIONS = [
 
 def test_public_function_list_is_complete():
     """Every exported symbolic-capable algebra function appears in the comparison below."""
-    numeric_only = {'quat_from_axis_angle', 'quat_to_matrix', 'quat_from_matrix', 'quat_slerp',
-                    'yaw_of'}
+    numeric_only = {'angle_between', 'quat_from_axis_angle', 'quat_to_matrix', 'quat_from_matrix',
+                    'quat_slerp', 'yaw_of'}
     exported = set(dqm.__all__) | {
         name for name in dir(qm) if not name.startswith('_') and callable(getattr(qm, name))
         and getattr(getattr(qm, name), '__module__', '') == qm.__name__}

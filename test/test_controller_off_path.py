@@ -59,6 +59,16 @@ def test_the_watchdog_is_the_only_timer(controller):
     assert periods == [int(1e9 / 20.0)]
 
 
+def test_only_the_subscriptions_carry_qos_event_handlers(controller):
+    # Each handler is a waitable the executor walks on every wake-up (qos.QUIET_PUBLISHER_EVENTS)
+    ours = [p for p in controller.publishers if p.topic_name != '/parameter_events']
+    assert len(ours) == 7 and all(not p.event_handlers for p in ours), \
+        {p.topic_name: len(p.event_handlers) for p in ours}
+    # an incompatible QoS or type on our inputs is still logged
+    assert all(len(s.event_handlers) == 2 for s in controller.subscriptions)
+    assert len(list(controller.waitables)) == 2 * (len(list(controller.subscriptions)) + 1)
+
+
 def test_a_window_is_read_after_the_next_setpoint_while_setpoints_flow(controller):
     assert _step(controller) and _step(controller)
     references = controller.counts['references']

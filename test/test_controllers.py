@@ -10,6 +10,7 @@ Failure handling uses real failures, not injected ones:
 - a **NaN state**, a wrong-shaped state and a NaN reference, rejected before solving.
 """
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -245,6 +246,16 @@ def test_bounds_come_from_the_vehicle(bound):
     others = np.ones(ocp.nx, dtype=bool)
     others[rates] = False
     assert np.all(np.isinf(lower[others])) and np.all(np.isinf(upper[others]))
+
+
+@pytest.mark.parametrize('angle, iterations', [(0.9, 1), (1.1, 'recovery')])
+def test_a_large_attitude_error_runs_the_recovery_sqp(controller, angle, iterations):
+    # start_sqp_angle_rad (1.0) from the stage-0 reference; the position is close to it.
+    controller.update_config(dataclasses.replace(controller.config, start_sqp_position_m=10.0))
+    controller.step(hover_state(TARGET), REFS, time_s=0.0)  # warm: the next step is an RTI
+    command = controller.step(_tilted_state(TARGET, angle), REFS, time_s=0.01)
+    expected = controller.config.recovery_sqp_iterations if iterations == 'recovery' else 1
+    assert command.stats.sqp_iterations == expected
 
 
 # --- commands ------------------------------------------------------------------------------------

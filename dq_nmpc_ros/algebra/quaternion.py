@@ -15,6 +15,8 @@ vectors (returns CasADi expressions of the same type); see
 only at the ROS edge (:mod:`dq_nmpc_ros.ros.conversions`).
 """
 
+import math
+
 import numpy as np
 
 from dq_nmpc_ros.algebra.backend import ops_for
@@ -160,6 +162,16 @@ def rotation_between(a, b):
     (its norm is the angle between the attitudes). numpy or CasADi.
     """
     return quat_log(quat_multiply(quat_conjugate(a), b))
+
+
+def angle_between(a, b):
+    """The angle (rad, in [0, π]) between attitudes ``a`` and ``b`` (4,) unit: numeric only.
+
+    ``|rotation_between(a, b)|`` from ``cos(θ/2) = |a·b|``, without the quaternion product
+    (one dot product, for per-step checks); near 0 it resolves angles to about 1e-8 rad.
+    """
+    dot = abs(float(np.dot(a, b)))
+    return 2.0 * math.acos(min(dot, 1.0))
 
 
 def quat_exp(phi):

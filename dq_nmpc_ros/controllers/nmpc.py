@@ -46,7 +46,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from dq_nmpc_ros.algebra.quaternion import rotation_between
+from dq_nmpc_ros.algebra.quaternion import angle_between
 from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE, finite_vector_or_none
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
@@ -290,7 +290,7 @@ class NmpcController:
 
     def _large_error(self, x_ne, ref):
         position_error = np.linalg.norm(x_ne[0:3] - ref[0:3])
-        angle = np.linalg.norm(rotation_between(ref[6:10], x_ne[6:10]))
+        angle = angle_between(ref[6:10], x_ne[6:10])
         return (position_error > self.config.start_sqp_position_m
                 or angle > self.config.start_sqp_angle_rad)
 

@@ -194,11 +194,13 @@ class BridgeNode(BridgeSession, Node):
                                      qos.SENSOR_QOS)
         if config.forward_odometry:
             self.create_subscription(Odometry, qos.TOPIC_ODOM, self._on_odom, qos.SENSOR_QOS)
-        self.odom_pub = self.create_publisher(Odometry, TOPIC_PX4_ODOM, qos.SENSOR_QOS)
+        quiet = qos.QUIET_PUBLISHER_EVENTS  # the executor also serves the setpoints
+        self.odom_pub = self.create_publisher(Odometry, TOPIC_PX4_ODOM, qos.SENSOR_QOS,
+                                              event_callbacks=quiet)
         self.battery_pub = self.create_publisher(BatteryState, TOPIC_PX4_BATTERY,
-                                                 qos.DEFAULT_QOS)
+                                                 qos.DEFAULT_QOS, event_callbacks=quiet)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, qos.TOPIC_DIAGNOSTICS,
-                                                     qos.DEFAULT_QOS)
+                                                     qos.DEFAULT_QOS, event_callbacks=quiet)
         # The service coroutines stay pending while they await an ACK; a callback group of
         # their own keeps that from blocking the poll timer (default group) that completes it.
         services = ReentrantCallbackGroup()

@@ -10,7 +10,7 @@ Needs from the node: ``config`` (ControllerNodeConfig), ``vehicle``, ``controlle
 ``counts`` (a Counter), ``_tick_pending``, ``_off_path`` (an OffPathQueue: reference windows
 are read off the control path), ``_control_step()`` and rclpy's ``get_clock`` /
 ``get_logger``. State (``_init_inputs``): ``_latest`` ``(stamp_s, x13, perf_counter at
-receipt)``, ``_reference`` ``('hold', refs) | ('trajectory' | 'goal', samples)``,
+receipt)``, ``_reference`` ``('hold', refs) | ('trajectory' | 'goal', ReferenceWindow)``,
 ``refused`` (count per :data:`REFUSAL_KINDS`), ``_timed_out``, ``odometry_lag_s`` (s).
 """
 
@@ -23,7 +23,7 @@ from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from dq_nmpc_ros.algebra import quat_from_axis_angle, yaw_of
-from dq_nmpc_ros.controllers.ocp import hover_reference, window_references
+from dq_nmpc_ros.controllers.ocp import ReferenceWindow, hover_reference
 from dq_nmpc_ros.estimation.mocap import MocapStateEstimator
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros.trajectory_cdr import TrajectoryArrays, trajectory_arrays_from_cdr
@@ -47,7 +47,7 @@ class ControllerInputs:
         self._last_valid_mono = None
         self._timed_out = False
         self._late_logged = False      # the late-odometry line of this outage was logged
-        self._reference = None         # ('hold', refs) | ('trajectory' | 'goal', samples)
+        self._reference = None         # ('hold', refs) | ('trajectory' | 'goal', ReferenceWindow)
         self._tokens = 2.0
         self._tokens_time = None
         self._mocap = MocapStateEstimator(self.config.mocap_filter_cutoff_hz)
@@ -222,7 +222,7 @@ class ControllerInputs:
                 self.get_logger().warning(f'reference accepted with {note}')
         if self._reference is None or self._reference[0] != 'trajectory':
             self.get_logger().info(f'tracking reference/trajectory ({len(samples)} points)')
-        self._reference = ('trajectory', samples)
+        self._reference = ('trajectory', ReferenceWindow(samples))
         self.counts['references'] += 1
 
     def _on_goal(self, msg):
@@ -239,7 +239,7 @@ class ControllerInputs:
         samples, duration = plan_goal(state, start_s, position, rotation, self.vehicle,
                                       cfg.goal_speed_m_s, cfg.goal_min_duration_s,
                                       hold_s=self.controller.stage_times_s[-1])
-        self._reference = ('goal', samples)
+        self._reference = ('goal', ReferenceWindow(samples))
         self.get_logger().info(f'goal {np.round(position, 3).tolist()}: minimum-jerk move '
                                f'over {duration:.2f} s, then hover')
 
@@ -247,7 +247,7 @@ class ControllerInputs:
         kind = self._reference[0]
         if kind == 'hold':
             return self._reference[1]
-        return window_references(self._reference[1], stamp_s + self.controller.stage_times_s)
+        return self._reference[1].at(stamp_s + self.controller.stage_times_s)
 
     # --- odometry timeout -------------------------------------------------------------------
     def _odometry_age(self):

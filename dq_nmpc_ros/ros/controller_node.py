@@ -67,6 +67,7 @@ is in the core (estimation.mocap, trajectories.goal, controllers.ocp, controller
 """
 
 import collections
+import functools
 import math
 import sys
 import time
@@ -143,10 +144,13 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
     def _create_interfaces(self, make_publisher):
         """Publishers, subscriptions and timers.
 
-        ``make_publisher(type, topic, qos)`` makes the setpoint and RViz publishers
-        (``/diagnostics`` is always a plain publisher).
+        ``make_publisher(type, topic, qos, **options)`` makes the setpoint and RViz publishers
+        (``/diagnostics`` is always a plain publisher). None has rclpy's default QoS-event
+        handlers (:data:`~dq_nmpc_ros.ros.qos.QUIET_PUBLISHER_EVENTS`).
         """
         cfg = self.config
+        make_publisher = functools.partial(make_publisher,
+                                           event_callbacks=qos.QUIET_PUBLISHER_EVENTS)
         self.pub_rates = make_publisher(TwistStamped, qos.TOPIC_CMD_RATES_THRUST, qos.SENSOR_QOS)
         self.pub_wrench = make_publisher(WrenchStamped, qos.TOPIC_CMD_WRENCH, qos.SENSOR_QOS)
         self.pub_path = make_publisher(Path, qos.TOPIC_PREDICTED_PATH, qos.DEFAULT_QOS)
@@ -154,7 +158,8 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
                                                  qos.DEFAULT_QOS)
         self.pub_markers = make_publisher(MarkerArray, qos.TOPIC_MARKERS, qos.DEFAULT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, qos.TOPIC_DIAGNOSTICS,
-                                              qos.DEFAULT_QOS)
+                                              qos.DEFAULT_QOS,
+                                              event_callbacks=qos.QUIET_PUBLISHER_EVENTS)
         self.pub_disturbance = DisturbancePublisher(make_publisher, qos.SENSOR_QOS,
                                                     cfg.predicted_path_rate_hz, cfg.body_frame)
         self._publishers = [self.pub_rates, self.pub_wrench, self.pub_path,

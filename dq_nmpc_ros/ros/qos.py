@@ -14,8 +14,11 @@
   republished at >= 20 Hz, so a late joiner waits at most one period.
 - :data:`DEFAULT_QOS` (``predicted_path``, ``reference/path``, ``visualization/markers``,
   ``/diagnostics``): reliable, keep last 10.
+- :data:`QUIET_PUBLISHER_EVENTS`: the ``event_callbacks`` of the control-path nodes'
+  publishers (controller, sim, bridge).
 """
 
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 
@@ -39,6 +42,14 @@ REFERENCE_SUBSCRIPTION_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 DEFAULT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=10,
                          durability=DurabilityPolicy.VOLATILE)
+
+#: No rclpy default QoS-event handlers (incompatible QoS, incompatible type) on a publisher.
+#: Each handler is a waitable that the executor walks in Python on every wake-up: the
+#: controller had 22, two per publisher and subscription; a wake-up to its callback took 137
+#: µs p50, 266 µs p99, and 83 / 163 µs without its publishers' 14 (2-vCPU Intel Xeon). The
+#: subscriptions keep theirs, so an incompatible pair is still logged, at the subscriber:
+#: our nodes' inputs, and RViz or ``ros2 topic echo`` (rclcpp and rclpy log it by default).
+QUIET_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 
 #: Topic names (relative, so a namespace separates vehicles; /diagnostics is absolute).
 TOPIC_ODOM = 'odom'

@@ -63,8 +63,10 @@ class SimNode(Node):
         self.refused_commands = 0
         self._logged_refusal = False
         self._failed = False
-        self.pub_odom = self.create_publisher(Odometry, qos.TOPIC_ODOM, qos.SENSOR_QOS)
-        self.pub_truth = self.create_publisher(Odometry, qos.TOPIC_GROUND_TRUTH, qos.SENSOR_QOS)
+        self.pub_odom = self.create_publisher(Odometry, qos.TOPIC_ODOM, qos.SENSOR_QOS,
+                                              event_callbacks=qos.QUIET_PUBLISHER_EVENTS)
+        self.pub_truth = self.create_publisher(Odometry, qos.TOPIC_GROUND_TRUTH, qos.SENSOR_QOS,
+                                               event_callbacks=qos.QUIET_PUBLISHER_EVENTS)
         if cfg.plant.input_mode == 'wrench':
             self.create_subscription(WrenchStamped, qos.TOPIC_CMD_WRENCH, self._on_wrench,
                                      qos.LATEST_SENSOR_QOS)
