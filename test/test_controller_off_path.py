@@ -101,3 +101,26 @@ def test_diagnostics_run_after_setpoints(controller):
     while time.monotonic() - started < 0.7:  # > one 2 Hz diagnostics period
         assert _step(controller)
     assert controller._diag_published > published  # the diagnostics job ran
+
+
+def test_odometry_arrives_as_bytes_and_is_refused_as_a_message_would_be(controller):
+    def fed(msg=None, data=None):
+        time.sleep(0.006)  # the 200 Hz rate cap
+        before = controller.counts['setpoints']
+        controller._on_odometry_bytes(serialize_message(msg) if data is None else data)
+        return controller.counts['setpoints'] > before
+
+    assert fed(_odometry(controller))
+    for frame_id, child_frame_id in (('map', 'base_link'), ('world', 'imu')):
+        msg = _odometry(controller)
+        msg.header.frame_id, msg.child_frame_id = frame_id, child_frame_id
+        wrong = controller.refused['wrong_frame']
+        assert not fed(msg) and controller.refused['wrong_frame'] == wrong + 1
+    msg = _odometry(controller)
+    msg.pose.pose.orientation.w = 2.0
+    invalid = controller.refused['invalid_odometry']
+    assert not fed(msg) and controller.refused['invalid_odometry'] == invalid + 1
+    # bytes the reader does not take (big-endian CDR here) go through rclpy's message
+    assert not fed(data=b'\x00\x00\x00\x00garbage')
+    assert controller.refused['invalid_odometry'] == invalid + 2
+    assert fed(_odometry(controller))

@@ -25,6 +25,7 @@ from geometry_msgs.msg import Transform, Twist, TwistStamped
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
@@ -162,7 +163,7 @@ def test_controller_odometry_callback_never_raises_and_commands_stay_bounded(nod
             msg.header.frame_id = frame if drawn else 'world'
             before = controller.counts['setpoints']
             time.sleep(0.006)  # the 200 Hz rate cap
-            controller._on_odometry(msg)
+            controller._on_odometry_bytes(serialize_message(msg))  # the subscription's
             _, state, reason = conv.odometry_to_state(msg)
             if state is None:
                 assert reason

@@ -5,6 +5,8 @@ Odometry (``odom``) or mocap poses (``mocap/pose``, turned into a full state by
 checks, refusal counting, odometry timeout and the rate cap that decide when
 ``_control_step`` runs (the behaviour is in :mod:`dq_nmpc_ros.ros.controller_node`'s
 docstring). The odometry callback calls ``_control_step`` directly: no queue, no extra hop.
+Odometry and reference windows arrive as CDR bytes (raw subscriptions) and are read with
+:mod:`dq_nmpc_ros.ros.cdr`; bytes in another layout go through rclpy's message.
 
 Needs from the node: ``config`` (ControllerNodeConfig), ``vehicle``, ``controller``,
 ``counts`` (a Counter), ``_tick_pending``, ``_off_path`` (an OffPathQueue: reference windows
@@ -19,6 +21,7 @@ import math
 import time
 
 import numpy as np
+from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -26,7 +29,7 @@ from dq_nmpc_ros.algebra import quat_from_axis_angle, yaw_of
 from dq_nmpc_ros.controllers.ocp import ReferenceWindow, hover_reference
 from dq_nmpc_ros.estimation.mocap import MocapStateEstimator
 from dq_nmpc_ros.ros import conversions as conv
-from dq_nmpc_ros.ros.trajectory_cdr import TrajectoryArrays, trajectory_arrays_from_cdr
+from dq_nmpc_ros.ros.cdr import TrajectoryArrays, odometry_from_cdr, trajectory_arrays_from_cdr
 from dq_nmpc_ros.trajectories.goal import plan_goal
 
 #: The rate limiter's token bucket holds this many seconds of the cap (at least 2 tokens): the
@@ -79,10 +82,33 @@ class ControllerInputs:
             return False
         return True
 
-    def _on_odometry(self, msg):
+    def _on_odometry_bytes(self, data):
+        """Odometry as CDR bytes: read directly (no message built on the control path)."""
         received = time.perf_counter()
-        if not self._frames_ok('odometry', msg.header.frame_id, msg.child_frame_id):
+        odometry = odometry_from_cdr(data)
+        if odometry is None:  # another layout
+            msg = self._deserialized(data, Odometry, 'invalid_odometry', 'odometry')
+            if msg is not None:
+                self._on_odometry(msg, received)
             return
+        if self._frames_ok('odometry', odometry.frame_id, odometry.child_frame_id):
+            self._take_odometry(odometry, received)
+
+    def _deserialized(self, data, msg_type, kind, what):
+        """The rclpy message of CDR ``data``, or None (refused as ``kind``)."""
+        try:
+            return deserialize_message(data, msg_type)
+        except Exception as error:  # rclpy does not document what it raises here
+            self._refuse(kind, f'{what} could not be deserialized: {error}')
+            return None
+
+    def _on_odometry(self, msg, received=None):
+        """Odometry as a message (``received``: perf_counter at receipt, default now)."""
+        received = time.perf_counter() if received is None else received
+        if self._frames_ok('odometry', msg.header.frame_id, msg.child_frame_id):
+            self._take_odometry(msg, received)
+
+    def _take_odometry(self, msg, received):
         stamp_s, state, reason = conv.odometry_to_state(msg, self.config.quaternion_tolerance)
         if state is None:
             self._refuse('invalid_odometry', reason)
@@ -193,16 +219,13 @@ class ControllerInputs:
         self._off_path.defer('reference', lambda: self._read_trajectory(data))
 
     def _read_trajectory(self, data):
-        """Read the CDR bytes directly (trajectory_cdr), else through rclpy's message."""
+        """Read the CDR bytes directly (ros.cdr), else through rclpy's message."""
         msg = trajectory_arrays_from_cdr(data)
         if msg is None:
-            try:
-                msg = deserialize_message(data, MultiDOFJointTrajectory)
-            except Exception as error:  # rclpy does not document what it raises here
-                self._refuse('invalid_reference', f'reference could not be deserialized: '
-                                                  f'{error}')
-                return
-        self._on_trajectory(msg)
+            msg = self._deserialized(data, MultiDOFJointTrajectory, 'invalid_reference',
+                                     'reference')
+        if msg is not None:
+            self._on_trajectory(msg)
 
     def _on_trajectory(self, msg):
         """A reference: the message or its :class:`TrajectoryArrays` (see conversions)."""

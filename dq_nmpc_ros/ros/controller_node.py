@@ -169,8 +169,10 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
             odometry = self.create_subscription(PoseStamped, qos.TOPIC_MOCAP_POSE,
                                                 self._on_mocap_pose, qos.LATEST_SENSOR_QOS)
         else:
-            odometry = self.create_subscription(Odometry, qos.TOPIC_ODOM, self._on_odometry,
-                                                qos.sensor_qos(cfg.odom_queue_depth))
+            # Raw: the odometry is read from its CDR bytes (dq_nmpc_ros.ros.cdr).
+            odometry = self.create_subscription(Odometry, qos.TOPIC_ODOM,
+                                                self._on_odometry_bytes,
+                                                qos.sensor_qos(cfg.odom_queue_depth), raw=True)
         self._subscriptions_made = [
             odometry,
             # Raw: the take copies CDR bytes; the message is built off the control path.

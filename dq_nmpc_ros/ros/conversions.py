@@ -43,7 +43,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 
 from dq_nmpc_ros.algebra import rotate, rotate_inverse
 from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
-from dq_nmpc_ros.ros.trajectory_cdr import TrajectoryArrays
+from dq_nmpc_ros.ros.cdr import OdometryArrays, TrajectoryArrays
 from dq_nmpc_ros.trajectories.flatness import ReferenceSamples, feedforward_inputs
 
 #: The single joint of a reference trajectory: the body frame.
@@ -125,13 +125,21 @@ def _finite(name, values):
 def odometry_to_state(msg, quaternion_tolerance=QUATERNION_NORM_TOLERANCE):
     """``nav_msgs/Odometry`` -> ``(time_s, x13, '')`` or ``(time_s, None, reason)``.
 
-    ``time_s``: ``header.stamp`` in seconds. ``x13``: ``(p, v_world, r, ω)``; the message's
-    body-frame linear twist is rotated into the world frame with the (normalized) attitude.
+    ``msg``: the message, or its numbers as :class:`~dq_nmpc_ros.ros.cdr.OdometryArrays`
+    (read from its CDR bytes). ``time_s``: ``header.stamp`` in seconds. ``x13``:
+    ``(p, v_world, r, ω)``; the message's body-frame linear twist is rotated into the world
+    frame with the (normalized) attitude.
     """
-    time_s = stamp_to_seconds(msg.header.stamp)
-    pose, twist = msg.pose.pose, msg.twist.twist
-    p, linear, angular = pose.position, twist.linear, twist.angular
-    raw = (p.x, p.y, p.z, linear.x, linear.y, linear.z, angular.x, angular.y, angular.z)
+    if isinstance(msg, OdometryArrays):
+        time_s, pose, twist = msg.stamp_s, msg.pose, msg.twist
+        raw = (*pose[0:3], *twist)
+        orientation = np.array([pose[6], pose[3], pose[4], pose[5]])
+    else:
+        time_s = stamp_to_seconds(msg.header.stamp)
+        pose, twist = msg.pose.pose, msg.twist.twist
+        p, linear, angular = pose.position, twist.linear, twist.angular
+        raw = (p.x, p.y, p.z, linear.x, linear.y, linear.z, angular.x, angular.y, angular.z)
+        orientation = quaternion_from_ros(pose.orientation)
     position, v_body, omega = np.array(raw[0:3]), np.array(raw[3:6]), np.array(raw[6:9])
     if not all(map(math.isfinite, raw)):  # one cheap test; the reason names the field
         for name, values in (('position', position), ('linear velocity', v_body),
@@ -139,8 +147,8 @@ def odometry_to_state(msg, quaternion_tolerance=QUATERNION_NORM_TOLERANCE):
             reason = _finite(f'odometry {name}', values)
             if reason:
                 return time_s, None, reason
-    rotation, reason = checked_quaternion(quaternion_from_ros(pose.orientation),
-                                          quaternion_tolerance, 'odometry orientation')
+    rotation, reason = checked_quaternion(orientation, quaternion_tolerance,
+                                          'odometry orientation')
     if rotation is None:
         return time_s, None, reason
     with np.errstate(over='ignore', invalid='ignore'):
@@ -230,7 +238,7 @@ def trajectory_to_samples(msg, vehicle, quaternion_tolerance=QUATERNION_NORM_TOL
                           joint_name=JOINT_NAME):
     """``MultiDOFJointTrajectory`` -> ``(ReferenceSamples, note)`` or ``(None, reason)``.
 
-    ``msg``: the message, or its numbers as :class:`~dq_nmpc_ros.ros.trajectory_cdr.
+    ``msg``: the message, or its numbers as :class:`~dq_nmpc_ros.ros.cdr.
     TrajectoryArrays` (read from its CDR bytes). Sample times are absolute: ``header.stamp +
     time_from_start`` (s). ``vehicle`` (a VehicleConfig) gives m, g and J for the recomputed
     thrust and torque. ``note`` is ``''`` or says what was filled in (missing

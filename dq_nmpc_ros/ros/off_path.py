@@ -10,7 +10,7 @@ the largest part of the odometry-to-setpoint p99.
 
 Right after a setpoint is published is when the next trigger is furthest away. So the
 controller runs its other work there, one job per setpoint:
-- reading a new reference window (:mod:`dq_nmpc_ros.ros.trajectory_cdr`, about 0.2 ms);
+- reading a new reference window (:mod:`dq_nmpc_ros.ros.cdr`, about 0.2 ms);
 - the diagnostics, about 1.0 ms;
 - the predicted path, about 0.35 ms;
 - the RViz topics.

@@ -1,17 +1,18 @@
-"""dq_nmpc_ros.ros.trajectory_cdr: a reference window read from rclpy's own CDR bytes."""
+"""dq_nmpc_ros.ros.cdr: a reference window and odometry read from rclpy's own CDR bytes."""
 
 import math
 
 import numpy as np
 import pytest
 from geometry_msgs.msg import Transform, Twist
+from nav_msgs.msg import Odometry
 from hypothesis import given
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from dq_nmpc_ros.ros import conversions as conv
-from dq_nmpc_ros.ros.trajectory_cdr import CDR_LE_HEADER, trajectory_arrays_from_cdr
+from dq_nmpc_ros.ros.cdr import CDR_LE_HEADER, odometry_from_cdr, trajectory_arrays_from_cdr
 from dq_nmpc_ros.vehicles import VehicleConfig
 
 VEHICLE = VehicleConfig()
@@ -118,3 +119,61 @@ def test_refusals_read_from_bytes_name_the_point():
         trajectory_arrays_from_cdr(serialize_message(_message(_rows(2), joint_names=['x']))),
         VEHICLE)
     assert samples is None and 'joint_names' in reason
+
+
+# --- odometry ------------------------------------------------------------------------------
+def _odometry(values, frame_id='world', child_frame_id='base_link',
+              stamp=(1797000000, 987654321)):
+    """An Odometry holding ``values`` (13,): position, orientation (x, y, z, w), twist."""
+    msg = Odometry()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
+    msg.header.frame_id, msg.child_frame_id = frame_id, child_frame_id
+    pose, twist = msg.pose.pose, msg.twist.twist
+    (pose.position.x, pose.position.y, pose.position.z, pose.orientation.x, pose.orientation.y,
+     pose.orientation.z, pose.orientation.w, twist.linear.x, twist.linear.y, twist.linear.z,
+     twist.angular.x, twist.angular.y, twist.angular.z) = (float(v) for v in values)
+    msg.pose.covariance = np.arange(36.0)  # read past, never returned
+    msg.twist.covariance = -np.arange(36.0)
+    return msg
+
+
+@given(frame_id=st.text(max_size=9), child=st.text(st.characters(codec='utf-8'), max_size=12),
+       index=st.integers(0, 12), value=_floats)
+def test_odometry_equals_the_message_rclpy_serialized(frame_id, child, index, value):
+    # Both strings shift the doubles' alignment; any double (NaN too) comes back as it was.
+    values = np.random.default_rng(1).normal(size=13)
+    values[index] = value
+    msg = _odometry(values, frame_id.replace('\0', ''), child.replace('\0', ''))
+    odometry = odometry_from_cdr(serialize_message(msg))
+    assert odometry is not None
+    assert (odometry.frame_id, odometry.child_frame_id) == (msg.header.frame_id,
+                                                            msg.child_frame_id)
+    assert odometry.stamp_s == conv.stamp_to_seconds(msg.header.stamp)
+    np.testing.assert_array_equal(np.concatenate([odometry.pose, odometry.twist]), values)
+
+
+@pytest.mark.parametrize('case', ['unit', 'not_unit', 'nan_velocity'])
+def test_odometry_from_bytes_converts_and_refuses_as_the_message(case):
+    values = np.random.default_rng(2).normal(size=13)
+    values[3:7] /= np.linalg.norm(values[3:7])
+    if case == 'not_unit':
+        values[6] += 0.5
+    if case == 'nan_velocity':
+        values[8] = math.nan
+    data = serialize_message(_odometry(values))
+    from_bytes = conv.odometry_to_state(odometry_from_cdr(data))
+    from_message = conv.odometry_to_state(deserialize_message(data, Odometry))
+    assert from_bytes[0] == from_message[0] and from_bytes[2] == from_message[2]
+    if case == 'unit':
+        assert from_bytes[2] == ''
+        np.testing.assert_array_equal(from_bytes[1], from_message[1])
+    else:
+        assert from_bytes[1] is None and from_message[1] is None and from_bytes[2]
+
+
+def test_bad_odometry_bytes_return_none_and_never_raise():
+    data = serialize_message(_odometry(np.r_[np.zeros(6), 1.0, np.zeros(6)]))
+    for end in range(len(data)):  # every truncation, the covariances' included
+        assert odometry_from_cdr(data[:end]) is None
+    assert odometry_from_cdr(data) is not None
+    assert odometry_from_cdr(b'\x00\x00' + data[2:]) is None  # big-endian CDR

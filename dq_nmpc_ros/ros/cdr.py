@@ -1,21 +1,30 @@
-"""A reference window read straight from its CDR bytes, without building the message.
+"""The controller's two inputs read straight from their CDR bytes, without building messages.
 
-rclpy's deserialization makes about 400 Python objects from a 31-point
-``trajectory_msgs/MultiDOFJointTrajectory``: 0.6 ms. Reading the numbers from the bytes takes
-about 0.05 ms. The controller gets the window as bytes (a raw subscription) and reads it
-with :func:`trajectory_arrays_from_cdr`.
+The controller subscribes to them raw (rclpy hands over the serialized bytes):
 
-Only the layout the reference node publishes is read here: little-endian plain CDR
-(XCDR1), and exactly one transform, velocity and acceleration per point. Anything else
+- a reference window (:func:`trajectory_arrays_from_cdr`): rclpy's deserialization makes
+  about 400 Python objects from a 31-point ``trajectory_msgs/MultiDOFJointTrajectory``:
+  0.6 ms; reading the numbers from the bytes takes about 0.05 ms;
+- odometry (:func:`odometry_from_cdr`), on the control path: 37 µs to deserialize a
+  ``nav_msgs/Odometry`` (two 36-double covariances among its objects), 4 µs to read it.
+
+Only little-endian plain CDR (XCDR1) is read here, and for the window exactly one transform,
+velocity and acceleration per point (what the reference node publishes). Anything else
 returns ``None``, and the caller deserializes the message with rclpy and reads it the general
-way (:func:`dq_nmpc_ros.ros.conversions.trajectory_to_samples`).
+way (:mod:`dq_nmpc_ros.ros.conversions`).
 
 Layout (alignment counted from the end of the 4-byte encapsulation header; a sequence or
-string starts with a uint32 count, strings include their NUL):
-``header {stamp {int32 sec, uint32 nanosec}, string frame_id}``, ``string[] joint_names``,
-``points[] {Transform[] transforms {Vector3, Quaternion (x, y, z, w)}, Twist[] velocities,
-Twist[] accelerations, Duration time_from_start {int32 sec, uint32 nanosec}}``. Doubles are
-8-aligned, the rest 4-aligned.
+string starts with a uint32 count, strings include their NUL; fixed arrays have no count):
+``header {stamp {int32 sec, uint32 nanosec}, string frame_id}``, then
+
+- MultiDOFJointTrajectory: ``string[] joint_names``, ``points[] {Transform[] transforms
+  {Vector3, Quaternion (x, y, z, w)}, Twist[] velocities, Twist[] accelerations, Duration
+  time_from_start {int32 sec, uint32 nanosec}}``;
+- Odometry: ``string child_frame_id``, ``pose {Pose {Point, Quaternion (x, y, z, w)},
+  double[36] covariance}``, ``twist {Twist {Vector3 linear, Vector3 angular}, double[36]
+  covariance}``.
+
+Doubles are 8-aligned, the rest 4-aligned.
 """
 
 import collections
@@ -37,6 +46,15 @@ velocity and acceleration per point (n points). ``stamp_s`` (s), ``frame_id`` (s
 ``joint_names`` (list of str), ``time_from_start_s`` (n,) s; ``transforms`` (n, 7):
 translation (x, y, z) m and rotation (x, y, z, w) in ROS's order; ``velocities`` and
 ``accelerations`` (n, 6): linear (x, y, z) then angular (x, y, z), as the message's Twists."""
+
+
+OdometryArrays = collections.namedtuple('OdometryArrays', (
+    'stamp_s', 'frame_id', 'child_frame_id', 'pose', 'twist'))
+OdometryArrays.__doc__ = """The numbers of a nav_msgs/Odometry. ``stamp_s`` (s), ``frame_id``
+and ``child_frame_id`` (str); ``pose`` (7,): position (x, y, z) m and orientation (x, y, z,
+w) in ROS's order; ``twist`` (6,): linear (x, y, z) m/s then angular (x, y, z) rad/s, in
+``child_frame_id`` (REP 105). Covariances are not read."""
+_COVARIANCE_SIZE = 36
 
 
 class _Reader:
@@ -80,6 +98,37 @@ class _Reader:
         return start
 
 
+def _is_plain_cdr_le(data):
+    return len(data) >= _HEADER_BYTES and bytes(data[:_HEADER_BYTES]) == CDR_LE_HEADER
+
+
+def _doubles(data, start, count):
+    return np.frombuffer(data, dtype='<f8', offset=start, count=count)
+
+
+def odometry_from_cdr(data):
+    """CDR ``bytes`` of a nav_msgs/Odometry -> :class:`OdometryArrays`, or ``None``.
+
+    ``None``: not little-endian plain CDR, or bytes that end early or hold a bad string. The
+    numbers are returned as they are (the caller checks them, as for a message).
+    """
+    if not _is_plain_cdr_le(data):
+        return None
+    reader = _Reader(data)
+    try:
+        stamp_s = reader.stamp_s()
+        frame_id = reader.string()
+        child_frame_id = reader.string()
+        pose = reader.doubles_offset(7)
+        reader.doubles_offset(_COVARIANCE_SIZE)
+        twist = reader.doubles_offset(6)
+        reader.doubles_offset(_COVARIANCE_SIZE)
+    except (IndexError, struct.error, UnicodeDecodeError):
+        return None
+    return OdometryArrays(stamp_s, frame_id, child_frame_id, _doubles(data, pose, 7),
+                          _doubles(data, twist, 6))
+
+
 def trajectory_arrays_from_cdr(data):
     """CDR ``bytes`` of a MultiDOFJointTrajectory -> :class:`TrajectoryArrays`, or ``None``.
 
@@ -87,7 +136,7 @@ def trajectory_arrays_from_cdr(data):
     and acceleration, or bytes that end early or hold a bad string. The numbers are returned
     as they are: whether they are finite or the quaternions unit is for the caller to check.
     """
-    if len(data) < _HEADER_BYTES or bytes(data[:_HEADER_BYTES]) != CDR_LE_HEADER:
+    if not _is_plain_cdr_le(data):
         return None
     reader = _Reader(data)
     try:
