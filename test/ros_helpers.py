@@ -31,10 +31,11 @@ _PROBE_ENV = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE',
 #: machine that runs its processes when they are ready delivers (233-240 Hz on an idle VM).
 SIM_ODOMETRY_HZ = SimNodeConfig().odom_rate_hz
 SIM_RATE_FRACTION = 0.8
-#: dq_nmpc_ros.experiments.common.speed_probe_ms at its fastest on this 2-core VM type
-#: (18-20 ms; readings up to 105 ms were seen on a busy host), and the reading above which the
-#: machine counts as too slow (at 36-40 ms the closed loops ran at 60-90 % of their rate and
-#: the PX4 chain at 0.6 m RMSE).
+#: dq_nmpc_ros.experiments.common.speed_probe_ms of a quiet host of this 2-core VM type on
+#: 2026-12-16 (18-20 ms; 2026-12-17's hosts read 8-9 ms; up to 105 ms on a busy host), and the
+#: reading above which the machine counts as too slow: an absolute limit, because the loops
+#: need absolute speed (at 36-40 ms they ran at 60-90 % of their rate and the PX4 chain at
+#: 0.6 m RMSE).
 REFERENCE_PROBE_MS = 19.0
 SLOW_PROBE_MS = 1.5 * REFERENCE_PROBE_MS
 
@@ -111,8 +112,8 @@ class MachineCheck:
                            f'(< {SIM_RATE_FRACTION:.0%})')
         slowest = max(self.probes_ms)
         if slowest > SLOW_PROBE_MS:
-            reasons.append(f'speed probe {slowest:.0f} ms > {SLOW_PROBE_MS:.1f} ms (about '
-                           f'{REFERENCE_PROBE_MS:.0f} ms on this VM type at its fastest)')
+            reasons.append(f'speed probe {slowest:.0f} ms > {SLOW_PROBE_MS:.1f} ms (a quiet '
+                           f'host of this VM type reads 8-20 ms)')
         return 'machine starved: ' + '; '.join(reasons) if reasons else ''
 
 
