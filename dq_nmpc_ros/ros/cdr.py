@@ -98,8 +98,18 @@ class _Reader:
         return start
 
 
-def _is_plain_cdr_le(data):
-    return len(data) >= _HEADER_BYTES and bytes(data[:_HEADER_BYTES]) == CDR_LE_HEADER
+_READ_ERRORS = (IndexError, struct.error, UnicodeDecodeError)
+
+
+def _after_header(data):
+    """``(reader past the std_msgs/Header, stamp_s, frame_id)``, or None (not plain CDR_LE)."""
+    if len(data) < _HEADER_BYTES or bytes(data[:_HEADER_BYTES]) != CDR_LE_HEADER:
+        return None
+    reader = _Reader(data)
+    try:
+        return reader, reader.stamp_s(), reader.string()
+    except _READ_ERRORS:
+        return None
 
 
 def _doubles(data, start, count):
@@ -112,18 +122,17 @@ def odometry_from_cdr(data):
     ``None``: not little-endian plain CDR, or bytes that end early or hold a bad string. The
     numbers are returned as they are (the caller checks them, as for a message).
     """
-    if not _is_plain_cdr_le(data):
+    start = _after_header(data)
+    if start is None:
         return None
-    reader = _Reader(data)
+    reader, stamp_s, frame_id = start
     try:
-        stamp_s = reader.stamp_s()
-        frame_id = reader.string()
         child_frame_id = reader.string()
         pose = reader.doubles_offset(7)
         reader.doubles_offset(_COVARIANCE_SIZE)
         twist = reader.doubles_offset(6)
         reader.doubles_offset(_COVARIANCE_SIZE)
-    except (IndexError, struct.error, UnicodeDecodeError):
+    except _READ_ERRORS:
         return None
     return OdometryArrays(stamp_s, frame_id, child_frame_id, _doubles(data, pose, 7),
                           _doubles(data, twist, 6))
@@ -136,12 +145,11 @@ def trajectory_arrays_from_cdr(data):
     and acceleration, or bytes that end early or hold a bad string. The numbers are returned
     as they are: whether they are finite or the quaternions unit is for the caller to check.
     """
-    if not _is_plain_cdr_le(data):
+    start = _after_header(data)
+    if start is None:
         return None
-    reader = _Reader(data)
+    reader, stamp_s, frame_id = start
     try:
-        stamp_s = reader.stamp_s()
-        frame_id = reader.string()
         joint_names = [reader.string() for _ in range(reader.uint32())]
         count = reader.uint32()
         if count > len(data):  # a corrupt count: each point takes far more than a byte
@@ -154,7 +162,7 @@ def trajectory_arrays_from_cdr(data):
                     return None
                 starts[k, field] = reader.doubles_offset(size)
             time_from_start[k] = reader.stamp_s()
-    except (IndexError, struct.error, UnicodeDecodeError):
+    except _READ_ERRORS:
         return None
     # Every double sits 8-aligned from the payload's start: one view of the payload as
     # doubles indexes them all.
