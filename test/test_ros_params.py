@@ -1,6 +1,8 @@
 """Node parameters: YAML files load, live retune, refused changes, bad files refuse to start."""
 
 import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -245,3 +247,17 @@ def test_bad_parameter_file_refuses_to_start(ros_domain_env, tmp_path, node, par
     log = process.log_text()
     assert code == 1, log
     assert f'{node}: refusing to start' in log and message in log, log
+
+
+def test_start_up_objects_are_frozen_out_of_the_full_collection():
+    # In a child: freezing is for the rest of a process's life.
+    code = ('import gc, casadi, numpy, rclpy\n'
+            'from dq_nmpc_ros.ros.params import freeze_start_up_objects\n'
+            'before = len(gc.get_objects())\n'
+            'frozen = freeze_start_up_objects()\n'
+            'print(before, frozen, len(gc.get_objects()))\n')
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            timeout=60, check=True)
+    before, frozen, walked = map(int, result.stdout.split())
+    assert frozen > 10_000 and frozen >= 0.9 * before
+    assert walked < 100  # what a full collection still walks

@@ -21,6 +21,7 @@ single-threaded executor, exits 0 on SIGINT/SIGTERM and exits 1 with a clear mes
 the node refuses its parameters.
 """
 
+import gc
 import signal
 import socket
 import sys
@@ -168,7 +169,8 @@ def run_node(make_node, args=None, name='node'):
     context shut down under it (rclpy's own handlers can make a subscription's take fail during
     shutdown). The loop has no polling timer: every timer costs the executor a round and can
     delay a subscription (:mod:`dq_nmpc_ros.ros.off_path`). A context shut down from elsewhere
-    (``ExternalShutdownException``) also ends the loop cleanly. Call it from the main thread.
+    (``ExternalShutdownException``) also ends the loop cleanly. Before the loop the objects of
+    the start-up are frozen (:func:`freeze_start_up_objects`). Call it from the main thread.
     """
     stop = threading.Event()
     wake = []                          # the guard condition, once the node exists
@@ -199,6 +201,19 @@ def run_node(make_node, args=None, name='node'):
         reader.close()
 
 
+def freeze_start_up_objects():
+    """Collect once, then move every object alive to the collector's permanent generation.
+
+    A node is built (rclpy, numpy, CasADi, the compiled solver) before it spins; a full
+    collection walks all those objects: 32 ms in the controller, 20 ms in the sim (2-vCPU
+    Intel Xeon), which would stall one callback for several control periods. Frozen, they are
+    never walked again (0.0 ms). Returns the number of frozen objects.
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
+
+
 def _spin_node(make_node, args, name, stop, wake):
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -215,6 +230,7 @@ def _spin_node(make_node, args, name, stop, wake):
             rclpy.logging.get_logger(name).fatal(message)
             print(message, file=sys.stderr, flush=True)
             return 1
+        freeze_start_up_objects()
         # spin_once without a timeout (with one, rclpy creates a timer per wait); the signal
         # waiter wakes it through this guard condition.
         wake.append(node.create_guard_condition(lambda: None))
