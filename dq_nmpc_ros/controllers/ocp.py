@@ -43,7 +43,7 @@ class ReferenceWindow:
     """A ReferenceSamples window packed once into (M, 17) rows, for the control step.
 
     :meth:`at` interpolates every column in one pass, then puts the slerped attitude in:
-    the numbers of :func:`window_references` at a third of its cost per step.
+    the numbers of :func:`window_references`, in 62 µs a step instead of about 82 µs.
     """
 
     def __init__(self, samples):
