@@ -46,7 +46,7 @@ from dq_nmpc_ros.tools.bag_files import read_bag, write_bag  # noqa: E402
 from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE  # noqa: E402
 from dq_nmpc_ros.controllers.config import ControllerConfig  # noqa: E402
 from dq_nmpc_ros.controllers.nmpc import NmpcController  # noqa: E402
-from dq_nmpc_ros.controllers.ocp import window_references  # noqa: E402
+from dq_nmpc_ros.controllers.ocp import ReferenceWindow  # noqa: E402
 from dq_nmpc_ros.common.paths import config_file  # noqa: E402
 from dq_nmpc_ros.ros import conversions as conv  # noqa: E402
 from dq_nmpc_ros.ros.controller_node import ControllerNode  # noqa: E402
@@ -89,8 +89,8 @@ class OfflineController:
     """The controller node's input-to-setpoint path without ROS: messages in, TwistStamped out.
 
     The same steps as :class:`~dq_nmpc_ros.ros.controller_node.ControllerNode`: its warm-up
-    solve (then reset), references from the latest ``reference/trajectory`` window through
-    :func:`~dq_nmpc_ros.controllers.ocp.window_references` at the odometry stamp plus the
+    solve (then reset), references from the latest ``reference/trajectory`` window, kept as a
+    :class:`~dq_nmpc_ros.controllers.ocp.ReferenceWindow`, at the odometry stamp plus the
     stage times, ``NmpcController.step(state, refs, stamp)``, and
     :func:`~dq_nmpc_ros.ros.conversions.command_to_twist` stamped with the odometry stamp.
     Raises ValueError for a message the node would refuse, or odometry before any window.
@@ -102,7 +102,7 @@ class OfflineController:
         self.controller = NmpcController(nmpc_config, vehicle)
         ControllerNode._warm_up(types.SimpleNamespace(vehicle=vehicle,
                                                       controller=self.controller))
-        self.samples = None
+        self.window = None
 
     def on_trajectory(self, msg):
         """Take a MultiDOFJointTrajectory window (replaces the previous one)."""
@@ -110,16 +110,16 @@ class OfflineController:
                                                    joint_name=BODY_FRAME)
         if samples is None or note:
             raise ValueError(f'reference window refused or filled: {note}')
-        self.samples = samples
+        self.window = ReferenceWindow(samples)
 
     def on_odometry(self, msg):
         """Solve for an Odometry message; returns ``(ControlCommand, TwistStamped)``."""
         stamp_s, state, reason = conv.odometry_to_state(msg, self.tolerance)
         if state is None:
             raise ValueError(f'odometry refused: {reason}')
-        if self.samples is None:
+        if self.window is None:
             raise ValueError(f'odometry at {stamp_s:.3f} s before any reference window')
-        refs = window_references(self.samples, stamp_s + self.controller.stage_times_s)
+        refs = self.window.at(stamp_s + self.controller.stage_times_s)
         command = self.controller.step(state, refs, stamp_s)
         return command, conv.command_to_twist(command, stamp_s, BODY_FRAME)
 

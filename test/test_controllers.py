@@ -24,7 +24,7 @@ from dq_nmpc_ros.controllers.config import BaselineWeights, ControllerConfig, Dq
 from dq_nmpc_ros.controllers.dq_ocp import DqOcp
 from dq_nmpc_ros.controllers.nmpc import NmpcController
 from dq_nmpc_ros.controllers.ocp import (
-    hover_reference, make_ocp, pack_reference, references_from_samples, window_references,
+    ReferenceWindow, hover_reference, make_ocp, pack_reference, references_from_samples,
 )
 from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE, split_reference
 from dq_nmpc_ros.simulation import hover_state
@@ -534,10 +534,10 @@ def test_compiled_and_uncompiled_give_the_same_steps(name):
 
 
 @pytest.mark.parametrize('points', [1, 2, 31])
-def test_window_references_match_interpolate(points):
+def test_reference_window_matches_interpolate(points):
     source = make_trajectory(ReferenceConfig(trajectory='lissajous', v_max_m_s=5.0))
     samples = sample_reference(source, 3.0 + 0.06 * np.arange(points), VEHICLE)
     for start in (2.0, 3.0, 3.013, 3.06, 3.9, 10.0):  # before, at, between, past the end
         times = start + 0.075 * np.arange(21)
         expected = references_from_samples(samples.interpolate(times))
-        assert window_references(samples, times) == pytest.approx(expected, abs=1e-12)
+        assert ReferenceWindow(samples).at(times) == pytest.approx(expected, abs=1e-12)

@@ -29,21 +29,13 @@ def references_from_samples(samples):
                           samples.body_rates, samples.thrust_n, samples.torque_n_m)
 
 
-def window_references(samples, times):
-    """(K, 17) stage references of a ReferenceSamples window at ``times`` (K,) s.
-
-    The same numbers as ``references_from_samples(samples.interpolate(times))``
-    (:meth:`ReferenceSamples.blend` interpolates for both; held past the window's ends).
-    A caller that samples one window many times keeps a :class:`ReferenceWindow`.
-    """
-    return ReferenceWindow(samples).at(times)
-
-
 class ReferenceWindow:
     """A ReferenceSamples window packed once into (M, 17) rows, for the control step.
 
-    :meth:`at` interpolates every column in one pass, then puts the slerped attitude in:
-    the numbers of :func:`window_references`, in 62 µs a step instead of about 82 µs.
+    :meth:`at` gives the numbers of ``references_from_samples(samples.interpolate(times))``
+    (:meth:`ReferenceSamples.blend` interpolates for both; held past the window's ends)
+    without building a validated ReferenceSamples: every column in one pass, then the
+    slerped attitude put in (62 µs a step; 82 µs with one pass per quantity).
     """
 
     def __init__(self, samples):
