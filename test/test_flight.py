@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_processes import kernel_has_custom_slices
+from test_processes import fifo_allowed, kernel_has_custom_slices
 
 from dq_nmpc_ros.ros.controller_diagnostics import format_window
 from dq_nmpc_ros.tools.flight import cli, metrics
@@ -308,14 +308,23 @@ def test_background_processes_start_niced(tmp_path):
     # --control-slice-ms scheduler slice (default none; when the kernel has custom slices).
     # A real child reports both.
     base = os.getpriority(os.PRIO_PROCESS, 0)
-    report = [sys.executable, '-c', 'import os; from dq_nmpc_ros.ros.sched_slice import '
-              'get_slice_ns as s; print("nice", os.getpriority(0, 0), s(), flush=True)']
+    # The sim and the controller run SCHED_FIFO at --control-priority (default 10) where the
+    # kernel allows it, the others normally.
+    report = [sys.executable, '-c', 'import os; from dq_nmpc_ros.ros.scheduling import '
+              'get_slice_ns as s, get_fifo_priority as f; print("nice", os.getpriority(0, 0), '
+              's(), f(), flush=True)']
     default_slice = None
-    for option, expected, slice_ns in (
-            ((), 10, None), (('--background-nice', '4', '--control-slice-ms', '0.3'), 4,
-                             300_000),
-            (('--background-nice', '0', '--control-slice-ms', '0.1'), 0, 100_000)):
+    allowed = fifo_allowed()
+    for option, expected, slice_ns, fifo in (
+            ((), 10, None, '10'),
+            (('--background-nice', '4', '--control-slice-ms', '0.3', '--control-priority',
+              '0'), 4, 300_000, 'None'),
+            (('--background-nice', '0', '--control-slice-ms', '0.1', '--control-priority',
+              '30'), 0, 100_000, '30')):
         lines = _children_report(tmp_path / f'bag{expected}', option, report, 'nice')
+        fifo = fifo if allowed else 'None'
+        assert {name: line[2] for name, line in lines.items()} == {
+            'recorder': 'None', 'reference': 'None', 'sim': fifo, 'controller': fifo}, option
         niceness = {name: int(line[0]) for name, line in lines.items()}
         assert niceness == {'recorder': min(19, base + expected),
                             'reference': min(19, base + expected), 'sim': base,
@@ -323,7 +332,9 @@ def test_background_processes_start_niced(tmp_path):
         slices = {name: line[1] for name, line in lines.items()}
         default_slice = slices['recorder']
         assert slices['reference'] == default_slice, slices
-        if slice_ns is None or kernel_has_custom_slices():
+        if fifo != 'None':  # a slice is a SCHED_OTHER setting; SCHED_FIFO replaces it
+            assert slices['sim'] == slices['controller'] == 'None', (option, slices)
+        elif slice_ns is None or kernel_has_custom_slices():
             expected_slice = default_slice if slice_ns is None else str(slice_ns)
             assert slices['sim'] == slices['controller'] == expected_slice, (option, slices)
     # --pin-controller (default): the controller alone on the last CPU, the rest on the others.
@@ -341,6 +352,9 @@ def test_background_processes_start_niced(tmp_path):
         _plan('--duration', '5', '--background-nice', '20')
     with pytest.raises(ValueError, match='--control-slice-ms'):
         _plan('--duration', '5', '--control-slice-ms', '0.05')
+    for bad in ('-1', '100'):
+        with pytest.raises(ValueError, match='--control-priority'):
+            _plan('--duration', '5', '--control-priority', bad)
 
 
 def test_monitor_stops_following_the_streams_after_bring_up(ros_domain_env):

@@ -160,10 +160,11 @@ def test_stop_escalates_sigint_sigterm_sigkill(tmp_path, ignored, expected):
 
 NICENESS = """
     import os, threading
-    from dq_nmpc_ros.ros.sched_slice import get_slice_ns
+    from dq_nmpc_ros.ros.scheduling import get_fifo_priority, get_slice_ns
     def report(name):
         print(name, os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), flush=True)
         print(name, 'slice', get_slice_ns(), flush=True)
+        print(name, 'fifo', get_fifo_priority(), flush=True)
         print(name, 'cpus', sorted(os.sched_getaffinity(0)), flush=True)
     thread = threading.Thread(target=report, args=('thread',))
     thread.start()
@@ -228,6 +229,71 @@ def test_slice_is_set_for_every_thread_of_the_child(tmp_path):
     for bad in (99_999, 100_000_001):
         with pytest.raises(ValueError, match='slice_ns must be'):
             NodeProcess([sys.executable, '-c', 'pass'], slice_ns=bad)
+
+
+def fifo_allowed(priority=10):
+    """True if a child of this process may run as SCHED_FIFO at ``priority`` (root, rtprio)."""
+    import subprocess
+    code = ('from dq_nmpc_ros.ros.scheduling import set_fifo_priority as s; '
+            f'print(s({priority}))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         env=ros_environment(), timeout=60, check=True).stdout
+    return out.split()[-1] == 'True'
+
+
+def test_fifo_priority_is_set_for_every_thread_of_the_child(tmp_path):
+    # Where the kernel allows it (here: root), every thread of the child runs SCHED_FIFO at
+    # the priority, a thread started after exec too; a plain child keeps the normal policy.
+    group = ProcessGroup(log_dir=tmp_path)
+    with group:
+        real_time = group.start(_script(tmp_path, 'nice.py', NICENESS), name='real_time',
+                                fifo_priority=12)
+        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
+        expected = '12' if fifo_allowed(12) else 'None'  # refused: it runs, normally
+        assert real_time.wait_for_line(f'^main fifo {expected}$', timeout=20)
+        assert f'thread fifo {expected}' in real_time.log_text()
+        assert plain.wait_for_line('^main fifo None$', timeout=20)
+        assert 'thread fifo None' in plain.log_text()
+    for bad in (0, 100, 2.5, True, '10'):
+        with pytest.raises(ValueError, match='SCHED_FIFO priority must be'):
+            NodeProcess([sys.executable, '-c', 'pass'], fifo_priority=bad)
+
+
+def test_a_refused_fifo_priority_still_starts_the_child(tmp_path):
+    # Without the privilege (no rtprio limit, and no CAP_SYS_NICE for root),
+    # set_fifo_priority says False and NodeProcess starts the child anyway, normally.
+    import subprocess
+    code = textwrap.dedent(f"""
+        import sys
+        from dq_nmpc_ros.ros.processes import NodeProcess
+        from dq_nmpc_ros.ros.scheduling import get_fifo_priority, set_fifo_priority
+        print('direct', set_fifo_priority(10), get_fifo_priority(), flush=True)
+        child = NodeProcess([sys.executable, '-c',
+                             'from dq_nmpc_ros.ros.scheduling import get_fifo_priority as g; '
+                             'print("child", g()); import time; time.sleep(1)'],
+                            log_path={str(tmp_path / 'child.log')!r}, fifo_priority=10)
+        child.start()
+        from dq_nmpc_ros.tools.flight.run import scheduling
+        print('flight says' + scheduling(child), flush=True)  # the flight's start-up line
+        print('exit', child.wait(60), flush=True)
+        print(open({str(tmp_path / 'child.log')!r}).read(), flush=True)
+    """)
+
+    def unprivileged():
+        import ctypes
+        import resource
+        resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+        if os.geteuid() == 0:  # root keeps CAP_SYS_NICE through exec unless it leaves the set
+            pr_capbset_drop, cap_sys_nice = 24, 23
+            assert ctypes.CDLL(None).prctl(pr_capbset_drop, cap_sys_nice, 0, 0, 0) == 0
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          env=ros_environment(), timeout=60, preexec_fn=unprivileged)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.split('\n')
+    assert 'direct False None' in lines, done.stdout
+    assert 'exit 0' in lines and 'child None' in lines, done.stdout
+    assert ('flight says, SCHED_FIFO 10 refused (needs root or an rtprio limit >= 10, ulimit '
+            '-r): normal priority') in lines, done.stdout
 
 
 def test_wait_for_line_timeout_and_early_exit(tmp_path):

@@ -27,7 +27,9 @@ import time
 from pathlib import Path
 
 from dq_nmpc_ros.ros.proc_info import group_pids, owned_shm_segments
-from dq_nmpc_ros.ros.sched_slice import SLICE_MAX_NS, SLICE_MIN_NS, set_slice
+from dq_nmpc_ros.ros.scheduling import (
+    SLICE_MAX_NS, SLICE_MIN_NS, check_fifo_priority, set_fifo_priority, set_slice,
+)
 
 FASTDDS_PROFILE = Path(__file__).resolve().parent / 'fastdds_localhost.xml'
 """Fast DDS XML profile: SPDP announcements every 0.2 s, participant lease 5 s."""
@@ -143,14 +145,16 @@ def _default_stop_signals():
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _child_setup(nice, slice_ns, cpus):
-    """``preexec_fn``: default stop signals, the niceness, the scheduler slice, the CPUs.
+def _child_setup(nice, slice_ns, cpus, fifo_priority):
+    """``preexec_fn``: default stop signals, niceness, scheduler slice, CPUs, SCHED_FIFO.
 
     :func:`_default_stop_signals`, ``os.nice(nice)`` (and the autogroup's) if ``nice`` > 0,
-    the slice ``slice_ns`` (:mod:`dq_nmpc_ros.ros.sched_slice`) unless None,
-    ``os.sched_setaffinity(cpus)`` unless None. Before exec the child has one thread, so
-    every thread it starts inherits them (Linux keeps them per thread). None needs privilege;
-    a kernel without custom slices keeps its own.
+    the slice ``slice_ns`` (:mod:`dq_nmpc_ros.ros.scheduling`) unless None,
+    ``os.sched_setaffinity(cpus)`` unless None, ``SCHED_FIFO`` at ``fifo_priority`` unless
+    None. Before exec the child has one thread, so every thread it starts inherits them (Linux
+    keeps them per thread). Only SCHED_FIFO needs privilege: refused, the child runs with its
+    normal policy (the caller reads it back with ``scheduling.get_fifo_priority``); a kernel
+    without custom slices keeps its own.
     """
     def setup():
         _default_stop_signals()
@@ -167,6 +171,8 @@ def _child_setup(nice, slice_ns, cpus):
             set_slice(slice_ns)
         if cpus is not None:
             os.sched_setaffinity(0, cpus)
+        if fifo_priority is not None:
+            set_fifo_priority(fifo_priority)
     return setup
 
 
@@ -178,8 +184,10 @@ class NodeProcess:
     ``ros_environment(domain_id)``). stdout and stderr go to the log file ``log_path``
     (default: a new file in the temporary folder, kept after the process ends). ``nice``: added
     to its niceness (0 to 19; a lower CPU priority, e.g. for a recorder next to a control
-    loop); ``slice_ns``: its scheduler slice (:func:`~dq_nmpc_ros.ros.sched_slice.set_slice`;
-    None: the kernel's default); ``cpus``: the CPUs it may run on (a set of ints; None: all).
+    loop); ``slice_ns``: its scheduler slice (:func:`~dq_nmpc_ros.ros.scheduling.set_slice`;
+    None: the kernel's default); ``cpus``: the CPUs it may run on (a set of ints; None: all);
+    ``fifo_priority``: run it as ``SCHED_FIFO`` at this priority (1-99; None: the normal
+    policy; refused without privilege, and then the child runs anyway).
     Nothing runs until :meth:`start` (or ``with``, which starts and finally stops it).
 
     :meth:`stop` sends SIGINT, then SIGTERM, then SIGKILL to the whole process group. When it
@@ -190,7 +198,7 @@ class NodeProcess:
     """
 
     def __init__(self, argv, env=None, log_path=None, name=None, cwd=None, domain_id=None,
-                 nice=0, slice_ns=None, cpus=None):
+                 nice=0, slice_ns=None, cpus=None, fifo_priority=None):
         if isinstance(argv, (str, bytes)) or not argv:
             raise ValueError(f'argv must be a non-empty list of strings, got {argv!r}')
         if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
@@ -198,7 +206,9 @@ class NodeProcess:
         if slice_ns is not None and not SLICE_MIN_NS <= slice_ns <= SLICE_MAX_NS:
             raise ValueError(f'slice_ns must be in [{SLICE_MIN_NS}, {SLICE_MAX_NS}] ns, '
                              f'got {slice_ns!r}')
-        self.nice, self.slice_ns = nice, slice_ns
+        if fifo_priority is not None:
+            check_fifo_priority(fifo_priority)
+        self.nice, self.slice_ns, self.fifo_priority = nice, slice_ns, fifo_priority
         self.cpus = None if cpus is None else frozenset(int(c) for c in cpus)
         self.argv = [str(a) for a in argv]
         self.name = name or _default_name(self.argv)
@@ -240,7 +250,8 @@ class NodeProcess:
             self.popen = subprocess.Popen(
                 self.argv, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL,
                 stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                preexec_fn=_child_setup(self.nice, self.slice_ns, self.cpus))
+                preexec_fn=_child_setup(self.nice, self.slice_ns, self.cpus,
+                                           self.fifo_priority))
         return self
 
     def log_text(self):
@@ -380,12 +391,12 @@ class ProcessGroup:
         return int(self.env['ROS_DOMAIN_ID'])
 
     def start(self, argv, name=None, env_overrides=None, timeout_ready=None,
-              ready_pattern=None, nice=0, slice_ns=None, cpus=None):
+              ready_pattern=None, nice=0, slice_ns=None, cpus=None, fifo_priority=None):
         """Start ``argv`` as a new member and return its :class:`NodeProcess`.
 
         ``name``: its log name (unique; default from argv). ``env_overrides``: extra variables.
         With ``ready_pattern``, wait (``timeout_ready`` s, default 10) for that log line.
-        ``nice``, ``slice_ns``, ``cpus``: see :class:`NodeProcess`.
+        ``nice``, ``slice_ns``, ``cpus``, ``fifo_priority``: see :class:`NodeProcess`.
         """
         argv = [str(a) for a in argv]
         base = name or _default_name(argv)
@@ -396,7 +407,7 @@ class ProcessGroup:
             unique = f'{base}-{suffix}'
         process = NodeProcess(argv, env={**self.env, **(env_overrides or {})}, name=unique,
                               log_path=self.log_dir / f'{unique}.log', nice=nice,
-                              slice_ns=slice_ns, cpus=cpus)
+                              slice_ns=slice_ns, cpus=cpus, fifo_priority=fifo_priority)
         self.processes.append(process)
         process.start()
         if ready_pattern is not None:

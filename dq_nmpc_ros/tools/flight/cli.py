@@ -14,7 +14,9 @@ from pathlib import Path
 
 from dq_nmpc_ros.common.config_io import read_yaml
 from dq_nmpc_ros.tools.flight.errors import FlightError, Interrupted
-from dq_nmpc_ros.tools.flight.plan import BACKGROUND_NICE, CONTROL_SLICE_MS, TRAJECTORIES, Plan
+from dq_nmpc_ros.tools.flight.plan import (
+    BACKGROUND_NICE, CONTROL_PRIORITY, CONTROL_SLICE_MS, TRAJECTORIES, Plan,
+)
 from dq_nmpc_ros.tools.flight.run import Flight
 from dq_nmpc_ros.tools.flight.soak import soak
 from dq_nmpc_ros.tools.flight.summary import format_summary, nan_to_none
@@ -70,7 +72,13 @@ def build_parser():
     parser.add_argument('--control-slice-ms', type=float, default=CONTROL_SLICE_MS,
                         metavar='MS', help='scheduler slice (0.1-100 ms; Linux >= 6.12) of the '
                         'sim/px4 and controller processes, so that they preempt background '
-                        f'work when woken (default {CONTROL_SLICE_MS:g}: the kernel\'s)')
+                        f'work when woken (default {CONTROL_SLICE_MS:g}: the kernel\'s; a '
+                        'fair-scheduler setting, so only with --control-priority 0)')
+    parser.add_argument('--control-priority', type=int, default=CONTROL_PRIORITY, metavar='N',
+                        help='SCHED_FIFO priority (1-99) of the sim/px4 and controller '
+                        'processes; needs root or an rtprio limit >= N, else they run '
+                        f'normally and the start-up line says so (default {CONTROL_PRIORITY}; '
+                        '0: the normal policy)')
     return parser
 
 
@@ -97,6 +105,9 @@ def check_args(args):
     if not (args.control_slice_ms == 0.0 or 0.1 <= args.control_slice_ms <= 100.0):
         raise ValueError(f'--control-slice-ms must be 0 or in [0.1, 100] ms, '
                          f'got {args.control_slice_ms}')
+    if not 0 <= args.control_priority <= 99:
+        raise ValueError(f'--control-priority must be 0 or in [1, 99], '
+                         f'got {args.control_priority}')
     if args.domain_id is not None and not 0 <= args.domain_id <= 101:
         raise ValueError(f'--domain-id must be in [0, 101], got {args.domain_id}')
     if args.params is not None:
@@ -154,8 +165,10 @@ def main(argv=None):
     if summary is not None:
         # Read after the processes stopped: how fast this machine runs one thread (timings and
         # rates above scale with it; 18-20 ms on the README's VM type at its fastest).
-        from dq_nmpc_ros.experiments.common import speed_probe_ms
+        from dq_nmpc_ros.experiments.common import cpu_model, speed_probe_ms
         summary['speed_probe_ms'] = speed_probe_ms()
+        summary['cpu_model'] = cpu_model()
+        summary['scheduling'] = dict(flight.scheduling)
         print(format_summary(summary), flush=True)
         if args.json:
             path = Path(args.json)

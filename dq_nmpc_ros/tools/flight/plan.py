@@ -47,11 +47,16 @@ BRIDGE_NODE = 'px4_bridge'
 BACKGROUND_PROCESSES = ('recorder', 'reference')
 BACKGROUND_NICE = 10
 #: Processes on the control loop (odometry source, controller, link), started with the
-#: scheduler slice ``--control-slice-ms`` (:mod:`dq_nmpc_ros.ros.sched_slice`): woken, they
+#: scheduler slice ``--control-slice-ms`` (:mod:`dq_nmpc_ros.ros.scheduling`): woken, they
 #: preempt a running task with a longer slice. Off by default (:data:`CONTROL_SLICE_MS`): 0.1
 #: ms measured no better on the README's VM.
 CONTROL_PROCESSES = ('sim', 'controller', 'px4_sim', BRIDGE_NODE)
 CONTROL_SLICE_MS = 0.0
+#: SCHED_FIFO priority of :data:`CONTROL_PROCESSES` (``--control-priority``; 0: the normal
+#: policy). Woken, they preempt the recorder and every other normal task at once. On the
+#: README's 2-core VM the p99 from the odometry's stamp fell from 2.1-3.5 ms to 1.7-2.9 ms
+#: (README, "The main job"). Below the interrupt threads of a PREEMPT_RT kernel (50).
+CONTROL_PRIORITY = 10
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
@@ -140,6 +145,11 @@ class Plan:
         slice_ms = float(self.args.control_slice_ms)
         return int(round(slice_ms * 1e6)) if name in CONTROL_PROCESSES and slice_ms > 0 \
             else None
+
+    def fifo_priority(self, name):
+        """SCHED_FIFO priority to start process ``name`` with, or None (the normal policy)."""
+        priority = int(self.args.control_priority)
+        return priority if name in CONTROL_PROCESSES and priority > 0 else None
 
     def reference_overrides(self, trajectory, extra=None):
         """``-p`` overrides of the reference node for ``trajectory`` (+ ``extra``)."""

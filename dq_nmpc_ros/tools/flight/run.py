@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from dq_nmpc_ros.ros.processes import ProcessGroup, ros_environment
-from dq_nmpc_ros.ros.sched_slice import get_slice_ns
+from dq_nmpc_ros.ros.scheduling import get_fifo_priority, get_slice_ns
 from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
@@ -32,7 +32,7 @@ START_HOLD_S = 1.0
 
 
 def scheduling(process):
-    """``', nice N, CPUs a,b, slice X ms'`` of a started child (what it asked for and got)."""
+    """``', nice N, CPUs a,b, slice X ms, SCHED_FIFO P'`` of a started child (asked and got)."""
     text = f', nice {process.nice}' if process.nice else ''
     if process.cpus is not None:
         text += f', CPUs {",".join(map(str, sorted(process.cpus)))}'
@@ -41,6 +41,11 @@ def scheduling(process):
         text += f', slice {got / 1e6:g} ms' if got == process.slice_ns else \
             (f', slice {process.slice_ns / 1e6:g} ms not supported by this kernel (it uses '
              f'{"?" if got is None else f"{got / 1e6:g}"} ms)')
+    if process.fifo_priority is not None:
+        got = get_fifo_priority(process.pid)
+        text += f', SCHED_FIFO {got}' if got == process.fifo_priority else \
+            (f', SCHED_FIFO {process.fifo_priority} refused (needs root or an rtprio limit >= '
+             f'{process.fifo_priority}, ulimit -r): normal priority')
     return text
 
 
@@ -61,6 +66,7 @@ class Flight:
         self.reference = None
         self.segments = []  # (trajectory, start time s, end time s)
         self._stopped = set()  # processes stopped on purpose (replaced reference nodes)
+        self.scheduling = {}  # {process name: what scheduling() said when it came up}
 
     def say(self, text):
         """A progress line on ``out``."""
@@ -87,7 +93,8 @@ class Flight:
         self.check_alive()
         processes = [(self.group.start(argv, name=name, nice=self.plan.nice(name),
                                        slice_ns=self.plan.slice_ns(name),
-                                       cpus=self.plan.cpus(name)), ready)
+                                       cpus=self.plan.cpus(name),
+                                       fifo_priority=self.plan.fifo_priority(name)), ready)
                      for name, argv, ready in entries]
         pending = list(processes)
         deadline = time.monotonic() + self.args.ready_timeout
@@ -103,6 +110,7 @@ class Flight:
                 except RuntimeError as error:
                     raise FlightError(f'{process.name} did not come up: {error}') from error
                 pending.remove((process, ready))
+                self.scheduling[process.name] = scheduling(process).lstrip(', ')
                 self.say(f'{process.name} up (pid {process.pid}{scheduling(process)})')
             if pending:
                 time.sleep(0.05)

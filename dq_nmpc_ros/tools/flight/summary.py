@@ -2,6 +2,9 @@
 
 import math
 
+from dq_nmpc_ros.tools.flight.plan import CONTROL_PROCESSES
+
+
 def nan_to_none(value):
     """``value`` (nested dicts/lists) with non-finite floats as None, for JSON."""
     if isinstance(value, dict):
@@ -64,8 +67,13 @@ def format_summary(summary):
         rows += [('disturbance force (N, world)', ', '.join(_fmt(v, 3) for v in d['force_n'])),
                  ('disturbance torque (N m, body)',
                   ', '.join(_fmt(v, 3) for v in d['torque_n_m']))]
+    if 'cpu_model' in summary:
+        rows.append(('machine', summary['cpu_model']))
     if 'speed_probe_ms' in summary:
         rows.append(('machine speed probe (ms)', _fmt(summary['speed_probe_ms'])))
+    for name, text in summary.get('scheduling', {}).items():
+        if name in CONTROL_PROCESSES:
+            rows.append((f'{name} scheduling', text or 'normal'))
     rows.append(('bag', summary['bag']))
     width = max(len(label) for label, _ in rows)
     return '\n'.join(f'{label:<{width}}  {value}' for label, value in rows)
