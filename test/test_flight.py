@@ -139,6 +139,13 @@ def test_flight_circle(tmp_path, ros_domain_env):
     assert summary['duration_s'] == 8.0
     assert summary['bag'] == str(bag)
     assert 0.0 < summary['speed_probe_ms'] < 10_000.0
+    assert summary['cpu_model'] and 'machine ' in out
+    # What each process got, as its start-up line said (SCHED_FIFO where the kernel allows).
+    controller = summary['scheduling']['controller']
+    assert 'SCHED_FIFO 10' in controller and ('refused' in controller) != fifo_allowed(), \
+        summary['scheduling']
+    assert 'SCHED_FIFO' not in summary['scheduling']['recorder'], summary['scheduling']
+    assert 'controller scheduling ' in out
     assert summary['pos_rmse_m'] < 0.05, summary
     assert summary['ori_rmse_rad'] < 0.1, summary
     # Odometry at 240 Hz with the 200 Hz cap: sane, not necessarily 200 Hz on a busy machine.
