@@ -201,31 +201,41 @@ def kernel_has_custom_slices():
         release is not None and (int(release[1]), int(release[2])) >= (6, 12)
 
 
+def _thread_reports(tmp_path, word, **setting):
+    """Run :data:`NICENESS` as a child started with ``setting`` and as a plain one.
+
+    Returns ``{'set': {'main': text, 'thread': text}, 'plain': {...}}``: what each child's
+    main thread and its later thread printed after ``word``.
+    """
+    group = ProcessGroup(log_dir=tmp_path)
+    reports = {}
+    with group:
+        children = {'set': group.start(_script(tmp_path, 'nice.py', NICENESS), name='set',
+                                       **setting),
+                    'plain': group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')}
+        for key, child in children.items():
+            child.wait_for_line(f'^main {word} ', timeout=20)  # the thread printed before
+            reports[key] = {line.split(' ', 2)[0]: line.split(' ', 2)[2]
+                            for line in child.log_text().splitlines()
+                            if line.startswith((f'main {word} ', f'thread {word} '))}
+    return reports
+
+
 def test_cpus_pin_every_thread_of_the_child(tmp_path):
     available = sorted(os.sched_getaffinity(0))
-    group = ProcessGroup(log_dir=tmp_path)
-    with group:
-        pinned = group.start(_script(tmp_path, 'nice.py', NICENESS), name='pinned',
-                             cpus={available[-1]})
-        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
-        for child, expected in ((pinned, [available[-1]]), (plain, available)):
-            assert child.wait_for_line(f'^main cpus {re.escape(str(expected))}$', timeout=20)
-            assert f'thread cpus {expected}' in child.log_text()
+    reports = _thread_reports(tmp_path, 'cpus', cpus={available[-1]})
+    assert reports['set'] == dict.fromkeys(('main', 'thread'), str([available[-1]])), reports
+    assert reports['plain'] == dict.fromkeys(('main', 'thread'), str(available)), reports
 
 
 def test_slice_is_set_for_every_thread_of_the_child(tmp_path):
-    group = ProcessGroup(log_dir=tmp_path)
-    with group:
-        short = group.start(_script(tmp_path, 'nice.py', NICENESS), name='short',
-                            slice_ns=200_000)
-        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
-        default = plain.wait_for_line('^main slice ', timeout=20).split()[-1]
-        short.wait_for_line('^main slice ', timeout=20)
-        if not kernel_has_custom_slices():
-            pytest.skip(f'Linux {platform.release()} on {platform.machine()}: no custom slices')
-        assert 'main slice 200000' in short.log_text()
-        assert 'thread slice 200000' in short.log_text()  # threads started later inherit it
-        assert default != '200000' and f'thread slice {default}' in plain.log_text()
+    reports = _thread_reports(tmp_path, 'slice', slice_ns=200_000)
+    if not kernel_has_custom_slices():
+        pytest.skip(f'Linux {platform.release()} on {platform.machine()}: no custom slices')
+    # Threads started later inherit it; the plain child keeps the kernel's default.
+    assert reports['set'] == {'main': '200000', 'thread': '200000'}, reports
+    default = reports['plain']['main']
+    assert default != '200000' and reports['plain']['thread'] == default, reports
     for bad in (99_999, 100_000_001):
         with pytest.raises(ValueError, match='slice_ns must be'):
             NodeProcess([sys.executable, '-c', 'pass'], slice_ns=bad)
@@ -244,16 +254,10 @@ def fifo_allowed(priority=10):
 def test_fifo_priority_is_set_for_every_thread_of_the_child(tmp_path):
     # Where the kernel allows it (here: root), every thread of the child runs SCHED_FIFO at
     # the priority, a thread started after exec too; a plain child keeps the normal policy.
-    group = ProcessGroup(log_dir=tmp_path)
-    with group:
-        real_time = group.start(_script(tmp_path, 'nice.py', NICENESS), name='real_time',
-                                fifo_priority=12)
-        plain = group.start(_script(tmp_path, 'nice.py', NICENESS), name='plain')
-        expected = '12' if fifo_allowed(12) else 'None'  # refused: it runs, normally
-        assert real_time.wait_for_line(f'^main fifo {expected}$', timeout=20)
-        assert f'thread fifo {expected}' in real_time.log_text()
-        assert plain.wait_for_line('^main fifo None$', timeout=20)
-        assert 'thread fifo None' in plain.log_text()
+    reports = _thread_reports(tmp_path, 'fifo', fifo_priority=12)
+    expected = '12' if fifo_allowed(12) else 'None'  # refused: it runs, normally
+    assert reports['set'] == {'main': expected, 'thread': expected}, reports
+    assert reports['plain'] == {'main': 'None', 'thread': 'None'}, reports
     for bad in (0, 100, 2.5, True, '10'):
         with pytest.raises(ValueError, match='SCHED_FIFO priority must be'):
             NodeProcess([sys.executable, '-c', 'pass'], fifo_priority=bad)
