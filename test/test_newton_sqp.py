@@ -172,6 +172,24 @@ def test_full_sqp_qps_get_their_own_iteration_cap():
     with pytest.raises(ValueError, match='sqp_qp_max_iter'):
         ControllerConfig(sqp_qp_max_iter=0)
 
+
+def test_hpipm_newton_qps_climb_a_ladder_of_regularizations():
+    """HPIPM's refused Newton QPs are retried with rising Levenberg-Marquardt terms (to 64).
+
+    sqp-iterations' seed-3 pose 5: with (0, 1) only, the solve ends in line_search_failed
+    after 31 iterations on both BLASFEO builds; with the ladder it converges in 15.
+    """
+    from dq_nmpc_ros.controllers import sqp
+    assert sqp.NEWTON_REGULARIZATIONS['hpipm'] == (0.0, 1.0, 4.0, 16.0, 64.0)
+    assert 'daqp' not in sqp.NEWTON_REGULARIZATIONS  # its Newton QP is convexified instead
+    position, rotation, _ = large_error_poses(3, 20)[5]
+    controller, refs = _controller('dq')
+    stats = full_sqp(controller, np.concatenate([position, np.zeros(3), rotation, np.zeros(3)]),
+                     refs, max_iterations=50, tolerance=1e-4, line_search=True,
+                     guess='interpolated')
+    assert stats.status == 'ok' and stats.sqp_iterations <= 25, (stats.status,
+                                                                 stats.sqp_iterations)
+
 _unit = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(np.array).filter(
     lambda v: 0.1 < np.linalg.norm(v))
 

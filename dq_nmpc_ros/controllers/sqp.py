@@ -29,7 +29,7 @@ with the multipliers of the last QP: Newton steps, which converge where
 Gauss-Newton is repelled (its dropped terms outweigh ``JᵀJ`` at large errors).
 That Hessian is indefinite away from a minimum, so when its QP fails, its step is
 not finite, or the line search cuts it below :data:`EXACT_MIN_STEP`, the
-iteration is tried again with a Levenberg-Marquardt term
+iteration is tried again with rising Levenberg-Marquardt terms
 (:data:`NEWTON_REGULARIZATIONS`), and then taken with the Gauss-Newton Hessian, as
 is the next one (:data:`NEWTON_PAUSE`). ``SolveStats.exact_steps`` counts the
 Newton steps taken; refused attempts' QP iterations and line-search evaluations
@@ -76,10 +76,14 @@ USABLE_STATUSES = (STATUS_OK, STATUS_MAX_ITER, STATUS_LINE_SEARCH_FAILED)
 #: ``sqp_hessian: exact``: a Newton step cut shorter than this is refused.
 EXACT_MIN_STEP = 0.5
 #: ``sqp_hessian: exact``: the Levenberg-Marquardt terms tried in turn on the Lagrangian's
-#: Hessian before Gauss-Newton's step is taken. 1 (the Hessian's entries are ~1e2-1e4)
-#: rescues the iterations near a solution whose Newton QP fails because active bounds leave
-#: directions of negative curvature; a larger term only slows the steps it lets through.
-NEWTON_REGULARIZATIONS = (0.0, 1.0)
+#: Hessian (entries ~1e2-1e4) before Gauss-Newton's step is taken, per QP solver. HPIPM's
+#: Riccati recursion needs every reduced Hessian positive definite, so it climbs to 64:
+#: sqp-iterations over seeds 0-4, DQ-NMPC 100/100 converged, medians 17.5/19/16.5/15/16
+#: (with (0, 1): 96/100, 23/24/21/22/21), baseline 100/100 (99/100). DAQP's Newton QP is
+#: convexified already (qp.convexified_newton_qp); there the ladder measured worse (DQ-NMPC
+#: medians 21/21/21.5/19/23 against 20/24.5/18/20/19.5), so it and the rest keep (0, 1).
+NEWTON_REGULARIZATIONS = {'hpipm': (0.0, 1.0, 4.0, 16.0, 64.0)}
+NEWTON_REGULARIZATIONS_OTHERS = (0.0, 1.0)
 #: ``sqp_hessian: exact``: after a refused Newton step, this many iterations go straight to
 #: Gauss-Newton (far from a solution the refusals come in runs; sqp-iterations: the same
 #: convergence, DQ-NMPC's median solve 46 -> 40 ms, the baseline's 16 -> 13 ms).
@@ -304,7 +308,8 @@ class SqpSolver(LineSearch):
         """The Lagrangian's step, regularized in turn, else Gauss-Newton's (module docstring)."""
         data = {name: value.copy() for name, value in out.items()}  # the line search reuses out
         saved = (self.w, self.lam_a, self.lam_x, list(self._filter), self._merit_penalty)
-        for regularization in NEWTON_REGULARIZATIONS:
+        for regularization in NEWTON_REGULARIZATIONS.get(self.config.qp_solver,
+                                                         NEWTON_REGULARIZATIONS_OTHERS):
             out['H'][:] = data[LAGRANGIAN_HESSIAN]
             solution = self._step(out, x0, refs, stats, damping + regularization, line_search,
                                   True, True)
