@@ -146,8 +146,9 @@ def test_the_inverted_regulation_trial_settles():
     """Regulation trial 504 (seed 0: 4.5 m, 154°), the experiment's schedule (pure RTI).
 
     With the short way at every linearization its predicted nodes near 180° changed sides
-    between RTI steps, the vehicle flew out to 8.6 m and settled at 4.16 s (round-off
-    decides how badly: see below); with the branch
+    between RTI steps, the vehicle flew out to 8.6 m and settled at 4.16 s (3.08 s since the
+    first SQP's Newton QPs climb a regularization ladder; round-off decides how badly: see
+    below); with the branch
     held (``pose_error_branch: hysteresis``, attitude_hysteresis 0.1) it settles in 2.72 s.
     """
     args = argparse.Namespace(

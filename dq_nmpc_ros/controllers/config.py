@@ -194,10 +194,10 @@ class ControllerConfig(ConfigBase):
     #: keeps its branch through π until the other is shorter by attitude_hysteresis, the
     #: margin on the error quaternion's scalar part: up to π + 2 asin(h), 0.1: 191.5°).
     #: Measured (regulation, 600 poses, worst settling, seeds 0 / 1), short_way against
-    #: hysteresis 0.1: experiment's schedule 4.16 / 3.36 s against 2.82 / 3.06 s,
+    #: hysteresis 0.1: experiment's schedule 3.22 / 2.96 s against 2.82 / 3.36 s,
     #: controller's 2.78 / 2.90 s against 2.86 / 2.96 s; all 600/600 (baseline 2.72 / 2.78 and
-    #: 2.96 / 2.80 s). sqp-iterations (HPIPM): 20/20 and mean 24.4 against 19/20 and 25.9.
-    #: Better under one schedule, worse under the other: not the default.
+    #: 2.96 / 2.80 s). sqp-iterations (HPIPM): 20/20 and median 17.5 against 20/20 and 16.5.
+    #: No better on balance: not the default.
     pose_error_branch: str = 'short_way'
     attitude_hysteresis: float = 0.1
     #: Full SQP from the current guess whenever the position error exceeds this (m) or the
