@@ -54,8 +54,9 @@ CONTROL_PROCESSES = ('sim', 'controller', 'px4_sim', BRIDGE_NODE)
 CONTROL_SLICE_MS = 0.0
 #: SCHED_FIFO priority of :data:`CONTROL_PROCESSES` (``--control-priority``; 0: the normal
 #: policy). Woken, they preempt the recorder and every other normal task at once. On the
-#: README's 2-core VM the p99 from the odometry's stamp fell from 2.1-3.5 ms to 1.7-2.9 ms
-#: (README, "The main job"). Below the interrupt threads of a PREEMPT_RT kernel (50).
+#: README's 2-core VM the p99 from the odometry's stamp was 1.57-2.94 ms in 15 runs against
+#: 1.76-3.74 ms without, and 1.9-2.1 against 5.4-5.6 ms beside a busy loop (README, "The
+#: main job"). Below the interrupt threads of a PREEMPT_RT kernel (50).
 CONTROL_PRIORITY = 10
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
