@@ -23,6 +23,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from dq_nmpc_ros.common.paths import config_file
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES, ProcessGroup
 from dq_nmpc_ros.ros.visualization import MARKER_M_PER_WEIGHT
@@ -98,7 +99,7 @@ def test_lifecycle_transitions_gate_the_setpoints(ros_domain_env, tmp_path):
         probe.spin_for(1.5, every=feed, period=ODOM_PERIOD_S)
         assert cmds == [], 'an inactive controller published setpoints'
         probe.wait_for(lambda: diags, 5.0, 'diagnostics of the inactive node')
-        solver = conv.find_status(diags[-1][1], ': solver')
+        solver = diag_msgs.find_status(diags[-1][1], ': solver')
         assert solver.name == f'{NODE}: solver' and solver.hardware_id == NAMESPACE
         assert solver.message.startswith('inactive')
 

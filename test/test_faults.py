@@ -26,6 +26,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from dq_nmpc_ros.algebra import quat_from_axis_angle
 from dq_nmpc_ros.common.paths import config_file
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import NodeProcess, ProcessGroup
 from dq_nmpc_ros.vehicles import load_vehicle
@@ -159,7 +160,7 @@ class Rig:
 
     def diag(self):
         """The latest controller diagnostics (dict of strings), or {}."""
-        return conv.diagnostic_values(self.diags[-1][1]) if self.diags else {}
+        return diag_msgs.diagnostic_values(self.diags[-1][1]) if self.diags else {}
 
     def count(self, key):
         value = self.diag().get(key)
@@ -538,12 +539,12 @@ def test_solver_failure_uses_the_failure_policy_and_recovers(rig_factory):
     values = rig.diag()
     assert int(values['solver_failures']) >= 5 and values['status'] == 'qp_failed', values
     def solver_status():
-        return conv.find_status(rig.diags[-1][1], ': solver')
+        return diag_msgs.find_status(rig.diags[-1][1], ': solver')
 
     rig.wait_for(lambda: solver_status().message.startswith('safe fallback'), 5.0,
                  'the safe-fallback diagnostics message')
     assert solver_status().level == b'\x02'  # DiagnosticStatus.ERROR, on the solver status
-    assert conv.find_status(rig.diags[-1][1], ': odometry').level == b'\x00'  # odometry: OK
+    assert diag_msgs.find_status(rig.diags[-1][1], ': odometry').level == b'\x00'  # odometry: OK
     # The safe command for a level vehicle: hover thrust, zero body rates.
     safe = [m for m in failing if conv.vector_from_ros(m.twist.angular).tolist() == [0, 0, 0]
             and m.twist.linear.z == pytest.approx(VEHICLE.hover_thrust_n / VEHICLE.mass_kg)]
@@ -654,7 +655,7 @@ def test_cpu_starvation_reports_missed_deadlines_and_stays_bounded(ros_domain_en
             assert process.running()
             process.stop()
         during = [m for t, m in cmds if t > starved + 0.5 and t < starved + 4.0]
-        values = [conv.diagnostic_values(m) for t, m in diags if t > starved + 1.0]
+        values = [diag_msgs.diagnostic_values(m) for t, m in diags if t > starved + 1.0]
         assert values, 'no diagnostics while starved'
         missed = int(values[-1]['missed_deadlines'])
         print(f'starved: {len(during) / 3.5:.0f} setpoints/s, missed deadlines {missed}, '

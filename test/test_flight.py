@@ -437,7 +437,8 @@ def _circle_window(stamp, count=31, dt=0.06, radius=2.0, speed=2.0):
 def test_tracking_metrics_from_a_real_bag(tmp_path):
     """Truth offset by 0.1 m and rotated by 0.05 rad from the circle gives those RMSEs."""
     from dq_nmpc_ros.tools.bag_files import write_bag
-    from dq_nmpc_ros.ros.conversions import diagnostic_array, state_to_odometry
+    from dq_nmpc_ros.ros.conversions import state_to_odometry
+    from dq_nmpc_ros.ros.diagnostic_messages import diagnostic_array
 
     t0, offset, tilt = 1000.0, np.array([0.0, 0.0, 0.1]), 0.05
     tilt_q = quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), tilt)

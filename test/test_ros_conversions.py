@@ -15,6 +15,7 @@ from dq_nmpc_ros.algebra import quat_from_axis_angle, quat_multiply, rotate, yaw
 from dq_nmpc_ros.controllers.nmpc import ControlCommand
 from dq_nmpc_ros.controllers.sqp import SolveStats
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 from dq_nmpc_ros.trajectories import ReferenceConfig, make_trajectory, sample_reference
 from dq_nmpc_ros.vehicles import VehicleConfig
 
@@ -267,20 +268,21 @@ def test_predicted_path_and_diagnostics():
     assert len(path.poses) == 4 and path.header.frame_id == 'world'
     assert conv.stamp_to_seconds(path.poses[3].header.stamp) == pytest.approx(2.225)
     assert conv.vector_from_ros(path.poses[0].pose.position) == pytest.approx([1, 2, 3])
-    msg = conv.diagnostic_array(1.0, 'controller', 'quad', 'warn', 'odometry timeout',
+    msg = diag_msgs.diagnostic_array(1.0, 'controller', 'quad', 'warn', 'odometry timeout',
                                 {'rate_hz': 199.51234567, 'count': 3, 'ok': True})
-    assert msg.status[0].level == conv.LEVELS['warn']
-    assert conv.diagnostic_values(msg) == {'rate_hz': '199.512', 'count': '3', 'ok': 'True'}
+    assert msg.status[0].level == diag_msgs.LEVELS['warn']
+    assert diag_msgs.diagnostic_values(msg) == {'rate_hz': '199.512', 'count': '3', 'ok': 'True'}
     with pytest.raises(ValueError, match='bogus'):
-        conv.diagnostic_array(1.0, 'c', 'q', 'bogus', '', {})
-    both = conv.diagnostic_statuses(2.0, [
-        conv.diagnostic_status('/uav1/controller: solver', '/uav1', 'ok', 'fine', {'a': 1}),
-        conv.diagnostic_status('/uav1/controller: odometry', '/uav1', 'error', 'lost', {'b': 2})])
+        diag_msgs.diagnostic_array(1.0, 'c', 'q', 'bogus', '', {})
+    both = diag_msgs.diagnostic_statuses(2.0, [
+        diag_msgs.diagnostic_status('/uav1/controller: solver', '/uav1', 'ok', 'fine', {'a': 1}),
+        diag_msgs.diagnostic_status('/uav1/controller: odometry', '/uav1', 'error', 'lost',
+                                    {'b': 2})])
     assert [s.hardware_id for s in both.status] == ['/uav1', '/uav1']
-    assert conv.diagnostic_values(both) == {'a': '1', 'b': '2'}
-    assert conv.diagnostic_values(both, ': odometry') == {'b': '2'}
-    assert conv.find_status(both, ': odometry').level == conv.LEVELS['error']
-    assert conv.find_status(both, ': reference') is None
+    assert diag_msgs.diagnostic_values(both) == {'a': '1', 'b': '2'}
+    assert diag_msgs.diagnostic_values(both, ': odometry') == {'b': '2'}
+    assert diag_msgs.find_status(both, ': odometry').level == diag_msgs.LEVELS['error']
+    assert diag_msgs.find_status(both, ': reference') is None
 
 
 # --- fuzz: never raise, refuse with a reason ----------------------------------------------

@@ -24,6 +24,7 @@ from ros_helpers import MachineCheck, Probe, node_argv, stamp_rate_hz
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 from dq_nmpc_ros.ros.controller_diagnostics import CONCERNS, window_samples
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.processes import ProcessGroup
@@ -77,7 +78,7 @@ def tracking_rmse(truth, references, vehicle, after_s):
 def control_rate(diagnostics, after_s):
     """Setpoints per second between the first and last diagnostics stamped after ``after_s``."""
     points = [(conv.stamp_to_seconds(m.header.stamp),
-               int(conv.diagnostic_values(m)['setpoints_published'])) for _, m in diagnostics]
+               int(diag_msgs.diagnostic_values(m)['setpoints_published'])) for _, m in diagnostics]
     points = [p for p in points if p[0] >= after_s]
     assert len(points) >= 3, f'too few diagnostics: {points}'
     (t0, n0), (t1, n1) = points[0], points[-1]
@@ -85,7 +86,7 @@ def control_rate(diagnostics, after_s):
 
 
 def latest_diagnostics(diagnostics):
-    return conv.diagnostic_values(diagnostics[-1][1])
+    return diag_msgs.diagnostic_values(diagnostics[-1][1])
 
 
 @pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
@@ -96,7 +97,7 @@ def _check_step_windows(diagnostics):
     latency (stamp to publish; the stamp precedes the receipt). 0.05 ms: time.time() and
     perf_counter() are read ~µs apart and rounded to 10 µs.
     """
-    solver = [conv.diagnostic_values(m, 'solver') for _, m in diagnostics]
+    solver = [diag_msgs.diagnostic_values(m, 'solver') for _, m in diagnostics]
     solver = [v for v in solver if 'latency_ms_window' in v]
     checked = 0
     for previous, values in zip(solver, solver[1:]):

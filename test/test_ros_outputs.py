@@ -9,6 +9,7 @@ from visualization_msgs.msg import Marker
 from dq_nmpc_ros.algebra import quat_from_axis_angle, rotate
 from dq_nmpc_ros.ros import controller_diagnostics as cd
 from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 from dq_nmpc_ros.ros import visualization as viz
 
 WEIGHT_N = 9.81
@@ -49,7 +50,7 @@ def test_each_concern_has_its_level():
     assert [s.level for s in statuses] == [DiagnosticStatus.STALE, DiagnosticStatus.WARN,
                                            DiagnosticStatus.STALE, DiagnosticStatus.OK]
     assert statuses[0].hardware_id == '/'
-    keys = conv.diagnostic_values(conv.diagnostic_statuses(0.0, statuses), ': solver')
+    keys = diag_msgs.diagnostic_values(diag_msgs.diagnostic_statuses(0.0, statuses), ': solver')
     assert set(keys) == set(cd.SOLVER_KEYS)
 
 

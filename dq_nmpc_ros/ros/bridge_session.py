@@ -16,7 +16,7 @@ stream's ``_last_setpoint_s`` / ``_setpoints_stopped``, ``_last_statustext``,
 import math
 
 from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODES
-from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 
 #: Ignored MAVLink input (malformed, foreign system) is logged at most this often (s).
 IGNORED_LOG_PERIOD_S = 10.0
@@ -161,7 +161,7 @@ class BridgeSession:
             level = 'ok'
             message = f'link up, {values["mode"]}, {"armed" if values["armed"] else "disarmed"}'
         values['url'] = self.config.url
-        self.diagnostics_pub.publish(conv.diagnostic_array(
+        self.diagnostics_pub.publish(diag_msgs.diagnostic_array(
             self.get_clock().now().nanoseconds * 1e-9, f'{self.get_fully_qualified_name()}: link',
             self.get_namespace() or '/', level, message, values))
 

@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from dq_nmpc_ros.ros import conversions as conv
+from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 from dq_nmpc_ros.ros import visualization as viz
 from dq_nmpc_ros.ros.disturbance_topic import disturbance_diagnostics
 
@@ -185,13 +185,13 @@ class ControllerDiagnostics:
         out = []
         for concern in CONCERNS[:3]:
             level, message = levels[concern]
-            out.append(conv.diagnostic_status(
+            out.append(diag_msgs.diagnostic_status(
                 f'{self.node_name}: {concern}', self.hardware_id, level, message,
                 {k: values[k] for k in keys[concern]}))
         level, message, disturbance = disturbance_status(command, estimator_values,
                                                          clamps_grew)
-        out.append(conv.diagnostic_status(f'{self.node_name}: {CONCERNS[3]}', self.hardware_id,
-                                          level, message, disturbance))
+        out.append(diag_msgs.diagnostic_status(f'{self.node_name}: {CONCERNS[3]}',
+                                               self.hardware_id, level, message, disturbance))
         return out
 
 
@@ -309,7 +309,7 @@ class ControllerOutputs:
             values, self._latest is not None, self._timed_out,
             any(w[2] for w in self._window), self._last_command, self._active,
             disturbance_diagnostics(self.controller) if self.controller is not None else None)
-        self.pub_diag.publish(conv.diagnostic_statuses(self._now_s(), statuses))
+        self.pub_diag.publish(diag_msgs.diagnostic_statuses(self._now_s(), statuses))
         self._window = []
         self._diag_time = time.monotonic()
         self._diag_published = self.counts['setpoints']
