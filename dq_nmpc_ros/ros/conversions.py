@@ -45,6 +45,8 @@ from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
 from dq_nmpc_ros.ros.cdr import OdometryArrays, TrajectoryArrays
 from dq_nmpc_ros.trajectories.flatness import ReferenceSamples, feedforward_inputs
 
+#: Columns of a ROS pose row (x, y, z, qx, qy, qz, qw) that hold its quaternion scalar-first.
+_POSE_ROW_QUATERNION = [6, 3, 4, 5]
 #: The single joint of a reference trajectory: the body frame.
 JOINT_NAME = 'base_link'
 _NS = 1_000_000_000
@@ -132,7 +134,7 @@ def odometry_to_state(msg, quaternion_tolerance=QUATERNION_NORM_TOLERANCE):
     if isinstance(msg, OdometryArrays):
         time_s, pose, twist = msg.stamp_s, msg.pose, msg.twist
         raw = (*pose[0:3], *twist)
-        orientation = np.array([pose[6], pose[3], pose[4], pose[5]])
+        orientation = pose[_POSE_ROW_QUATERNION]
     else:
         time_s = stamp_to_seconds(msg.header.stamp)
         pose, twist = msg.pose.pose, msg.twist.twist
@@ -301,7 +303,7 @@ def _arrays_to_samples(arrays, note, vehicle, tolerance):
     if count == 0:
         return None, 'reference has no points'
     times = arrays.stamp_s + arrays.time_from_start_s
-    rotation = arrays.transforms[:, [6, 3, 4, 5]]  # (x, y, z, w) -> scalar-first
+    rotation = arrays.transforms[:, _POSE_ROW_QUATERNION]
     with np.errstate(over='ignore', invalid='ignore'):
         norms = np.linalg.norm(rotation, axis=1)
     bad = np.flatnonzero(~(np.abs(norms - 1.0) <= tolerance))  # NaN norms are bad too

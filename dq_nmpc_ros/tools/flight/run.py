@@ -110,8 +110,9 @@ class Flight:
                 except RuntimeError as error:
                     raise FlightError(f'{process.name} did not come up: {error}') from error
                 pending.remove((process, ready))
-                self.scheduling[process.name] = scheduling(process).lstrip(', ')
-                self.say(f'{process.name} up (pid {process.pid}{scheduling(process)})')
+                granted = scheduling(process)
+                self.scheduling[process.name] = granted.removeprefix(', ')
+                self.say(f'{process.name} up (pid {process.pid}{granted})')
             if pending:
                 time.sleep(0.05)
         return [process for process, _ in processes]
