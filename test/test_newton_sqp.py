@@ -96,13 +96,19 @@ def test_newton_converges_where_gauss_newton_is_repelled(controller_type):
                      line_search=True, guess='interpolated')
     assert stats.status == 'ok', (stats.status, stats.kkt, stats.sqp_iterations)
     assert stats.exact_steps >= 3 and stats.kkt_max < 1e-8
-    newton_w = controller.solver.w.copy()
+    newton_w, newton_lam_x = controller.solver.w.copy(), controller.solver.lam_x.copy()
     x0 = start_from(controller, x_ne, refs, 'interpolated')
-    reference = solve_reference(controller.solver, x0, refs)
+    reference = solve_reference(controller.solver, x0, refs)  # IPOPT, the same guess
     assert reference.success
-    assert abs(stats.cost - reference.cost) <= 1e-6 * reference.cost, (stats.cost,
-                                                                         reference.cost)
-    assert np.max(np.abs(newton_w - reference.w)) < 1e-3
+    # A strict local minimum (the Lagrangian's Hessian positive definite on the face of the
+    # active bounds) as good as IPOPT's: DQ-NMPC's path ends in a neighbour 7e-5 dearer, the
+    # baseline's in IPOPT's own.
+    solver = controller.solver
+    out = solver._linearize(newton_w, x0, refs.T)
+    out['H'][:] = out[LAGRANGIAN_HESSIAN]
+    active = np.flatnonzero(np.abs(newton_lam_x[solver.lin.nx:]) > 1e-8) + solver.lin.nx
+    assert _condensed_positive_definite(solver.lin, out, active)
+    assert stats.cost <= (1.0 + 1e-4) * reference.cost, (stats.cost, reference.cost)
     assert gauss_newton_growth(controller.solver, x0, refs, reference.w) > 1.0
     gauss_newton, _ = _controller(controller_type, sqp_hessian='gauss_newton')
     plain = full_sqp(gauss_newton, x_ne, refs, max_iterations=50, tolerance=1e-8,
@@ -174,13 +180,14 @@ def test_full_sqp_qps_get_their_own_iteration_cap():
 
 
 def test_hpipm_newton_qps_climb_a_ladder_of_regularizations():
-    """HPIPM's refused Newton QPs are retried with rising Levenberg-Marquardt terms (to 64).
+    """HPIPM's refused Newton QPs are retried with rising Levenberg-Marquardt terms (to 256).
 
     sqp-iterations' seed-3 pose 5: with (0, 1) only, the solve ends in line_search_failed
     after 31 iterations on both BLASFEO builds; with the ladder it converges in 15.
     """
     from dq_nmpc_ros.controllers import sqp
-    assert sqp.NEWTON_REGULARIZATIONS['hpipm'] == (0.0, 1.0, 4.0, 16.0, 64.0)
+    assert sqp.NEWTON_REGULARIZATIONS['hpipm'] == (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0,
+                                                   128.0, 256.0)
     assert 'daqp' not in sqp.NEWTON_REGULARIZATIONS  # its Newton QP is convexified instead
     position, rotation, _ = large_error_poses(3, 20)[5]
     controller, refs = _controller('dq')
@@ -189,6 +196,64 @@ def test_hpipm_newton_qps_climb_a_ladder_of_regularizations():
                      guess='interpolated')
     assert stats.status == 'ok' and stats.sqp_iterations <= 25, (stats.status,
                                                                  stats.sqp_iterations)
+
+
+def _condensed_positive_definite(lin, out, active):
+    """Independent answer: Zᵀ H Z > 0 on the null space of the gaps, x_0 and ``active``."""
+    hessian = np.zeros((lin.nw, lin.nw))
+    hessian[lin.sparsity_h.get_triplet()] = out['H']
+    matrix = np.zeros((lin.sparsity_a.size1(), lin.nw))
+    matrix[lin.sparsity_a.get_triplet()] = out['A']
+    fixed = np.eye(lin.nw)[np.concatenate([np.arange(lin.nx), active])]
+    _, singular, vt = np.linalg.svd(np.vstack([matrix, fixed]))
+    basis = vt[np.sum(singular > 1e-10):].T
+    return bool(np.linalg.eigvalsh(basis.T @ hessian @ basis)[0] > 0.0)
+
+
+@pytest.mark.parametrize('controller_type', ['dq', 'baseline'])
+def test_the_newton_curvature_check_agrees_with_the_condensed_hessian(controller_type):
+    """HPIPM's binding says positive definite exactly when the condensed Hessian is.
+
+    Lagrangian Hessians of sqp-iterations' pose 3 with diagonal shifts on both sides of the
+    threshold, with and without random bounds held (multiplier 1 > 1e-8).
+    """
+    controller, refs = _controller(controller_type)
+    solver = controller.solver
+    lin = solver.lin
+    x0 = start_from(controller, _pose(3), refs, 'interpolated')
+    out = solver._linearize(solver.w, x0, refs.T)
+    lagrangian = out[LAGRANGIAN_HESSIAN].copy()
+    bounded = np.flatnonzero(np.isfinite(out['lbx'][lin.nx:]) | np.isfinite(out['ubx'][lin.nx:]))
+    rng = np.random.default_rng(11)
+    answers = []
+    for shift in (-300.0, -30.0, -3.0, 0.0, 1.0, 4.0, 16.0, 64.0, 256.0, 1e4):
+        for holds in (0, 8, 40):
+            out['H'][:] = lagrangian
+            out['H'][solver._hessian_diagonal] += shift
+            active = lin.nx + rng.choice(bounded, holds, replace=False)
+            lam_x = np.zeros(lin.nw)
+            lam_x[active] = rng.choice([-1.0, 1.0], holds)
+            expected = _condensed_positive_definite(lin, out, active)
+            assert solver.qp.newton_curvature_ok(lam_x) == expected, (shift, holds)
+            answers.append(expected)
+    assert True in answers and False in answers
+
+
+def test_a_newton_qp_failing_the_check_is_refused_unsolved():
+    """With the iterate's multipliers, an indefinite Newton QP costs no HPIPM iteration."""
+    controller, refs = _controller('dq')
+    solver = controller.solver
+    x0 = start_from(controller, _pose(3), refs, 'interpolated')
+    out = solver._linearize(solver.w, x0, refs.T)
+    out['H'][:] = out[LAGRANGIAN_HESSIAN]
+    out['H'][solver._hessian_diagonal] -= 1e3
+    lam_x = np.zeros(solver.lin.nw)
+    refused = solver.qp.solve(out, precise=True, newton=True, lam_x=lam_x)
+    assert not refused.success and refused.iterations == 0
+    assert refused.message == qp_module.NOT_POSITIVE_DEFINITE
+    solved = solver.qp.solve(out, precise=True, newton=True)  # no multipliers: no check
+    assert solved.iterations > 0 and solved.message != qp_module.NOT_POSITIVE_DEFINITE
+
 
 _unit = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(np.array).filter(
     lambda v: 0.1 < np.linalg.norm(v))

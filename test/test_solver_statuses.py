@@ -83,7 +83,7 @@ def test_qp_failure_after_good_iterations_is_not_ok(solvers, name, monkeypatch):
     after_two = solver.w.copy()
     real_solve, calls = solver.qp.solve, []
 
-    def third_qp_gets_crossed_bounds(out, precise=False, newton=False):
+    def third_qp_gets_crossed_bounds(out, precise=False, newton=False, lam_x=None):
         calls.append(1)
         if len(calls) == 3:
             out['lbx'][solver.lin.nx + 1] = out['ubx'][solver.lin.nx + 1] + 1.0

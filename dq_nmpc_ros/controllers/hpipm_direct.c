@@ -9,6 +9,7 @@
  *
  * Maps are arrays of destination offsets into `data` (-1: not copied).
  */
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -37,6 +38,7 @@ typedef struct {
     struct d_ocp_qp_ipm_arg arg;
     struct d_ocp_qp_ipm_ws ws;
     double *scratch;
+    double *riccati;  /* hd_newton_check's work space */
 } hd_solver;
 
 static void *take(char **cursor, size_t bytes) {
@@ -176,6 +178,17 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     void *ws_memory = calloc(1, ws_size + 64);
     if (!ws_memory) { free(s->memory); free(block); free(s); return NULL; }
     d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, ws_memory);
+    int max_nx = 0, max_nu = 0;
+    for (k = 0; k <= N; ++k) {
+        max_nx = nx[k] > max_nx ? nx[k] : max_nx;
+        max_nu = nu[k] > max_nu ? nu[k] : max_nu;
+    }
+    s->riccati = calloc(4 * (size_t)max_nx * max_nx + 3 * (size_t)max_nx * max_nu
+                        + (size_t)max_nu * max_nu + 1, sizeof(double));
+    if (!s->riccati) {
+        free(ws_memory); free(s->memory); free(block); free(s);
+        return NULL;
+    }
     s->block = block;
     s->ws_memory = ws_memory;
     return s;
@@ -183,6 +196,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
 
 void hd_free(hd_solver *s) {
     if (!s) return;
+    free(s->riccati);
     free(s->ws_memory);
     free(s->memory);
     free(s->block);
@@ -218,6 +232,103 @@ static int all_finite(const double *v, int n) {
     return zero == 0.0;
 }
 
+/* Copy the Hessian and constraint matrix nonzeros into the stage blocks. */
+static void scatter_matrices(hd_solver *s, const double *h, const double *a) {
+    int e;
+    double *data = s->data;
+    for (e = 0; e < s->nnz_h; ++e) if (s->map_h[e] >= 0) data[s->map_h[e]] = h[e];
+    for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
+}
+
+/* c (m x n) = a' (m x p, a is p x m) * b (p x n), all column-major. */
+static void gemm_tn(int m, int n, int p, const double *a, const double *b, double *c) {
+    int i, j, l;
+    for (j = 0; j < n; ++j)
+        for (i = 0; i < m; ++i) {
+            double sum = 0.0;
+            for (l = 0; l < p; ++l) sum += a[l + i * p] * b[l + j * p];
+            c[i + j * m] = sum;
+        }
+}
+
+/* Whether every reduced Hessian R_k + B_k' P_{k+1} B_k of the Riccati recursion (x_0 fixed,
+ * inequalities and general rows left out) is positive definite, with the variables whose
+ * |lam_x| > active held at their bounds (a curvature of ACTIVE_CURVATURE * (1 + |H_ii|),
+ * H_ii the variable's own diagonal entry, stands for the bound). Pivots below 1e-12 of their diagonal entry count as not positive.
+ * A Newton QP that fails this test mostly ends in HPIPM's MIN_STEP or MAX_ITER (sqp.py);
+ * the test costs about one interior-point iteration. Returns 1 or 0. */
+#define ACTIVE_CURVATURE 1e8
+int hd_newton_check(hd_solver *s, const double *h, const double *a, const double *lam_x,
+                    double active) {
+    int N = s->N, n = 0, nu_max = 0, k, i, j, l;
+    scatter_matrices(s, h, a);
+    for (k = 0; k <= N; ++k) {
+        n = s->nx[k] > n ? s->nx[k] : n;
+        nu_max = s->nu[k] > nu_max ? s->nu[k] : nu_max;
+    }
+    /* hd_create sized s->riccati for these blocks */
+    double *P = s->riccati, *PA = P + n * n, *T = PA + n * n, *next = T + n * n;
+    double *PB = next + n * n, *G = PB + n * nu_max, *M = G + n * nu_max;
+    n = s->nx[N];
+    for (i = 0; i < n * n; ++i) P[i] = s->Q[N][i];
+    for (i = 0; i < n; ++i)
+        if (fabs(lam_x[s->x_offset[N] + i]) > active)
+            P[i + i * n] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[N][i + i * n]));
+    for (k = N - 1; k >= 0; --k) {
+        int nx1 = s->nx[k + 1], nxk = s->nx[k], nuk = s->nu[k];
+        const double *A = s->A[k], *B = s->B[k];
+        /* PA = P A (nx1 x nxk), PB = P B (nx1 x nuk); P is symmetric */
+        gemm_tn(nx1, nxk, nx1, P, A, PA);
+        gemm_tn(nx1, nuk, nx1, P, B, PB);
+        /* M = R + B' P B, G = S + B' P A */
+        gemm_tn(nuk, nuk, nx1, B, PB, M);
+        gemm_tn(nuk, nxk, nx1, B, PA, G);
+        for (i = 0; i < nuk * nuk; ++i) M[i] += s->R[k][i];
+        for (i = 0; i < nuk * nxk; ++i) G[i] += s->S[k][i];
+        for (i = 0; i < nuk; ++i)
+            if (fabs(lam_x[s->u_offset[k] + i]) > active)
+                M[i + i * nuk] += ACTIVE_CURVATURE * (1.0 + fabs(s->R[k][i + i * nuk]));
+        /* Cholesky M = L L' in place (lower), with the pivot test */
+        for (j = 0; j < nuk; ++j) {
+            double diagonal = M[j + j * nuk], pivot = diagonal;
+            for (l = 0; l < j; ++l) pivot -= M[j + l * nuk] * M[j + l * nuk];
+            if (!(pivot > 1e-12 * fabs(diagonal)) || !(pivot > 0.0)) return 0;
+            pivot = sqrt(pivot);
+            M[j + j * nuk] = pivot;
+            for (i = j + 1; i < nuk; ++i) {
+                double v = M[i + j * nuk];
+                for (l = 0; l < j; ++l) v -= M[i + l * nuk] * M[j + l * nuk];
+                M[i + j * nuk] = v / pivot;
+            }
+        }
+        if (k == 0) break;  /* x_0 is fixed: no P_0 */
+        /* G <- L^{-1} G (forward substitution, column by column) */
+        for (j = 0; j < nxk; ++j)
+            for (i = 0; i < nuk; ++i) {
+                double v = G[i + j * nuk];
+                for (l = 0; l < i; ++l) v -= M[i + l * nuk] * G[l + j * nuk];
+                G[i + j * nuk] = v / M[i + i * nuk];
+            }
+        /* P_k = Q + A' P A - G' G, symmetrized, with the active states' curvature */
+        gemm_tn(nxk, nxk, nx1, A, PA, T);
+        gemm_tn(nxk, nxk, nuk, G, G, next);
+        for (j = 0; j < nxk; ++j)
+            for (i = 0; i < nxk; ++i)
+                P[i + j * nxk] = s->Q[k][i + j * nxk] + T[i + j * nxk] - next[i + j * nxk];
+        for (j = 0; j < nxk; ++j)
+            for (i = j + 1; i < nxk; ++i) {
+                double v = 0.5 * (P[i + j * nxk] + P[j + i * nxk]);
+                P[i + j * nxk] = v;
+                P[j + i * nxk] = v;
+            }
+        for (i = 0; i < nxk; ++i)
+            if (fabs(lam_x[s->x_offset[k] + i]) > active)
+                P[i + i * nxk] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[k][i + i * nxk]));
+        if (!all_finite(P, nxk * nxk)) return 0;
+    }
+    return 1;
+}
+
 /* Solve from the linearization outputs; write step (nw), lam_a (na), lam_x (nw) and
  * info[0..1] = status, iterations. Status -1: non-finite QP data, or an initial-state step
  * beyond inf (the equality cannot be clipped like a bound); -2: crossed or NaN bounds
@@ -225,7 +336,7 @@ static int all_finite(const double *v, int n) {
 void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
               const double *lba, const double *uba, const double *lbx, const double *ubx,
               double *step, double *lam_a, double *lam_x, double *info) {
-    int N = s->N, k, i, e, status, iterations;
+    int N = s->N, k, i, status, iterations;
     double *data = s->data;
     info[1] = 0;
     if (!(all_finite(h, s->nnz_h) && all_finite(g, s->nw) && all_finite(a, s->nnz_a) &&
@@ -245,8 +356,7 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
             return;
         }
     }
-    for (e = 0; e < s->nnz_h; ++e) if (s->map_h[e] >= 0) data[s->map_h[e]] = h[e];
-    for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
+    scatter_matrices(s, h, a);
     for (i = 0; i < s->na; ++i) {
         if (s->map_b[i] >= 0) data[s->map_b[i]] = -lba[i];
         if (s->map_lg[i] >= 0) data[s->map_lg[i]] = clip(lba[i], s->inf);

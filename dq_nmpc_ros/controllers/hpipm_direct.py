@@ -32,6 +32,8 @@ MODES = {'speed_abs': 0, 'speed': 1, 'balance': 2, 'robust': 3}
 #: HPIPM's return codes (hpipm_common.h), and the binding's own refusals (negative).
 STATUS_MESSAGES = {0: 'SUCCESS', 1: 'MAX_ITER', 2: 'MIN_STEP', 3: 'NAN_SOL', 4: 'INCONS_EQ',
                    -1: 'non-finite QP data', -2: 'crossed or NaN bounds'}
+#: A bound whose multiplier exceeds this in magnitude counts as active (Newton check).
+ACTIVE_MULTIPLIER = 1e-8
 #: Per-stage blocks, in the order of hd_create's stage offsets.
 BLOCKS = ('A', 'B', 'b', 'Q', 'S', 'R', 'lbx', 'ubx', 'lbu', 'ubu', 'C', 'D', 'lg', 'ug')
 
@@ -88,6 +90,8 @@ def _build(build):
     library.hd_free.restype = None
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
     library.hd_solve.restype = None
+    library.hd_newton_check.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_double]
+    library.hd_newton_check.restype = ctypes.c_int
     library.hpipm_build = build
     return library
 
@@ -261,6 +265,20 @@ class DirectHpipm:
         self._library.hd_solve(*self._arguments)
         status, iterations = int(self.info[0]), int(self.info[1])
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
+
+    def reduced_hessians_positive_definite(self, lam_x, active=ACTIVE_MULTIPLIER):
+        """Whether the Riccati recursion of the QP now in the outputs meets only positive pivots.
+
+        The recursion runs on H and A alone (x_0 fixed, no inequalities), with the variables
+        whose bound multiplier in ``lam_x`` (nw,) exceeds ``active`` in magnitude held at
+        their bounds. HPIPM's Riccati recursion needs these pivots positive (its barrier
+        terms help only near the bounds): on sqp-iterations' Newton QPs, most of those that
+        fail this test end in MIN_STEP or MAX_ITER. Costs about one interior-point iteration.
+        """
+        lam_x = np.ascontiguousarray(lam_x, dtype=float)
+        return bool(self._library.hd_newton_check(
+            self._handle, self._arguments[1], self._arguments[3],
+            lam_x.ctypes.data_as(ctypes.c_void_p), float(active)))
 
     def __del__(self):
         handle = getattr(self, '_handle', None)

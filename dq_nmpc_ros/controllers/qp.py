@@ -23,6 +23,8 @@ from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 
 LOG = logging.getLogger(__name__)
 #: QP inputs that are outputs of the linearization (same arrays, no copies).
+#: The message of a Newton QP refused by its curvature check, unsolved.
+NOT_POSITIVE_DEFINITE = 'refused: a reduced Hessian is not positive definite'
 SHARED = {'h': 'H', 'g': 'g', 'a': 'A', 'lba': 'lba', 'uba': 'uba', 'lbx': 'lbx', 'ubx': 'ubx'}
 
 
@@ -79,17 +81,22 @@ class _RetriedQp:
     #: The BLASFEO build HPIPM runs on ('x64-haswell', 'generic'), or None (not HPIPM).
     blasfeo_build = None
 
-    def solve(self, out, precise=False, newton=False):
+    def solve(self, out, precise=False, newton=False, lam_x=None):
         """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution.
 
         ``precise``: use the tight twin (full SQP converges to its tolerance only on QPs
         solved tighter than the RTI's hpipm_tol_comp). ``newton``: the Hessian is the
         Lagrangian's and may be indefinite; a failure is final (the SQP falls back to
-        Gauss-Newton), not retried in robust mode.
+        Gauss-Newton), not retried in robust mode. ``lam_x`` (nw,): the iterate's bound
+        multipliers; with ``newton``, a back end that can check the QP's curvature first
+        (:meth:`newton_curvature_ok`) refuses a QP that fails, without solving it
+        (iterations 0, message :data:`NOT_POSITIVE_DEFINITE`).
         """
         chosen = self.precise if precise and self.precise else self.primary
         if newton and self.newton is not None:
             chosen = self.newton
+            if lam_x is not None and not self.newton_curvature_ok(lam_x):
+                return _failed(self.lin, NOT_POSITIVE_DEFINITE)
         solution = self._solve(chosen)
         if not solution.success and not newton and self.retry is not None:
             retried = self._solve(self.retry)
@@ -98,6 +105,10 @@ class _RetriedQp:
             if retried.success:
                 return retried
         return solution
+
+    def newton_curvature_ok(self, lam_x):
+        """Whether the Newton QP now in the outputs is worth solving (no check here: True)."""
+        return True
 
 
 class SparseQp(_RetriedQp):
@@ -282,6 +293,10 @@ class DirectHpipmQp(_RetriedQp):
         return QpSolution(step, solver.lam_a.copy(), solver.lam_x.copy(), success, iterations,
                           message)
 
+    def newton_curvature_ok(self, lam_x):
+        """The binding's Riccati check (hpipm_direct), the bounds active in ``lam_x`` held."""
+        return self.newton.reduced_hessians_positive_definite(lam_x)
+
 
 class CondensedDaqp:
     """DAQP on the QP condensed onto the input steps (Δu_0 ... Δu_{N-1})."""
@@ -328,10 +343,11 @@ class CondensedDaqp:
         offset[N * nz:] = x_offset
         return matrix, offset
 
-    def solve(self, out, precise=False, newton=False):
+    def solve(self, out, precise=False, newton=False, lam_x=None):
         """Solve from the linearization's outputs (dict of nonzero arrays) -> QpSolution.
 
-        ``precise`` is accepted for the interface; DAQP is always solved to its tolerance.
+        ``precise`` and ``lam_x`` are accepted for the interface; DAQP is always solved to
+        its tolerance.
         ``newton`` (an indefinite Hessian is possible): DAQP needs a positive definite
         condensed Hessian, which :func:`convexified_newton_qp` makes, on the active set of
         this solver's last QP.

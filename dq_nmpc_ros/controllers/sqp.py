@@ -31,7 +31,9 @@ That Hessian is indefinite away from a minimum, so when its QP fails, its step i
 not finite, or the line search cuts it below :data:`EXACT_MIN_STEP`, the
 iteration is tried again with rising Levenberg-Marquardt terms
 (:data:`NEWTON_REGULARIZATIONS`), and then taken with the Gauss-Newton Hessian, as
-is the next one (:data:`NEWTON_PAUSE`). ``SolveStats.exact_steps`` counts the
+is the next one (:data:`NEWTON_PAUSE`). HPIPM's direct binding refuses a rung whose
+reduced Hessians (bounds active at the iterate held) are not positive definite before
+solving it (:meth:`~.qp.DirectHpipmQp.newton_curvature_ok`). ``SolveStats.exact_steps`` counts the
 Newton steps taken; refused attempts' QP iterations and line-search evaluations
 count as work done. HPIPM solves these
 QPs with its classical Riccati recursion, which needs only the reduced Hessians
@@ -77,12 +79,14 @@ USABLE_STATUSES = (STATUS_OK, STATUS_MAX_ITER, STATUS_LINE_SEARCH_FAILED)
 EXACT_MIN_STEP = 0.5
 #: ``sqp_hessian: exact``: the Levenberg-Marquardt terms tried in turn on the Lagrangian's
 #: Hessian (entries ~1e2-1e4) before Gauss-Newton's step is taken, per QP solver. HPIPM's
-#: Riccati recursion needs every reduced Hessian positive definite, so it climbs to 64:
-#: sqp-iterations over seeds 0-4, DQ-NMPC 100/100 converged, medians 17.5/19/16.5/15/16
-#: (with (0, 1): 96/100, 23/24/21/22/21), baseline 100/100 (99/100). DAQP's Newton QP is
-#: convexified already (qp.convexified_newton_qp); there the ladder measured worse (DQ-NMPC
-#: medians 21/21/21.5/19/23 against 20/24.5/18/20/19.5), so it and the rest keep (0, 1).
-NEWTON_REGULARIZATIONS = {'hpipm': (0.0, 1.0, 4.0, 16.0, 64.0)}
+#: Riccati recursion needs every reduced Hessian positive definite; the direct binding checks
+#: that first (qp.NOT_POSITIVE_DEFINITE, about one interior-point iteration), so a fine
+#: ladder is cheap. sqp-iterations, seeds 0-9 (20 poses each), against (0, 1, 4, 16, 64)
+#: without the check: DQ-NMPC 199/200 converged (195/200), 44 % fewer HPIPM iterations;
+#: the baseline 199/200 (200/200), 15 % fewer. DAQP's Newton QP is convexified already
+#: (qp.convexified_newton_qp); there a ladder measured worse (DQ-NMPC medians 21/21/21.5/19/23
+#: against 20/24.5/18/20/19.5, seeds 0-4), so it and the rest keep (0, 1).
+NEWTON_REGULARIZATIONS = {'hpipm': (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0)}
 NEWTON_REGULARIZATIONS_OTHERS = (0.0, 1.0)
 #: ``sqp_hessian: exact``: after a refused Newton step, this many iterations go straight to
 #: Gauss-Newton (far from a solution the refusals come in runs; sqp-iterations: the same
@@ -328,7 +332,8 @@ class SqpSolver(LineSearch):
         """QP step from the linearization ``out``, line search, update (see :meth:`iterate`)."""
         t1 = time.perf_counter()
         self._prepare(out, damping)
-        solution = self.qp.solve(out, precise, newton=newton)
+        solution = self.qp.solve(out, precise, newton=newton,
+                                 lam_x=self.lam_x if newton else None)
         stats.qp_ms += (time.perf_counter() - t1) * 1e3
         stats.qp_iterations += max(solution.iterations, 0)
         stats.sqp_iterations += 1
