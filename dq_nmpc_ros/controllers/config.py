@@ -194,9 +194,9 @@ class ControllerConfig(ConfigBase):
     #: keeps its branch through π until the other is shorter by attitude_hysteresis, the
     #: margin on the error quaternion's scalar part: up to π + 2 asin(h), 0.1: 191.5°).
     #: Measured (regulation, 600 poses, worst settling, seeds 0 / 1), short_way against
-    #: hysteresis 0.1: experiment's schedule 3.22 / 2.96 s against 2.82 / 3.36 s,
-    #: controller's 2.78 / 2.90 s against 2.86 / 2.96 s; all 600/600 (baseline 2.72 / 2.78 and
-    #: 2.96 / 2.80 s). sqp-iterations (HPIPM): 20/20 and median 17.5 against 20/20 and 16.5.
+    #: hysteresis 0.1: experiment's schedule 3.12 s (599/600) / 3.14 s against 2.82 / 3.26 s
+    #: (600/600), controller's 2.78 / 2.90 s against 2.86 / 2.96 s (600/600; baseline 2.72 /
+    #: 2.78 and 2.96 / 2.80 s). sqp-iterations (HPIPM, seeds 0-9): 199/200 against 198/200.
     #: No better on balance: not the default.
     pose_error_branch: str = 'short_way'
     attitude_hysteresis: float = 0.1
