@@ -15,6 +15,7 @@ Unknown keys are errors, so a typo in a YAML file never passes silently.
 """
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -23,7 +24,9 @@ from pathlib import Path
 import yaml
 
 
+@functools.cache
 def _field_types(cls):
+    """The resolved field annotations of a config class (once per class: they never change)."""
     return typing.get_type_hints(cls)
 
 

@@ -183,7 +183,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
         max_nx = nx[k] > max_nx ? nx[k] : max_nx;
         max_nu = nu[k] > max_nu ? nu[k] : max_nu;
     }
-    s->riccati = calloc(4 * (size_t)max_nx * max_nx + 3 * (size_t)max_nx * max_nu
+    s->riccati = calloc(5 * (size_t)max_nx * max_nx + 4 * (size_t)max_nx * max_nu
                         + (size_t)max_nu * max_nu + 1, sizeof(double));
     if (!s->riccati) {
         free(ws_memory); free(s->memory); free(block); free(s);
@@ -240,23 +240,36 @@ static void scatter_matrices(hd_solver *s, const double *h, const double *a) {
     for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
 }
 
-/* c (m x n) = a' (m x p, a is p x m) * b (p x n), all column-major. */
-static void gemm_tn(int m, int n, int p, const double *a, const double *b, double *c) {
+/* c (m x n) = a (m x p) * b (p x n), column-major; the inner loop runs down a column of a
+ * and c, so it vectorizes without reassociating sums. */
+static void gemm_nn(int m, int n, int p, const double *restrict a, const double *restrict b,
+                    double *restrict c) {
     int i, j, l;
-    for (j = 0; j < n; ++j)
-        for (i = 0; i < m; ++i) {
-            double sum = 0.0;
-            for (l = 0; l < p; ++l) sum += a[l + i * p] * b[l + j * p];
-            c[i + j * m] = sum;
+    for (j = 0; j < n; ++j) {
+        double *cj = c + j * m;
+        for (i = 0; i < m; ++i) cj[i] = 0.0;
+        for (l = 0; l < p; ++l) {
+            const double *al = a + l * m;
+            double blj = b[l + j * p];
+            for (i = 0; i < m; ++i) cj[i] += al[i] * blj;
         }
+    }
+}
+
+/* at (n x m) = a' (a is m x n), column-major. */
+static void transpose(int m, int n, const double *a, double *at) {
+    int i, j;
+    for (j = 0; j < n; ++j)
+        for (i = 0; i < m; ++i) at[j + i * n] = a[i + j * m];
 }
 
 /* Whether every reduced Hessian R_k + B_k' P_{k+1} B_k of the Riccati recursion (x_0 fixed,
  * inequalities and general rows left out) is positive definite, with the variables whose
  * |lam_x| > active held at their bounds (a curvature of ACTIVE_CURVATURE * (1 + |H_ii|),
- * H_ii the variable's own diagonal entry, stands for the bound). Pivots below 1e-12 of their diagonal entry count as not positive.
- * A Newton QP that fails this test mostly ends in HPIPM's MIN_STEP or MAX_ITER (sqp.py);
- * the test costs about one interior-point iteration. Returns 1 or 0. */
+ * H_ii the variable's own diagonal entry, stands for the bound). Pivots below 1e-12 of their
+ * diagonal entry count as not positive; a NaN or inf in the blocks reaches a pivot through P
+ * and fails that test. A Newton QP that fails it mostly ends in HPIPM's MIN_STEP or MAX_ITER
+ * (sqp.py); it costs about two interior-point iterations. Returns 1 or 0. */
 #define ACTIVE_CURVATURE 1e8
 int hd_newton_check(hd_solver *s, const double *h, const double *a, const double *lam_x,
                     double active) {
@@ -268,7 +281,8 @@ int hd_newton_check(hd_solver *s, const double *h, const double *a, const double
     }
     /* hd_create sized s->riccati for these blocks */
     double *P = s->riccati, *PA = P + n * n, *T = PA + n * n, *next = T + n * n;
-    double *PB = next + n * n, *G = PB + n * nu_max, *M = G + n * nu_max;
+    double *At = next + n * n, *PB = At + n * n, *G = PB + n * nu_max, *Bt = G + n * nu_max;
+    double *Gt = Bt + n * nu_max, *M = Gt + n * nu_max;
     n = s->nx[N];
     for (i = 0; i < n * n; ++i) P[i] = s->Q[N][i];
     for (i = 0; i < n; ++i)
@@ -277,12 +291,12 @@ int hd_newton_check(hd_solver *s, const double *h, const double *a, const double
     for (k = N - 1; k >= 0; --k) {
         int nx1 = s->nx[k + 1], nxk = s->nx[k], nuk = s->nu[k];
         const double *A = s->A[k], *B = s->B[k];
-        /* PA = P A (nx1 x nxk), PB = P B (nx1 x nuk); P is symmetric */
-        gemm_tn(nx1, nxk, nx1, P, A, PA);
-        gemm_tn(nx1, nuk, nx1, P, B, PB);
-        /* M = R + B' P B, G = S + B' P A */
-        gemm_tn(nuk, nuk, nx1, B, PB, M);
-        gemm_tn(nuk, nxk, nx1, B, PA, G);
+        /* PA = P A (nx1 x nxk), PB = P B (nx1 x nuk); M = R + B' P B, G = S + B' P A */
+        gemm_nn(nx1, nxk, nx1, P, A, PA);
+        gemm_nn(nx1, nuk, nx1, P, B, PB);
+        transpose(nx1, nuk, B, Bt);
+        gemm_nn(nuk, nuk, nx1, Bt, PB, M);
+        gemm_nn(nuk, nxk, nx1, Bt, PA, G);
         for (i = 0; i < nuk * nuk; ++i) M[i] += s->R[k][i];
         for (i = 0; i < nuk * nxk; ++i) G[i] += s->S[k][i];
         for (i = 0; i < nuk; ++i)
@@ -310,8 +324,10 @@ int hd_newton_check(hd_solver *s, const double *h, const double *a, const double
                 G[i + j * nuk] = v / M[i + i * nuk];
             }
         /* P_k = Q + A' P A - G' G, symmetrized, with the active states' curvature */
-        gemm_tn(nxk, nxk, nx1, A, PA, T);
-        gemm_tn(nxk, nxk, nuk, G, G, next);
+        transpose(nx1, nxk, A, At);
+        gemm_nn(nxk, nxk, nx1, At, PA, T);
+        transpose(nuk, nxk, G, Gt);
+        gemm_nn(nxk, nxk, nuk, Gt, G, next);
         for (j = 0; j < nxk; ++j)
             for (i = 0; i < nxk; ++i)
                 P[i + j * nxk] = s->Q[k][i + j * nxk] + T[i + j * nxk] - next[i + j * nxk];
@@ -324,7 +340,6 @@ int hd_newton_check(hd_solver *s, const double *h, const double *a, const double
         for (i = 0; i < nxk; ++i)
             if (fabs(lam_x[s->x_offset[k] + i]) > active)
                 P[i + i * nxk] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[k][i + i * nxk]));
-        if (!all_finite(P, nxk * nxk)) return 0;
     }
     return 1;
 }

@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.controllers import hpipm_build
-from dq_nmpc_ros.controllers.codegen import compile_c_library
+from dq_nmpc_ros.controllers.codegen import compile_c_library, cpu_signature
 
 LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name('hpipm_direct.c')
@@ -70,9 +70,11 @@ def _build(build):
                     build.include_dirs[0])
         return None
     text = SOURCE.read_text()
-    flags = ['-O2', *build.compile_flags(), *(['-DHD_HPIPM_NSBX'] if build.name != 'generic'
-                                              else [])]
-    key = hashlib.sha256('\n'.join([text, ca.__version__, *flags]).encode()).hexdigest()[:20]
+    # -march=native: the curvature check's loops vectorize; the CPU is in the cache key.
+    flags = ['-O3', '-march=native', *build.compile_flags(),
+             *(['-DHD_HPIPM_NSBX'] if build.name != 'generic' else [])]
+    key = hashlib.sha256('\n'.join([text, ca.__version__, cpu_signature(), *flags]).encode()
+                         ).hexdigest()[:20]
     path = compile_c_library(f'hpipm_direct_{key}', text, flags)
     if path is None:
         return None
@@ -273,7 +275,7 @@ class DirectHpipm:
         whose bound multiplier in ``lam_x`` (nw,) exceeds ``active`` in magnitude held at
         their bounds. HPIPM's Riccati recursion needs these pivots positive (its barrier
         terms help only near the bounds): on sqp-iterations' Newton QPs, most of those that
-        fail this test end in MIN_STEP or MAX_ITER. Costs about one interior-point iteration.
+        fail this test end in MIN_STEP or MAX_ITER. Costs about two interior-point iterations.
         """
         lam_x = np.ascontiguousarray(lam_x, dtype=float)
         return bool(self._library.hd_newton_check(

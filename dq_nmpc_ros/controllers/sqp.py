@@ -80,7 +80,7 @@ EXACT_MIN_STEP = 0.5
 #: ``sqp_hessian: exact``: the Levenberg-Marquardt terms tried in turn on the Lagrangian's
 #: Hessian (entries ~1e2-1e4) before Gauss-Newton's step is taken, per QP solver. HPIPM's
 #: Riccati recursion needs every reduced Hessian positive definite; the direct binding checks
-#: that first (qp.NOT_POSITIVE_DEFINITE, about one interior-point iteration), so a fine
+#: that first (qp.NOT_POSITIVE_DEFINITE, about two interior-point iterations), so a fine
 #: ladder is cheap. sqp-iterations, seeds 0-9 (20 poses each), against (0, 1, 4, 16, 64)
 #: without the check: DQ-NMPC 199/200 converged (195/200), 44 % fewer HPIPM iterations;
 #: the baseline 199/200 (200/200), 15 % fewer. DAQP's Newton QP is convexified already
