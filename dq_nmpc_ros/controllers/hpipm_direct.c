@@ -18,6 +18,10 @@
 #include <hpipm_d_ocp_qp_ipm.h>
 #include <hpipm_d_ocp_qp_sol.h>
 
+/* The Newton check's blocks: LD rows (zero-padded), so that a column is four 4-double vectors
+ * and a product sums in registers (hd_newton_check). */
+#define LD 16
+
 typedef struct {
     int N, nw, na, nnz_h, nnz_a;
     int *nx, *nu, *nbx, *nbu, *ng, *ns;
@@ -178,13 +182,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     void *ws_memory = calloc(1, ws_size + 64);
     if (!ws_memory) { free(s->memory); free(block); free(s); return NULL; }
     d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, ws_memory);
-    int max_nx = 0, max_nu = 0;
-    for (k = 0; k <= N; ++k) {
-        max_nx = nx[k] > max_nx ? nx[k] : max_nx;
-        max_nu = nu[k] > max_nu ? nu[k] : max_nu;
-    }
-    s->riccati = calloc(5 * (size_t)max_nx * max_nx + 4 * (size_t)max_nx * max_nu
-                        + (size_t)max_nu * max_nu + 1, sizeof(double));
+    s->riccati = aligned_alloc(64, 12 * LD * LD * sizeof(double));  /* 12 LD x LD blocks */
     if (!s->riccati) {
         free(ws_memory); free(s->memory); free(block); free(s);
         return NULL;
@@ -240,27 +238,31 @@ static void scatter_matrices(hd_solver *s, const double *h, const double *a) {
     for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
 }
 
-/* c (m x n) = a (m x p) * b (p x n), column-major; the inner loop runs down a column of a
- * and c, so it vectorizes without reassociating sums. */
-static void gemm_nn(int m, int n, int p, const double *restrict a, const double *restrict b,
+typedef double v4d __attribute__((vector_size(32), aligned(8)));
+
+/* c (LD x n) = a (LD x p) * b (the first p rows of LD x n), all with leading dimension LD. */
+static void gemm_ld(int n, int p, const double *restrict a, const double *restrict b,
                     double *restrict c) {
-    int i, j, l;
+    int j, l;
     for (j = 0; j < n; ++j) {
-        double *cj = c + j * m;
-        for (i = 0; i < m; ++i) cj[i] = 0.0;
+        v4d c0 = {0.0}, c1 = {0.0}, c2 = {0.0}, c3 = {0.0};
         for (l = 0; l < p; ++l) {
-            const double *al = a + l * m;
-            double blj = b[l + j * p];
-            for (i = 0; i < m; ++i) cj[i] += al[i] * blj;
+            const v4d *al = (const v4d *)(a + l * LD);
+            double blj = b[l + j * LD];
+            c0 += al[0] * blj; c1 += al[1] * blj; c2 += al[2] * blj; c3 += al[3] * blj;
         }
+        v4d *cj = (v4d *)(c + j * LD);
+        cj[0] = c0; cj[1] = c1; cj[2] = c2; cj[3] = c3;
     }
 }
 
-/* at (n x m) = a' (a is m x n), column-major. */
-static void transpose(int m, int n, const double *a, double *at) {
+/* dst (leading dimension LD, zero elsewhere) = src (m x n, leading dimension ld_src), or
+ * its transpose (n x m) when transposed. */
+static void pad(int m, int n, const double *src, int ld_src, double *dst, int transposed) {
     int i, j;
+    memset(dst, 0, sizeof(double) * LD * LD);
     for (j = 0; j < n; ++j)
-        for (i = 0; i < m; ++i) at[j + i * n] = a[i + j * m];
+        for (i = 0; i < m; ++i) dst[transposed ? j + i * LD : i + j * LD] = src[i + j * ld_src];
 }
 
 /* Whether every reduced Hessian R_k + B_k' P_{k+1} B_k of the Riccati recursion (x_0 fixed,
@@ -269,77 +271,73 @@ static void transpose(int m, int n, const double *a, double *at) {
  * H_ii the variable's own diagonal entry, stands for the bound). Pivots below 1e-12 of their
  * diagonal entry count as not positive; a NaN or inf in the blocks reaches a pivot through P
  * and fails that test. A Newton QP that fails it mostly ends in HPIPM's MIN_STEP or MAX_ITER
- * (sqp.py); it costs about two interior-point iterations. Returns 1 or 0. */
+ * (sqp.py); it costs about one interior-point iteration. Returns 1 or 0, and 1 (no check:
+ * HPIPM decides) for blocks larger than LD. */
 #define ACTIVE_CURVATURE 1e8
 int hd_newton_check(hd_solver *s, const double *h, const double *a, const double *lam_x,
                     double active) {
-    int N = s->N, n = 0, nu_max = 0, k, i, j, l;
+    int N = s->N, k, i, j, l;
+    for (k = 0; k <= N; ++k)
+        if (s->nx[k] > LD || s->nu[k] > LD) return 1;
     scatter_matrices(s, h, a);
-    for (k = 0; k <= N; ++k) {
-        n = s->nx[k] > n ? s->nx[k] : n;
-        nu_max = s->nu[k] > nu_max ? s->nu[k] : nu_max;
-    }
-    /* hd_create sized s->riccati for these blocks */
-    double *P = s->riccati, *PA = P + n * n, *T = PA + n * n, *next = T + n * n;
-    double *At = next + n * n, *PB = At + n * n, *G = PB + n * nu_max, *Bt = G + n * nu_max;
-    double *Gt = Bt + n * nu_max, *M = Gt + n * nu_max;
-    n = s->nx[N];
-    for (i = 0; i < n * n; ++i) P[i] = s->Q[N][i];
+    double *P = s->riccati, *A = P + LD * LD, *At = A + LD * LD, *B = At + LD * LD;
+    double *Bt = B + LD * LD, *PA = Bt + LD * LD, *PB = PA + LD * LD, *M = PB + LD * LD;
+    double *G = M + LD * LD, *Gt = G + LD * LD, *T = Gt + LD * LD, *GG = T + LD * LD;
+    int n = s->nx[N];
+    pad(n, n, s->Q[N], n, P, 0);
     for (i = 0; i < n; ++i)
         if (fabs(lam_x[s->x_offset[N] + i]) > active)
-            P[i + i * n] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[N][i + i * n]));
+            P[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[N][i + i * n]));
     for (k = N - 1; k >= 0; --k) {
         int nx1 = s->nx[k + 1], nxk = s->nx[k], nuk = s->nu[k];
-        const double *A = s->A[k], *B = s->B[k];
-        /* PA = P A (nx1 x nxk), PB = P B (nx1 x nuk); M = R + B' P B, G = S + B' P A */
-        gemm_nn(nx1, nxk, nx1, P, A, PA);
-        gemm_nn(nx1, nuk, nx1, P, B, PB);
-        transpose(nx1, nuk, B, Bt);
-        gemm_nn(nuk, nuk, nx1, Bt, PB, M);
-        gemm_nn(nuk, nxk, nx1, Bt, PA, G);
-        for (i = 0; i < nuk * nuk; ++i) M[i] += s->R[k][i];
-        for (i = 0; i < nuk * nxk; ++i) G[i] += s->S[k][i];
+        /* PA = P A, PB = P B; M = R + B' P B, G = S + B' P A */
+        pad(nx1, nxk, s->A[k], nx1, A, 0);
+        pad(nx1, nuk, s->B[k], nx1, B, 0);
+        pad(nx1, nuk, s->B[k], nx1, Bt, 1);
+        gemm_ld(nxk, nx1, P, A, PA);
+        gemm_ld(nuk, nx1, P, B, PB);
+        gemm_ld(nuk, nx1, Bt, PB, M);
+        gemm_ld(nxk, nx1, Bt, PA, G);
+        for (j = 0; j < nuk; ++j)
+            for (i = 0; i < nuk; ++i) M[i + j * LD] += s->R[k][i + j * nuk];
+        for (j = 0; j < nxk; ++j)
+            for (i = 0; i < nuk; ++i) G[i + j * LD] += s->S[k][i + j * nuk];
         for (i = 0; i < nuk; ++i)
             if (fabs(lam_x[s->u_offset[k] + i]) > active)
-                M[i + i * nuk] += ACTIVE_CURVATURE * (1.0 + fabs(s->R[k][i + i * nuk]));
+                M[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(s->R[k][i + i * nuk]));
         /* Cholesky M = L L' in place (lower), with the pivot test */
         for (j = 0; j < nuk; ++j) {
-            double diagonal = M[j + j * nuk], pivot = diagonal;
-            for (l = 0; l < j; ++l) pivot -= M[j + l * nuk] * M[j + l * nuk];
+            double diagonal = M[j + j * LD], pivot = diagonal;
+            for (l = 0; l < j; ++l) pivot -= M[j + l * LD] * M[j + l * LD];
             if (!(pivot > 1e-12 * fabs(diagonal)) || !(pivot > 0.0)) return 0;
             pivot = sqrt(pivot);
-            M[j + j * nuk] = pivot;
+            M[j + j * LD] = pivot;
             for (i = j + 1; i < nuk; ++i) {
-                double v = M[i + j * nuk];
-                for (l = 0; l < j; ++l) v -= M[i + l * nuk] * M[j + l * nuk];
-                M[i + j * nuk] = v / pivot;
+                double v = M[i + j * LD];
+                for (l = 0; l < j; ++l) v -= M[i + l * LD] * M[j + l * LD];
+                M[i + j * LD] = v / pivot;
             }
         }
         if (k == 0) break;  /* x_0 is fixed: no P_0 */
-        /* G <- L^{-1} G (forward substitution, column by column) */
+        /* G <- L^{-1} G; P_k = Q + A' P A - G' G, symmetrized, with the active states held */
         for (j = 0; j < nxk; ++j)
             for (i = 0; i < nuk; ++i) {
-                double v = G[i + j * nuk];
-                for (l = 0; l < i; ++l) v -= M[i + l * nuk] * G[l + j * nuk];
-                G[i + j * nuk] = v / M[i + i * nuk];
+                double v = G[i + j * LD];
+                for (l = 0; l < i; ++l) v -= M[i + l * LD] * G[l + j * LD];
+                G[i + j * LD] = v / M[i + i * LD];
             }
-        /* P_k = Q + A' P A - G' G, symmetrized, with the active states' curvature */
-        transpose(nx1, nxk, A, At);
-        gemm_nn(nxk, nxk, nx1, At, PA, T);
-        transpose(nuk, nxk, G, Gt);
-        gemm_nn(nxk, nxk, nuk, Gt, G, next);
+        pad(nx1, nxk, s->A[k], nx1, At, 1);
+        pad(nuk, nxk, G, LD, Gt, 1);
+        gemm_ld(nxk, nx1, At, PA, T);
+        gemm_ld(nxk, nuk, Gt, G, GG);
+        memset(P, 0, sizeof(double) * LD * LD);
         for (j = 0; j < nxk; ++j)
             for (i = 0; i < nxk; ++i)
-                P[i + j * nxk] = s->Q[k][i + j * nxk] + T[i + j * nxk] - next[i + j * nxk];
-        for (j = 0; j < nxk; ++j)
-            for (i = j + 1; i < nxk; ++i) {
-                double v = 0.5 * (P[i + j * nxk] + P[j + i * nxk]);
-                P[i + j * nxk] = v;
-                P[j + i * nxk] = v;
-            }
+                P[i + j * LD] = s->Q[k][i + j * nxk] + 0.5 * (T[i + j * LD] + T[j + i * LD])
+                                - 0.5 * (GG[i + j * LD] + GG[j + i * LD]);
         for (i = 0; i < nxk; ++i)
             if (fabs(lam_x[s->x_offset[k] + i]) > active)
-                P[i + i * nxk] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[k][i + i * nxk]));
+                P[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[k][i + i * nxk]));
     }
     return 1;
 }

@@ -275,7 +275,7 @@ class DirectHpipm:
         whose bound multiplier in ``lam_x`` (nw,) exceeds ``active`` in magnitude held at
         their bounds. HPIPM's Riccati recursion needs these pivots positive (its barrier
         terms help only near the bounds): on sqp-iterations' Newton QPs, most of those that
-        fail this test end in MIN_STEP or MAX_ITER. Costs about two interior-point iterations.
+        fail this test end in MIN_STEP or MAX_ITER. Costs about one interior-point iteration.
         """
         lam_x = np.ascontiguousarray(lam_x, dtype=float)
         return bool(self._library.hd_newton_check(

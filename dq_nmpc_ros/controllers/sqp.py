@@ -80,7 +80,7 @@ EXACT_MIN_STEP = 0.5
 #: ``sqp_hessian: exact``: the Levenberg-Marquardt terms tried in turn on the Lagrangian's
 #: Hessian (entries ~1e2-1e4) before Gauss-Newton's step is taken, per QP solver. HPIPM's
 #: Riccati recursion needs every reduced Hessian positive definite; the direct binding checks
-#: that first (qp.NOT_POSITIVE_DEFINITE, about two interior-point iterations), so a fine
+#: that first (qp.NOT_POSITIVE_DEFINITE, about one interior-point iteration), so a fine
 #: ladder is cheap. sqp-iterations, seeds 0-9 (20 poses each), against (0, 1, 4, 16, 64)
 #: without the check: DQ-NMPC 199/200 converged (195/200), 44 % fewer HPIPM iterations;
 #: the baseline 199/200 (200/200), 15 % fewer. DAQP's Newton QP is convexified already
@@ -339,7 +339,10 @@ class SqpSolver(LineSearch):
         stats.sqp_iterations += 1
         stats.qp_message = solution.message
         if not solution.success:
-            stats.status = STATUS_NONFINITE if not self._finite_data(out) else STATUS_QP_FAILED
+            # A refused Newton attempt is retried (the ladder, then Gauss-Newton), so its
+            # status never stands: the data check is skipped (it costs ~50 µs).
+            finite = newton or self._finite_data(out)
+            stats.status = STATUS_QP_FAILED if finite else STATUS_NONFINITE
             return None
         if not np.all(np.isfinite(solution.step)):
             stats.status = STATUS_NONFINITE
