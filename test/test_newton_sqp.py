@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from dq_nmpc_ros.algebra import quat_exp, quat_multiply
 from dq_nmpc_ros.algebra.quaternion import quat_log, rotation_between
+from dq_nmpc_ros.controllers import condensed_qp
 from dq_nmpc_ros.controllers import qp as qp_module
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
@@ -308,9 +309,9 @@ def test_daqp_newton_hessian_is_mirrored_only_when_needed():
     rng = np.random.default_rng(5)
     basis, _ = np.linalg.qr(rng.standard_normal((6, 6)))
     definite = (basis * np.array([1.0, 2, 3, 4, 5, 6])) @ basis.T
-    assert qp_module._mirrored(definite, 1e-8) is definite
+    assert condensed_qp._mirrored(definite, 1e-8) is definite
     indefinite = (basis * np.array([-3.0, 1e-12, 1, 2, 5, 9])) @ basis.T
-    mirrored = qp_module._mirrored(indefinite, 1e-8)
+    mirrored = condensed_qp._mirrored(indefinite, 1e-8)
     np.testing.assert_allclose(np.linalg.eigvalsh(mirrored), [9e-8, 1, 2, 3, 5, 9],
                                rtol=1e-9, atol=1e-12)
 
@@ -343,7 +344,7 @@ def test_daqp_newton_qp_adds_curvature_only_on_the_active_face(seed):
     rows = np.vstack([row, others])
     lower, upper = np.array([0.3, -np.inf, -1.0]), np.array([np.inf, 1.0, 1.0])
     active = np.array([-1.0, 0.0, 0.0])  # the first row at its lower bound
-    convex, shifted = qp_module.convexified_newton_qp(hessian, gradient, rows, lower, upper,
+    convex, shifted = condensed_qp.convexified_newton_qp(hessian, gradient, rows, lower, upper,
                                                       active)
     assert np.linalg.eigvalsh(convex)[0] > 0.0
     x_exact, lam_exact = _face_solution(hessian, gradient, row, lower[0])
@@ -357,10 +358,10 @@ def test_daqp_newton_qp_is_kept_when_definite_and_mirrored_without_an_active_fac
     rows, lower, upper = np.eye(4), np.full(4, -1.0), np.full(4, 1.0)
     gradient = rng.standard_normal(4)
     definite = _symmetric(rng, [1.0, 2.0, 3.0, 4.0])
-    kept = qp_module.convexified_newton_qp(definite, gradient, rows, lower, upper, np.zeros(4))
+    kept = condensed_qp.convexified_newton_qp(definite, gradient, rows, lower, upper, np.zeros(4))
     assert kept[0] is definite and kept[1] is gradient
     indefinite = _symmetric(rng, [-2.0, 1.0, 3.0, 4.0])
-    mirrored, same = qp_module.convexified_newton_qp(indefinite, gradient, rows, lower, upper,
+    mirrored, same = condensed_qp.convexified_newton_qp(indefinite, gradient, rows, lower, upper,
                                                      np.zeros(4))
     np.testing.assert_allclose(np.linalg.eigvalsh(mirrored), [1.0, 2.0, 3.0, 4.0], rtol=1e-9)
     assert same is gradient
@@ -370,7 +371,7 @@ def test_dense_scatter_matches_casadi():
     rng = np.random.default_rng(2)
     pattern = ca.DM(rng.standard_normal((7, 5)) * (rng.uniform(size=(7, 5)) < 0.4)).sparsity()
     nonzeros = rng.standard_normal(pattern.nnz())
-    np.testing.assert_array_equal(qp_module.DenseScatter(pattern)(nonzeros),
+    np.testing.assert_array_equal(condensed_qp.DenseScatter(pattern)(nonzeros),
                                   ca.DM(pattern, nonzeros).full())
 
 

@@ -39,7 +39,7 @@ count as work done. HPIPM solves these
 QPs with its classical Riccati recursion, which needs only the reduced Hessians
 positive definite; DAQP gets the condensed Hessian with curvature added along the
 last QP's active constraints (same solution on their face), mirrored where that does
-not make it positive definite (:func:`~.qp.convexified_newton_qp`).
+not make it positive definite (:func:`~.condensed_qp.convexified_newton_qp`).
 
 Statuses (:class:`SolveStats`.status) mean what they say:
 
@@ -84,8 +84,8 @@ EXACT_MIN_STEP = 0.5
 #: ladder is cheap. sqp-iterations, seeds 0-9 (20 poses each), against (0, 1, 4, 16, 64)
 #: without the check: DQ-NMPC 199/200 converged (195/200), 44 % fewer HPIPM iterations;
 #: the baseline 199/200 (200/200), 15 % fewer. DAQP's Newton QP is convexified already
-#: (qp.convexified_newton_qp); there a ladder measured worse (DQ-NMPC medians 21/21/21.5/19/23
-#: against 20/24.5/18/20/19.5, seeds 0-4), so it and the rest keep (0, 1).
+#: (condensed_qp.convexified_newton_qp); there a ladder measured worse (DQ-NMPC medians
+#: 21/21/21.5/19/23 against 20/24.5/18/20/19.5, seeds 0-4), so it and the rest keep (0, 1).
 NEWTON_REGULARIZATIONS = {'hpipm': (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0)}
 NEWTON_REGULARIZATIONS_OTHERS = (0.0, 1.0)
 #: ``sqp_hessian: exact``: after a refused Newton step, this many iterations go straight to
