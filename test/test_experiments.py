@@ -6,6 +6,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -336,3 +337,51 @@ def test_report_names_the_slowest_regulation_trials():
     line = report_sections._slowest_lines({'dq': slow, 'baseline': {'slowest': []}})[0]
     assert 'DQ-NMPC 504 (4.5 m, 90°: 4.16 s)' in line and 'Baseline' not in line
     assert report_sections._slowest_lines({'dq': {}, 'baseline': {}}) == []
+
+
+_ORPHAN_SCRIPT = '''
+import os, sys, time
+from pathlib import Path
+from dq_nmpc_ros.experiments import common
+
+def hold(folder):
+    Path(folder, str(os.getpid())).write_text('')
+    time.sleep(120.0)
+    return 0
+
+if __name__ == '__main__':
+    common.run_trials(hold, [sys.argv[1]] * 4, jobs=2)
+'''
+
+
+def _alive(pid):
+    """Whether ``pid`` runs (a zombie left unreaped by a container's init counts as gone)."""
+    try:
+        return Path(f'/proc/{pid}/status').read_text().split('State:')[1].split()[0] != 'Z'
+    except (FileNotFoundError, IndexError):
+        return False
+
+
+def test_pool_workers_end_when_their_run_is_killed(tmp_path):
+    """SIGKILL the run (no pool shutdown): its two workers exit within seconds."""
+    script = tmp_path / 'run.py'
+    script.write_text(_ORPHAN_SCRIPT)
+    folder = tmp_path / 'pids'
+    folder.mkdir()
+    run = subprocess.Popen([sys.executable, str(script), str(folder)], cwd=CHECKOUT)
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(list(folder.iterdir())) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        workers = [int(path.name) for path in folder.iterdir()]
+        assert len(workers) == 2 and all(_alive(pid) for pid in workers)
+    finally:
+        run.kill()
+        run.wait()
+    deadline = time.monotonic() + 10.0
+    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [pid for pid in workers if _alive(pid)]
+    for pid in left:
+        os.kill(pid, 9)
+    assert not left, f'workers {left} outlived their run'

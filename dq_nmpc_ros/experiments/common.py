@@ -5,7 +5,8 @@
 - :func:`progress_bar`: a tqdm progress bar on stderr (sparse when not a terminal).
 - :func:`run_trials`: map a top-level worker over picklable tasks, in this process
   (``jobs <= 1``) or in a spawn-safe ``ProcessPoolExecutor``. Workers build each
-  controller once (:func:`get_controller` caches them per process) and reuse it.
+  controller once (:func:`get_controller` caches them per process) and reuse it, and end
+  when the run that started them is killed (:func:`exit_with_parent`).
 - :func:`format_table`: plain-text tables for the summaries.
 - :func:`cpu_model`, :func:`machine_info`, :func:`speed_probe_ms`, :func:`steal_fraction`:
   what the numbers were measured on.
@@ -23,6 +24,7 @@ import multiprocessing
 import os
 import platform
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -195,7 +197,9 @@ def run_trials(worker, tasks, jobs=1, label=''):
             return results
         context = multiprocessing.get_context('spawn')
         with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
-                                                    mp_context=context) as pool:
+                                                    mp_context=context,
+                                                    initializer=exit_with_parent,
+                                                    initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(worker, task): i for i, task in enumerate(tasks)}
             for future in concurrent.futures.as_completed(futures):
                 results[futures[future]] = future.result()
@@ -203,6 +207,21 @@ def run_trials(worker, tasks, jobs=1, label=''):
         return results
     finally:
         progress.close()
+
+
+def exit_with_parent(parent_pid, poll_s=1.0):
+    """Pool-worker initializer: end this process once ``parent_pid`` is gone.
+
+    A run killed with SIGTERM or SIGKILL never shuts its pool down, and its workers would
+    stay behind (idle, holding their memory). A daemon thread polls the parent's pid every
+    ``poll_s`` seconds and exits the worker (status 1) when the worker has been reparented.
+    """
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name='exit-with-parent', daemon=True).start()
 
 
 # --- tables -----------------------------------------------------------------------------------
