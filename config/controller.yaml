@@ -55,8 +55,8 @@ controller:
       bound_body_rates: true
       body_rate_slack_l1: 0.0       # soft body-rate bounds: slack penalty l1 |s| + l2 s^2/2
       body_rate_slack_l2: 0.0       #   (either > 0; direct HPIPM only; 0, 0 = hard bounds)
-      pose_error_branch: short_way  # DQ-NMPC: short_way, or hysteresis (a node keeps its branch
-      attitude_hysteresis: 0.1      #   through pi up to pi + 2 asin(attitude_hysteresis))
+      pose_error_branch: hysteresis # DQ-NMPC: hysteresis (a node keeps its branch through pi
+      attitude_hysteresis: 0.02     #   up to pi + 2 asin(attitude_hysteresis)) or short_way
       start_sqp_position_m: 1.0
       start_sqp_angle_rad: 1.0
       recovery_sqp_iterations: 10

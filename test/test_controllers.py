@@ -521,9 +521,13 @@ def test_compiled_and_uncompiled_give_the_same_steps(name):
         b = plain.step(state, refs, time_s=t)
         assert a.status == b.status == 'ok'
         assert a.stats.sqp_iterations == b.stats.sqp_iterations
-        assert abs(a.thrust_n - b.thrust_n) < 1e-9
-        np.testing.assert_allclose(a.torque_n_m, b.torque_n_m, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(a.body_rates_rad_s, b.body_rates_rad_s, rtol=0, atol=1e-9)
+        # Commands to 1e-9 of their size (the start-up SQP's ten iterations carry the two
+        # paths' rounding differences into rates of ~10 rad/s at ~2e-10 relative).
+        assert abs(a.thrust_n - b.thrust_n) < 1e-9 * max(1.0, abs(b.thrust_n))
+        for mine, theirs in ((a.torque_n_m, b.torque_n_m),
+                             (a.body_rates_rad_s, b.body_rates_rad_s)):
+            np.testing.assert_allclose(mine, theirs, rtol=0,
+                                       atol=1e-9 * max(1.0, np.max(np.abs(theirs))))
         # The iterates: 1e-9 relative to their size (thrusts are ~10 N; the QP's weakly
         # weighted thrust directions amplify 1e-16 rounding differences to ~1e-9 N).
         scale = max(1.0, np.max(np.abs(a.predicted_states)), np.max(np.abs(

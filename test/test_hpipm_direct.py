@@ -9,19 +9,23 @@ import os
 import subprocess
 import sys
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from dq_nmpc_ros.controllers import hpipm_build, hpipm_direct
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.nmpc import NmpcController
-from dq_nmpc_ros.controllers.qp import DirectHpipmQp, SparseQp, hpipm_options
+from dq_nmpc_ros.experiments.common import controller_config
+from dq_nmpc_ros.controllers.qp import (FULL_SQP_X0_CURVATURE, DirectHpipmQp, SparseQp,
+                                      hpipm_options)
 from dq_nmpc_ros.simulation import Plant, PlantConfig
 from dq_nmpc_ros.simulation.closed_loop import references_from_samples, sample_reference
 from dq_nmpc_ros.trajectories.sources import paper_trajectory
 from dq_nmpc_ros.vehicles import VehicleConfig
 
 VEHICLE = VehicleConfig()
+DATA = os.path.join(os.path.dirname(__file__), 'data')
 
 
 def _flown_qps(config, trajectory, steps, every=5):
@@ -245,3 +249,85 @@ def test_soft_body_rate_bounds_through_casadi_are_hard_and_say_so(caplog):
     assert 'soft body-rate bounds need the direct HPIPM binding' in caplog.text
     with pytest.raises(ValueError, match='body_rate_slack_l1'):
         ControllerConfig(body_rate_slack_l1=-1.0)
+
+
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_curvature_on_the_pinned_initial_state_leaves_the_qp_solution(
+        library, name):
+    """qp.FULL_SQP_X0_CURVATURE: with Δx_0 pinned by its box, curvature added on x_0 leaves
+    the QP's step and multipliers as they are (the binding takes it out of x_0's)."""
+    config = ControllerConfig(controller_type=name, sqp_hessian='exact')
+    controller = next(_flown_qps(config, 'lissajous', 20))
+    solver = controller.solver
+    lin, out = solver.lin, solver.lin_call.outputs
+    nx = lin.nx
+    rows, cols = (np.asarray(v) for v in lin.sparsity_h.get_triplet())
+    x0_diagonal = np.flatnonzero((rows == cols) & (rows < nx))
+    assert x0_diagonal.size == nx
+
+    def twin(curvature):
+        return hpipm_direct.DirectHpipm(library, lin, out, 'speed',
+                                        hpipm_options(config, 'speed', precise=True),
+                                        config.qp_inf, x0_curvature=curvature)
+
+    plain, curved = twin(0.0), twin(FULL_SQP_X0_CURVATURE)
+    saved = {key: out[key].copy() for key in ('H', 'lbx', 'ubx')}
+    try:
+        out['lbx'][:nx] += 1e-3  # a nonzero pinned step: the multipliers of x_0 carry it
+        out['ubx'][:nx] = out['lbx'][:nx]
+        pinned = out['lbx'][:nx].copy()
+        results = {}
+        for label, solver_twin in (('plain', plain), ('curved', curved)):
+            success, _, message = solver_twin.solve()
+            assert success, (label, message)
+            results[label] = [solver_twin.step.copy(), solver_twin.lam_a.copy(),
+                              solver_twin.lam_x.copy()]
+        for mine, theirs in zip(results['curved'], results['plain']):
+            assert _relative(mine, theirs) < 1e-6
+        np.testing.assert_allclose(results['curved'][0][:nx], pinned, rtol=0, atol=1e-9)
+
+        shift = -1e3 * (1.0 + np.abs(out['H'][x0_diagonal]))  # Δx_0 pinned: still convex
+        out['H'][x0_diagonal] += shift
+        success, _, message = curved.solve()
+        assert success, message
+        step, lam_a, lam_x = results['plain']
+        assert _relative(curved.step, step) < 1e-6
+        assert _relative(curved.lam_a, lam_a) < 1e-5
+        expected = lam_x.copy()
+        expected[:nx] -= shift * pinned  # H dw + g + A'lam_a + lam_x = 0, H changed on x_0
+        assert _relative(curved.lam_x, expected) < 1e-5
+    finally:
+        for key, value in saved.items():
+            out[key][:] = value
+
+
+def test_curvature_on_the_pinned_initial_state_lets_hpipm_solve_newton_qps(library):
+    """Four Newton QPs of sqp-iterations (DQ-NMPC, seed 0) on which HPIPM without the x_0
+    curvature stops in MIN_STEP within 5 iterations: with it, each is solved to a KKT point."""
+    data = np.load(os.path.join(DATA, 'newton_qps_x0.npz'))
+    config = controller_config('dq', qp_solver='hpipm', sqp_hessian='exact')
+    solver = NmpcController(config, VEHICLE).solver
+    lin, out = solver.lin, solver.lin_call.outputs
+
+    def twin(curvature):
+        return hpipm_direct.DirectHpipm(library, lin, out, 'speed',
+                                        hpipm_options(config, 'speed', True, True),
+                                        config.qp_inf, x0_curvature=curvature)
+
+    plain, curved = twin(0.0), twin(FULL_SQP_X0_CURVATURE)
+    plain_failures = 0
+    for n in range(4):
+        for key in ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx'):
+            out[key][:] = data[f'{key}_{n}']
+        plain_failures += not plain.solve()[0]
+        success, _, message = curved.solve()
+        assert success, (n, message)
+        h = np.array(ca.DM(lin.sparsity_h, out['H']))
+        a = np.array(ca.DM(lin.sparsity_a, out['A']))
+        dw, lam_a, lam_x = curved.step, curved.lam_a, curved.lam_x
+        scale = 1.0 + np.max(np.abs(out['g']))
+        assert np.max(np.abs(h @ dw + out['g'] + a.T @ lam_a + lam_x)) < 1e-5 * scale
+        rows = a @ dw
+        assert np.all(rows >= out['lba'] - 1e-6) and np.all(rows <= out['uba'] + 1e-6)
+        assert np.all(dw >= out['lbx'] - 1e-6) and np.all(dw <= out['ubx'] + 1e-6)
+    assert plain_failures >= 3, 'HPIPM without the curvature solved these QPs: not the case'

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from dq_nmpc_ros.algebra import quat_exp, quat_multiply
 from dq_nmpc_ros.algebra.quaternion import quat_log, rotation_between
 from dq_nmpc_ros.controllers import condensed_qp
+from dq_nmpc_ros.controllers import line_search as line_search_module
 from dq_nmpc_ros.controllers import qp as qp_module
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
@@ -404,3 +405,35 @@ def test_start_up_solve_begins_at_the_interpolated_guess(controller_type):
     np.testing.assert_allclose(stepped, controller.solver.w, rtol=0,
                                atol=1e-6 * np.max(np.abs(stepped)))
     controller.reset()
+
+
+@pytest.mark.parametrize('globalization', ['filter', 'merit'])
+def test_second_order_corrections_only_from_near_feasible_iterates(globalization, monkeypatch):
+    """line_search.SOC_MAX_VIOLATION: a rejected full step from an iterate whose l1 violation
+    is at or above it is not corrected (backtracking follows); below it, it is."""
+    tried, rejected_far = [], []
+    original = SqpSolver._second_order_correction
+
+    def recorded(self, trial, solution, out):
+        tried.append(self._merit(out, 0.0)[1])
+        return original(self, trial, solution, out)
+
+    original_search = SqpSolver._line_search
+
+    def searched(self, out, solution, x0, refs, stats):
+        before = len(tried)
+        violation = self._merit(out, 0.0)[1]
+        found = original_search(self, out, solution, x0, refs, stats)
+        if violation >= line_search_module.SOC_MAX_VIOLATION and len(tried) == before and \
+                (found is None or found[1] < 1.0):
+            rejected_far.append(violation)
+        return found
+
+    monkeypatch.setattr(SqpSolver, '_second_order_correction', recorded)
+    monkeypatch.setattr(SqpSolver, '_line_search', searched)
+    for index in range(4):
+        controller, refs = _controller('dq', sqp_globalization=globalization)
+        full_sqp(controller, _pose(index), refs, max_iterations=50, tolerance=1e-4,
+                 line_search=True, guess='interpolated')
+    assert tried and max(tried) < line_search_module.SOC_MAX_VIOLATION, tried
+    assert len(rejected_far) >= 3, 'no full step was rejected far from feasibility'

@@ -4,7 +4,7 @@ The short-way log error jumps where an error rotation crosses π. With
 ``pose_error_branch: hysteresis`` the OCP's residual (``DqOcp.stage_residual``) takes the
 branch of the reference rotation's sign instead, and ``SqpSolver.oriented_references``
 picks each node's sign from the iterate, keeping the last one within
-``attitude_hysteresis``. The default (``short_way``) leaves both as they were.
+``attitude_hysteresis`` (the default). ``short_way`` leaves both as they were.
 """
 
 import argparse
@@ -86,11 +86,13 @@ def test_the_residual_is_continuous_across_pi_on_its_branch():
                                np.asarray(ocp.stage_error(x_below, u, ref), float), atol=1e-12)
 
 
-def test_the_default_keeps_the_short_way(solvers):
+def test_the_short_way_leaves_residual_and_references_alone(solvers):
     """``short_way``: the residual is the short-way error, the references are not touched."""
+    assert ControllerConfig().pose_error_branch == 'hysteresis'  # the default
     ref = hover_reference(np.zeros(3))[0]
     u = np.array([VEHICLE.hover_thrust_n, 0.0, 0.0, 0.0])
-    ocp, x_above = _dq_state(_about_z(np.pi + 0.01), config=ControllerConfig())
+    ocp, x_above = _dq_state(_about_z(np.pi + 0.01),
+                             config=ControllerConfig(pose_error_branch='short_way'))
     np.testing.assert_array_equal(np.asarray(ocp.stage_residual(x_above, u, ref), float),
                                   np.asarray(ocp.stage_error(x_above, u, ref), float))
     np.testing.assert_array_equal(np.asarray(ocp.terminal_residual(x_above, ref), float),
@@ -113,15 +115,16 @@ def test_the_solver_orients_dq_references_and_carries_the_signs(solvers):
     np.testing.assert_array_equal(oriented[6:10], refs[6:10] * signs)
     np.testing.assert_array_equal(np.delete(oriented, np.s_[6:10], axis=0),
                                   np.delete(refs, np.s_[6:10], axis=0))
-    # The iterate moves node 1 to 185° on its branch: within the margin, its sign stays.
+    # The iterate moves node 1 to 181° on its branch: within the margin (182.3° for the
+    # default 0.02), its sign stays.
     xs, us = solver.trajectory
-    xs[1] = _dq_state(_about_z(np.radians(185.0)))[1]
+    xs[1] = _dq_state(_about_z(np.radians(181.0)))[1]
     solver.w = solver.lin.join(xs, us)
     np.testing.assert_array_equal(solver.oriented_references(refs)[6:10, 1], refs[6:10, 1])
     # Shifting the iterate shifts the signs with it: that node is now node 0, still kept.
     solver.shift()
     np.testing.assert_array_equal(solver.oriented_references(refs)[6:10, 0], refs[6:10, 0])
-    # A fresh start forgets the branches: 185° is then the short way's -175°.
+    # A fresh start forgets the branches: 181° is then the short way's -179°.
     xs, _ = solver.trajectory
     solver.initialize(xs[0], states=xs)
     np.testing.assert_array_equal(solver.oriented_references(refs)[6:10, 0], -refs[6:10, 0])
@@ -149,7 +152,8 @@ def test_the_inverted_regulation_trial_settles():
     between RTI steps, the vehicle flew out to 8.6 m and settled at 4.16 s (3.08 s since the
     first SQP's Newton QPs climb a regularization ladder; round-off decides how badly: see
     below); with the branch
-    held (``pose_error_branch: hysteresis``, attitude_hysteresis 0.1) it settles in 2.72 s.
+    held (``pose_error_branch: hysteresis``, attitude_hysteresis 0.1: 2.72 s; 0.02, the
+    default since 2026-12-17 with the full SQP's x_0 curvature: 2.66 s) it settles in < 3 s.
     """
     args = argparse.Namespace(
         seed=0, trials=505, controllers=['dq'], duration=6.0, control_rate_hz=50.0,

@@ -192,14 +192,17 @@ class ControllerConfig(ConfigBase):
     #: DQ-NMPC's pose-error branch (controllers/dq_ocp.py): 'short_way' (the log of the
     #: shorter of q̂ and -q̂ at every linearization, the paper's) or 'hysteresis' (each node
     #: keeps its branch through π until the other is shorter by attitude_hysteresis, the
-    #: margin on the error quaternion's scalar part: up to π + 2 asin(h), 0.1: 191.5°).
-    #: Measured (regulation, 600 poses, worst settling, seeds 0 / 1), short_way against
-    #: hysteresis 0.1: experiment's schedule 3.12 s (599/600) / 3.14 s against 2.82 / 3.26 s
-    #: (600/600), controller's 2.78 / 2.90 s against 2.86 / 2.96 s (600/600; baseline 2.72 /
-    #: 2.78 and 2.96 / 2.80 s). sqp-iterations (HPIPM, seeds 0-9): 199/200 against 198/200.
-    #: No better on balance: not the default.
-    pose_error_branch: str = 'short_way'
-    attitude_hysteresis: float = 0.1
+    #: margin on the error quaternion's scalar part: up to π + 2 asin(h), 0.02: 182.3°).
+    #: Measured 2026-12-17 (regulation, 600 poses, converged and worst settling, seeds 0 / 1;
+    #: baseline 2.72 / 2.78 s under the experiment's schedule, 2.96 / 2.80 s under the
+    #: controller's): short_way 599/600 (trial 13 diverges: the branch flips at π between RTI
+    #: steps), 3.16 s / 600, 3.06 s and 600, 2.74 s / 600, 3.02 s; hysteresis 0.1: 600, 2.82 /
+    #: 600, 3.48 and 600, 3.00 / 600, 3.12; hysteresis 0.02: 600, 3.08 / 600, 3.48 and 600,
+    #: 2.70 / 600, 2.76. So 0.02 converges in every cell and is within the baseline's worst
+    #: settling under the controller's schedule on both draws. sqp-iterations (HPIPM, seeds
+    #: 0-9): short_way 198/200. The RTI step pays ~10 µs for the choice (SqpSolver).
+    pose_error_branch: str = 'hysteresis'
+    attitude_hysteresis: float = 0.02
     #: Full SQP from the current guess whenever the position error exceeds this (m) or the
     #: attitude error exceeds start_sqp_angle_rad; RTI alone diverges from large errors.
     start_sqp_position_m: float = 1.0

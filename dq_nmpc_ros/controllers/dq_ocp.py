@@ -110,11 +110,11 @@ class DqOcp(OcpDefinition):
         """
         if not self.branched_pose_error:
             return None
-        scalar = np.einsum('ij,ji->i', np.asarray(states)[:, 0:4], np.asarray(refs)[6:10, :])
-        short = np.where(scalar >= 0.0, 1.0, -1.0)
+        scalar = np.einsum('ij,ji->i', states[:, 0:4], refs[6:10, :])
         if previous is None:
-            return short
-        return np.where(previous * scalar >= -hysteresis, previous, short)
+            return np.where(scalar >= 0.0, 1.0, -1.0)
+        # A node leaves its branch only when s w_k < -hysteresis <= 0: the short way is -s.
+        return previous * np.where(previous * scalar >= -hysteresis, 1.0, -1.0)
 
     def stage_weights(self):
         """(pose (6), twist (6), input (4))."""

@@ -43,6 +43,7 @@ typedef struct {
     struct d_ocp_qp_ipm_ws ws;
     double *scratch;
     double *riccati;  /* hd_newton_check's work space */
+    double x0_curvature, *x0_added;  /* see hd_create */
 } hd_solver;
 
 static void *take(char **cursor, size_t bytes) {
@@ -55,7 +56,11 @@ static void *take(char **cursor, size_t bytes) {
  * soft_l1, soft_l2 > 0 (either): the state boxes of stages 1..N (the body rates) are soft,
  * with slacks penalized by soft_l1 |s| + soft_l2 s^2 / 2 (HPIPM's zl/zu and Zl/Zu).
  * stage_offsets: for each stage the data offsets of A B b Q S R lbx ubx lbu ubu C D lg ug
- * (14 per stage). Returns NULL when memory is short. */
+ * (14 per stage). x0_curvature > 0: each solve adds x0_curvature (1 + |Q_0,ii|) to the
+ * diagonal of Q_0 for the x_0 entries whose box is pinned (lbx == ubx), and takes it out of
+ * their multipliers afterwards, so the step and the multipliers are the QP's own. On Newton
+ * QPs, whose x_0 block is often indefinite, HPIPM then fails less often and needs fewer
+ * iterations (measured: qp.FULL_SQP_X0_CURVATURE). Returns NULL when memory is short. */
 hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *nbx,
                      const int *nbu, const int *ng, const int *stage_offsets,
                      const int *idxbx, const int *idxbu,
@@ -65,13 +70,14 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                      const int *general_row, const int *box_x, const int *box_u,
                      int mode, int n_options, const char *const *option_names,
                      const double *option_values, double inf, double soft_l1,
-                     double soft_l2) {
+                     double soft_l2, double x0_curvature) {
     int N = dims[0], k, i, total_nbx = 0, total_nbu = 0;
     size_t data_size = (size_t)dims[5];
     hd_solver *s = calloc(1, sizeof(hd_solver));
     if (!s) return NULL;
     s->N = N; s->nw = dims[1]; s->na = dims[2]; s->nnz_h = dims[3]; s->nnz_a = dims[4];
     s->inf = inf;
+    s->x0_curvature = x0_curvature;
     s->map_h = map_h; s->map_a = map_a; s->map_b = map_b; s->map_lg = map_lg;
     s->map_ug = map_ug; s->map_lb = map_lb; s->map_ub = map_ub;
     s->x_offset = x_offset; s->u_offset = u_offset; s->gap_row = gap_row;
@@ -82,7 +88,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     size_t pointers = 16 * (size_t)(N + 1) * sizeof(void *);
     hpipm_size_t dim_size = d_ocp_qp_dim_memsize(N);
     size_t head = ints + pointers + data_size * sizeof(double) + (size_t)dims[1] * sizeof(double)
-                  + dim_size + 64 * 40;
+                  + (size_t)nx[0] * sizeof(double) + dim_size + 64 * 41;
     char *block = calloc(1, head);
     if (!block) { free(s); return NULL; }
     char *cursor = block;
@@ -100,6 +106,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     s->idxbu = take(&cursor, (N + 1) * sizeof(int *));
     s->data = take(&cursor, data_size * sizeof(double));
     s->scratch = take(&cursor, (size_t)dims[1] * sizeof(double));
+    s->x0_added = take(&cursor, (size_t)nx[0] * sizeof(double));
     void *dim_memory = take(&cursor, dim_size);
     for (k = 0; k <= N; ++k) {
         const int *o = stage_offsets + 14 * k;
@@ -370,6 +377,13 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
         }
     }
     scatter_matrices(s, h, a);
+    int nx0 = s->nx[0], x0 = s->x_offset[0];
+    for (i = 0; i < nx0; ++i) {
+        double *q = s->Q[0] + i + i * nx0;
+        s->x0_added[i] = s->x0_curvature > 0.0 && lbx[x0 + i] == ubx[x0 + i]
+                         ? s->x0_curvature * (1.0 + fabs(*q)) : 0.0;
+        *q += s->x0_added[i];
+    }
     for (i = 0; i < s->na; ++i) {
         if (s->map_b[i] >= 0) data[s->map_b[i]] = -lba[i];
         if (s->map_lg[i] >= 0) data[s->map_lg[i]] = clip(lba[i], s->inf);
@@ -413,6 +427,7 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
     d_ocp_qp_ipm_get_iter(&s->ws, &iterations);
     info[0] = status;
     info[1] = iterations;
+    for (i = 0; i < nx0; ++i) s->Q[0][i + i * nx0] -= s->x0_added[i];  /* unmapped entries */
 
     memset(lam_a, 0, s->na * sizeof(double));
     memset(lam_x, 0, s->nw * sizeof(double));
@@ -428,4 +443,6 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
         general = scatter_multipliers(s, k, s->ng[k], d_ocp_qp_sol_get_lam_lg,
                                       d_ocp_qp_sol_get_lam_ug, general, lam_a);
     }
+    /* H' = H + D on x_0: H' dw + ... + lam' = 0 is H dw + ... + (lam' + D dw) = 0 */
+    for (i = 0; i < nx0; ++i) lam_x[x0 + i] += s->x0_added[i] * step[x0 + i];
 }

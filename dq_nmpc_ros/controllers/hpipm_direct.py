@@ -87,7 +87,7 @@ def _build(build):
     library.hd_create.argtypes = ([_INT_P] * 22 + [ctypes.c_int, ctypes.c_int,
                                                    ctypes.POINTER(ctypes.c_char_p), _DOUBLE_P,
                                                    ctypes.c_double, ctypes.c_double,
-                                                   ctypes.c_double])
+                                                   ctypes.c_double, ctypes.c_double])
     library.hd_free.argtypes = [ctypes.c_void_p]
     library.hd_free.restype = None
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
@@ -221,11 +221,13 @@ class DirectHpipm:
     """HPIPM on the linearization's QP, reading ``lin_outputs`` in place.
 
     ``solve()`` returns (step, lam_a, lam_x, status, iterations, message) as views of
-    arrays it owns (overwritten by the next solve).
+    arrays it owns (overwritten by the next solve). ``x0_curvature`` > 0: each solve adds
+    ``x0_curvature (1 + |H_ii|)`` to the Hessian on the pinned x_0 entries and takes it out of
+    their multipliers (same solution, another HPIPM path: :data:`.qp.FULL_SQP_X0_CURVATURE`).
     """
 
     def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf,
-                 soft_rates=(0.0, 0.0)):
+                 soft_rates=(0.0, 0.0), x0_curvature=0.0):
         self._library = library
         self.build = library.hpipm_build
         layout = _Layout(linearization)
@@ -242,7 +244,7 @@ class DirectHpipm:
             layout.general_row, layout.box_x, layout.box_u, MODES[mode], len(options),
             (ctypes.c_char_p * max(len(options), 1))(*[name.encode() for name in options]),
             np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf),
-            float(soft_rates[0]), float(soft_rates[1]))
+            float(soft_rates[0]), float(soft_rates[1]), float(x0_curvature))
         if not handle:
             raise MemoryError('hpipm_direct: out of memory creating the solver')
         self._handle = ctypes.c_void_p(handle)

@@ -20,6 +20,12 @@ PENALTY_MARGIN = 1.1
 FILTER_GAMMA = 1e-5
 #: A step this small relative to the iterate is taken without a test (round-off decides).
 TINY_STEP = 1e-9
+#: No second-order correction from an iterate whose l1 constraint violation is at least this:
+#: the Maratos effect it cures is a near-feasible one. sqp-iterations (seeds 0-4, filter search):
+#: from iterates at or above 10 the correction passed 10 of 151 tries (DQ-NMPC) and 16 of 188
+#: (baseline), below it 80 of 335 and 37 of 78. Each try is a QP. Seeds 0-9, 200 poses: DQ-NMPC
+#: 198/200 converged either way, 7.8 % fewer HPIPM iterations; baseline 199/200, 16 % fewer.
+SOC_MAX_VIOLATION = 10.0
 
 
 class LineSearch:
@@ -89,7 +95,8 @@ class LineSearch:
             f, theta = float(trial['cost'][0]), self._merit(trial, 0.0)[1]
             kind = self._filter_acceptable(theta, f, theta0, f0, slope, alpha)
             step = solution.step
-            if kind is None and alpha == 1.0 and theta >= theta0:
+            if kind is None and alpha == 1.0 and theta >= theta0 and \
+                    theta0 < SOC_MAX_VIOLATION:
                 corrected = self._second_order_correction(trial, solution, out)
                 if corrected is not None:
                     trial = self._trial_values(self.w + corrected, x0, refs)
@@ -130,7 +137,8 @@ class LineSearch:
         stats.line_search_evaluations += 1
         if self._merit(trial, penalty)[0] <= merit0 + ARMIJO * slope + slack:
             return solution.step, 1.0
-        corrected = self._second_order_correction(trial, solution, out)
+        corrected = (self._second_order_correction(trial, solution, out)
+                     if violation0 < SOC_MAX_VIOLATION else None)
         if corrected is not None:
             trial = self._trial_values(self.w + corrected, x0, refs)
             stats.line_search_evaluations += 1

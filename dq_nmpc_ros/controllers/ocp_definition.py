@@ -151,7 +151,8 @@ class OcpDefinition:
     def pose_error_signs(self, states, refs, previous, hysteresis):
         """Signs (N+1,) to multiply each node's reference rotation by, or None (no branch).
 
-        ``states`` (N+1, nx) the iterate, ``refs`` (17, N+1), ``previous`` (N+1,) the
+        ``states`` (N+1, >= 4) the iterate's states, or just their first four entries (the
+        rotation; numpy arrays), ``refs`` (17, N+1) an array, ``previous`` (N+1,) the
         signs of the last solve (shifted with the iterate) or None, ``hysteresis`` the
         margin on the error quaternion's scalar part before a node changes branch. This
         formulation's error is smooth: None.

@@ -22,6 +22,18 @@ from dq_nmpc_ros.controllers.qp_solution import QpSolution, failed_solution
 LOG = logging.getLogger(__name__)
 #: The message of a Newton QP refused by its curvature check, unsolved.
 NOT_POSITIVE_DEFINITE = 'refused: a reduced Hessian is not positive definite'
+#: The full SQP's HPIPM twins (precise, Newton) add this times (1 + |H_ii|) to the Hessian's
+#: diagonal on x_0. Its box is pinned, so the QP's solution does not change (the binding takes
+#: the term out of x_0's multipliers), but HPIPM's path does: the Lagrangian's x_0 block is
+#: often indefinite (28 of 30 Newton QPs inspected that failed without it). On the same Newton
+#: QPs (past the curvature check; sqp-iterations seeds 0-2), with / without: DQ-NMPC solved
+#: 1194 / 1071 of 1403 (170 only with, 47 only without), in 10687 / 16864 iterations on the
+#: 1024 both solved; baseline 718 / 695 of 919, 6900 / 9786. In the SQP, seeds 0-9 (200
+#: poses), HPIPM iterations DQ-NMPC 105671 -> 77656 (199 -> 198/200 converged), baseline 62616
+#: -> 48491 (199/200); seeds 10-19: 129281 -> 91013 (195 -> 198/200), 64280 -> 51052 (196 ->
+#: 199/200). A factor of 10: 85131 / 52845, 1000: 86827 / 51691, 1e4: 92087 / 58627. The RTI's
+#: QPs (Gauss-Newton) gain nothing: there it took 3 HPIPM iterations instead of 2.
+FULL_SQP_X0_CURVATURE = 100.0
 #: QP inputs that are outputs of the linearization (same arrays, no copies).
 SHARED = {'h': 'H', 'g': 'g', 'a': 'A', 'lba': 'lba', 'uba': 'uba', 'lbx': 'lbx', 'ubx': 'ubx'}
 
@@ -181,7 +193,8 @@ class DirectHpipmQp(_RetriedQp):
                 chosen = hpipm_direct.load_library('generic') or library
             return hpipm_direct.DirectHpipm(chosen, linearization, lin_outputs, mode,
                                             hpipm_options(config, mode, precise, newton),
-                                            config.qp_inf, soft_rates)
+                                            config.qp_inf, soft_rates,
+                                            FULL_SQP_X0_CURVATURE if precise else 0.0)
 
         soft_rates = (config.body_rate_slack_l1, config.body_rate_slack_l2)
 

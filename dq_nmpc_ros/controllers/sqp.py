@@ -17,12 +17,14 @@ violated constraints (Powell's rule: at least 1.1 times the largest, otherwise
 halfway down from the previous value, so it also decreases). A rejected full
 step is retried once with a second-order correction (the QP again, its
 constraints shifted by their values at the trial point, which cures the
-Maratos effect); then the step halves down to :data:`ALPHA_MIN`. When no step
-passes, the solve stops with status ``line_search_failed`` at the last accepted
-iterate. ``sqp_hessian: exact_cost`` replaces the Gauss-Newton Hessian by the
-cost's exact Hessian, without the dynamics' second-order terms, with each stage
-block convexified (negative eigenvalues set to zero), as the authors' acados
-set-up does (EXTERNAL cost, GAUSS_NEWTON, convexified).
+Maratos effect; only from iterates whose violation is below
+:data:`~.line_search.SOC_MAX_VIOLATION`); then the step halves down to
+:data:`ALPHA_MIN`. When no step passes, the solve stops with status
+``line_search_failed`` at the last accepted iterate. ``sqp_hessian: exact_cost``
+replaces the Gauss-Newton Hessian by the cost's exact Hessian, without the
+dynamics' second-order terms, with each stage block convexified (negative
+eigenvalues set to zero), as the authors' acados set-up does (EXTERNAL cost,
+GAUSS_NEWTON, convexified).
 
 ``sqp_hessian: exact`` (full SQP only) first tries the Lagrangian's exact Hessian
 with the multipliers of the last QP: Newton steps, which converge where
@@ -161,6 +163,10 @@ class SqpSolver(LineSearch):
         self._newton_pause = 0  # iterations left without a Newton attempt
         self.step_length = 1.0  # of the last iteration's step (the line search's alpha)
         self._signs = None  # each node's pose-error branch in the last solve (DQ-NMPC)
+        # w's entries of each node's rotation (the state's first four; node k starts at k nz,
+        # see Linearization.split), for the branch choice
+        self._rotation_index = (np.arange(self.lin.N + 1)[:, None] * self.lin.nz
+                                + np.arange(4)[None, :])
 
     # --- set-up ---------------------------------------------------------------------------
     def set_weights(self, config):
@@ -213,10 +219,11 @@ class SqpSolver(LineSearch):
         columns = refs if refs.shape[0] != self.lin.N + 1 else refs.T
         if not self.ocp.branched_pose_error:
             return columns
-        signs = self.ocp.pose_error_signs(self.trajectory[0], columns, self._signs,
+        # Only the nodes' rotations (w[_rotation_index], (N+1, 4)): the RTI step pays ~5 µs.
+        signs = self.ocp.pose_error_signs(self.w[self._rotation_index], columns, self._signs,
                                           self.config.attitude_hysteresis)
         self._signs = signs
-        oriented = columns.copy()
+        oriented = columns.copy(order='K')  # keeps refs.T's layout: _set_point copies no more
         oriented[6:10] *= signs
         return oriented
 
@@ -393,7 +400,7 @@ class SqpSolver(LineSearch):
         for _ in range(max_iterations):
             signs = self._signs
             refs = self.oriented_references(given)
-            if signs is not None and np.any(signs != self._signs):
+            if signs is not None and signs.tobytes() != self._signs.tobytes():
                 linearized = None  # a node's branch changed: linearize again
             solution = self.iterate(x0, refs, stats, damping, line_search, full_sqp, linearized)
             if solution is not None and not np.all(np.isfinite(self.w)):

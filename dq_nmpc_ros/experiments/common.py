@@ -375,8 +375,8 @@ def add_pose_error_branch_argument(parser):
     """Add ``--pose-error-branch`` (DQ-NMPC's ControllerConfig.pose_error_branch)."""
     parser.add_argument('--pose-error-branch', choices=POSE_ERROR_BRANCHES,
                         default=ControllerConfig.pose_error_branch,
-                        help="DQ-NMPC's pose-error branch (default short_way; hysteresis: "
-                             'controllers/dq_ocp.py)')
+                        help="DQ-NMPC's pose-error branch (default "
+                             f'{ControllerConfig.pose_error_branch}; controllers/dq_ocp.py)')
 
 
 def config_options(task, fields):
