@@ -166,3 +166,27 @@ def test_the_inverted_regulation_trial_settles():
     # It never gets farther than it started (with the short way: 8.6 m on the Haswell
     # BLASFEO build, 4.81 m and 3.14 s on the generic one).
     assert max(trial['pos_history']) < trial['initial_distance_m'] + 0.05
+
+
+def test_a_full_sqp_takes_the_short_way_and_rti_keeps_the_history(solvers, monkeypatch):
+    """Within a full SQP every iterate's branches are the short way (one NLP; with the
+    history kept, sqp-iterations' DAQP pose 16 stalled); RTI steps keep the last branches."""
+    solver = solvers['dq']
+    refs = hover_reference(np.zeros(3), count=N + 1).T
+    state = _dq_state(_about_z(np.radians(150.0)))[1]
+    seen = []
+    original = DqOcp.pose_error_signs
+
+    def recorded(self, states, refs_, previous, hysteresis):
+        seen.append(None if previous is None else previous.copy())
+        return original(self, states, refs_, previous, hysteresis)
+
+    monkeypatch.setattr(DqOcp, 'pose_error_signs', recorded)
+    solver.initialize(state)
+    solver._signs = np.ones(N + 1)  # a history, as RTI steps leave it
+    solver.solve(state, refs, max_iterations=5, tolerance=1e-12, line_search=True)
+    assert len(seen) >= 2 and all(previous is None for previous in seen), seen
+    kept = solver._signs.copy()
+    seen.clear()
+    solver.solve(state, refs)  # one RTI step
+    assert len(seen) == 1 and np.array_equal(seen[0], kept)

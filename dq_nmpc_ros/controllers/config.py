@@ -190,17 +190,18 @@ class ControllerConfig(ConfigBase):
     body_rate_slack_l1: float = 0.0
     body_rate_slack_l2: float = 0.0
     #: DQ-NMPC's pose-error branch (controllers/dq_ocp.py): 'short_way' (the log of the
-    #: shorter of q̂ and -q̂ at every linearization, the paper's) or 'hysteresis' (each node
-    #: keeps its branch through π until the other is shorter by attitude_hysteresis, the
-    #: margin on the error quaternion's scalar part: up to π + 2 asin(h), 0.02: 182.3°).
-    #: Measured 2026-12-17 (regulation, 600 poses, converged and worst settling, seeds 0 / 1;
-    #: baseline 2.72 / 2.78 s under the experiment's schedule, 2.96 / 2.80 s under the
-    #: controller's): short_way 599/600 (trial 13 diverges: the branch flips at π between RTI
-    #: steps), 3.16 s / 600, 3.06 s and 600, 2.74 s / 600, 3.02 s; hysteresis 0.1: 600, 2.82 /
-    #: 600, 3.48 and 600, 3.00 / 600, 3.12; hysteresis 0.02: 600, 3.08 / 600, 3.48 and 600,
-    #: 2.70 / 600, 2.76. So 0.02 converges in every cell and is within the baseline's worst
-    #: settling under the controller's schedule on both draws. sqp-iterations (HPIPM, seeds
-    #: 0-9): short_way 198/200. The RTI step pays ~10 µs for the choice (SqpSolver).
+    #: shorter of q̂ and -q̂ at every linearization, the paper's) or 'hysteresis' (RTI steps:
+    #: each node keeps its branch through π until the other is shorter by attitude_hysteresis,
+    #: the margin on the error quaternion's scalar part: up to π + 2 asin(h), 0.02: 182.3°;
+    #: a full SQP takes the short way at each of its iterates and leaves its branches as the
+    #: history). Measured 2026-12-17 (regulation, 600 poses, converged and worst settling,
+    #: seeds 0 / 1; baseline 600, 2.72 / 600, 2.78 s under the experiment's schedule, 600,
+    #: 2.96 / 600, 2.80 s under the controller's): short_way 599 (trial 13 diverges: its
+    #: branch flips at π between RTI steps), 3.16 / 600, 3.06 and 600, 2.74 / 600, 3.02;
+    #: hysteresis 0.02 (this default) 600, 3.08 / 600, 3.48 and 600, 2.84 / 600, 2.68. With
+    #: the history also kept inside full SQPs: 0.1: 600, 2.82 / 600, 3.48 and 600, 3.00 / 600,
+    #: 3.12; 0.02: controller's 2.70 / 2.76, but sqp-iterations' DAQP pose 16 stalled. The RTI
+    #: step pays ~20 µs for the choice (SqpSolver.oriented_references).
     pose_error_branch: str = 'hysteresis'
     attitude_hysteresis: float = 0.02
     #: Full SQP from the current guess whenever the position error exceeds this (m) or the

@@ -212,17 +212,21 @@ class SqpSolver(LineSearch):
         DQ-NMPC with ``pose_error_branch: hysteresis``: its residual takes the branch of the
         reference rotation's sign, and the signs are chosen here from the current iterate
         (:meth:`.DqOcp.pose_error_signs`): a node keeps the last branch until the other is
-        shorter by ``attitude_hysteresis``. Otherwise (the short way, or the baseline, whose
-        error is smooth at π) the references are returned as they are.
+        shorter by ``attitude_hysteresis`` (:meth:`solve` clears that history before each
+        iteration of a full SQP, which so takes the short way). Otherwise (the short way, or the baseline, whose
+        error is smooth at π), and when every sign is +1, the references are returned as
+        they are (``refs`` or its transpose, not a copy).
         """
         refs = np.asarray(refs, dtype=float)
         columns = refs if refs.shape[0] != self.lin.N + 1 else refs.T
         if not self.ocp.branched_pose_error:
             return columns
-        # Only the nodes' rotations (w[_rotation_index], (N+1, 4)): the RTI step pays ~5 µs.
+        # Only the nodes' rotations (w[_rotation_index], (N+1, 4)); still ~20 µs of an RTI step.
         signs = self.ocp.pose_error_signs(self.w[self._rotation_index], columns, self._signs,
                                           self.config.attitude_hysteresis)
         self._signs = signs
+        if signs.min() > 0.0:  # every node on its reference's own sign: nothing to flip
+            return columns
         oriented = columns.copy(order='K')  # keeps refs.T's layout: _set_point copies no more
         oriented[6:10] *= signs
         return oriented
@@ -399,8 +403,14 @@ class SqpSolver(LineSearch):
         given = refs
         for _ in range(max_iterations):
             signs = self._signs
+            if full_sqp:
+                # One NLP per full SQP: each iterate's branches the short way (the history,
+                # hysteresis, is for the RTI steps that follow). Measured: sqp-iterations
+                # DAQP pose 16 stalled at max_iter with the history kept (0.02), converged in 19.
+                self._signs = None
             refs = self.oriented_references(given)
-            if signs is not None and signs.tobytes() != self._signs.tobytes():
+            if signs is not None and self._signs is not None and \
+                    signs.tobytes() != self._signs.tobytes():
                 linearized = None  # a node's branch changed: linearize again
             solution = self.iterate(x0, refs, stats, damping, line_search, full_sqp, linearized)
             if solution is not None and not np.all(np.isfinite(self.w)):
