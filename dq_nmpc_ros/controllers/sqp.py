@@ -213,9 +213,9 @@ class SqpSolver(LineSearch):
         reference rotation's sign, and the signs are chosen here from the current iterate
         (:meth:`.DqOcp.pose_error_signs`): a node keeps the last branch until the other is
         shorter by ``attitude_hysteresis`` (:meth:`solve` clears that history before each
-        iteration of a full SQP, which so takes the short way). Otherwise (the short way, or the baseline, whose
-        error is smooth at π), and when every sign is +1, the references are returned as
-        they are (``refs`` or its transpose, not a copy).
+        iteration of a full SQP, which so takes the short way). Otherwise (the short way,
+        or the baseline, whose error is smooth at π), and when every sign is +1, the
+        references are returned as they are (``refs`` or its transpose, not a copy).
         """
         refs = np.asarray(refs, dtype=float)
         columns = refs if refs.shape[0] != self.lin.N + 1 else refs.T
