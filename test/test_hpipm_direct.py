@@ -16,9 +16,9 @@ import pytest
 from dq_nmpc_ros.controllers import hpipm_build, hpipm_direct
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.nmpc import NmpcController
-from dq_nmpc_ros.experiments.common import controller_config
 from dq_nmpc_ros.controllers.qp import (FULL_SQP_X0_CURVATURE, DirectHpipmQp, SparseQp,
                                       hpipm_options)
+from dq_nmpc_ros.experiments.common import controller_config
 from dq_nmpc_ros.simulation import Plant, PlantConfig
 from dq_nmpc_ros.simulation.closed_loop import references_from_samples, sample_reference
 from dq_nmpc_ros.trajectories.sources import paper_trajectory
@@ -251,6 +251,14 @@ def test_soft_body_rate_bounds_through_casadi_are_hard_and_say_so(caplog):
         ControllerConfig(body_rate_slack_l1=-1.0)
 
 
+def _x0_twins(library, lin, out, config, newton):
+    """Two full-SQP HPIPM solvers on ``out``: without and with the x_0 curvature."""
+    return [hpipm_direct.DirectHpipm(library, lin, out, 'speed',
+                                     hpipm_options(config, 'speed', True, newton),
+                                     config.qp_inf, x0_curvature=curvature)
+            for curvature in (0.0, FULL_SQP_X0_CURVATURE)]
+
+
 @pytest.mark.parametrize('name', ['dq', 'baseline'])
 def test_curvature_on_the_pinned_initial_state_leaves_the_qp_solution(
         library, name):
@@ -265,12 +273,7 @@ def test_curvature_on_the_pinned_initial_state_leaves_the_qp_solution(
     x0_diagonal = np.flatnonzero((rows == cols) & (rows < nx))
     assert x0_diagonal.size == nx
 
-    def twin(curvature):
-        return hpipm_direct.DirectHpipm(library, lin, out, 'speed',
-                                        hpipm_options(config, 'speed', precise=True),
-                                        config.qp_inf, x0_curvature=curvature)
-
-    plain, curved = twin(0.0), twin(FULL_SQP_X0_CURVATURE)
+    plain, curved = _x0_twins(library, lin, out, config, newton=False)
     saved = {key: out[key].copy() for key in ('H', 'lbx', 'ubx')}
     try:
         out['lbx'][:nx] += 1e-3  # a nonzero pinned step: the multipliers of x_0 carry it
@@ -309,12 +312,7 @@ def test_curvature_on_the_pinned_initial_state_lets_hpipm_solve_newton_qps(libra
     solver = NmpcController(config, VEHICLE).solver
     lin, out = solver.lin, solver.lin_call.outputs
 
-    def twin(curvature):
-        return hpipm_direct.DirectHpipm(library, lin, out, 'speed',
-                                        hpipm_options(config, 'speed', True, True),
-                                        config.qp_inf, x0_curvature=curvature)
-
-    plain, curved = twin(0.0), twin(FULL_SQP_X0_CURVATURE)
+    plain, curved = _x0_twins(library, lin, out, config, newton=True)
     plain_failures = 0
     for n in range(4):
         for key in ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx'):

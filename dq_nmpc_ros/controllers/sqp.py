@@ -163,10 +163,8 @@ class SqpSolver(LineSearch):
         self._newton_pause = 0  # iterations left without a Newton attempt
         self.step_length = 1.0  # of the last iteration's step (the line search's alpha)
         self._signs = None  # each node's pose-error branch in the last solve (DQ-NMPC)
-        # w's entries of each node's rotation (the state's first four; node k starts at k nz,
-        # see Linearization.split), for the branch choice
-        self._rotation_index = (np.arange(self.lin.N + 1)[:, None] * self.lin.nz
-                                + np.arange(4)[None, :])
+        # w's entries of each node's rotation (the state's first four), for the branch choice
+        self._rotation_index = self.lin.split(np.arange(self.lin.nw))[0][:, 0:4]
 
     # --- set-up ---------------------------------------------------------------------------
     def set_weights(self, config):
