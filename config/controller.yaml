@@ -48,6 +48,9 @@ controller:
       sqp_levenberg_marquardt: 0.0
       sqp_hessian: gauss_newton     # gauss_newton, exact_cost (convexified, no dynamics terms), exact (full SQP: Lagrangian)
       sqp_globalization: filter     # full-SQP line search: filter (IPOPT's) or merit (l1, Armijo)
+      large_error_hessian: auto     # the controller's solves: auto (DQ-NMPC exact_cost, baseline
+      exact_cost_position_m: 1.0    #   gauss_newton), gauss_newton, or exact_cost (the cost's,
+      exact_cost_angle_rad: 1.0     #   convexified) from errors above these, Gauss-Newton below
       unit_norm: soft
       unit_norm_weight: 1000.0
       unit_norm_band: 0.001

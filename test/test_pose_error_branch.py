@@ -158,7 +158,7 @@ def test_the_inverted_regulation_trial_settles():
     args = argparse.Namespace(
         seed=0, trials=505, controllers=['dq'], duration=6.0, control_rate_hz=50.0,
         input_mode='wrench', line_search=True, schedule='experiment', sqp_hessian='exact',
-        initial_guess='interpolated', pose_error_branch='hysteresis')
+        initial_guess='interpolated', pose_error_branch='hysteresis', large_error_hessian='auto')
     task = regulation.make_tasks(args)[504]
     assert np.degrees(task['angle']) == pytest.approx(154.3, abs=0.1)
     trial = regulation._trial(task)

@@ -15,10 +15,11 @@ REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_s
                   'hpipm_tol_comp', 'hpipm_newton_mu0', 'body_rate_slack_l1', 'body_rate_slack_l2',
                   'qp_max_iter', 'sqp_qp_max_iter',
                   'qp_inf', 'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile',
-                  'manifold_projection', 'sqp_hessian', 'pose_error_branch')
+                  'manifold_projection', 'sqp_hessian', 'large_error_hessian', 'pose_error_branch')
 UNIT_NORM_MODES = ('soft', 'equality', 'inequality', 'none')
 MANIFOLD_PROJECTIONS = ('normalize', 'none')
 SQP_HESSIANS = ('gauss_newton', 'exact_cost', 'exact')
+LARGE_ERROR_HESSIANS = ('auto', 'gauss_newton', 'exact_cost')
 POSE_ERROR_BRANCHES = ('short_way', 'hysteresis')
 
 
@@ -156,8 +157,25 @@ class ControllerConfig(ConfigBase):
     #: 'exact' (full SQP only: the Lagrangian's exact Hessian, dynamics' second-order terms
     #: with the last QP's multipliers, solved by HPIPM's classical Riccati; a refused Newton
     #: step is retried regularized, then replaced by the Gauss-Newton step: controllers/sqp.py;
-    #: RTI stays Gauss-Newton).
+    #: RTI stays Gauss-Newton). The controller's own solves from large errors: below.
     sqp_hessian: str = 'gauss_newton'
+    #: The Hessian of the controller's own solves from large pose errors, where it would be
+    #: Gauss-Newton's: its recovery SQP iterations (start-up, errors above start_sqp_*) and
+    #: RTI steps, from errors above exact_cost_position_m or exact_cost_angle_rad.
+    #: 'exact_cost': the cost's exact Hessian, the dynamics' second-order terms dropped, each
+    #: stage block convexified (the DQ-NMPC authors' acados set-up: EXTERNAL cost with
+    #: GAUSS_NEWTON); 'gauss_newton': Gauss-Newton's everywhere. Below the thresholds RTI stays
+    #: Gauss-Newton (the two nearly agree there, and the convexification, an
+    #: eigendecomposition per stage, costs ~0.3 ms). 'auto': exact_cost for DQ-NMPC,
+    #: gauss_newton for the baseline (a least-squares cost). Experiments' full SQPs
+    #: (sqp_hessian) do not take it. Measured (regulation, 600 poses, worst settling, seeds 0 /
+    #: 1, AMD EPYC): DQ-NMPC under the experiment's schedule 3.02 / 3.48 s Gauss-Newton,
+    #: 2.66 / 2.36 s exact_cost (the baseline 2.72 / 2.78 s Gauss-Newton, 2.48 s exact_cost on
+    #: seed 0); Gauss-Newton's model of the DQ pose error is poor at large errors, where the
+    #: RTI then overshoots.
+    large_error_hessian: str = 'auto'
+    exact_cost_position_m: float = 1.0
+    exact_cost_angle_rad: float = 1.0
     #: Full-SQP line search: 'merit' (Armijo on the l1 merit, second-order correction) or
     #: 'filter' (IPOPT's filter line search, second-order correction).
     sqp_globalization: str = 'filter'
@@ -240,6 +258,13 @@ class ControllerConfig(ConfigBase):
                 f'sqp_globalization must be merit or filter, got {self.sqp_globalization!r}')
         require(self.sqp_hessian in SQP_HESSIANS,
                 f'sqp_hessian must be one of {SQP_HESSIANS}, got {self.sqp_hessian!r}')
+        require(self.large_error_hessian in LARGE_ERROR_HESSIANS,
+                f'large_error_hessian must be one of {LARGE_ERROR_HESSIANS}, got '
+                f'{self.large_error_hessian!r}')
+        require_finite('exact_cost_position_m', self.exact_cost_position_m)
+        require_finite('exact_cost_angle_rad', self.exact_cost_angle_rad)
+        for name in ('exact_cost_position_m', 'exact_cost_angle_rad'):
+            require(getattr(self, name) >= 0.0, f'{name} must be >= 0, got {getattr(self, name)}')
         require(self.manifold_projection in MANIFOLD_PROJECTIONS,
                 f'manifold_projection must be one of {MANIFOLD_PROJECTIONS}, got '
                 f'{self.manifold_projection!r}')
@@ -287,6 +312,13 @@ class ControllerConfig(ConfigBase):
                 f'{self.recovery_sqp_iterations}')
         require(self.max_consecutive_failures >= 1,
                 f'max_consecutive_failures must be >= 1, got {self.max_consecutive_failures}')
+
+    @property
+    def large_error_exact_cost(self):
+        """Whether solves from large errors take the exact-cost Hessian (resolves 'auto')."""
+        if self.large_error_hessian == 'auto':
+            return self.controller_type == 'dq'
+        return self.large_error_hessian == 'exact_cost'
 
     @property
     def step_s(self):

@@ -11,6 +11,10 @@ One call of :attr:`Linearization.function` evaluates, for every stage at once
 - with ``sqp_hessian: exact``, also the Lagrangian's Hessian
   ``∇²(½|r_k|² + λ_kᵀ F(x_k, u_k))`` (output ``H_lagrangian``, H's layout; ``λ_k``
   are the gap rows of the input ``lam_a``);
+- with ``ControllerConfig.large_error_exact_cost``, H dense per stage; the cost's exact
+  Hessian ``∇²(½|r_k|²)`` comes from a second function, :attr:`Linearization.cost_hessian`
+  (H's layout, the linearization's inputs less the multipliers), evaluated only when a
+  solve from a large error takes it;
 
 and assembles them into the sparse QP in the step ``Δw`` that HPIPM's
 structure expects: rows ``[gap_0, C_0, gap_1, C_1, ..., C_N]`` with the gap rows
@@ -64,18 +68,24 @@ class Linearization:
         self.nw = N * self.nz + nx
         self.unit_norm = config.unit_norm
         self.hessian = config.sqp_hessian
+        # Large errors need the exact cost's Hessian apart only when H is not that already.
+        self.large_error_exact_cost = (config.large_error_exact_cost
+                                       and self.hessian != 'exact_cost')
         self.nh = 1 if self.unit_norm in ('equality', 'inequality') else 0
         self.stage_weight_size = len(ocp.stage_weights()) + 1
         self.terminal_weight_size = len(ocp.terminal_weights()) + 1
         stage, terminal = self._stage_functions()
         self.function = self._horizon_function(stage, terminal)
         self.values = self._values_function()
+        self.cost_hessian = self._cost_hessian_function() if self.large_error_exact_cost else None
         self.compiled = False
         if compile_code:
             compiled = compile_function(self.function)
             self.compiled = compiled is not self.function
             self.function = compiled
             self.values = compile_function(self.values)
+            if self.cost_hessian is not None:
+                self.cost_hessian = compile_function(self.cost_hessian)
         lbu, ubu = ocp.input_bounds()
         lbs, ubs = ocp.state_bounds()
         self.lbu, self.ubu, self.lbs, self.ubs = lbu, ubu, lbs, ubs
@@ -124,6 +134,13 @@ class Linearization:
                                        [x_plus, 0.5 * ca.sumsqr(residual), norm_value])
         self.terminal_model = ca.Function('terminal_model', [x, ref, sqrt_wn, disturbance],
                                           [0.5 * ca.sumsqr(residual_n), norm_value])
+        # The cost's exact Hessians (dense), for the controller's solves from large errors.
+        self._stage_cost_hessian = ca.Function(
+            'stage_cost_hessian', [x, u, ref, sqrt_w, disturbance],
+            [ca.densify(ca.hessian(0.5 * ca.sumsqr(residual), z)[0])])
+        self._terminal_cost_hessian = ca.Function(
+            'terminal_cost_hessian', [x, ref, sqrt_wn, disturbance],
+            [ca.densify(ca.hessian(0.5 * ca.sumsqr(residual_n), x)[0])])
         outputs = [self._hessian(residual_n, jac_n, x), ca.mtimes(jac_n.T, residual_n),
                    norm_value, ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual_n)]
         if self.hessian == 'exact':
@@ -139,7 +156,8 @@ class Linearization:
         """
         if self.hessian == 'exact_cost':
             return ca.densify(ca.hessian(0.5 * ca.sumsqr(residual), variables)[0])
-        if self.hessian == 'exact':  # the same layout as the Lagrangian's, to swap in place
+        if self.hessian == 'exact' or self.large_error_exact_cost:
+            # dense blocks, the layout of the Lagrangian's and the exact cost's (swapped in)
             return ca.densify(ca.mtimes(jac.T, jac))
         return ca.mtimes(jac.T, jac)
 
@@ -231,23 +249,49 @@ class Linearization:
         What a line search needs at a trial point, at a fraction of the linearization's cost.
         Inputs: the linearization's, less the multipliers.
         """
-        N, nx, nz = self.N, self.nx, self.nz
-        symbols = {name: ca.MX.sym(name, self.function.sparsity_in(name))
-                   for name in INPUTS if name not in ('lam_a', 'lam_x')}
-        w, refs, disturbance = symbols['w'], symbols['refs'], symbols['disturbance']
-        z = ca.reshape(w[0:N * nz], nz, N)
-        xs, us = z[0:nx, :], z[nx:nz, :]
-        x_last = w[N * nz:]
+        N = self.N
+        symbols, xs, us, x_last = self._point_symbols()
+        refs, disturbance = symbols['refs'], symbols['disturbance']
         x_plus, costs, h = self.stage_model.map(N)(xs, us, refs[:, 0:N], symbols['sqrt_w'],
                                                    disturbance)
         cost_n, h_n = self.terminal_model(x_last, refs[:, N], symbols['sqrt_wn'],
                                           disturbance[:, N - 1])
         gaps = x_plus - ca.horzcat(xs[:, 1:], x_last)
-        bounds = self._bounds(w, symbols['x0'], symbols['bounds'], symbols['norm_bounds'], gaps,
-                              h, h_n)
+        bounds = self._bounds(symbols['w'], symbols['x0'], symbols['bounds'],
+                              symbols['norm_bounds'], gaps, h, h_n)
         return ca.Function(f'values_{self.function.name()}', list(symbols.values()),
                            [*bounds, ca.sum2(costs) + cost_n], list(symbols),
                            list(VALUE_OUTPUTS))
+
+    def _cost_hessian_function(self):
+        """The cost's exact Hessian of the whole horizon in H's (dense-block) layout.
+
+        Inputs: the values function's (the linearization's, less the multipliers); output
+        ``H``. For the solves from large errors (its blocks are convexified before the QP).
+        """
+        N, nz = self.N, self.nz
+        symbols, xs, us, x_last = self._point_symbols()
+        refs, disturbance = symbols['refs'], symbols['disturbance']
+        stages = self._stage_cost_hessian.map(N)(xs, us, refs[:, 0:N], symbols['sqrt_w'],
+                                                 disturbance)
+        terminal = self._terminal_cost_hessian(x_last, refs[:, N], symbols['sqrt_wn'],
+                                               disturbance[:, N - 1])
+        hessian = ca.diagcat(*[stages[:, k * nz:(k + 1) * nz] for k in range(N)], terminal)
+        if hessian.sparsity() != self.function.sparsity_out('H'):
+            raise RuntimeError("cost_hessian: its layout differs from the linearization's H")
+        return ca.Function(f'cost_hessian_{self.function.name()}', list(symbols.values()),
+                           [hessian], list(symbols), ['H'])
+
+    def _point_symbols(self):
+        """Symbols of the inputs less the multipliers, and w's states and inputs.
+
+        -> (symbols by name, states (nx, N), inputs (nu, N), last state (nx,)).
+        """
+        N, nx, nz = self.N, self.nx, self.nz
+        symbols = {name: ca.MX.sym(name, self.function.sparsity_in(name))
+                   for name in INPUTS if name not in ('lam_a', 'lam_x')}
+        z = ca.reshape(symbols['w'][0:N * nz], nz, N)
+        return symbols, z[0:nx, :], z[nx:nz, :], symbols['w'][N * nz:]
 
     def _kkt(self, gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps):
         """KKT residuals (4,) at Δw = 0: see the module docstring."""

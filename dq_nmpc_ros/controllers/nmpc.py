@@ -9,7 +9,9 @@
    measured state becomes the initial-state constraint, and, with
    ``sqp_mode: rti``, one RTI step runs, or up to ``recovery_sqp_iterations``
    SQP iterations at start-up (from :meth:`NmpcController.interpolated_guess`) and
-   when the pose error is large; with
+   when the pose error is large (``start_sqp_*``); with ``large_error_hessian``
+   exact_cost (DQ-NMPC's default) these iterations and RTI steps take the cost's exact
+   Hessian while the pose error exceeds ``exact_cost_*``, Gauss-Newton's otherwise; with
    ``sqp_mode: sqp``, a full SQP with the line search to ``sqp_tol`` or
    ``sqp_max_iter`` iterations. Statuses ``ok``, ``max_iter`` and
    ``line_search_failed`` come from successful QPs: the command uses the iterate.
@@ -106,6 +108,7 @@ class NmpcController:
         self.vehicle = vehicle
         self.ocp = make_ocp(config, vehicle)
         self.solver = SqpSolver(self.ocp, compile_code=compile_code)
+        self._exact_cost_large_errors = self.solver.cost_hessian_call is not None
         self.N = config.horizon_steps
         self.stage_times_s = np.arange(self.N + 1) * config.step_s
         x_ne = ca.SX.sym('x_ne', NE_STATE_SIZE)
@@ -181,21 +184,24 @@ class NmpcController:
             self._estimator_ms = (time.perf_counter() - started) * 1e3
         x0 = self.to_ocp_state(x_ne)
         solver = self.solver
-        iterations = 1
-        if solver.w is None:
+        config = self.config
+        recovery = solver.w is None  # start-up or a large error: SQP iterations, not RTI
+        if recovery:
             solver.initialize(x0, states=self.interpolated_guess(x_ne, refs))
-            iterations = self.config.recovery_sqp_iterations
         else:
             self._shift(time_s)
             x0 = self.ocp.align_sign(x0, solver.trajectory[0][0])
-            if self._large_error(x_ne, refs[0]):
-                iterations = self.config.recovery_sqp_iterations
+            recovery = self._large_error(x_ne, refs[0], config.start_sqp_position_m,
+                                         config.start_sqp_angle_rad)
         self.last_time_s = time_s
-        if self.config.sqp_mode == 'sqp':
-            stats = solver.solve(x0, refs.T, max_iterations=self.config.sqp_max_iter,
-                                 tolerance=self.config.sqp_tol, line_search=True)
+        if config.sqp_mode == 'sqp':
+            stats = solver.solve(x0, refs.T, max_iterations=config.sqp_max_iter,
+                                 tolerance=config.sqp_tol, line_search=True)
         else:
-            stats = solver.solve(x0, refs.T, max_iterations=iterations)
+            exact_cost = self._exact_cost_large_errors and self._large_error(
+                x_ne, refs[0], config.exact_cost_position_m, config.exact_cost_angle_rad)
+            stats = solver.solve(x0, refs.T, exact_cost=exact_cost, max_iterations=(
+                config.recovery_sqp_iterations if recovery else 1))
         if stats.status not in USABLE_STATUSES:
             return self._fallback(stats, x_ne, predict)
         self.failures = 0
@@ -288,11 +294,12 @@ class NmpcController:
         advanced = _advance(stages.reshape(lin.N + 1, lin.nz), elapsed / self.config.step_s)
         self.solver.w = advanced.reshape(-1)[:lin.nw].copy()
 
-    def _large_error(self, x_ne, ref):
-        position_error = np.linalg.norm(x_ne[0:3] - ref[0:3])
-        angle = angle_between(ref[6:10], x_ne[6:10])
-        return (position_error > self.config.start_sqp_position_m
-                or angle > self.config.start_sqp_angle_rad)
+    @staticmethod
+    def _large_error(x_ne, ref, position_m, angle_rad):
+        """Whether ``x_ne`` is more than ``position_m`` or ``angle_rad`` from ``ref``'s pose."""
+        if np.linalg.norm(x_ne[0:3] - ref[0:3]) > position_m:
+            return True
+        return angle_between(ref[6:10], x_ne[6:10]) > angle_rad
 
     # --- commands -------------------------------------------------------------------------
     def predicted_states(self):

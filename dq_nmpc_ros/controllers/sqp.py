@@ -24,7 +24,10 @@ Maratos effect; only from iterates whose violation is below
 replaces the Gauss-Newton Hessian by the cost's exact Hessian, without the
 dynamics' second-order terms, with each stage block convexified (negative
 eigenvalues set to zero), as the authors' acados set-up does (EXTERNAL cost,
-GAUSS_NEWTON, convexified).
+GAUSS_NEWTON, convexified). A solve can take that Hessian in place of Gauss-Newton's alone
+(``solve(..., exact_cost=True)``, built with ``ControllerConfig.large_error_exact_cost``;
+the controller asks for it from large pose errors): a second compiled function evaluates it
+only then.
 
 ``sqp_hessian: exact`` (full SQP only) first tries the Lagrangian's exact Hessian
 with the multipliers of the last QP: Newton steps, which converge where
@@ -123,6 +126,8 @@ class SolveStats:
     second_order_corrections: int = 0
     #: ``sqp_hessian: exact``: iterations taken with the Lagrangian's Hessian.
     exact_steps: int = 0
+    #: Its Gauss-Newton QPs took the cost's exact Hessian (ControllerConfig.large_error_hessian).
+    exact_cost: bool = False
 
     @property
     def kkt_max(self):
@@ -143,6 +148,11 @@ class SqpSolver(LineSearch):
         # The line search's trial points: the same inputs (shared arrays), no derivatives.
         self.values_call = BufferedFunction(self.lin.values, shared_inputs=self.lin_call.inputs,
                                             rebind_results=False)
+        # The exact cost's Hessian for solves from large errors (large_error_exact_cost), on
+        # request only.
+        self.cost_hessian_call = (
+            None if self.lin.cost_hessian is None else BufferedFunction(
+                self.lin.cost_hessian, shared_inputs=self.lin_call.inputs, rebind_results=False))
         self.qp = make_qp(self.lin, config, self.lin_call.outputs)
         inputs = self.lin_call.inputs
         inputs['bounds'][:] = self.lin.bounds_matrix().reshape(-1, order='F')
@@ -161,6 +171,7 @@ class SqpSolver(LineSearch):
         self._a_size = self.lin.sparsity_a.size1()
         self._gap_rows = np.concatenate(self.lin.gap_rows())
         self._newton_pause = 0  # iterations left without a Newton attempt
+        self._exact_cost = False  # this solve's Gauss-Newton QPs take the exact-cost Hessian
         self.step_length = 1.0  # of the last iteration's step (the line search's alpha)
         self._signs = None  # each node's pose-error branch in the last solve (DQ-NMPC)
         # w's entries of each node's rotation (the state's first four), for the branch choice
@@ -280,22 +291,35 @@ class SqpSolver(LineSearch):
                     and not any(np.isnan(out[name]).any()
                                 for name in ('lba', 'uba', 'lbx', 'ubx')))
 
-    def _convexify(self, out):
-        """Exact-cost Hessian: clip each stage block's negative eigenvalues to zero, in place."""
+    def _convexify(self, hessian, target):
+        """Project each stage block of ``hessian`` onto the positive semidefinite cone.
+
+        ``hessian``: H's dense-block nonzeros (the exact cost's); the result, each block
+        with its negative eigenvalues clipped to zero, goes to ``target`` (may be
+        ``hessian``). About 0.3 ms at N = 20 (numpy's batched eigh). Non-finite data is
+        copied as it is (eigh may raise on it), for the QP to refuse (status ``nonfinite``).
+        """
+        if not np.all(np.isfinite(hessian)):
+            target[:] = hessian
+            return
         lin = self.lin
         stage_size = lin.N * lin.nz * lin.nz
-        hessian = out['H']
         blocks = hessian[:stage_size].reshape(lin.N, lin.nz, lin.nz)
         terminal = hessian[stage_size:].reshape(1, lin.nx, lin.nx)
         for part, start in ((blocks, 0), (terminal, stage_size)):
             values, vectors = np.linalg.eigh(0.5 * (part + np.swapaxes(part, 1, 2)))
             clipped = (vectors * np.maximum(values, 0.0)[:, None, :]) @ np.swapaxes(vectors, 1, 2)
-            hessian[start:start + part.size] = clipped.reshape(-1)
+            target[start:start + part.size] = clipped.reshape(-1)
 
-    def _prepare(self, out, damping):
-        """Turn the linearization into the QP's Hessian (exact-cost option, damping)."""
+    def _prepare(self, out, damping, exact_cost=False):
+        """Turn the linearization into the QP's Hessian (exact-cost options, damping).
+
+        ``exact_cost``: this QP takes the cost's exact Hessian, convexified.
+        """
         if self.config.sqp_hessian == 'exact_cost':
-            self._convexify(out)
+            self._convexify(out['H'], out['H'])
+        elif exact_cost:
+            self._convexify(self.cost_hessian_call()['H'], out['H'])
         if damping > 0.0:
             out['H'][self._hessian_diagonal] += damping
 
@@ -340,7 +364,7 @@ class SqpSolver(LineSearch):
     def _step(self, out, x0, refs, stats, damping, line_search, precise, newton):
         """QP step from the linearization ``out``, line search, update (see :meth:`iterate`)."""
         t1 = time.perf_counter()
-        self._prepare(out, damping)
+        self._prepare(out, damping, self._exact_cost and not newton)
         solution = self.qp.solve(out, precise, newton=newton,
                                  lam_x=self.lam_x if newton else None)
         stats.qp_ms += (time.perf_counter() - t1) * 1e3
@@ -374,15 +398,19 @@ class SqpSolver(LineSearch):
         return solution
 
     # --- solves ---------------------------------------------------------------------------
-    def solve(self, x0, refs, max_iterations=1, tolerance=None, line_search=None):
+    def solve(self, x0, refs, max_iterations=1, tolerance=None, line_search=None,
+              exact_cost=False):
         """Run up to ``max_iterations`` SQP iterations (1 = RTI) and return SolveStats.
 
         ``x0`` (nx,) is the measured state in this OCP's form; ``refs`` (17, N+1)
         the stage references. With ``tolerance``, stop once the KKT residuals at
         the current iterate are all below it (checked after each step); if they
         never are, the status is ``max_iter``. ``line_search`` (default off): the
-        globalization of the module docstring. See the module docstring for the
-        statuses; on a failure the iterate is the last good one.
+        globalization of the module docstring. ``exact_cost``: the QPs that would take
+        Gauss-Newton's Hessian (not the Newton steps of ``sqp_hessian: exact``) take the
+        cost's exact Hessian, each stage block convexified; ValueError unless the config's
+        ``large_error_exact_cost`` built it. See the module docstring for the statuses; on a
+        failure the iterate is the last good one.
         """
         start = time.perf_counter()
         stats = SolveStats()
@@ -390,6 +418,12 @@ class SqpSolver(LineSearch):
         if self.w is None:
             self.initialize(x0)
         full_sqp = max_iterations > 1
+        if exact_cost and self.cost_hessian_call is None and \
+                self.config.sqp_hessian != 'exact_cost':
+            raise ValueError('exact_cost solves need config.large_error_hessian exact_cost (or '
+                             'auto with DQ-NMPC); this solver was built without it')
+        self._exact_cost = stats.exact_cost = bool(exact_cost) and \
+            self.cost_hessian_call is not None
         line_search = False if line_search is None else line_search
         damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
         saved = (self.w.copy(), self.lam_a, self.lam_x)

@@ -16,8 +16,10 @@ does not fit 600 trials in 10 minutes on 2 cores):
   iterations) with the Hessian ``--sqp-hessian`` (default ``exact``: Newton
   steps, Gauss-Newton where they are refused) from the guess ``--initial-guess``
   (default ``interpolated``, see :func:`start_from`), then one RTI step per
-  control step (Gauss-Newton; the controller's large-error SQP switch is turned
-  off so that the rest of the run is pure RTI);
+  control step (its Hessian ``--large-error-hessian``, by default the controller's: for DQ-NMPC
+  the cost's exact Hessian, convexified, from large errors, Gauss-Newton otherwise; the
+  controller's large-error SQP switch is turned off so that the rest of the run is pure
+  RTI);
 - ``controller``: the controller exactly as configured by default
   (``NmpcController.step`` from a reset controller: ``recovery_sqp_iterations``
   SQP iterations at the first step and whenever the pose error is large, RTI
@@ -37,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from dq_nmpc_ros.algebra import quat_exp
-from dq_nmpc_ros.controllers.config import SQP_HESSIANS
+from dq_nmpc_ros.controllers.config import LARGE_ERROR_HESSIANS, SQP_HESSIANS, ControllerConfig
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.simulation.metrics import orientation_errors
@@ -56,7 +58,8 @@ SCHEDULES = {'experiment': 'full SQP at the first step, then RTI',
                            'errors, RTI otherwise)'}
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
 #: Optional task keys and the ControllerConfig fields they set.
-TASK_OPTIONS = {'pose_error_branch': 'pose_error_branch'}
+TASK_OPTIONS = {'pose_error_branch': 'pose_error_branch',
+                'large_error_hessian': 'large_error_hessian'}
 #: Diverged: the state became non-finite or the vehicle is this far from the target (m).
 DIVERGED_DISTANCE_M = 50.0
 #: Error histories for the plot are kept every this many control steps.
@@ -81,6 +84,11 @@ def add_arguments(parser):
                         help="the experiment schedule's full SQP: initial guess (default "
                              'interpolated)')
     common.add_pose_error_branch_argument(parser)
+    parser.add_argument('--large-error-hessian', choices=LARGE_ERROR_HESSIANS,
+                        default=ControllerConfig.large_error_hessian,
+                        help="the RTI steps' Hessian (default %(default)s: the exact cost's from "
+                             'large errors for DQ-NMPC, Gauss-Newton for the baseline; '
+                             'ControllerConfig.large_error_hessian)')
     parser.add_argument('--schedule', choices=tuple(SCHEDULES), default='experiment',
                         help='experiment: one full SQP, then pure RTI (default); controller: '
                              "the controller's own schedule")
@@ -237,7 +245,8 @@ def make_tasks(args):
              'input_mode': args.input_mode, 'seed': args.seed + i,
              'line_search': args.line_search, 'schedule': args.schedule,
              'sqp_hessian': args.sqp_hessian, 'initial_guess': args.initial_guess,
-             'pose_error_branch': args.pose_error_branch}
+             'pose_error_branch': args.pose_error_branch,
+             'large_error_hessian': args.large_error_hessian}
             for c in args.controllers for i, (p, r, a) in enumerate(poses)]
 
 
@@ -290,6 +299,7 @@ def run(args):
                      'line_search': args.line_search, 'sqp_hessian': args.sqp_hessian,
                      'initial_guess': args.initial_guess,
                      'pose_error_branch': args.pose_error_branch,
+                     'large_error_hessian': args.large_error_hessian,
                      'position_tolerance_m': POSITION_TOLERANCE_M,
                      'angle_tolerance_rad': ANGLE_TOLERANCE_RAD, 'hold_s': HOLD_S,
                      'schedule': SCHEDULES[args.schedule], 'schedule_name': args.schedule},

@@ -56,6 +56,14 @@ def experiments(size, jobs, seed, figures, json_dir):
                         '--plot', figures / 'regulation.png']),
         ('regulation controller', ['regulation', '--trials', s['trials'], '--schedule',
                                    'controller', '--jobs', jobs, *common_args]),
+        # Each formulation with the other's large-error Hessian (large_error_hessian auto
+        # gives them different ones).
+        ('regulation large-error gauss_newton',
+         ['regulation', '--trials', s['trials'], '--jobs', jobs, '--controllers', 'dq',
+          '--large-error-hessian', 'gauss_newton', *common_args]),
+        ('regulation large-error exact_cost',
+         ['regulation', '--trials', s['trials'], '--jobs', jobs, '--controllers', 'baseline',
+          '--large-error-hessian', 'exact_cost', *common_args]),
         ('sqp-iterations', ['sqp-iterations', '--poses', s['poses'], '--jobs', jobs,
                             *common_args, '--plot', figures / 'sqp_iterations.png']),
         ('robustness', ['robustness', '--seeds', s['seeds'], '--jobs', jobs, *common_args,

@@ -9,7 +9,8 @@ import datetime
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.experiments.solve_time import TARGET_P50_MS, TARGET_P99_MS
 from dq_nmpc_ros.experiments.report_sections import (
-    _f, _figure, _regulation_schedule_section, _regulation_section, _section_start, _sqp_section,
+    _f, _figure, _regulation_hessian_section, _regulation_schedule_section, _regulation_section,
+    _section_start, _sqp_section,
 )
 
 
@@ -102,6 +103,12 @@ def render(results, commands, durations, total, size, machine, machine_after, ou
     if 'regulation controller' in results:
         _regulation_schedule_section(lines, results['regulation controller'],
                                      commands['regulation controller'])
+    swapped = [key for key in ('regulation large-error gauss_newton',
+                               'regulation large-error exact_cost')
+               if key in results]
+    if swapped and 'regulation' in results:
+        _regulation_hessian_section(lines, results['regulation'],
+                                    [(results[key], commands[key]) for key in swapped])
     if 'sqp-iterations' in results:
         _sqp_section(lines, results['sqp-iterations'], commands['sqp-iterations'], figures, out)
     if 'robustness' in results:

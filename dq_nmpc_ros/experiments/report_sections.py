@@ -7,6 +7,7 @@ is computed from the numbers it sits next to.
 
 import math
 
+from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.experiments import common
 
 
@@ -38,6 +39,15 @@ HESSIAN_WORDS = {
     'exact_cost': "the cost's exact Hessian, convexified per stage",
     'exact': "the Lagrangian's exact Hessian (Newton steps; Gauss-Newton where a Newton step "
              'is refused)'}
+#: How the page names the RTI steps' Hessian (ControllerConfig.large_error_hessian).
+LARGE_ERROR_HESSIAN_WORDS = {
+    'auto': "for DQ-NMPC the cost's exact Hessian, convexified per stage, from errors above "
+            '1 m or 1 rad and Gauss-Newton below, for the baseline Gauss-Newton '
+            '(`large_error_hessian: '
+            'auto`, the default)',
+    'gauss_newton': 'Gauss-Newton',
+    'exact_cost': "the cost's exact Hessian, convexified per stage, from errors above 1 m or "
+                  '1 rad, Gauss-Newton below'}
 GUESS_WORDS = {'hover': 'hover guess at the initial state',
                'interpolated': 'interpolated guess (a constant-twist path to the target over '
                                'the horizon)'}
@@ -61,7 +71,7 @@ def _regulation_section(lines, r, command, figures, out):
         f'{HESSIAN_WORDS[st.get("sqp_hessian", "gauss_newton")]}, from the '
         f'{st.get("initial_guess", "hover")} guess, {search}, to KKT < '
         f'{st["sqp_tolerance"]:g}, at most {st["sqp_max_iterations"]} iterations; RTI: '
-        'Gauss-Newton). '
+        f'{LARGE_ERROR_HESSIAN_WORDS[st.get("large_error_hessian", "gauss_newton")]}). '
         'The paper ran SQP throughout; full SQP at every step does not fit 600 '
         'trials in 10 minutes here. Converged: errors below 5 cm and 0.05 rad over the last '
         f'{st["hold_s"]} s. The weights were not re-tuned for similar settling times (one '
@@ -158,6 +168,44 @@ def _regulation_schedule_section(lines, r, command):
     if 'dq' in c and 'baseline' in c:
         lines += [_regulation_verdict(c['dq'], c['baseline']), '']
         lines += _slowest_lines(c)
+
+
+def _regulation_hessian_section(lines, default, swapped):
+    """Regulation with each formulation on the other's large-error Hessian, beside the defaults.
+
+    ``default``: the experiment-schedule result; ``swapped``: [(result, command)].
+    """
+    lines += ["### The same poses with the large-error Hessians swapped", '']
+    for _, command in swapped:
+        _command_block(lines, command)
+    def resolved(key, hessian):
+        config = ControllerConfig(controller_type=key, large_error_hessian=hessian)
+        return 'exact_cost' if config.large_error_exact_cost else 'gauss_newton'
+
+    rows = [(key, resolved(key, default['settings'].get('large_error_hessian', 'auto')), True, s)
+            for key, s in default['controllers'].items()]
+    rows += [(key, resolved(key, r['settings']['large_error_hessian']), False, s)
+             for r, _ in swapped for key, s in r['controllers'].items()]
+    lines += [
+        "The experiment's schedule; the RTI steps from errors above 1 m or 1 rad take the "
+        "Hessian stated (`large_error_hessian`), Gauss-Newton's below. DQ-NMPC's default is the "
+        "DQ-NMPC authors' set-up (acados, EXTERNAL cost with GAUSS_NEWTON: the cost's exact "
+        "Hessian); the baseline's Gauss-Newton is that of a least-squares cost.", '',
+        common.markdown_table(
+            ['', 'large-error Hessian', 'converged', 'settling median / max (s)'],
+            [[common.LABELS[key], f'`{hessian}`' + (' (default)' if default_run else ''),
+              f'{s["converged"]}/{s["trials"]}',
+              f'{_f(s["settling_time_s"]["median"], 2)} / {_f(s["settling_time_s"]["max"], 2)}']
+             for key, hessian, default_run, s in rows]), '']
+    same = {}
+    for key, hessian, _, s in rows:
+        same.setdefault(hessian, {})[key] = s['settling_time_s']['max']
+    for hessian, worst in same.items():
+        if len(worst) == 2 and all(v is not None and math.isfinite(v) for v in worst.values()):
+            lines += [f'Both with `{hessian}`: worst settling {worst["dq"]:.2f} s for DQ-NMPC, '
+                      f'{worst["baseline"]:.2f} s for the baseline ('
+                      + ('no worse' if worst['dq'] <= worst['baseline'] else 'worse')
+                      + ' for DQ-NMPC).', '']
 
 
 def _sqp_section(lines, r, command, figures, out):
