@@ -400,7 +400,8 @@ def test_start_up_solve_begins_at_the_interpolated_guess(controller_type):
     x0 = controller.to_ocp_state(x_ne)
     controller.reset()
     controller.solver.initialize(x0, states=guess)
-    controller.solver.solve(x0, refs.T, max_iterations=1)
+    # the same Hessian as the controller's start-up (its exact cost's from large errors)
+    controller.solver.solve(x0, refs.T, max_iterations=1, exact_cost=command.stats.exact_cost)
     # The QP solves to its tolerance: the held-state guess differs by orders more.
     np.testing.assert_allclose(stepped, controller.solver.w, rtol=0,
                                atol=1e-6 * np.max(np.abs(stepped)))
