@@ -630,6 +630,9 @@ def _pinned(argv, cpu, nice=0):
 
 
 @pytest.mark.skipif(not hasattr(os, 'sched_setaffinity'), reason='needs sched_setaffinity')
+# 5 % of a CPU: on an AMD EPYC VM of this type (2026-12-17) 7-9 setpoints/s in some runs
+# (> 10 asked), with the previous commit as with this one.
+@pytest.mark.flaky(reruns=2, reruns_delay=2)
 def test_cpu_starvation_reports_missed_deadlines_and_stays_bounded(ros_domain_env, tmp_path):
     cpu = sorted(os.sched_getaffinity(0))[0]
     with ProcessGroup(env=ros_domain_env, log_dir=tmp_path) as group, \

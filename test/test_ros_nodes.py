@@ -111,6 +111,9 @@ def _check_step_windows(diagnostics):
     assert checked > 500, f'only {checked} steps in the diagnostics windows'
 
 
+# Real-time loop on 2 shared cores: on an AMD EPYC VM of this type (2026-12-17) it held
+# 165-194 Hz of the 190 asked, with the previous commit as with this one, run to run.
+@pytest.mark.flaky(reruns=2, reruns_delay=2)
 def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
     vehicle = load_vehicle('paper_quad')
     machine = MachineCheck()
