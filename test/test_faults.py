@@ -630,9 +630,7 @@ def _pinned(argv, cpu, nice=0):
 
 
 @pytest.mark.skipif(not hasattr(os, 'sched_setaffinity'), reason='needs sched_setaffinity')
-# 5 % of a CPU: on an AMD EPYC VM of this type (2026-12-17) 7-9 setpoints/s in some runs
-# (> 10 asked), with the previous commit as with this one.
-@pytest.mark.flaky(reruns=2, reruns_delay=2)
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_cpu_starvation_reports_missed_deadlines_and_stays_bounded(ros_domain_env, tmp_path):
     cpu = sorted(os.sched_getaffinity(0))[0]
     with ProcessGroup(env=ros_domain_env, log_dir=tmp_path) as group, \
@@ -665,7 +663,9 @@ def test_cpu_starvation_reports_missed_deadlines_and_stays_bounded(ros_domain_en
               f'missed ticks {values[-1]["missed_ticks"]}, solve p99 '
               f'{values[-1]["solve_ms_p99"]} ms')
         assert missed > 0, values[-1]
-        assert len(during) > 3.5 * 10, f'only {len(during)} setpoints in 3.5 s'
+        # Still publishing, not stalled: > 5 setpoints/s. At 5 % of a CPU an AMD EPYC VM of this
+        # type gives 6-10/s (2026-12-17, the previous commit as this one), an Intel one > 10.
+        assert len(during) > 3.5 * 5, f'only {len(during)} setpoints in 3.5 s'
         assert 'missed deadline: control step took' in controller.log_text()
         assert controller.log_text().count('missed deadline') <= 2  # at most every 10 s
         assert_bounded(cmds, wrenches)
