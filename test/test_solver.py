@@ -5,6 +5,7 @@ The linearization is checked against an independent numpy evaluation of the OCP 
 weight, layout or sign in the compiled horizon function shows up.
 """
 
+import itertools
 import logging
 import math
 
@@ -159,6 +160,37 @@ def test_gradient_and_constraint_jacobian_match_finite_differences(solver):
         # Gauss-Newton Hessian JᵀJ: symmetric positive semidefinite.
         assert d @ hessian @ d >= -1e-9
     np.testing.assert_allclose(hessian, hessian.T, atol=1e-9)
+
+
+@pytest.mark.parametrize('name', ['dq', 'baseline'])
+def test_kkt_residuals_equal_a_numpy_evaluation(solvers, name):
+    # Random multipliers and an iterate that violates some bounds: each residual from H, g, A
+    # and the bounds the function returns, as the module docstring defines it.
+    solver = solvers[name]
+    lin = solver.lin
+    assert not lin.nh, 'the numpy twin covers boxes only (no unit-norm rows)'
+    rng = np.random.default_rng(11)
+    w = _random_iterate(solver, 6)
+    w[lin.nx:lin.nx + lin.nu] += 100.0  # u_0 beyond its upper bounds
+    lam_a = rng.normal(size=lin.sparsity_a.size1())
+    lam_x = rng.normal(size=lin.nw)
+    x0 = w[:lin.nx] + 0.03
+    solver._set_point(w, x0, REFS)
+    solver.lin_call.inputs['lam_a'][:] = lam_a
+    solver.lin_call.inputs['lam_x'][:] = lam_x
+    out = {k: v.copy() for k, v in solver.lin_call().items()}
+    a_matrix = np.asarray(ca.DM(lin.sparsity_a, out['A']).full())
+    cap = solver.config.qp_inf
+    low, up = out['lbx'][lin.nx:], out['ubx'][lin.nx:]
+    stationarity = np.max(np.abs(out['g'] + a_matrix.T @ lam_a + lam_x))
+    equality = max(np.max(np.abs(out['gaps'])), np.max(np.abs(x0 - w[:lin.nx])))
+    inequality = max(np.max(low), np.max(-up), 0.0)
+    assert inequality >= 99.0
+    lam = lam_x[lin.nx:]
+    complementarity = max(np.max(np.maximum(lam, 0) * np.minimum(up, cap)),
+                          np.max(np.maximum(-lam, 0) * np.minimum(-low, cap)))
+    expected = [stationarity, equality, inequality, complementarity]
+    np.testing.assert_allclose(out['kkt'], expected, rtol=1e-13, atol=1e-13)
 
 
 def test_gaps_vanish_on_a_rollout(solver):
@@ -403,6 +435,25 @@ def test_compile_function_builds_once_and_reuses_the_cache(tmp_path, monkeypatch
     monkeypatch.setattr(codegen, 'cpu_signature', lambda: 'x86_64\nmodel name: another CPU')
     codegen.compile_function(_small_function())
     assert len(list(tmp_path.glob('h8_small_*.so'))) == 3
+
+
+def test_compiled_fmax_and_fmin_take_the_libm_values(tmp_path, monkeypatch):
+    # The generated code's inline fmax/fmin: the non-NaN argument when one is NaN, infinities
+    # and signed zeros as numpy's (C99) fmax/fmin.
+    if codegen.compiler() is None:
+        pytest.skip('no C compiler on this machine')
+    monkeypatch.setenv('DQ_NMPC_CACHE', str(tmp_path))
+    specials = [np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, -2.5, 1e300]
+    x, y = (np.array(v, dtype=float) for v in zip(*itertools.product(specials, repeat=2)))
+    sx, sy = ca.SX.sym('x', x.size), ca.SX.sym('y', y.size)
+    function = ca.Function('h8_minmax', [sx, sy], [ca.fmax(sx, sy), ca.fmin(sx, sy)])
+    compiled = codegen.compile_function(function)
+    assert compiled is not function
+    assert 'dq_nmpc_fmax' in codegen.with_inline_min_max(
+        ca.CodeGenerator('h8_minmax.c', {'with_header': False}).dump())
+    high, low = (np.asarray(v).reshape(-1) for v in compiled(x, y))
+    np.testing.assert_array_equal(high, np.fmax(x, y))
+    np.testing.assert_array_equal(low, np.fmin(x, y))
 
 
 def test_compile_function_falls_back_to_the_virtual_machine(tmp_path, monkeypatch, caplog):

@@ -21,6 +21,15 @@ import casadi as ca
 
 LOG = logging.getLogger(__name__)
 CFLAGS = ('-O3', '-march=native')
+#: Inline twins of libm's fmax/fmin, the same values as x86-64 glibc's (maxsd/minsd, the
+#: non-NaN argument if one is NaN). gcc calls libm for them (their NaN rules stop it from
+#: inlining), and a linearization's KKT residuals take ~3000: ~7 µs at N = 20 (DQ-NMPC).
+MIN_MAX_PRELUDE = """
+static inline double dq_nmpc_fmax(double x, double y) { return (x > y || y != y) ? x : y; }
+static inline double dq_nmpc_fmin(double x, double y) { return (x < y || y != y) ? x : y; }
+#define fmax dq_nmpc_fmax
+#define fmin dq_nmpc_fmin
+"""
 
 
 def cache_dir():
@@ -81,6 +90,14 @@ def compile_c_library(name, source_text, flags):
     return library
 
 
+def with_inline_min_max(source):
+    """``source`` (CasADi's generated C) with :data:`MIN_MAX_PRELUDE` after its math.h."""
+    include = '#include <math.h>\n'
+    if include not in source:
+        return source
+    return source.replace(include, include + MIN_MAX_PRELUDE, 1)
+
+
 def compile_function(function):
     """Return a compiled twin of ``function`` (a casadi.Function), or ``function`` itself.
 
@@ -88,13 +105,15 @@ def compile_function(function):
     compiler, or when compiling fails, the function runs in CasADi's virtual machine.
     """
     key = hashlib.sha256(function.serialize().encode() + ' '.join(CFLAGS).encode()
+                         + MIN_MAX_PRELUDE.encode()
                          + ca.__version__.encode() + cpu_signature().encode()).hexdigest()[:20]
     name = function.name()
     library = cache_dir() / f'{name}_{key}.so'
     if not library.is_file():
         generator = ca.CodeGenerator(f'{name}_{key}.c', {'with_header': False})
         generator.add(function)
-        library = compile_c_library(f'{name}_{key}', generator.dump(), [*CFLAGS, '-lm'])
+        library = compile_c_library(f'{name}_{key}', with_inline_min_max(generator.dump()),
+                                    [*CFLAGS, '-lm'])
         if library is None:
             LOG.warning('%s runs in the CasADi virtual machine', name)
             return function

@@ -194,19 +194,7 @@ class Linearization:
         extra_outputs = [blocks(lagrangian[0], lagrangian_n[0])] if lagrangian else []
         gradient = ca.vertcat(ca.vec(grad), grad_n)
 
-        minus_eye = -ca.MX.eye(nx)
-        rows = []
-        for k in range(N):
-            left = ca.MX(nx, k * nz)
-            right = ca.MX(nx, self.nw - (k + 1) * nz - nx)
-            block = ca.horzcat(jac_x[:, k * nx:(k + 1) * nx], jac_u[:, k * nu:(k + 1) * nu])
-            rows.append(ca.horzcat(left, block, minus_eye, right))
-            if nh and k > 0:
-                rows.append(ca.horzcat(ca.MX(nh, k * nz), jac_h[:, k * nx:(k + 1) * nx],
-                                       ca.MX(nh, self.nw - k * nz - nx)))
-        if nh:
-            rows.append(ca.horzcat(ca.MX(nh, N * nz), jac_h_n))
-        a_matrix = ca.vertcat(*rows)
+        a_matrix = self._constraint_matrix(jac_x, jac_u, jac_h, jac_h_n)
         lba, uba, lower_w, upper_w = self._bounds(w, x0, bounds, norm_bounds, gaps, h, h_n)
         cost = ca.sum2(costs) + cost_n
         kkt = self._kkt(gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps)
@@ -216,6 +204,44 @@ class Linearization:
             [hessian, gradient, a_matrix, lba, uba, lower_w, upper_w, cost, kkt, gaps, jac_x,
              jac_u, *extra_outputs], list(INPUTS),
             list(OUTPUTS) + [LAGRANGIAN_HESSIAN] * len(extra_outputs))
+
+    def _stack_constraint_rows(self, jac_x, jac_u, jac_h, jac_h_n):
+        """A from the stage Jacobians, block by block (MX or DM; rows: module docstring)."""
+        N, nx, nu, nz, nh = self.N, self.nx, self.nu, self.nz, self.nh
+        zeros = type(jac_x)
+        minus_eye = -zeros.eye(nx)
+        rows = []
+        for k in range(N):
+            left = zeros(nx, k * nz)
+            right = zeros(nx, self.nw - (k + 1) * nz - nx)
+            block = ca.horzcat(jac_x[:, k * nx:(k + 1) * nx], jac_u[:, k * nu:(k + 1) * nu])
+            rows.append(ca.horzcat(left, block, minus_eye, right))
+            if nh and k > 0:
+                rows.append(ca.horzcat(zeros(nh, k * nz), jac_h[:, k * nx:(k + 1) * nx],
+                                       zeros(nh, self.nw - k * nz - nx)))
+        if nh:
+            rows.append(ca.horzcat(zeros(nh, N * nz), jac_h_n))
+        return ca.vertcat(*rows)
+
+    def _constraint_matrix(self, jac_x, jac_u, jac_h, jac_h_n):
+        """A (MX) as one gather of the stage Jacobians' nonzeros and the constant -1.
+
+        :meth:`_stack_constraint_rows` generated as it is (slices and concatenations) took
+        ~30 of the ~100 µs of DQ-NMPC's linearization at N = 20; run once on numbered
+        nonzeros (DM), it gives A's sparsity and where each nonzero comes from.
+        """
+        parts = [jac_x, jac_u, jac_h, jac_h_n]
+        numbered, count = [], 0
+        for part in parts:
+            nnz = part.sparsity().nnz()
+            numbered.append(ca.DM(part.sparsity(), np.arange(count + 1, count + nnz + 1)))
+            count += nnz
+        traced = self._stack_constraint_rows(*numbered)
+        labels = np.asarray(traced.nonzeros())
+        # label k > 0: nonzero k - 1 of the stacked Jacobians; -1: the constant (slot count)
+        source = np.where(labels > 0, labels - 1, count).astype(int)
+        stacked = ca.vertcat(*[ca.vec(part.nz[:]) for part in parts], ca.MX(-1.0))
+        return ca.MX(traced.sparsity(), stacked[source.tolist()])
 
     def _bounds(self, w, x0, bounds, norm_bounds, gaps, h, h_n):
         """The QP's row bounds (lba, uba) and step bounds (lbx, ubx) at ``w``.
@@ -301,9 +327,10 @@ class Linearization:
         def inf_norm(v):
             return ca.mmax(ca.fabs(v)) if v.numel() else ca.MX(0)
 
-        stationarity = inf_norm(gradient + ca.mtimes(a_matrix.T, lam_a) + lam_x)
+        # λᵀA, not Aᵀλ: the same sums in the same order, without transposing A (~10 µs)
+        stationarity = inf_norm(gradient + ca.mtimes(lam_a.T, a_matrix).T + lam_x)
         equality = ca.fmax(inf_norm(gaps), inf_norm(lower_w[0:nx]))
-        inequality = ca.fmax(ca.mmax(ca.fmax(lower_w[nx:], 0)), ca.mmax(ca.fmax(-upper_w[nx:], 0)))
+        inequality = ca.fmax(ca.mmax(ca.vertcat(lower_w[nx:], -upper_w[nx:])), 0)
         slack_up = ca.fmin(upper_w[nx:], cap)
         slack_low = ca.fmin(-lower_w[nx:], cap)
         complementarity = ca.fmax(ca.mmax(ca.fmax(lam_x[nx:], 0) * slack_up),

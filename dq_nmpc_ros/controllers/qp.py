@@ -209,7 +209,7 @@ class DirectHpipmQp(_RetriedQp):
     def _solve(self, solver):
         success, iterations, message = solver.solve()  # refuses non-finite or crossed data
         step = solver.step.copy()
-        success = success and bool(np.all(np.isfinite(step)))
+        success = success and bool(np.isfinite(step).all())
         return QpSolution(step, solver.lam_a.copy(), solver.lam_x.copy(), success, iterations,
                           message)
 

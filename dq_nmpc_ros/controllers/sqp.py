@@ -277,7 +277,7 @@ class SqpSolver(LineSearch):
     @staticmethod
     def kkt_residuals(out):
         """KKT residuals of a linearization's outputs, as a dict of floats."""
-        return dict(zip(KKT_NAMES, (float(v) for v in out['kkt'])))
+        return dict(zip(KKT_NAMES, out['kkt'].tolist()))
 
     @staticmethod
     def _finite_data(out):
@@ -377,7 +377,7 @@ class SqpSolver(LineSearch):
             finite = newton or self._finite_data(out)
             stats.status = STATUS_QP_FAILED if finite else STATUS_NONFINITE
             return None
-        if not np.all(np.isfinite(solution.step)):
+        if not np.isfinite(solution.step).all():
             stats.status = STATUS_NONFINITE
             return None
         step, alpha = solution.step, 1.0
@@ -387,7 +387,7 @@ class SqpSolver(LineSearch):
                 stats.status = STATUS_LINE_SEARCH_FAILED
                 return None
             step, alpha = found
-        self.w = self.w + alpha * step
+        self.w = self.w + step if alpha == 1.0 else self.w + alpha * step
         self.step_length = alpha
         if alpha == 1.0:
             self.lam_a, self.lam_x = solution.lam_a, solution.lam_x
@@ -426,7 +426,8 @@ class SqpSolver(LineSearch):
             self.cost_hessian_call is not None
         line_search = False if line_search is None else line_search
         damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
-        saved = (self.w.copy(), self.lam_a, self.lam_x)
+        # No copies: w and the multipliers are replaced by each iteration, never written in place.
+        saved = (self.w, self.lam_a, self.lam_x)
         successes = 0
         self._merit_penalty = 0.0  # Powell's rule starts from the first QP's multipliers
         self._filter, self._theta_max, self._theta_min = [], None, None
@@ -445,7 +446,7 @@ class SqpSolver(LineSearch):
                     signs.tobytes() != self._signs.tobytes():
                 linearized = None  # a node's branch changed: linearize again
             solution = self.iterate(x0, refs, stats, damping, line_search, full_sqp, linearized)
-            if solution is not None and not np.all(np.isfinite(self.w)):
+            if solution is not None and not np.isfinite(self.w).all():
                 stats.status = STATUS_NONFINITE
                 solution = None
             if solution is None:
@@ -457,7 +458,7 @@ class SqpSolver(LineSearch):
                                         f'{stats.qp_message}')
                 break
             successes += 1
-            saved = (self.w.copy(), self.lam_a, self.lam_x)
+            saved = (self.w, self.lam_a, self.lam_x)
             if tolerance is not None:
                 linearized = self._evaluate(x0, refs, stats)  # at the new iterate
                 if stats.kkt_max < tolerance:
