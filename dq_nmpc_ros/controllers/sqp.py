@@ -97,6 +97,11 @@ NEWTON_REGULARIZATIONS_OTHERS = (0.0, 1.0)
 #: Gauss-Newton (far from a solution the refusals come in runs; sqp-iterations: the same
 #: convergence, DQ-NMPC's median solve 46 -> 40 ms, the baseline's 16 -> 13 ms).
 NEWTON_PAUSE = 1
+#: The linearization's outputs that a step writes (the Hessian: its rung, damping or
+#: convexification; the rows and gaps: a second-order correction). A refused Newton attempt
+#: puts these back before the next; the others (the Lagrangian's Hessian included) stay as
+#: the linearization left them.
+STEP_MODIFIED_OUTPUTS = ('H', 'lba', 'uba', 'gaps')
 
 
 @dataclasses.dataclass
@@ -343,11 +348,11 @@ class SqpSolver(LineSearch):
 
     def _newton_step(self, out, x0, refs, stats, damping, line_search):
         """The Lagrangian's step, regularized in turn, else Gauss-Newton's (module docstring)."""
-        data = {name: value.copy() for name, value in out.items()}  # the line search reuses out
+        data = {name: out[name].copy() for name in STEP_MODIFIED_OUTPUTS}
         saved = (self.w, self.lam_a, self.lam_x, list(self._filter), self._merit_penalty)
         for regularization in NEWTON_REGULARIZATIONS.get(self.config.qp_solver,
                                                          NEWTON_REGULARIZATIONS_OTHERS):
-            out['H'][:] = data[LAGRANGIAN_HESSIAN]
+            out['H'][:] = out[LAGRANGIAN_HESSIAN]
             solution = self._step(out, x0, refs, stats, damping + regularization, line_search,
                                   True, True)
             if solution is not None and self.step_length >= EXACT_MIN_STEP:
