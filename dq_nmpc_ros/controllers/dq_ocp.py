@@ -113,11 +113,11 @@ class DqOcp(OcpDefinition):
         scalar = np.einsum('ij,ji->i', states[:, 0:4], refs[6:10, :])
         if previous is None:
             return np.where(scalar >= 0.0, 1.0, -1.0)
-        keep = previous * scalar >= -hysteresis
-        if keep.all():  # the usual case: ``previous`` itself (the RTI step pays less)
+        kept = previous * scalar
+        if kept.min() >= -hysteresis:  # the usual case: ``previous`` itself (one reduction)
             return previous
         # A node leaves its branch only when s w_k < -hysteresis <= 0: the short way is -s.
-        return np.where(keep, previous, -previous)
+        return np.where(kept >= -hysteresis, previous, -previous)
 
     def stage_weights(self):
         """(pose (6), twist (6), input (4))."""

@@ -55,6 +55,11 @@ VALUE_OUTPUTS = ('lba', 'uba', 'lbx', 'ubx', 'cost')
 LAGRANGIAN_HESSIAN = 'H_lagrangian'
 
 
+def _cost_hessian(residual, variables):
+    """The exact Hessian of ``½|residual|²`` in ``variables``, dense (SX)."""
+    return ca.densify(ca.hessian(0.5 * ca.sumsqr(residual), variables)[0])
+
+
 class Linearization:
     """Builds the QP data of one SQP iteration for an OCP definition."""
 
@@ -137,14 +142,14 @@ class Linearization:
         # The cost's exact Hessians (dense), for the controller's solves from large errors.
         self._stage_cost_hessian = ca.Function(
             'stage_cost_hessian', [x, u, ref, sqrt_w, disturbance],
-            [ca.densify(ca.hessian(0.5 * ca.sumsqr(residual), z)[0])])
+            [_cost_hessian(residual, z)])
         self._terminal_cost_hessian = ca.Function(
             'terminal_cost_hessian', [x, ref, sqrt_wn, disturbance],
-            [ca.densify(ca.hessian(0.5 * ca.sumsqr(residual_n), x)[0])])
+            [_cost_hessian(residual_n, x)])
         outputs = [self._hessian(residual_n, jac_n, x), ca.mtimes(jac_n.T, residual_n),
                    norm_value, ca.jacobian(norm_value, x), 0.5 * ca.sumsqr(residual_n)]
         if self.hessian == 'exact':
-            outputs.append(ca.densify(ca.hessian(0.5 * ca.sumsqr(residual_n), x)[0]))
+            outputs.append(_cost_hessian(residual_n, x))
         terminal = ca.Function('terminal', [x, ref, sqrt_wn, disturbance], outputs)
         return stage, terminal
 
@@ -155,7 +160,7 @@ class Linearization:
         dynamics' second-order terms; ``exact`` adds the Lagrangian's as a second output.
         """
         if self.hessian == 'exact_cost':
-            return ca.densify(ca.hessian(0.5 * ca.sumsqr(residual), variables)[0])
+            return _cost_hessian(residual, variables)
         if self.hessian == 'exact' or self.large_error_exact_cost:
             # dense blocks, the layout of the Lagrangian's and the exact cost's (swapped in)
             return ca.densify(ca.mtimes(jac.T, jac))

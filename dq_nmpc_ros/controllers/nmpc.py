@@ -108,7 +108,6 @@ class NmpcController:
         self.vehicle = vehicle
         self.ocp = make_ocp(config, vehicle)
         self.solver = SqpSolver(self.ocp, compile_code=compile_code)
-        self._exact_cost_large_errors = self.solver.cost_hessian_call is not None
         self.N = config.horizon_steps
         self.stage_times_s = np.arange(self.N + 1) * config.step_s
         x_ne = ca.SX.sym('x_ne', NE_STATE_SIZE)
@@ -198,7 +197,7 @@ class NmpcController:
             stats = solver.solve(x0, refs.T, max_iterations=config.sqp_max_iter,
                                  tolerance=config.sqp_tol, line_search=True)
         else:
-            exact_cost = self._exact_cost_large_errors and self._large_error(
+            exact_cost = solver.cost_hessian_call is not None and self._large_error(
                 x_ne, refs[0], config.exact_cost_position_m, config.exact_cost_angle_rad)
             stats = solver.solve(x0, refs.T, exact_cost=exact_cost, max_iterations=(
                 config.recovery_sqp_iterations if recovery else 1))
