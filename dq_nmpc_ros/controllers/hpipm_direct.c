@@ -7,7 +7,9 @@
  * blocks, runs HPIPM and writes the step and the multipliers back in CasADi's
  * convention (H dw + g + A' lam_a + lam_x = 0).
  *
- * Maps are arrays of destination offsets into `data` (-1: not copied).
+ * Maps are arrays of destination offsets into `data` (-1: not copied); hd_create turns each
+ * into (source, destination) pairs of the entries it copies, so a solve's copies branch on
+ * nothing.
  */
 #include <math.h>
 #include <stdlib.h>
@@ -22,6 +24,9 @@
  * and a product sums in registers (hd_newton_check). */
 #define LD 16
 
+/* The copies from the CasADi arrays into data, in hd_create's map order. */
+enum { COPY_H, COPY_A, COPY_B, COPY_LG, COPY_UG, COPY_LB, COPY_UB, COPIES };
+
 typedef struct {
     int N, nw, na, nnz_h, nnz_a;
     int *nx, *nu, *nbx, *nbu, *ng, *ns;
@@ -29,8 +34,9 @@ typedef struct {
     double **A, **B, **b, **Q, **S, **R, **lbx, **ubx, **lbu, **ubu, **C, **D, **lg, **ug;
     int **idxbx, **idxbu;
     double *data;
-    /* maps from the CasADi arrays into data */
-    const int *map_h, *map_a, *map_b, *map_lg, *map_ug, *map_lb, *map_ub;
+    /* the maps as copies from the CasADi arrays into data: COPY_H ... COPY_UB pairs */
+    int n_copy[COPIES];
+    const int *copy_src[COPIES], *copy_dst[COPIES];
     /* where stage quantities live in the CasADi vectors */
     const int *x_offset, *u_offset, *gap_row, *general_row, *box_x, *box_u;
     double inf;
@@ -78,8 +84,10 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     s->N = N; s->nw = dims[1]; s->na = dims[2]; s->nnz_h = dims[3]; s->nnz_a = dims[4];
     s->inf = inf;
     s->x0_curvature = x0_curvature;
-    s->map_h = map_h; s->map_a = map_a; s->map_b = map_b; s->map_lg = map_lg;
-    s->map_ug = map_ug; s->map_lb = map_lb; s->map_ub = map_ub;
+    const int *maps[COPIES] = {map_h, map_a, map_b, map_lg, map_ug, map_lb, map_ub};
+    const int lengths[COPIES] = {dims[3], dims[4], dims[2], dims[2], dims[2], dims[1], dims[1]};
+    size_t copy_ints = 0;
+    for (i = 0; i < COPIES; ++i) copy_ints += 2 * (size_t)lengths[i];
     s->x_offset = x_offset; s->u_offset = u_offset; s->gap_row = gap_row;
     s->general_row = general_row; s->box_x = box_x; s->box_u = box_u;
     for (k = 0; k <= N; ++k) { total_nbx += nbx[k]; total_nbu += nbu[k]; }
@@ -88,7 +96,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     size_t pointers = 16 * (size_t)(N + 1) * sizeof(void *);
     hpipm_size_t dim_size = d_ocp_qp_dim_memsize(N);
     size_t head = ints + pointers + data_size * sizeof(double) + (size_t)dims[1] * sizeof(double)
-                  + (size_t)nx[0] * sizeof(double) + dim_size + 64 * 41;
+                  + (size_t)nx[0] * sizeof(double) + dim_size + copy_ints * sizeof(int) + 64 * 42;
     char *block = calloc(1, head);
     if (!block) { free(s); return NULL; }
     char *cursor = block;
@@ -108,6 +116,16 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     s->scratch = take(&cursor, (size_t)dims[1] * sizeof(double));
     s->x0_added = take(&cursor, (size_t)nx[0] * sizeof(double));
     void *dim_memory = take(&cursor, dim_size);
+    int *copy = take(&cursor, copy_ints * sizeof(int));
+    for (i = 0; i < COPIES; ++i) {
+        int e, n = 0;
+        for (e = 0; e < lengths[i]; ++e) n += maps[i][e] >= 0;
+        int *src = copy, *dst = copy + n;
+        for (e = 0, n = 0; e < lengths[i]; ++e)
+            if (maps[i][e] >= 0) { src[n] = e; dst[n] = maps[i][e]; ++n; }
+        s->copy_src[i] = src; s->copy_dst[i] = dst; s->n_copy[i] = n;
+        copy += 2 * n;
+    }
     for (k = 0; k <= N; ++k) {
         const int *o = stage_offsets + 14 * k;
         for (i = 0; i < 14; ++i) (*slots[i])[k] = s->data + o[i];
@@ -241,8 +259,10 @@ static int all_finite(const double *v, int n) {
 static void scatter_matrices(hd_solver *s, const double *h, const double *a) {
     int e;
     double *data = s->data;
-    for (e = 0; e < s->nnz_h; ++e) if (s->map_h[e] >= 0) data[s->map_h[e]] = h[e];
-    for (e = 0; e < s->nnz_a; ++e) if (s->map_a[e] >= 0) data[s->map_a[e]] = a[e];
+    const int *src = s->copy_src[COPY_H], *dst = s->copy_dst[COPY_H];
+    for (e = 0; e < s->n_copy[COPY_H]; ++e) data[dst[e]] = h[src[e]];
+    src = s->copy_src[COPY_A]; dst = s->copy_dst[COPY_A];
+    for (e = 0; e < s->n_copy[COPY_A]; ++e) data[dst[e]] = a[src[e]];
 }
 
 typedef double v4d __attribute__((vector_size(32), aligned(8)));
@@ -384,14 +404,14 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
                          ? s->x0_curvature * (1.0 + fabs(*q)) : 0.0;
         *q += s->x0_added[i];
     }
-    for (i = 0; i < s->na; ++i) {
-        if (s->map_b[i] >= 0) data[s->map_b[i]] = -lba[i];
-        if (s->map_lg[i] >= 0) data[s->map_lg[i]] = clip(lba[i], s->inf);
-        if (s->map_ug[i] >= 0) data[s->map_ug[i]] = clip(uba[i], s->inf);
-    }
-    for (i = 0; i < s->nw; ++i) {
-        if (s->map_lb[i] >= 0) data[s->map_lb[i]] = clip(lbx[i], s->inf);
-        if (s->map_ub[i] >= 0) data[s->map_ub[i]] = clip(ubx[i], s->inf);
+    {
+        const int *const *src = s->copy_src, *const *dst = s->copy_dst;
+        const int *n = s->n_copy;
+        for (i = 0; i < n[COPY_B]; ++i) data[dst[COPY_B][i]] = -lba[src[COPY_B][i]];
+        for (i = 0; i < n[COPY_LG]; ++i) data[dst[COPY_LG][i]] = clip(lba[src[COPY_LG][i]], s->inf);
+        for (i = 0; i < n[COPY_UG]; ++i) data[dst[COPY_UG][i]] = clip(uba[src[COPY_UG][i]], s->inf);
+        for (i = 0; i < n[COPY_LB]; ++i) data[dst[COPY_LB][i]] = clip(lbx[src[COPY_LB][i]], s->inf);
+        for (i = 0; i < n[COPY_UB]; ++i) data[dst[COPY_UB][i]] = clip(ubx[src[COPY_UB][i]], s->inf);
     }
     /* per-stage setters: the wheel's d_ocp_qp_set_all does not match its header */
     for (k = 0; k <= N; ++k) {

@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from dq_nmpc_ros.controllers import hpipm_build
-from dq_nmpc_ros.controllers.codegen import compile_c_library, cpu_signature
+from dq_nmpc_ros.controllers.codegen import CFLAGS, compile_c_library, cpu_signature
 
 LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name('hpipm_direct.c')
@@ -71,7 +71,7 @@ def _build(build):
         return None
     text = SOURCE.read_text()
     # -march=native: the curvature check's loops vectorize; the CPU is in the cache key.
-    flags = ['-O3', '-march=native', *build.compile_flags(),
+    flags = [*CFLAGS, *build.compile_flags(),
              *(['-DHD_HPIPM_NSBX'] if build.name != 'generic' else [])]
     key = hashlib.sha256('\n'.join([text, ca.__version__, cpu_signature(), *flags]).encode()
                          ).hexdigest()[:20]
