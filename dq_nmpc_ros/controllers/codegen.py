@@ -22,8 +22,11 @@ import casadi as ca
 LOG = logging.getLogger(__name__)
 #: -fno-semantic-interposition: in a shared library gcc otherwise calls the generated code's
 #: own helpers (casadi_fmax, casadi_copy, the stage functions) through their exported symbols
-#: and never inlines them; the linearization takes ~20 % less (DQ-NMPC, N = 20: 72 -> 57 µs).
-CFLAGS = ('-O3', '-march=native', '-fno-semantic-interposition')
+#: and never inlines them (DQ-NMPC's linearization at N = 20: 70 -> 55 µs). -ffp-contract=off:
+#: no fused multiply-adds, so the compiled functions round as CasADi's virtual machine does
+#: (equal to the last bit in test_controllers' comparison; with them, inlined, 2.6e-9 apart
+#: after the start-up's ten SQP iterations), for ~5 µs (60 µs).
+CFLAGS = ('-O3', '-march=native', '-fno-semantic-interposition', '-ffp-contract=off')
 #: Inline twins of libm's fmax/fmin, the same values as x86-64 glibc's (maxsd/minsd, the
 #: non-NaN argument if one is NaN). gcc calls libm for them (their NaN rules stop it from
 #: inlining), and a linearization's KKT residuals take ~3000: ~7 µs at N = 20 (DQ-NMPC).
