@@ -70,7 +70,8 @@ def _build(build):
                     build.include_dirs[0])
         return None
     text = SOURCE.read_text()
-    # -march=native: the curvature check's loops vectorize; the CPU is in the cache key.
+    # codegen.CFLAGS (-march=native: the curvature check's loops vectorize; the CPU is in the
+    # cache key).
     flags = [*CFLAGS, *build.compile_flags(),
              *(['-DHD_HPIPM_NSBX'] if build.name != 'generic' else [])]
     key = hashlib.sha256('\n'.join([text, ca.__version__, cpu_signature(), *flags]).encode()

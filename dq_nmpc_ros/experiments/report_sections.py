@@ -246,18 +246,32 @@ def _sqp_section(lines, r, command, figures, out):
             f'median {base["median"]:.1f} ({base["converged"]}/{base["trials"]}): '
             + ('**agrees with the paper** (fewer for DQ-NMPC).' if fewer else
                '**disagrees with the paper** (DQ-NMPC did not need fewer).'))
-    targets = all(r[c][q]['converged'] == r[c][q]['trials'] and r[c][q]['median'] <= 20
-                  for c in common.CONTROLLERS for q in solvers)
+    missed = _sqp_targets_missed(r, solvers)
     lines += ['', 'Issue 13\'s targets (every pose converged within 50 iterations, median <= 20, '
               'median solve <= 20 ms with HPIPM): '
-              + ('met.' if targets and all(r[c]['hpipm']['solve_ms']['median'] <= 20.0
-                                           for c in common.CONTROLLERS if 'hpipm' in r[c])
-                 else '**not met** (see the table).'),
+              + ('met.' if not missed else '**not met**: ' + '; '.join(missed) + '.'),
               '', 'A failed QP or line search stops the solve with that status and keeps the '
               'last accepted iterate; it is counted at the cap above.', '']
     if 'reference' in r['dq']:
         _sqp_reference_lines(lines, r, solvers[0])
     _figure(lines, figures, out, 'sqp_iterations.png', 'SQP iterations')
+
+
+def _sqp_targets_missed(r, solvers):
+    """The sqp-iterations targets of issue 13 that the results miss, as phrases."""
+    missed = []
+    for c in common.CONTROLLERS:
+        for q in solvers:
+            row, label = r[c][q], f'{common.LABELS[c]} with {q}'
+            if row['converged'] != row['trials']:
+                missed.append(f'{label} converged from {row["converged"]}/{row["trials"]}')
+            if row['median'] is None or row['median'] > 20:
+                missed.append(f'{label} median {_f(row["median"], 1)} iterations > 20')
+        hpipm = r[c].get('hpipm')
+        if hpipm and hpipm['solve_ms']['median'] > 20.0:
+            missed.append(f'{common.LABELS[c]}\'s median solve with HPIPM '
+                          f'{hpipm["solve_ms"]["median"]:.1f} ms > 20 ms')
+    return missed
 
 
 def _sqp_reference_lines(lines, r, qp_solver):
