@@ -22,6 +22,7 @@ from dq_nmpc_ros.common.config_io import flatten, read_yaml, ros_parameters_bloc
 from dq_nmpc_ros.controllers.baseline_ocp import BaselineOcp, attitude_error
 from dq_nmpc_ros.controllers.config import BaselineWeights, ControllerConfig, DqWeights
 from dq_nmpc_ros.controllers.dq_ocp import DqOcp
+from dq_nmpc_ros.controllers import nmpc as nmpc_module
 from dq_nmpc_ros.controllers.nmpc import NmpcController
 from dq_nmpc_ros.controllers.ocp import (
     ReferenceWindow, hover_reference, make_ocp, pack_reference, references_from_samples,
@@ -280,6 +281,20 @@ def test_command_comes_from_the_prediction(controller):
 
 
 # --- failure policy ------------------------------------------------------------------------------
+@pytest.mark.parametrize('seed', range(4))
+def test_warm_start_shift_interpolates_each_column_and_holds_the_last_row(seed):
+    # _advance against numpy's interp on the grid 0..K-1, for shifts below one stage (its
+    # fast path) and beyond it, up to past the end.
+    rng = np.random.default_rng(seed)
+    rows = rng.normal(size=(21, 18))
+    grid = np.arange(len(rows))
+    for steps in (0.0, *rng.uniform(0.0, 1.0, 3), 1.0, *rng.uniform(1.0, 30.0, 3)):
+        advanced = nmpc_module._advance(rows, steps)
+        points = np.minimum(grid + steps, grid[-1])
+        expected = np.column_stack([np.interp(points, grid, column) for column in rows.T])
+        np.testing.assert_allclose(advanced, expected, rtol=0, atol=1e-12, err_msg=str(steps))
+
+
 def test_qp_failure_keeps_the_shifted_solution_then_commands_safe_hover(controller):
     _, t = _warm_up(controller)
     xs, us = (a.copy() for a in controller.solver.trajectory)

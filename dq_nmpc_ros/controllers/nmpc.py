@@ -43,6 +43,7 @@ rate loop), so the vehicle turns at the rates the OCP planned.
 """
 
 import dataclasses
+import math
 import time
 
 import casadi as ca
@@ -88,16 +89,21 @@ class ControlCommand:
 
 
 def _advance(rows, steps):
-    """Rows (K, n) sampled on a uniform grid, resampled ``steps`` (a float) grid steps later.
+    """Rows (K, n) sampled on a uniform grid, resampled ``steps`` (a float >= 0) grid steps later.
 
     Linear interpolation; past the last row it is held.
     """
-    count = len(rows)
-    query = np.minimum(np.arange(count) + steps, count - 1)
-    lower = query.astype(int)  # query >= 0: truncation is the floor
-    upper = np.minimum(lower + 1, count - 1)
-    fraction = (query - lower)[:, None]
-    return rows[lower] + fraction * (rows[upper] - rows[lower])
+    last = len(rows) - 1
+    index = np.arange(last + 1)
+    query = np.minimum(index + steps, last)
+    if steps < 1.0:  # the usual case, less than a stage: each row moves towards the next
+        lower, upper = rows, np.concatenate([rows[1:], rows[last:]])
+        fraction = query - index
+    else:
+        floor = query.astype(int)  # query >= 0: truncation is the floor
+        lower, upper = rows[floor], rows[np.minimum(floor + 1, last)]
+        fraction = query - floor
+    return lower + fraction[:, None] * (upper - lower)
 
 
 class NmpcController:
@@ -185,20 +191,25 @@ class NmpcController:
         solver = self.solver
         config = self.config
         recovery = solver.w is None  # start-up or a large error: SQP iterations, not RTI
+        errors = None  # x_ne's distance (m) and angle (rad) from refs[0]'s pose, once
         if recovery:
             solver.initialize(x0, states=self.interpolated_guess(x_ne, refs))
         else:
             self._shift(time_s)
-            x0 = self.ocp.align_sign(x0, solver.trajectory[0][0])
-            recovery = self._large_error(x_ne, refs[0], config.start_sqp_position_m,
-                                         config.start_sqp_angle_rad)
+            x0 = self.ocp.align_sign(x0, solver.w[:self.ocp.nx])
+            errors = self._pose_errors(x_ne, refs[0])
+            recovery = (errors[0] > config.start_sqp_position_m
+                        or errors[1] > config.start_sqp_angle_rad)
         self.last_time_s = time_s
         if config.sqp_mode == 'sqp':
             stats = solver.solve(x0, refs.T, max_iterations=config.sqp_max_iter,
                                  tolerance=config.sqp_tol, line_search=True)
         else:
-            exact_cost = solver.cost_hessian_call is not None and self._large_error(
-                x_ne, refs[0], config.exact_cost_position_m, config.exact_cost_angle_rad)
+            exact_cost = False
+            if solver.cost_hessian_call is not None:
+                errors = errors or self._pose_errors(x_ne, refs[0])
+                exact_cost = (errors[0] > config.exact_cost_position_m
+                              or errors[1] > config.exact_cost_angle_rad)
             stats = solver.solve(x0, refs.T, exact_cost=exact_cost, max_iterations=(
                 config.recovery_sqp_iterations if recovery else 1))
         if stats.status not in USABLE_STATUSES:
@@ -252,7 +263,8 @@ class NmpcController:
         x = finite_vector_or_none(x_ne, NE_STATE_SIZE)
         if x is None:
             return None
-        norm = np.linalg.norm(x[6:10])
+        quaternion = x[6:10]
+        norm = math.sqrt(quaternion @ quaternion)  # np.linalg.norm's value, without its checks
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
             return None
         x = x.copy()
@@ -264,10 +276,12 @@ class NmpcController:
             refs = np.asarray(refs, dtype=float)
         except (TypeError, ValueError):
             return None
-        if refs.shape != (self.N + 1, REFERENCE_SIZE) or not np.all(np.isfinite(refs)):
+        if refs.shape != (self.N + 1, REFERENCE_SIZE) or not np.isfinite(refs).all():
             return None
-        norms = np.linalg.norm(refs[:, 6:10], axis=1)
-        if np.any(np.abs(norms - 1.0) > QUATERNION_NORM_TOLERANCE):
+        quaternions = refs[:, 6:10]
+        # np.linalg.norm(axis=1)'s value, without its checks
+        norms = np.sqrt(np.add.reduce(quaternions * quaternions, axis=1))
+        if np.abs(norms - 1.0).max() > QUATERNION_NORM_TOLERANCE:
             return None
         refs = refs.copy()
         refs[:, 6:10] /= norms[:, None]
@@ -294,11 +308,10 @@ class NmpcController:
         self.solver.w = advanced.reshape(-1)[:lin.nw].copy()
 
     @staticmethod
-    def _large_error(x_ne, ref, position_m, angle_rad):
-        """Whether ``x_ne`` is more than ``position_m`` or ``angle_rad`` from ``ref``'s pose."""
-        if np.linalg.norm(x_ne[0:3] - ref[0:3]) > position_m:
-            return True
-        return angle_between(ref[6:10], x_ne[6:10]) > angle_rad
+    def _pose_errors(x_ne, ref):
+        """(distance m, angle rad) of ``x_ne``'s pose (13,) from ``ref``'s (17,)."""
+        offset = x_ne[0:3] - ref[0:3]
+        return math.sqrt(offset @ offset), angle_between(ref[6:10], x_ne[6:10])
 
     # --- commands -------------------------------------------------------------------------
     def predicted_states(self):
@@ -316,10 +329,10 @@ class NmpcController:
                 'disturbance_drag_n_s_m': drag, 'rate_bias_rad_s': self._rate_bias.copy()}
 
     def _command(self, stats, safe=False, predict=True):
-        xs, us = self.solver.trajectory
-        u0 = np.clip(us[0], self.lbu, self.ubu)
-        rates = np.clip(xs[1][self.ocp.body_rates_slice] - self._rate_bias, -self.rate_limit,
-                        self.rate_limit)
+        w, nx, nz = self.solver.w, self.ocp.nx, self.solver.lin.nz
+        u0 = np.clip(w[nx:nz], self.lbu, self.ubu)  # u_0
+        rates = np.clip(w[nz:nz + nx][self.ocp.body_rates_slice] - self._rate_bias,  # x_1's
+                        -self.rate_limit, self.rate_limit)
         command = ControlCommand(
             status=stats.status, thrust_n=float(u0[0]), torque_n_m=u0[1:4].copy(),
             body_rates_rad_s=rates.copy(),
