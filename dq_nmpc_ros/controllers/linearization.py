@@ -211,7 +211,10 @@ class Linearization:
             list(OUTPUTS) + [LAGRANGIAN_HESSIAN] * len(extra_outputs))
 
     def _stack_constraint_rows(self, jac_x, jac_u, jac_h, jac_h_n):
-        """A from the stage Jacobians, block by block (MX or DM; rows: module docstring)."""
+        """A from the stage Jacobians, block by block (rows: module docstring).
+
+        Any CasADi matrix type; :meth:`_constraint_matrix` runs it once on numbered DM nonzeros.
+        """
         N, nx, nu, nz, nh = self.N, self.nx, self.nu, self.nz, self.nh
         zeros = type(jac_x)
         minus_eye = -zeros.eye(nx)
@@ -231,9 +234,9 @@ class Linearization:
     def _constraint_matrix(self, jac_x, jac_u, jac_h, jac_h_n):
         """A (MX) as one gather of the stage Jacobians' nonzeros and the constant -1.
 
-        :meth:`_stack_constraint_rows` generated as it is (slices and concatenations) took
-        ~30 of the ~100 µs of DQ-NMPC's linearization at N = 20; run once on numbered
-        nonzeros (DM), it gives A's sparsity and where each nonzero comes from.
+        :meth:`_stack_constraint_rows` generated as it is (slices and concatenations) cost
+        ~7 µs more of DQ-NMPC's ~100 µs linearization at N = 20 (measured); run once on
+        numbered nonzeros (DM), it gives A's sparsity and where each nonzero comes from.
         """
         parts = [jac_x, jac_u, jac_h, jac_h_n]
         numbered, count = [], 0
