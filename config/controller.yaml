@@ -36,6 +36,7 @@ controller:
       hpipm_mode: speed_abs
       hpipm_interface: direct       # direct (persistent C binding) or casadi (conic)
       hpipm_build: auto             # auto (Haswell BLASFEO if the CPU has AVX2+FMA), generic
+      hpipm_riccati_first: true     # the equality-constrained minimizer first, HPIPM if it is not the solution
       hpipm_mu0: 100.0              # HPIPM's initial barrier parameter
       hpipm_tol_comp: 1.0e-05       # HPIPM's complementarity tolerance (speed_abs exit test)
       hpipm_newton_mu0: 10.0        # sqp_hessian exact: HPIPM's mu0 for the Newton QPs

@@ -56,7 +56,13 @@ def test_solve_time_keys_and_order(tmp_path):
     # The parts of a step cannot take longer than the step.
     assert out['linearization_ms']['p50'] + out['qp_ms']['p50'] <= s['max']
     assert isinstance(out['cpu'], str) and out['cpu']
-    iterations = out['hpipm_iterations']
+    # The Lissajous' QPs have no active bound: the Riccati recursion solves them, HPIPM not.
+    assert out['riccati_first'] and out['riccati_first_qps'] == out['rti_steps'] == 40
+    assert out['hpipm_iterations'] == {'p50': None, 'max': 0}  # NaN: no QP went to HPIPM
+    hpipm = _run(tmp_path, ['solve-time', '--controller', 'baseline', '--steps', '40',
+                            '--warmup', '20', '--no-riccati-first'])
+    assert not hpipm['riccati_first'] and hpipm['riccati_first_qps'] == 0
+    iterations = hpipm['hpipm_iterations']
     assert 1 <= iterations['p50'] <= iterations['max'] <= 50
     assert out['blasfeo_build'] in ('x64-haswell', 'generic') and out['blasfeo_reason']
     generic = _run(tmp_path, ['solve-time', '--controller', 'baseline', '--steps', '20',

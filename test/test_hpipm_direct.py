@@ -64,7 +64,9 @@ def library():
     ('dq', 'soft', 'lissajous'), ('dq', 'soft', 'aggressive'), ('baseline', 'soft', 'aggressive'),
     ('dq', 'inequality', 'lissajous')])
 def test_direct_binding_solves_the_same_qp_as_casadi(library, name, unit_norm, trajectory):
-    config = ControllerConfig(controller_type=name, unit_norm=unit_norm, hpipm_mode='robust')
+    # HPIPM's own path (test_riccati_first.py: the equality-constrained minimizer first).
+    config = ControllerConfig(controller_type=name, unit_norm=unit_norm, hpipm_mode='robust',
+                              hpipm_riccati_first=False)
     checked = active = 0
     steps = 700 if trajectory == 'aggressive' else 300
     for controller in _flown_qps(config, trajectory, steps):
@@ -96,7 +98,8 @@ def test_default_controller_uses_the_direct_binding(library):
 
 def test_hpipm_return_code_reaches_the_caller(library):
     """HPIPM's own status, not only the binding's checks: one iteration is not enough."""
-    controller = next(_flown_qps(ControllerConfig(qp_max_iter=1), 'lissajous', 20))
+    config = ControllerConfig(qp_max_iter=1, hpipm_riccati_first=False)
+    controller = next(_flown_qps(config, 'lissajous', 20))
     assert isinstance(controller.solver.qp, DirectHpipmQp)
     solution = controller.solver.qp.solve(controller.solver.lin_call.outputs)
     assert not solution.success and solution.message == 'MAX_ITER'

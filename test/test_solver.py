@@ -241,7 +241,8 @@ def test_rti_step_reports_statistics(solver):
     before = solver.w.copy()
     stats = solver.solve(x0, REFS)
     assert isinstance(stats, SolveStats)
-    assert stats.status == 'ok' and stats.sqp_iterations == 1 and stats.qp_iterations >= 1
+    assert stats.status == 'ok' and stats.sqp_iterations == 1
+    assert stats.qp_iterations >= 1 or stats.riccati_qps == 1
     assert set(stats.kkt) == KKT_KEYS and all(math.isfinite(v) for v in stats.kkt.values())
     assert math.isfinite(stats.cost) and stats.cost > 0.0
     assert stats.linearization_ms > 0.0 and stats.qp_ms > 0.0

@@ -11,7 +11,8 @@ HPIPM_INTERFACES = ('direct', 'casadi')
 HPIPM_BUILDS = ('auto', 'x64-haswell', 'generic')
 #: ControllerConfig fields that shape the built (and compiled) problem: fixed at run time.
 REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
-                  'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build', 'hpipm_mu0',
+                  'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build',
+                  'hpipm_riccati_first', 'hpipm_mu0',
                   'hpipm_tol_comp', 'hpipm_newton_mu0', 'body_rate_slack_l1', 'body_rate_slack_l2',
                   'qp_max_iter', 'sqp_qp_max_iter',
                   'qp_inf', 'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile',
@@ -120,6 +121,11 @@ class ControllerConfig(ConfigBase):
     #: AVX2 and FMA and scripts/setup_venv.sh fetched it, else the CasADi wheel's generic
     #: one, with a log line saying why), 'x64-haswell' (same fallback) or 'generic'.
     hpipm_build: str = 'auto'
+    #: Direct binding: try each QP's equality-constrained minimizer first (one Riccati
+    #: recursion, x_0 pinned) and call HPIPM only when it is not the QP's solution (a reduced
+    #: Hessian not positive definite, or an inequality it does not meet). When it is, it is
+    #: the exact solution, with zero inequality multipliers, at about a third of HPIPM's cost.
+    hpipm_riccati_first: bool = True
     #: HPIPM's initial barrier parameter and complementarity tolerance (its exit test in
     #: 'speed_abs'), for the modes other than the 'robust' retry and the full SQP's precise
     #: twin. Measured on the RTI QPs of the solve-time Lissajous (8 s, 100 Hz): HPIPM's

@@ -20,19 +20,14 @@
 #include <hpipm_d_ocp_qp_ipm.h>
 #include <hpipm_d_ocp_qp_sol.h>
 
-/* The Newton check's blocks: LD rows (zero-padded), so that a column is four 4-double vectors
- * and a product sums in registers (hd_newton_check). */
-#define LD 16
+#include "ocp_riccati.c"
 
 /* The copies from the CasADi arrays into data, in hd_create's map order. */
 enum { COPY_H, COPY_A, COPY_B, COPY_LG, COPY_UG, COPY_LB, COPY_UB, COPIES };
 
 typedef struct {
-    int N, nw, na, nnz_h, nnz_a;
-    int *nx, *nu, *nbx, *nbu, *ng, *ns;
-    /* per-stage pointers into data */
-    double **A, **B, **b, **Q, **S, **R, **lbx, **ubx, **lbu, **ubu, **C, **D, **lg, **ug;
-    int **idxbx, **idxbu;
+    ocp_blocks o;  /* the dimensions and per-stage pointers into data */
+    int nw, na, nnz_h, nnz_a;
     double *data;
     /* the maps as copies from the CasADi arrays into data: COPY_H ... COPY_UB pairs */
     int n_copy[COPIES];
@@ -48,7 +43,9 @@ typedef struct {
     struct d_ocp_qp_ipm_arg arg;
     struct d_ocp_qp_ipm_ws ws;
     double *scratch;
-    double *riccati;  /* hd_newton_check's work space */
+    double *riccati;  /* ocp_riccati_backward's work space */
+    double *factors;  /* and the factors it stores (riccati_first) */
+    int riccati_first;
     double x0_curvature, *x0_added;  /* see hd_create */
 } hd_solver;
 
@@ -66,7 +63,9 @@ static void *take(char **cursor, size_t bytes) {
  * diagonal of Q_0 for the x_0 entries whose box is pinned (lbx == ubx), and takes it out of
  * their multipliers afterwards, so the step and the multipliers are the QP's own. On Newton
  * QPs, whose x_0 block is often indefinite, HPIPM then fails less often and needs fewer
- * iterations (measured: qp.FULL_SQP_X0_CURVATURE). Returns NULL when memory is short. */
+ * iterations (measured: qp.FULL_SQP_X0_CURVATURE). riccati_first: each solve first tries the
+ * equality-constrained minimizer (riccati_first_solve) and calls HPIPM only when it is not the
+ * QP's solution. Returns NULL when memory is short. */
 hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *nbx,
                      const int *nbu, const int *ng, const int *stage_offsets,
                      const int *idxbx, const int *idxbu,
@@ -76,14 +75,15 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                      const int *general_row, const int *box_x, const int *box_u,
                      int mode, int n_options, const char *const *option_names,
                      const double *option_values, double inf, double soft_l1,
-                     double soft_l2, double x0_curvature) {
+                     double soft_l2, double x0_curvature, int riccati_first) {
     int N = dims[0], k, i, total_nbx = 0, total_nbu = 0;
     size_t data_size = (size_t)dims[5];
     hd_solver *s = calloc(1, sizeof(hd_solver));
     if (!s) return NULL;
-    s->N = N; s->nw = dims[1]; s->na = dims[2]; s->nnz_h = dims[3]; s->nnz_a = dims[4];
+    s->o.N = N; s->nw = dims[1]; s->na = dims[2]; s->nnz_h = dims[3]; s->nnz_a = dims[4];
     s->inf = inf;
     s->x0_curvature = x0_curvature;
+    s->riccati_first = riccati_first;
     const int *maps[COPIES] = {map_h, map_a, map_b, map_lg, map_ug, map_lb, map_ub};
     const int lengths[COPIES] = {dims[3], dims[4], dims[2], dims[2], dims[2], dims[1], dims[1]};
     size_t copy_ints = 0;
@@ -101,17 +101,17 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     if (!block) { free(s); return NULL; }
     char *cursor = block;
     int *stage_ints = take(&cursor, ints);
-    s->nx = stage_ints; s->nu = s->nx + N + 1; s->nbx = s->nu + N + 1; s->nbu = s->nbx + N + 1;
-    s->ng = s->nbu + N + 1; s->ns = s->ng + N + 1;
-    int *index = s->ns + N + 1;
-    memcpy(s->nx, nx, (N + 1) * sizeof(int)); memcpy(s->nu, nu, (N + 1) * sizeof(int));
-    memcpy(s->nbx, nbx, (N + 1) * sizeof(int)); memcpy(s->nbu, nbu, (N + 1) * sizeof(int));
-    memcpy(s->ng, ng, (N + 1) * sizeof(int));
-    double ***slots[] = {&s->A, &s->B, &s->b, &s->Q, &s->S, &s->R, &s->lbx, &s->ubx, &s->lbu,
-                         &s->ubu, &s->C, &s->D, &s->lg, &s->ug};
+    s->o.nx = stage_ints; s->o.nu = s->o.nx + N + 1; s->o.nbx = s->o.nu + N + 1; s->o.nbu = s->o.nbx + N + 1;
+    s->o.ng = s->o.nbu + N + 1; s->o.ns = s->o.ng + N + 1;
+    int *index = s->o.ns + N + 1;
+    memcpy(s->o.nx, nx, (N + 1) * sizeof(int)); memcpy(s->o.nu, nu, (N + 1) * sizeof(int));
+    memcpy(s->o.nbx, nbx, (N + 1) * sizeof(int)); memcpy(s->o.nbu, nbu, (N + 1) * sizeof(int));
+    memcpy(s->o.ng, ng, (N + 1) * sizeof(int));
+    double ***slots[] = {&s->o.A, &s->o.B, &s->o.b, &s->o.Q, &s->o.S, &s->o.R, &s->o.lbx, &s->o.ubx, &s->o.lbu,
+                         &s->o.ubu, &s->o.C, &s->o.D, &s->o.lg, &s->o.ug};
     for (i = 0; i < 14; ++i) *slots[i] = take(&cursor, (N + 1) * sizeof(double *));
-    s->idxbx = take(&cursor, (N + 1) * sizeof(int *));
-    s->idxbu = take(&cursor, (N + 1) * sizeof(int *));
+    s->o.idxbx = take(&cursor, (N + 1) * sizeof(int *));
+    s->o.idxbu = take(&cursor, (N + 1) * sizeof(int *));
     s->data = take(&cursor, data_size * sizeof(double));
     s->scratch = take(&cursor, (size_t)dims[1] * sizeof(double));
     s->x0_added = take(&cursor, (size_t)nx[0] * sizeof(double));
@@ -129,9 +129,9 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     for (k = 0; k <= N; ++k) {
         const int *o = stage_offsets + 14 * k;
         for (i = 0; i < 14; ++i) (*slots[i])[k] = s->data + o[i];
-        s->idxbx[k] = index; memcpy(index, idxbx, nbx[k] * sizeof(int));
+        s->o.idxbx[k] = index; memcpy(index, idxbx, nbx[k] * sizeof(int));
         index += nbx[k]; idxbx += nbx[k];
-        s->idxbu[k] = index; memcpy(index, idxbu, nbu[k] * sizeof(int));
+        s->o.idxbu[k] = index; memcpy(index, idxbu, nbu[k] * sizeof(int));
         index += nbu[k]; idxbu += nbu[k];
     }
 
@@ -159,10 +159,10 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     cursor = s->memory;
     d_ocp_qp_create(&s->dim, &s->qp, take(&cursor, qp_size));
     for (k = 0; k <= N; ++k) {
-        if (nbx[k]) d_ocp_qp_set_idxbx(k, s->idxbx[k], &s->qp);
-        if (nbu[k]) d_ocp_qp_set_idxbu(k, s->idxbu[k], &s->qp);
+        if (nbx[k]) d_ocp_qp_set_idxbx(k, s->o.idxbx[k], &s->qp);
+        if (nbu[k]) d_ocp_qp_set_idxbu(k, s->o.idxbu[k], &s->qp);
     }
-    if (nbx[0]) d_ocp_qp_set_idxbxe(0, s->idxbx[0], &s->qp);  /* idxbx[0] = 0..nx-1 */
+    if (nbx[0]) d_ocp_qp_set_idxbxe(0, s->o.idxbx[0], &s->qp);  /* idxbx[0] = 0..nx-1 */
     if (soft) {
         int max_nbx = 0;
         for (k = 1; k <= N; ++k) max_nbx = nbx[k] > max_nbx ? nbx[k] : max_nbx;
@@ -207,9 +207,11 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     void *ws_memory = calloc(1, ws_size + 64);
     if (!ws_memory) { free(s->memory); free(block); free(s); return NULL; }
     d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, ws_memory);
-    s->riccati = aligned_alloc(64, 12 * LD * LD * sizeof(double));  /* 12 LD x LD blocks */
-    if (!s->riccati) {
-        free(ws_memory); free(s->memory); free(block); free(s);
+    s->riccati = aligned_alloc(64, OCP_RICCATI_BLOCKS * LD * LD * sizeof(double));
+    s->factors = malloc((size_t)N * OCP_STAGE_FACTORS * sizeof(double) + sizeof(double));
+    if (!s->riccati || !s->factors) {
+        free(s->riccati); free(s->factors); free(ws_memory); free(s->memory); free(block);
+        free(s);
         return NULL;
     }
     s->block = block;
@@ -220,6 +222,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
 void hd_free(hd_solver *s) {
     if (!s) return;
     free(s->riccati);
+    free(s->factors);
     free(s->ws_memory);
     free(s->memory);
     free(s->block);
@@ -265,33 +268,6 @@ static void scatter_matrices(hd_solver *s, const double *h, const double *a) {
     for (e = 0; e < s->n_copy[COPY_A]; ++e) data[dst[e]] = a[src[e]];
 }
 
-typedef double v4d __attribute__((vector_size(32), aligned(8)));
-
-/* c (LD x n) = a (LD x p) * b (the first p rows of LD x n), all with leading dimension LD. */
-static void gemm_ld(int n, int p, const double *restrict a, const double *restrict b,
-                    double *restrict c) {
-    int j, l;
-    for (j = 0; j < n; ++j) {
-        v4d c0 = {0.0}, c1 = {0.0}, c2 = {0.0}, c3 = {0.0};
-        for (l = 0; l < p; ++l) {
-            const v4d *al = (const v4d *)(a + l * LD);
-            double blj = b[l + j * LD];
-            c0 += al[0] * blj; c1 += al[1] * blj; c2 += al[2] * blj; c3 += al[3] * blj;
-        }
-        v4d *cj = (v4d *)(c + j * LD);
-        cj[0] = c0; cj[1] = c1; cj[2] = c2; cj[3] = c3;
-    }
-}
-
-/* dst (leading dimension LD, zero elsewhere) = src (m x n, leading dimension ld_src), or
- * its transpose (n x m) when transposed. */
-static void pad(int m, int n, const double *src, int ld_src, double *dst, int transposed) {
-    int i, j;
-    memset(dst, 0, sizeof(double) * LD * LD);
-    for (j = 0; j < n; ++j)
-        for (i = 0; i < m; ++i) dst[transposed ? j + i * LD : i + j * LD] = src[i + j * ld_src];
-}
-
 /* Whether every reduced Hessian R_k + B_k' P_{k+1} B_k of the Riccati recursion (x_0 fixed,
  * inequalities and general rows left out) is positive definite, with the variables whose
  * |lam_x| > active held at their bounds (a curvature of ACTIVE_CURVATURE * (1 + |H_ii|),
@@ -300,91 +276,59 @@ static void pad(int m, int n, const double *src, int ld_src, double *dst, int tr
  * and fails that test. A Newton QP that fails it mostly ends in HPIPM's MIN_STEP or MAX_ITER
  * (sqp.py); it costs about one interior-point iteration. Returns 1 or 0, and 1 (no check:
  * HPIPM decides) for blocks larger than LD. */
-#define ACTIVE_CURVATURE 1e8
 int hd_newton_check(hd_solver *s, const double *h, const double *a, const double *lam_x,
                     double active) {
-    int N = s->N, k, i, j, l;
-    for (k = 0; k <= N; ++k)
-        if (s->nx[k] > LD || s->nu[k] > LD) return 1;
+    if (!ocp_fits(&s->o)) return 1;
     scatter_matrices(s, h, a);
-    double *P = s->riccati, *A = P + LD * LD, *At = A + LD * LD, *B = At + LD * LD;
-    double *Bt = B + LD * LD, *PA = Bt + LD * LD, *PB = PA + LD * LD, *M = PB + LD * LD;
-    double *G = M + LD * LD, *Gt = G + LD * LD, *T = Gt + LD * LD, *GG = T + LD * LD;
-    int n = s->nx[N];
-    pad(n, n, s->Q[N], n, P, 0);
-    for (i = 0; i < n; ++i)
-        if (fabs(lam_x[s->x_offset[N] + i]) > active)
-            P[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[N][i + i * n]));
-    for (k = N - 1; k >= 0; --k) {
-        int nx1 = s->nx[k + 1], nxk = s->nx[k], nuk = s->nu[k];
-        /* PA = P A, PB = P B; M = R + B' P B, G = S + B' P A */
-        pad(nx1, nxk, s->A[k], nx1, A, 0);
-        pad(nx1, nuk, s->B[k], nx1, B, 0);
-        pad(nx1, nuk, s->B[k], nx1, Bt, 1);
-        gemm_ld(nxk, nx1, P, A, PA);
-        gemm_ld(nuk, nx1, P, B, PB);
-        gemm_ld(nuk, nx1, Bt, PB, M);
-        gemm_ld(nxk, nx1, Bt, PA, G);
-        for (j = 0; j < nuk; ++j)
-            for (i = 0; i < nuk; ++i) M[i + j * LD] += s->R[k][i + j * nuk];
-        for (j = 0; j < nxk; ++j)
-            for (i = 0; i < nuk; ++i) G[i + j * LD] += s->S[k][i + j * nuk];
-        for (i = 0; i < nuk; ++i)
-            if (fabs(lam_x[s->u_offset[k] + i]) > active)
-                M[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(s->R[k][i + i * nuk]));
-        /* Cholesky M = L L' in place (lower), with the pivot test */
-        for (j = 0; j < nuk; ++j) {
-            double diagonal = M[j + j * LD], pivot = diagonal;
-            for (l = 0; l < j; ++l) pivot -= M[j + l * LD] * M[j + l * LD];
-            if (!(pivot > 1e-12 * fabs(diagonal)) || !(pivot > 0.0)) return 0;
-            pivot = sqrt(pivot);
-            M[j + j * LD] = pivot;
-            for (i = j + 1; i < nuk; ++i) {
-                double v = M[i + j * LD];
-                for (l = 0; l < j; ++l) v -= M[i + l * LD] * M[j + l * LD];
-                M[i + j * LD] = v / pivot;
-            }
-        }
-        if (k == 0) break;  /* x_0 is fixed: no P_0 */
-        /* G <- L^{-1} G; P_k = Q + A' P A - G' G, symmetrized, with the active states held */
-        for (j = 0; j < nxk; ++j)
-            for (i = 0; i < nuk; ++i) {
-                double v = G[i + j * LD];
-                for (l = 0; l < i; ++l) v -= M[i + l * LD] * G[l + j * LD];
-                G[i + j * LD] = v / M[i + i * LD];
-            }
-        pad(nx1, nxk, s->A[k], nx1, At, 1);
-        pad(nuk, nxk, G, LD, Gt, 1);
-        gemm_ld(nxk, nx1, At, PA, T);
-        gemm_ld(nxk, nuk, Gt, G, GG);
-        memset(P, 0, sizeof(double) * LD * LD);
-        for (j = 0; j < nxk; ++j)
-            for (i = 0; i < nxk; ++i)
-                P[i + j * LD] = s->Q[k][i + j * nxk] + 0.5 * (T[i + j * LD] + T[j + i * LD])
-                                - 0.5 * (GG[i + j * LD] + GG[j + i * LD]);
-        for (i = 0; i < nxk; ++i)
-            if (fabs(lam_x[s->x_offset[k] + i]) > active)
-                P[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(s->Q[k][i + i * nxk]));
-    }
+    return ocp_riccati_backward(&s->o, s->x_offset, s->u_offset, lam_x, active, NULL, NULL,
+                                s->riccati);
+}
+
+/* riccati_first: the QP now in data solved without HPIPM, if that is its solution. The
+ * equality-constrained minimizer (one Riccati recursion, x_0 at its pin) is the QP's own
+ * solution when every reduced Hessian is positive definite (the QP is then strictly convex on
+ * the dynamics' affine set) and the minimizer meets every inequality (the inequality
+ * multipliers are zero; a soft box's slack is zero). Writes step, lam_a (the dynamics'
+ * multipliers, zero on general rows) and lam_x (zero but on x_0) and returns 1; returns 0
+ * (HPIPM solves the QP) when a pivot is not positive, x_0 is not pinned, a block is larger
+ * than LD or an inequality does not hold. */
+static int riccati_first_solve(hd_solver *s, const double *g, const double *lbx,
+                               const double *ubx, double *step, double *lam_a, double *lam_x) {
+    int i, nx0 = s->o.nx[0], x0 = s->x_offset[0];
+    if (!s->riccati_first || !ocp_fits(&s->o)) return 0;
+    for (i = 0; i < nx0; ++i)
+        if (!(lbx[x0 + i] == ubx[x0 + i])) return 0;
+    if (!ocp_riccati_backward(&s->o, s->x_offset, s->u_offset, NULL, 0.0, g, s->factors,
+                              s->riccati))
+        return 0;
+    ocp_forward(&s->o, s->x_offset, s->u_offset, lbx + x0, s->factors, step);
+    if (!all_finite(step, s->nw) || !ocp_inequalities_hold(&s->o, s->x_offset, s->u_offset, step))
+        return 0;
+    memset(lam_a, 0, s->na * sizeof(double));
+    memset(lam_x, 0, s->nw * sizeof(double));
+    ocp_dynamics_multipliers(&s->o, s->x_offset, s->u_offset, s->gap_row, g, step, lam_a,
+                             lam_x + x0);
+    for (i = 0; i < nx0; ++i) lam_x[x0 + i] = -lam_x[x0 + i];  /* H dw + g + A'lam + lam_x = 0 */
     return 1;
 }
 
 /* Solve from the linearization outputs; write step (nw), lam_a (na), lam_x (nw) and
- * info[0..1] = status, iterations. Status -1: non-finite QP data, or an initial-state step
+ * info[0..2] = status, HPIPM's iterations, 1 if riccati_first_solve solved it (else 0). Status -1: non-finite QP data, or an initial-state step
  * beyond inf (the equality cannot be clipped like a bound); -2: crossed or NaN bounds
  * (HPIPM is not called; the outputs are untouched). */
 void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
               const double *lba, const double *uba, const double *lbx, const double *ubx,
               double *step, double *lam_a, double *lam_x, double *info) {
-    int N = s->N, k, i, status, iterations;
+    int N = s->o.N, k, i, status, iterations;
     double *data = s->data;
     info[1] = 0;
+    info[2] = 0;
     if (!(all_finite(h, s->nnz_h) && all_finite(g, s->nw) && all_finite(a, s->nnz_a) &&
           all_finite(lba, s->na) && all_finite(uba, s->na))) {
         info[0] = -1;
         return;
     }
-    for (i = 0; i < s->nbx[0]; ++i) {  /* x_0 is w[0..nx-1] */
+    for (i = 0; i < s->o.nbx[0]; ++i) {  /* x_0 is w[0..nx-1] */
         if (!(lbx[i] > -s->inf && lbx[i] < s->inf)) {
             info[0] = -1;
             return;
@@ -397,13 +341,6 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
         }
     }
     scatter_matrices(s, h, a);
-    int nx0 = s->nx[0], x0 = s->x_offset[0];
-    for (i = 0; i < nx0; ++i) {
-        double *q = s->Q[0] + i + i * nx0;
-        s->x0_added[i] = s->x0_curvature > 0.0 && lbx[x0 + i] == ubx[x0 + i]
-                         ? s->x0_curvature * (1.0 + fabs(*q)) : 0.0;
-        *q += s->x0_added[i];
-    }
     {
         const int *const *src = s->copy_src, *const *dst = s->copy_dst;
         const int *n = s->n_copy;
@@ -413,33 +350,45 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
         for (i = 0; i < n[COPY_LB]; ++i) data[dst[COPY_LB][i]] = clip(lbx[src[COPY_LB][i]], s->inf);
         for (i = 0; i < n[COPY_UB]; ++i) data[dst[COPY_UB][i]] = clip(ubx[src[COPY_UB][i]], s->inf);
     }
+    if (riccati_first_solve(s, g, lbx, ubx, step, lam_a, lam_x)) {
+        info[0] = 0;  /* the QP's solution, without an interior-point iteration */
+        info[2] = 1;
+        return;
+    }
+    int nx0 = s->o.nx[0], x0 = s->x_offset[0];
+    for (i = 0; i < nx0; ++i) {
+        double *q = s->o.Q[0] + i + i * nx0;
+        s->x0_added[i] = s->x0_curvature > 0.0 && lbx[x0 + i] == ubx[x0 + i]
+                         ? s->x0_curvature * (1.0 + fabs(*q)) : 0.0;
+        *q += s->x0_added[i];
+    }
     /* per-stage setters: the wheel's d_ocp_qp_set_all does not match its header */
     for (k = 0; k <= N; ++k) {
         if (k < N) {
-            d_ocp_qp_set_A(k, s->A[k], &s->qp);
-            d_ocp_qp_set_B(k, s->B[k], &s->qp);
-            d_ocp_qp_set_b(k, s->b[k], &s->qp);
+            d_ocp_qp_set_A(k, s->o.A[k], &s->qp);
+            d_ocp_qp_set_B(k, s->o.B[k], &s->qp);
+            d_ocp_qp_set_b(k, s->o.b[k], &s->qp);
         }
-        d_ocp_qp_set_Q(k, s->Q[k], &s->qp);
+        d_ocp_qp_set_Q(k, s->o.Q[k], &s->qp);
         d_ocp_qp_set_q(k, (double *)g + s->x_offset[k], &s->qp);
-        if (s->nu[k]) {
-            d_ocp_qp_set_S(k, s->S[k], &s->qp);
-            d_ocp_qp_set_R(k, s->R[k], &s->qp);
+        if (s->o.nu[k]) {
+            d_ocp_qp_set_S(k, s->o.S[k], &s->qp);
+            d_ocp_qp_set_R(k, s->o.R[k], &s->qp);
             d_ocp_qp_set_r(k, (double *)g + s->u_offset[k], &s->qp);
         }
-        if (s->nbx[k]) {
-            d_ocp_qp_set_lbx(k, s->lbx[k], &s->qp);
-            d_ocp_qp_set_ubx(k, s->ubx[k], &s->qp);
+        if (s->o.nbx[k]) {
+            d_ocp_qp_set_lbx(k, s->o.lbx[k], &s->qp);
+            d_ocp_qp_set_ubx(k, s->o.ubx[k], &s->qp);
         }
-        if (s->nbu[k]) {
-            d_ocp_qp_set_lbu(k, s->lbu[k], &s->qp);
-            d_ocp_qp_set_ubu(k, s->ubu[k], &s->qp);
+        if (s->o.nbu[k]) {
+            d_ocp_qp_set_lbu(k, s->o.lbu[k], &s->qp);
+            d_ocp_qp_set_ubu(k, s->o.ubu[k], &s->qp);
         }
-        if (s->ng[k]) {
-            d_ocp_qp_set_C(k, s->C[k], &s->qp);
-            d_ocp_qp_set_D(k, s->D[k], &s->qp);
-            d_ocp_qp_set_lg(k, s->lg[k], &s->qp);
-            d_ocp_qp_set_ug(k, s->ug[k], &s->qp);
+        if (s->o.ng[k]) {
+            d_ocp_qp_set_C(k, s->o.C[k], &s->qp);
+            d_ocp_qp_set_D(k, s->o.D[k], &s->qp);
+            d_ocp_qp_set_lg(k, s->o.lg[k], &s->qp);
+            d_ocp_qp_set_ug(k, s->o.ug[k], &s->qp);
         }
     }
     d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);
@@ -447,20 +396,20 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
     d_ocp_qp_ipm_get_iter(&s->ws, &iterations);
     info[0] = status;
     info[1] = iterations;
-    for (i = 0; i < nx0; ++i) s->Q[0][i + i * nx0] -= s->x0_added[i];  /* unmapped entries */
+    for (i = 0; i < nx0; ++i) s->o.Q[0][i + i * nx0] -= s->x0_added[i];  /* unmapped entries */
 
     memset(lam_a, 0, s->na * sizeof(double));
     memset(lam_x, 0, s->nw * sizeof(double));
     const int *box_x = s->box_x, *box_u = s->box_u, *general = s->general_row;
     for (k = 0; k <= N; ++k) {
         d_ocp_qp_sol_get_x(k, &s->sol, step + s->x_offset[k]);
-        if (s->nu[k]) d_ocp_qp_sol_get_u(k, &s->sol, step + s->u_offset[k]);
+        if (s->o.nu[k]) d_ocp_qp_sol_get_u(k, &s->sol, step + s->u_offset[k]);
         if (k < N) d_ocp_qp_sol_get_pi(k, &s->sol, lam_a + s->gap_row[k]);
-        box_x = scatter_multipliers(s, k, s->nbx[k], d_ocp_qp_sol_get_lam_lbx,
+        box_x = scatter_multipliers(s, k, s->o.nbx[k], d_ocp_qp_sol_get_lam_lbx,
                                     d_ocp_qp_sol_get_lam_ubx, box_x, lam_x);
-        box_u = scatter_multipliers(s, k, s->nbu[k], d_ocp_qp_sol_get_lam_lbu,
+        box_u = scatter_multipliers(s, k, s->o.nbu[k], d_ocp_qp_sol_get_lam_lbu,
                                     d_ocp_qp_sol_get_lam_ubu, box_u, lam_x);
-        general = scatter_multipliers(s, k, s->ng[k], d_ocp_qp_sol_get_lam_lg,
+        general = scatter_multipliers(s, k, s->o.ng[k], d_ocp_qp_sol_get_lam_lg,
                                       d_ocp_qp_sol_get_lam_ug, general, lam_a);
     }
     /* H' = H + D on x_0: H' dw + ... + lam' = 0 is H dw + ... + (lam' + D dw) = 0 */

@@ -25,9 +25,12 @@ import numpy as np
 
 from dq_nmpc_ros.controllers import hpipm_build
 from dq_nmpc_ros.controllers.codegen import CFLAGS, compile_c_library, cpu_signature
+from dq_nmpc_ros.controllers.qp_solution import RICCATI_FIRST_MESSAGE
 
 LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name('hpipm_direct.c')
+#: The Riccati kernels hpipm_direct.c includes.
+RICCATI_SOURCE = Path(__file__).with_name('ocp_riccati.c')
 MODES = {'speed_abs': 0, 'speed': 1, 'balance': 2, 'robust': 3}
 #: HPIPM's return codes (hpipm_common.h), and the binding's own refusals (negative).
 STATUS_MESSAGES = {0: 'SUCCESS', 1: 'MAX_ITER', 2: 'MIN_STEP', 3: 'NAN_SOL', 4: 'INCONS_EQ',
@@ -70,12 +73,12 @@ def _build(build):
                     build.include_dirs[0])
         return None
     text = SOURCE.read_text()
-    # codegen.CFLAGS (-march=native: the curvature check's loops vectorize; the CPU is in the
+    # codegen.CFLAGS (-march=native: the Riccati kernels' loops vectorize; the CPU is in the
     # cache key).
-    flags = [*CFLAGS, *build.compile_flags(),
+    flags = [*CFLAGS, *build.compile_flags(), f'-I{RICCATI_SOURCE.parent}',
              *(['-DHD_HPIPM_NSBX'] if build.name != 'generic' else [])]
-    key = hashlib.sha256('\n'.join([text, ca.__version__, cpu_signature(), *flags]).encode()
-                         ).hexdigest()[:20]
+    key = hashlib.sha256('\n'.join([text, RICCATI_SOURCE.read_text(), ca.__version__,
+                                    cpu_signature(), *flags]).encode()).hexdigest()[:20]
     path = compile_c_library(f'hpipm_direct_{key}', text, flags)
     if path is None:
         return None
@@ -88,7 +91,8 @@ def _build(build):
     library.hd_create.argtypes = ([_INT_P] * 22 + [ctypes.c_int, ctypes.c_int,
                                                    ctypes.POINTER(ctypes.c_char_p), _DOUBLE_P,
                                                    ctypes.c_double, ctypes.c_double,
-                                                   ctypes.c_double, ctypes.c_double])
+                                                   ctypes.c_double, ctypes.c_double,
+                                                   ctypes.c_int])
     library.hd_free.argtypes = [ctypes.c_void_p]
     library.hd_free.restype = None
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
@@ -225,10 +229,14 @@ class DirectHpipm:
     arrays it owns (overwritten by the next solve). ``x0_curvature`` > 0: each solve adds
     ``x0_curvature (1 + |H_ii|)`` to the Hessian on the pinned x_0 entries and takes it out of
     their multipliers (same solution, another HPIPM path: :data:`.qp.FULL_SQP_X0_CURVATURE`).
+    ``riccati_first``: each solve first computes the equality-constrained minimizer (one
+    Riccati recursion, x_0 pinned, ``ocp_riccati.c``) and returns it, with 0 iterations, when
+    it is the QP's solution: every reduced Hessian positive definite and every inequality met
+    (then every inequality multiplier is zero). Otherwise HPIPM solves the QP.
     """
 
     def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf,
-                 soft_rates=(0.0, 0.0), x0_curvature=0.0):
+                 soft_rates=(0.0, 0.0), x0_curvature=0.0, riccati_first=False):
         self._library = library
         self.build = library.hpipm_build
         layout = _Layout(linearization)
@@ -245,14 +253,15 @@ class DirectHpipm:
             layout.general_row, layout.box_x, layout.box_u, MODES[mode], len(options),
             (ctypes.c_char_p * max(len(options), 1))(*[name.encode() for name in options]),
             np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf),
-            float(soft_rates[0]), float(soft_rates[1]), float(x0_curvature))
+            float(soft_rates[0]), float(soft_rates[1]), float(x0_curvature),
+            int(bool(riccati_first)))
         if not handle:
             raise MemoryError('hpipm_direct: out of memory creating the solver')
         self._handle = ctypes.c_void_p(handle)
         self.step = np.zeros(linearization.nw)
         self.lam_a = np.zeros(dims[2])
         self.lam_x = np.zeros(linearization.nw)
-        self.info = np.zeros(2)
+        self.info = np.zeros(3)
         arrays = [lin_outputs[name] for name in ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx')]
         arrays += [self.step, self.lam_a, self.lam_x, self.info]
         for array in arrays:
@@ -269,6 +278,8 @@ class DirectHpipm:
         """
         self._library.hd_solve(*self._arguments)
         status, iterations = int(self.info[0]), int(self.info[1])
+        if self.info[2]:
+            return True, 0, RICCATI_FIRST_MESSAGE
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
 
     def reduced_hessians_positive_definite(self, lam_x, active=ACTIVE_MULTIPLIER):

@@ -187,24 +187,29 @@ class DirectHpipmQp(_RetriedQp):
         self.lin = linearization
         self.out = lin_outputs
 
-        def make(mode, precise=False, newton=False):
+        def make(mode, precise=False, newton=False, riccati_first=True):
             chosen = library
             if mode == 'robust' and library.hpipm_build.name != 'generic':
                 chosen = hpipm_direct.load_library('generic') or library
             return hpipm_direct.DirectHpipm(chosen, linearization, lin_outputs, mode,
                                             hpipm_options(config, mode, precise, newton),
                                             config.qp_inf, soft_rates,
-                                            FULL_SQP_X0_CURVATURE if precise else 0.0)
+                                            FULL_SQP_X0_CURVATURE if precise else 0.0,
+                                            riccati_first and config.hpipm_riccati_first)
 
         soft_rates = (config.body_rate_slack_l1, config.body_rate_slack_l2)
 
         self.primary = make(config.hpipm_mode)
         self.precise = make(precise_mode(config.hpipm_mode), precise=True)
         if config.sqp_hessian == 'exact':
-            self.newton = make(precise_mode(config.hpipm_mode), precise=True, newton=True)
+            # Not on the Newton QPs: far from the solution bounds are active (sqp-iterations
+            # seed 0, DQ-NMPC: 8 of 568 full-SQP QPs had none), and the curvature check has
+            # just run the same recursion.
+            self.newton = make(precise_mode(config.hpipm_mode), precise=True, newton=True,
+                               riccati_first=False)
         self.blasfeo_build = self.primary.build.name
         if config.hpipm_mode != 'robust':
-            self.retry = make('robust')
+            self.retry = make('robust', riccati_first=False)  # the primary tried it
 
     def _solve(self, solver):
         success, iterations, message = solver.solve()  # refuses non-finite or crossed data

@@ -4,6 +4,10 @@ import dataclasses
 
 import numpy as np
 
+#: The message of a QP solved by its equality-constrained minimizer, without an interior
+#: point (:mod:`.hpipm_direct`'s ``riccati_first``; iterations 0).
+RICCATI_FIRST_MESSAGE = 'SUCCESS (Riccati: no inequality active)'
+
 
 @dataclasses.dataclass
 class QpSolution:

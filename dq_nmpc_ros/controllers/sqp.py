@@ -70,6 +70,7 @@ from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.line_search import LineSearch
 from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN, Linearization
 from dq_nmpc_ros.controllers.qp import make_qp
+from dq_nmpc_ros.controllers.qp_solution import RICCATI_FIRST_MESSAGE
 
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
 
@@ -110,7 +111,10 @@ class SolveStats:
 
     status: str = STATUS_OK
     sqp_iterations: int = 0
+    #: HPIPM's (or the QP solver's) iterations, summed over the SQP iterations; riccati_qps:
+    #: the QPs solved without them (hpipm_riccati_first: no inequality active).
     qp_iterations: int = 0
+    riccati_qps: int = 0
     #: KKT residuals (inf-norms) at the last linearization point, with the multipliers of the
     #: QP before it: stationarity, equality, inequality, complementarity.
     kkt: dict = dataclasses.field(default_factory=dict)
@@ -374,6 +378,7 @@ class SqpSolver(LineSearch):
                                  lam_x=self.lam_x if newton else None)
         stats.qp_ms += (time.perf_counter() - t1) * 1e3
         stats.qp_iterations += max(solution.iterations, 0)
+        stats.riccati_qps += solution.message == RICCATI_FIRST_MESSAGE
         stats.sqp_iterations += 1
         stats.qp_message = solution.message
         if not solution.success:

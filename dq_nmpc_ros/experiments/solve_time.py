@@ -8,7 +8,9 @@ steps (the start-up SQP and the phase ramp) are flown but not timed; the next
 the plant or the reference. The disturbance estimator's update runs before the
 solve and is timed separately (``estimator_us``, µs; issue 12: <= 20 µs at p50).
 Timings on a loaded machine are inflated. The JSON also
-holds the HPIPM iterations per step (p50, max over the pure RTI steps) and the BLASFEO
+holds how many pure RTI steps' QPs the Riccati recursion solved alone (``riccati_first_qps``,
+``hpipm_riccati_first``: no inequality active), HPIPM's iterations on the others (p50, max;
+NaN and 0 when there are none) and the BLASFEO
 build HPIPM ran on (``--hpipm-build`` chooses it; ``auto`` takes the Haswell build when
 the CPU and the install allow, see :mod:`dq_nmpc_ros.controllers.hpipm_build`).
 """
@@ -45,6 +47,8 @@ def add_arguments(parser):
     parser.add_argument('--qp-solver', choices=('hpipm', 'daqp'), default='hpipm')
     parser.add_argument('--hpipm-build', choices=HPIPM_BUILDS, default='auto',
                         help='BLASFEO/HPIPM build of the direct binding (default %(default)s)')
+    parser.add_argument('--no-riccati-first', action='store_true',
+                        help='every QP to HPIPM (hpipm_riccati_first false), for comparison')
     parser.add_argument('--steps', type=common.positive_int, default=1000,
                         help='timed steps (default %(default)s)')
     parser.add_argument('--warmup', type=int, default=200,
@@ -58,7 +62,8 @@ def run(args):
     if args.warmup < 0:
         raise ValueError(f'--warmup must be >= 0, got {args.warmup}')
     config = common.controller_config(args.controller, horizon_steps=args.horizon_steps,
-                                      qp_solver=args.qp_solver, hpipm_build=args.hpipm_build)
+                                      qp_solver=args.qp_solver, hpipm_build=args.hpipm_build,
+                                      hpipm_riccati_first=not args.no_riccati_first)
     source = common.CachedSource(paper_trajectory('lissajous', v_max=PAPER_ROBUSTNESS_V_MAX_M_S))
     total = args.warmup + args.steps
     result = common.fly(config, source, common.ideal_plant_config('rates_thrust', seed=args.seed),
@@ -67,11 +72,15 @@ def run(args):
     step_ms = np.asarray(result.step_ms)[timed]
     iterations = np.asarray(result.sqp_iterations)[timed]
     statuses = result.statuses[timed]
-    qp_iterations = np.asarray(result.qp_iterations)[timed][iterations == 1]
+    rti = iterations == 1
+    by_riccati = np.asarray(result.riccati_qps)[timed][rti] > 0
+    # HPIPM's iterations on the RTI QPs it solved (the others took the Riccati recursion alone)
+    qp_iterations = np.asarray(result.qp_iterations)[timed][rti][~by_riccati]
     qp = common.get_controller(config).solver.qp
     return {
         'controller': args.controller, 'horizon_steps': args.horizon_steps,
-        'qp_solver': args.qp_solver, 'steps': int(step_ms.size), 'requested_steps': args.steps,
+        'qp_solver': args.qp_solver, 'riccati_first': not args.no_riccati_first,
+        'steps': int(step_ms.size), 'requested_steps': args.steps,
         'warmup_steps': args.warmup, 'control_rate_hz': args.control_rate_hz,
         'step_ms': percentiles(step_ms),
         'linearization_ms': percentiles(np.asarray(result.linearization_ms)[timed]),
@@ -79,7 +88,8 @@ def run(args):
         # The disturbance estimator's update (+ writing the OCP's parameters), outside step_ms.
         'estimator_us': {k: v * 1e3 for k, v in
                          percentiles(np.asarray(result.estimator_ms)[timed]).items()},
-        'rti_steps': int(np.sum(iterations == 1)),
+        'rti_steps': int(np.sum(rti)),
+        'riccati_first_qps': int(np.sum(by_riccati)),
         'hpipm_iterations': {'p50': float(np.median(qp_iterations)) if qp_iterations.size
                              else float('nan'),
                              'max': int(qp_iterations.max()) if qp_iterations.size else 0},
@@ -105,8 +115,10 @@ def table(result):
         rows.append(['target (issue 14)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
     title = (f'solve-time: {common.LABELS[result["controller"]]}, N={result["horizon_steps"]}, '
              f'{result["qp_solver"]}, {result["steps"]} timed steps ({result["rti_steps"]} '
-             f'pure RTI), statuses {result["statuses"]}, HPIPM iterations p50 '
-             f'{result["hpipm_iterations"]["p50"]:g} max {result["hpipm_iterations"]["max"]}, '
+             f'pure RTI, {result.get("riccati_first_qps", 0)} of their QPs solved by the '
+             f'Riccati recursion alone), statuses {result["statuses"]}, HPIPM iterations on '
+             f'the others p50 {result["hpipm_iterations"]["p50"]:g} max '
+             f'{result["hpipm_iterations"]["max"]}, '
              f'BLASFEO {result["blasfeo_build"]} ({result["blasfeo_reason"]}), cpu '
              f'{result["cpu"]} (ms, wall clock)')
     return common.format_table(['', 'p50', 'p90', 'p99', 'max'], rows, title)

@@ -47,6 +47,8 @@ class ClosedLoopResult:
     rate_bias: np.ndarray = None
     #: QP solver iterations per step (summed over the SQP iterations of the step).
     qp_iterations: np.ndarray = None
+    #: QPs per step solved by the Riccati recursion alone (SolveStats.riccati_qps).
+    riccati_qps: np.ndarray = None
 
     @property
     def position_errors(self):
@@ -98,7 +100,8 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
     steps = int(round(duration_s * control_rate_hz))
     wrench_mode = plant.config.input_mode == 'wrench'
     log = {key: [] for key in ('t', 'x', 'p_ref', 'r_ref', 'f', 'w', 'tau', 'ms', 'lin', 'qp',
-                               'kkt', 'it', 'qp_it', 'status', 'est_ms', 'dist', 'bias')}
+                               'kkt', 'it', 'qp_it', 'riccati', 'status', 'est_ms', 'dist',
+                               'bias')}
     diverged = False
     for k in range(steps):
         t = k * period
@@ -126,6 +129,7 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
         log['kkt'].append(stats.kkt_max)
         log['it'].append(stats.sqp_iterations)
         log['qp_it'].append(stats.qp_iterations)
+        log['riccati'].append(stats.riccati_qps)
         log['status'].append('safe' if command.safe else stats.status)
         try:
             plant.advance(period)
@@ -146,4 +150,5 @@ def run_closed_loop(controller, source, plant, duration_s, control_rate_hz=100.0
         estimator_ms=np.asarray(log['est_ms']), disturbance=np.asarray(log['dist']),
         rate_bias=np.asarray(log['bias']),
         kkt=np.asarray(log['kkt']), sqp_iterations=np.asarray(log['it']),
-        statuses=log['status'], diverged=diverged, qp_iterations=np.asarray(log['qp_it']))
+        statuses=log['status'], diverged=diverged, qp_iterations=np.asarray(log['qp_it']),
+        riccati_qps=np.asarray(log['riccati']))
