@@ -101,14 +101,15 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     if (!block) { free(s); return NULL; }
     char *cursor = block;
     int *stage_ints = take(&cursor, ints);
-    s->o.nx = stage_ints; s->o.nu = s->o.nx + N + 1; s->o.nbx = s->o.nu + N + 1; s->o.nbu = s->o.nbx + N + 1;
+    s->o.nx = stage_ints; s->o.nu = s->o.nx + N + 1; s->o.nbx = s->o.nu + N + 1;
+    s->o.nbu = s->o.nbx + N + 1;
     s->o.ng = s->o.nbu + N + 1; s->o.ns = s->o.ng + N + 1;
     int *index = s->o.ns + N + 1;
     memcpy(s->o.nx, nx, (N + 1) * sizeof(int)); memcpy(s->o.nu, nu, (N + 1) * sizeof(int));
     memcpy(s->o.nbx, nbx, (N + 1) * sizeof(int)); memcpy(s->o.nbu, nbu, (N + 1) * sizeof(int));
     memcpy(s->o.ng, ng, (N + 1) * sizeof(int));
-    double ***slots[] = {&s->o.A, &s->o.B, &s->o.b, &s->o.Q, &s->o.S, &s->o.R, &s->o.lbx, &s->o.ubx, &s->o.lbu,
-                         &s->o.ubu, &s->o.C, &s->o.D, &s->o.lg, &s->o.ug};
+    double ***slots[] = {&s->o.A, &s->o.B, &s->o.b, &s->o.Q, &s->o.S, &s->o.R, &s->o.lbx,
+                         &s->o.ubx, &s->o.lbu, &s->o.ubu, &s->o.C, &s->o.D, &s->o.lg, &s->o.ug};
     for (i = 0; i < 14; ++i) *slots[i] = take(&cursor, (N + 1) * sizeof(double *));
     s->o.idxbx = take(&cursor, (N + 1) * sizeof(int *));
     s->o.idxbu = take(&cursor, (N + 1) * sizeof(int *));
@@ -249,12 +250,20 @@ static double clip(double v, double limit) {
 }
 
 /* 1 if every entry is finite and below ~1e154: v * v * 0 is NaN for inf, NaN and entries
- * whose square overflows (HPIPM's products would), not folded away without -ffast-math;
- * the loop vectorizes. */
+ * whose square overflows (HPIPM's products would), not folded away without -ffast-math.
+ * Sixteen independent sums (strict floating point does not reorder one sum into vectors). */
 static int all_finite(const double *v, int n) {
+    v4d z0 = {0.0}, z1 = {0.0}, z2 = {0.0}, z3 = {0.0};
     double zero = 0.0;
     int i;
-    for (i = 0; i < n; ++i) zero += v[i] * v[i] * 0.0;
+    for (i = 0; i + 16 <= n; i += 16) {
+        const v4d *w = (const v4d *)(v + i);
+        z0 += w[0] * w[0] * 0.0; z1 += w[1] * w[1] * 0.0;
+        z2 += w[2] * w[2] * 0.0; z3 += w[3] * w[3] * 0.0;
+    }
+    for (; i < n; ++i) zero += v[i] * v[i] * 0.0;
+    z0 += z1 + z2 + z3;
+    zero += z0[0] + z0[1] + z0[2] + z0[3];
     return zero == 0.0;
 }
 
@@ -301,21 +310,22 @@ static int riccati_first_solve(hd_solver *s, const double *g, const double *lbx,
     if (!ocp_riccati_backward(&s->o, s->x_offset, s->u_offset, NULL, 0.0, g, s->factors,
                               s->riccati))
         return 0;
-    ocp_forward(&s->o, s->x_offset, s->u_offset, lbx + x0, s->factors, step);
-    if (!all_finite(step, s->nw) || !ocp_inequalities_hold(&s->o, s->x_offset, s->u_offset, step))
-        return 0;
     memset(lam_a, 0, s->na * sizeof(double));
+    ocp_forward(&s->o, s->x_offset, s->u_offset, s->gap_row, lbx + x0, s->factors, step, lam_a);
+    if (!all_finite(step, s->nw) || !all_finite(lam_a, s->na) ||
+        !ocp_inequalities_hold(&s->o, s->x_offset, s->u_offset, step))
+        return 0;
     memset(lam_x, 0, s->nw * sizeof(double));
-    ocp_dynamics_multipliers(&s->o, s->x_offset, s->u_offset, s->gap_row, g, step, lam_a,
-                             lam_x + x0);
+    ocp_x0_force(&s->o, s->x_offset, s->u_offset, s->gap_row, g, step, lam_a, lam_x + x0);
     for (i = 0; i < nx0; ++i) lam_x[x0 + i] = -lam_x[x0 + i];  /* H dw + g + A'lam + lam_x = 0 */
     return 1;
 }
 
 /* Solve from the linearization outputs; write step (nw), lam_a (na), lam_x (nw) and
- * info[0..2] = status, HPIPM's iterations, 1 if riccati_first_solve solved it (else 0). Status -1: non-finite QP data, or an initial-state step
- * beyond inf (the equality cannot be clipped like a bound); -2: crossed or NaN bounds
- * (HPIPM is not called; the outputs are untouched). */
+ * info[0..2] = status, HPIPM's iterations, 1 if riccati_first_solve solved it (else 0).
+ * Status -1: non-finite QP data, or an initial-state step beyond inf (the equality cannot be
+ * clipped like a bound); -2: crossed or NaN bounds (HPIPM is not called; the outputs are
+ * untouched). */
 void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
               const double *lba, const double *uba, const double *lbx, const double *ubx,
               double *step, double *lam_a, double *lam_x, double *info) {

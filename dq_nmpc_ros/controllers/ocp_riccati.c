@@ -16,8 +16,15 @@
 #define LD 16
 /* LD x LD blocks of work space that ocp_riccati_backward needs. */
 #define OCP_RICCATI_BLOCKS 12
-/* Doubles per stage of the factors ocp_riccati_backward stores for ocp_forward. */
-#define OCP_STAGE_FACTORS (LD * LD + LD * LD + LD)
+/* The factors ocp_riccati_backward stores for ocp_forward: offsets within a stage's
+ * OCP_STAGE_FACTORS doubles, each block compact (leading dimension its own row count). */
+#define F_L 0                          /* L_k, nu x nu */
+#define F_G (LD * LD)                  /* L_k^{-1} G_k, nu x nx */
+#define F_H (2 * LD * LD)              /* L_k^{-1} (r + B'(P b + p)), nu */
+#define F_INVERSE (2 * LD * LD + LD)   /* 1 / diag(L_k), nu */
+#define F_P (2 * LD * LD + 2 * LD)     /* P_{k+1}, nx_{k+1} x nx_{k+1} */
+#define F_PV (3 * LD * LD + 2 * LD)    /* p_{k+1}, nx_{k+1} */
+#define OCP_STAGE_FACTORS (3 * LD * LD + 3 * LD)
 /* A held variable (a bound active in the multipliers) gets this times (1 + |its diagonal|). */
 #define ACTIVE_CURVATURE 1e8
 
@@ -67,18 +74,42 @@ static void gemm_ld(int n, int p, const double *restrict a, const double *restri
     }
 }
 
-/* dst (leading dimension LD, zero elsewhere) = src (m x n, leading dimension ld_src), or
- * its transpose (n x m) when transposed. */
+/* dst (leading dimension LD) = src (m x n, leading dimension ld_src), or its transpose
+ * (n x m) when transposed; entries of dst outside that block are left as they are (zero:
+ * see clear_blocks). */
 static void pad(int m, int n, const double *src, int ld_src, double *dst, int transposed) {
     int i, j;
-    memset(dst, 0, sizeof(double) * LD * LD);
     for (j = 0; j < n; ++j)
         for (i = 0; i < m; ++i) dst[transposed ? j + i * LD : i + j * LD] = src[i + j * ld_src];
 }
 
-/* M (n x n, leading dimension LD) = L L' in place (lower). 0 at a pivot below 1e-12 of its
- * diagonal entry or not positive (NaN included), else 1. */
-static int cholesky_ld(int n, double *M) {
+/* Zero the work blocks: the products read whole LD-row columns, so the padding must be zero.
+ * pad and the recursion write only inside a stage's dimensions, so this is needed again only
+ * when they change from one stage to the next. */
+static void clear_blocks(double *blocks, int count) {
+    memset(blocks, 0, sizeof(double) * (size_t)count * LD * LD);
+}
+
+/* y (m) = y + a (m x n, leading dimension lda) x (n): columns scaled and added, so that the
+ * loop vectorizes (strict floating point does not reorder a dot product's sum). */
+static void gemv(int m, int n, const double *restrict a, int lda, const double *restrict x,
+                 double *restrict y) {
+    int i, j;
+    for (j = 0; j < n; ++j) {
+        double xj = x[j];
+        for (i = 0; i < m; ++i) y[i] += a[i + j * lda] * xj;
+    }
+}
+
+/* dst (m x n, leading dimension m) = the block src (leading dimension LD). */
+static void compact(int m, int n, const double *src, double *dst) {
+    int j;
+    for (j = 0; j < n; ++j) memcpy(dst + j * m, src + j * LD, sizeof(double) * m);
+}
+
+/* M (n x n, leading dimension LD) = L L' in place (lower); inverse (n) = 1 / diag(L).
+ * 0 at a pivot below 1e-12 of its diagonal entry or not positive (NaN included), else 1. */
+static int cholesky_ld(int n, double *M, double *inverse) {
     int i, j, l;
     for (j = 0; j < n; ++j) {
         double diagonal = M[j + j * LD], pivot = diagonal;
@@ -86,54 +117,62 @@ static int cholesky_ld(int n, double *M) {
         if (!(pivot > 1e-12 * fabs(diagonal)) || !(pivot > 0.0)) return 0;
         pivot = sqrt(pivot);
         M[j + j * LD] = pivot;
+        inverse[j] = 1.0 / pivot;
         for (i = j + 1; i < n; ++i) {
             double v = M[i + j * LD];
             for (l = 0; l < j; ++l) v -= M[i + l * LD] * M[j + l * LD];
-            M[i + j * LD] = v / pivot;
+            M[i + j * LD] = v * inverse[j];
         }
     }
     return 1;
 }
 
 /* x (n x m, leading dimension ld) <- L^{-1} x, L the n x n lower factor (leading dimension
- * LD) cholesky_ld left. */
-static void forward_substitute(int n, int m, const double *L, double *x, int ld) {
+ * LD) and inverse its diagonal's reciprocals, as cholesky_ld left them. */
+static void forward_substitute(int n, int m, const double *L, const double *inverse, double *x,
+                               int ld) {
     int i, j, l;
     for (j = 0; j < m; ++j)
         for (i = 0; i < n; ++i) {
             double v = x[i + j * ld];
             for (l = 0; l < i; ++l) v -= L[i + l * LD] * x[l + j * ld];
-            x[i + j * ld] = v / L[i + i * LD];
+            x[i + j * ld] = v * inverse[i];
         }
 }
 
 /* The Riccati recursion backward from stage N, on Q, S, R, A, B (x_0 fixed: no P_0; the
  * inequalities left out). Each stage's reduced Hessian M_k = R + B'P_{k+1}B must have only
  * positive pivots (cholesky_ld); returns 0 at the first that does not, else 1. NaN or inf in
- * the blocks reaches a pivot through P and fails it.
+ * the blocks reaches a pivot through P and fails it. P is kept symmetric by its lower
+ * triangle (as HPIPM's recursion keeps it).
  * lam_x (nw) or NULL: the variables whose |lam_x| > active are held at their bounds (their
  * diagonal gets ACTIVE_CURVATURE (1 + |own diagonal entry|)).
  * g (nw) or NULL: with the linear terms (q, r from g, b), storing for each stage k < N, in
- * factors + k OCP_STAGE_FACTORS: L_k (nu x nu), L_k^{-1} G_k (nu x nx, G = S + B'PA) and
- * L_k^{-1} (r + B'(P b + p)) (nu), all with leading dimension nu; see ocp_forward.
+ * factors + k OCP_STAGE_FACTORS, the blocks F_L ... F_PV (G_k = S + B'PA; P_{k+1}, p_{k+1}:
+ * x_{k+1}'s cost to go) for ocp_forward.
  * work: OCP_RICCATI_BLOCKS LD x LD blocks, 32-byte aligned. */
 static int ocp_riccati_backward(const ocp_blocks *o, const int *x_offset, const int *u_offset,
                                 const double *lam_x, double active, const double *g,
                                 double *factors, double *work) {
-    int N = o->N, k, i, j, l;
+    int N = o->N, k, i, j, nx_last = -1, nu_last = -1;
     double *P = work, *A = P + LD * LD, *At = A + LD * LD, *B = At + LD * LD;
     double *Bt = B + LD * LD, *PA = Bt + LD * LD, *PB = PA + LD * LD, *M = PB + LD * LD;
     double *G = M + LD * LD, *Gt = G + LD * LD, *T = Gt + LD * LD, *GG = T + LD * LD;
-    double p[LD], v[LD], h[LD];
+    double p[LD] = {0.0}, v[LD], h[LD], inverse[LD];
     int n = o->nx[N];
+    clear_blocks(work, OCP_RICCATI_BLOCKS);
     pad(n, n, o->Q[N], n, P, 0);
     for (i = 0; i < n; ++i) {
         if (lam_x && fabs(lam_x[x_offset[N] + i]) > active)
             P[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(o->Q[N][i + i * n]));
-        p[i] = g ? g[x_offset[N] + i] : 0.0;
+        if (g) p[i] = g[x_offset[N] + i];
     }
     for (k = N - 1; k >= 0; --k) {
         int nx1 = o->nx[k + 1], nxk = o->nx[k], nuk = o->nu[k];
+        if ((nx_last >= 0 && nxk != nx_last) || (nu_last >= 0 && nuk != nu_last)) {
+            clear_blocks(work + LD * LD, OCP_RICCATI_BLOCKS - 1);  /* all but P */
+        }
+        nx_last = nxk; nu_last = nuk;
         /* PB = P B; M = R + B' P B, G = S + B' P A (as (A' P B)': 16 x nu, not 16 x nx) */
         pad(nx1, nuk, o->B[k], nx1, B, 0);
         pad(nx1, nuk, o->B[k], nx1, Bt, 1);
@@ -148,82 +187,81 @@ static int ocp_riccati_backward(const ocp_blocks *o, const int *x_offset, const 
         for (i = 0; i < nuk; ++i)
             if (lam_x && fabs(lam_x[u_offset[k] + i]) > active)
                 M[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(o->R[k][i + i * nuk]));
-        if (g) {  /* v = P b + p (P symmetric: by columns); h = r + B' v */
-            for (i = 0; i < nx1; ++i) {
-                double sum = p[i];
-                for (j = 0; j < nx1; ++j) sum += P[j + i * LD] * o->b[k][j];
-                v[i] = sum;
-            }
-            for (i = 0; i < nuk; ++i) {
-                double sum = g[u_offset[k] + i];
-                for (j = 0; j < nx1; ++j) sum += o->B[k][j + i * nx1] * v[j];
-                h[i] = sum;
-            }
-        }
-        if (!cholesky_ld(nuk, M)) return 0;
-        /* G <- L^{-1} G, h <- L^{-1} h */
-        forward_substitute(nuk, nxk, M, G, LD);
-        if (g) {
-            forward_substitute(nuk, 1, M, h, LD);
+        if (g) {  /* v = P b + p; h = r + B' v */
             double *f = factors + (size_t)k * OCP_STAGE_FACTORS;
-            for (j = 0; j < nuk; ++j)
-                for (i = 0; i < nuk; ++i) f[i + j * nuk] = M[i + j * LD];
-            f += nuk * nuk;
-            for (j = 0; j < nxk; ++j)
-                for (i = 0; i < nuk; ++i) f[i + j * nuk] = G[i + j * LD];
-            memcpy(f + nuk * nxk, h, sizeof(double) * nuk);
+            compact(nx1, nx1, P, f + F_P);
+            memcpy(f + F_PV, p, sizeof(double) * nx1);
+            memcpy(v, p, sizeof(double) * nx1);
+            gemv(nx1, nx1, P, LD, o->b[k], v);
+            for (i = 0; i < nuk; ++i) h[i] = g[u_offset[k] + i];
+            gemv(nuk, nx1, Bt, LD, v, h);
+        }
+        if (!cholesky_ld(nuk, M, inverse)) return 0;
+        /* G <- L^{-1} G, h <- L^{-1} h */
+        forward_substitute(nuk, nxk, M, inverse, G, LD);
+        if (g) {
+            forward_substitute(nuk, 1, M, inverse, h, LD);
+            double *f = factors + (size_t)k * OCP_STAGE_FACTORS;
+            compact(nuk, nuk, M, f + F_L);
+            compact(nuk, nxk, G, f + F_G);
+            memcpy(f + F_H, h, sizeof(double) * nuk);
+            memcpy(f + F_INVERSE, inverse, sizeof(double) * nuk);
         }
         if (k == 0) break;  /* x_0 is fixed: no P_0 */
-        /* P_k = Q + A' P A - G' G, symmetrized, with the held states; p_k = q + A'v - G'h */
+        /* P_k = Q + A' P A - G' G from its lower triangle, with the held states;
+         * p_k = q + A'v - G'h */
         pad(nx1, nxk, o->A[k], nx1, A, 0);
         pad(nuk, nxk, G, LD, Gt, 1);
         gemm_ld(nxk, nx1, P, A, PA);
         gemm_ld(nxk, nx1, At, PA, T);
         gemm_ld(nxk, nuk, Gt, G, GG);
-        memset(P, 0, sizeof(double) * LD * LD);
-        for (j = 0; j < nxk; ++j)
-            for (i = 0; i < nxk; ++i)
-                P[i + j * LD] = o->Q[k][i + j * nxk] + 0.5 * (T[i + j * LD] + T[j + i * LD])
-                                - 0.5 * (GG[i + j * LD] + GG[j + i * LD]);
-        for (i = 0; i < nxk; ++i) {
+        for (j = 0; j < nxk; ++j) {
+            for (i = j; i < nxk; ++i)
+                P[i + j * LD] = o->Q[k][i + j * nxk] + T[i + j * LD] - GG[i + j * LD];
+            for (i = 0; i < j; ++i) P[i + j * LD] = P[j + i * LD];
+        }
+        for (i = 0; i < nxk; ++i)
             if (lam_x && fabs(lam_x[x_offset[k] + i]) > active)
                 P[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(o->Q[k][i + i * nxk]));
-            if (g) {
-                double sum = g[x_offset[k] + i];
-                for (j = 0; j < nx1; ++j) sum += o->A[k][j + i * nx1] * v[j];
-                for (l = 0; l < nuk; ++l) sum -= G[l + i * LD] * h[l];
-                p[i] = sum;
-            }
+        if (g) {
+            for (i = 0; i < nxk; ++i) p[i] = g[x_offset[k] + i];
+            for (i = 0; i < nuk; ++i) h[i] = -h[i];
+            gemv(nxk, nx1, At, LD, v, p);
+            gemv(nxk, nuk, Gt, LD, h, p);
         }
     }
     return 1;
 }
 
-/* The minimizer of the equality-constrained QP from the factors ocp_riccati_backward stored
- * (with g), x_0 = x0: writes x_k and u_k into w at x_offset[k], u_offset[k]. */
+/* The minimizer of the equality-constrained QP and its dynamics' multipliers, from the
+ * factors ocp_riccati_backward stored (with g), x_0 = x0: writes x_k and u_k into w at
+ * x_offset[k], u_offset[k], and pi_k = P_{k+1} x_{k+1} + p_{k+1} (the cost to go's gradient:
+ * the multiplier of x_{k+1} = A_k x_k + B_k u_k + b_k) into pi + gap_row[k]. */
 static void ocp_forward(const ocp_blocks *o, const int *x_offset, const int *u_offset,
-                        const double *x0, const double *factors, double *w) {
+                        const int *gap_row, const double *x0, const double *factors, double *w,
+                        double *pi) {
     int N = o->N, k, i, j;
     memcpy(w + x_offset[0], x0, sizeof(double) * o->nx[0]);
     for (k = 0; k < N; ++k) {
         int nxk = o->nx[k], nuk = o->nu[k], nx1 = o->nx[k + 1];
-        const double *f = factors + (size_t)k * OCP_STAGE_FACTORS, *L = f;
-        const double *Gt = f + nuk * nuk, *ht = Gt + nuk * nxk;
+        const double *f = factors + (size_t)k * OCP_STAGE_FACTORS, *L = f + F_L;
+        const double *inverse = f + F_INVERSE;
         const double *x = w + x_offset[k];
-        double *u = w + u_offset[k], *next = w + x_offset[k + 1];
+        double *u = w + u_offset[k], *next = w + x_offset[k + 1], *multiplier = pi + gap_row[k];
+        double v[LD];
         /* u = -L^{-T} (L^{-1}G x + L^{-1}h) */
+        memcpy(v, f + F_H, sizeof(double) * nuk);
+        gemv(nuk, nxk, f + F_G, nuk, x, v);
         for (i = nuk - 1; i >= 0; --i) {
-            double sum = ht[i];
-            for (j = 0; j < nxk; ++j) sum += Gt[i + j * nuk] * x[j];
+            double sum = v[i];
             for (j = i + 1; j < nuk; ++j) sum += L[j + i * nuk] * u[j];
-            u[i] = -sum / L[i + i * nuk];
+            u[i] = -sum * inverse[i];
         }
-        for (i = 0; i < nx1; ++i) {
-            double sum = o->b[k][i];
-            for (j = 0; j < nxk; ++j) sum += o->A[k][i + j * nx1] * x[j];
-            for (j = 0; j < nuk; ++j) sum += o->B[k][i + j * nx1] * u[j];
-            next[i] = sum;
-        }
+        memcpy(next, o->b[k], sizeof(double) * nx1);
+        gemv(nx1, nxk, o->A[k], nx1, x, next);
+        gemv(nx1, nuk, o->B[k], nx1, u, next);
+        memcpy(multiplier, f + F_PV, sizeof(double) * nx1);
+        gemv(nx1, nx1, f + F_P, nx1, next, multiplier);
     }
 }
 
@@ -253,26 +291,20 @@ static int ocp_inequalities_hold(const ocp_blocks *o, const int *x_offset, const
     return 1;
 }
 
-/* The dynamics' multipliers of the minimizer w, from the stationarity in x_N, ..., x_1
- * (no inequality active): pi_{N-1} = Q_N x_N + q_N,
- * pi_{k-1} = Q_k x_k + S_k' u_k + q_k + A_k' pi_k; written to pi + gap_row[k] (nx_{k+1}
- * each). x0_force (nx_0) = Q_0 x_0 + S_0' u_0 + q_0 + A_0' pi_0, the force x_0's pin takes. */
-static void ocp_dynamics_multipliers(const ocp_blocks *o, const int *x_offset,
-                                     const int *u_offset, const int *gap_row, const double *g,
-                                     const double *w, double *pi, double *x0_force) {
-    int k, i, j;
-    for (k = o->N; k >= 0; --k) {
-        int nxk = o->nx[k], nuk = o->nu[k];
-        const double *x = w + x_offset[k], *u = w + u_offset[k];
-        const double *next = k < o->N ? pi + gap_row[k] : NULL;
-        double *out = k > 0 ? pi + gap_row[k - 1] : x0_force;
-        for (i = 0; i < nxk; ++i) {
-            double sum = g[x_offset[k] + i];
-            for (j = 0; j < nxk; ++j) sum += o->Q[k][i + j * nxk] * x[j];
-            for (j = 0; j < nuk; ++j) sum += o->S[k][j + i * nuk] * u[j];
-            if (next)
-                for (j = 0; j < o->nx[k + 1]; ++j) sum += o->A[k][j + i * o->nx[k + 1]] * next[j];
-            out[i] = sum;
-        }
+/* The force x_0's pin takes at the minimizer w with dynamics' multipliers pi (no inequality
+ * active): Q_0 x_0 + S_0' u_0 + q_0 + A_0' pi_0 (nx_0, into out). */
+static void ocp_x0_force(const ocp_blocks *o, const int *x_offset, const int *u_offset,
+                         const int *gap_row, const double *g, const double *w,
+                         const double *pi, double *out) {
+    int i, j, nx0 = o->nx[0], nu0 = o->nu[0], nx1 = o->N > 0 ? o->nx[1] : 0;
+    const double *x = w + x_offset[0], *u = w + u_offset[0];
+    for (i = 0; i < nx0; ++i) out[i] = g[x_offset[0] + i];
+    for (j = 0; j < nx0; ++j)
+        for (i = 0; i < nx0; ++i) out[i] += o->Q[0][i + j * nx0] * x[j];
+    for (i = 0; i < nx0; ++i) {
+        double sum = 0.0;
+        for (j = 0; j < nu0; ++j) sum += o->S[0][j + i * nu0] * u[j];
+        for (j = 0; j < nx1; ++j) sum += o->A[0][j + i * nx1] * pi[gap_row[0] + j];
+        out[i] += sum;
     }
 }
