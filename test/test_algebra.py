@@ -189,6 +189,16 @@ def test_slerp_endpoints_and_midpoint(a, b):
     assert abs(rotation_angle(a, quarter) - 0.25 * angle) < 1e-9
 
 
+def test_slerp_of_a_rotation_with_itself_or_its_negative_stays_put():
+    """sin θ = 0: the linear blend (no division by zero); -a is the same rotation."""
+    a = quat_from_axis_angle(np.array([0.3, -0.5, 0.8]) / np.sqrt(0.98), 1.1)
+    for b in (a, -a, a + 1e-12 * np.array([0.0, 1.0, 0.0, 0.0])):
+        for f in (0.0, 0.3, 1.0):
+            result = quat_slerp(a, b / np.linalg.norm(b), f)
+            assert np.all(np.isfinite(result))
+            assert_same_rotation(result, a, atol=1e-11)
+
+
 def test_vector_helpers():
     np.testing.assert_array_equal(pure([1.0, 2.0, 3.0]), [0.0, 1.0, 2.0, 3.0])
     np.testing.assert_array_equal(vector_part([4.0, 1.0, 2.0, 3.0]), [1.0, 2.0, 3.0])
@@ -415,7 +425,7 @@ _PUBLIC_FUNCTIONS = [
 def test_public_function_list_is_complete():
     """Every exported symbolic-capable algebra function appears in the comparison below."""
     numeric_only = {'angle_between', 'quat_from_axis_angle', 'quat_to_matrix', 'quat_from_matrix',
-                    'quat_slerp', 'yaw_of'}
+                    'quat_slerp', 'slerp_segments', 'slerp_blend', 'yaw_of'}
     exported = set(dqm.__all__) | {
         name for name in dir(qm) if not name.startswith('_') and callable(getattr(qm, name))
         and getattr(getattr(qm, name), '__module__', '') == qm.__name__}

@@ -245,28 +245,48 @@ def quat_from_matrix(matrix):
     return q if q[0] >= 0 else -q
 
 
+def slerp_segments(a, b):
+    """The fraction-free part of slerp from unit rows ``a`` to ``b`` (K, 4); numeric only.
+
+    Returns ``(b_short (K, 4), theta (K,) rad, inverse_sin (K,), tiny (K,) bool)``: ``b``
+    with the sign of the short way, the angle ``θ`` (``cos θ = |a·b|``), ``1 / sin θ``, and
+    where ``sin θ < 1e-9`` (there :func:`slerp_blend` blends linearly; ``inverse_sin`` 1).
+    A window's segments are computed once, then blended at any fraction.
+    """
+    dot = np.sum(a * b, axis=1)
+    b_short = np.where((dot < 0.0)[:, None], -b, b)
+    theta = np.arccos(np.minimum(np.abs(dot), 1.0))
+    sin_theta = np.sin(theta)
+    tiny = sin_theta < 1e-9
+    return b_short, theta, 1.0 / np.where(tiny, 1.0, sin_theta), tiny
+
+
+def slerp_blend(a, b_short, theta, inverse_sin, tiny, fraction):
+    """Rows ``(sin((1-f)θ) a + sin(fθ) b) / sin θ``, normalized (K, 4); numeric only.
+
+    ``a`` (K, 4), the rest as :func:`slerp_segments` returns them, ``fraction`` (K,) in
+    [0, 1]; where ``tiny``, the normalized linear blend ``(1-f) a + f b``.
+    """
+    rest = 1.0 - fraction
+    wa = np.where(tiny, rest, np.sin(rest * theta) * inverse_sin)
+    wb = np.where(tiny, fraction, np.sin(fraction * theta) * inverse_sin)
+    result = wa[:, None] * a + wb[:, None] * b_short
+    return result / np.sqrt(np.add.reduce(result * result, axis=1))[:, None]
+
+
 def quat_slerp(a, b, fraction):
     """Spherical interpolation from unit ``a`` to unit ``b``, the short way; numeric only.
 
     Shapes (4,), (4,), scalar -> (4,), or rows (K, 4), (K, 4), (K,) -> (K, 4) (vectorized:
     a reference window is interpolated in one call). ``fraction`` in [0, 1]: 0 gives ``a``,
     1 gives ``b`` (or ``-b``, the same rotation). Uses ``(sin((1-f)θ) a + sin(fθ) b) / sin θ``
-    with ``cos θ = |a·b|``, and the normalized linear blend where θ is tiny.
+    with ``cos θ = |a·b|``, and the normalized linear blend where θ is tiny
+    (:func:`slerp_segments`, :func:`slerp_blend`).
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     single = a.ndim == 1
     a, b = np.atleast_2d(a), np.atleast_2d(b)
-    f = np.broadcast_to(np.asarray(fraction, dtype=float).reshape(-1), (a.shape[0],))[:, None]
-    dot = np.sum(a * b, axis=1, keepdims=True)
-    b = np.where(dot < 0.0, -b, b)
-    cos_theta = np.minimum(np.abs(dot), 1.0)
-    theta = np.arccos(cos_theta)
-    sin_theta = np.sin(theta)
-    tiny = sin_theta < 1e-9
-    safe = np.where(tiny, 1.0, sin_theta)
-    wa = np.where(tiny, 1.0 - f, np.sin((1.0 - f) * theta) / safe)
-    wb = np.where(tiny, f, np.sin(f * theta) / safe)
-    result = wa * a + wb * b
-    result /= np.linalg.norm(result, axis=1, keepdims=True)
+    f = np.broadcast_to(np.asarray(fraction, dtype=float).reshape(-1), (a.shape[0],))
+    result = slerp_blend(a, *slerp_segments(a, b), f)
     return result[0] if single else result

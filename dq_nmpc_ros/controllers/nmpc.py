@@ -330,9 +330,10 @@ class NmpcController:
 
     def _command(self, stats, safe=False, predict=True):
         w, nx, nz = self.solver.w, self.ocp.nx, self.solver.lin.nz
-        u0 = np.clip(w[nx:nz], self.lbu, self.ubu)  # u_0
-        rates = np.clip(w[nz:nz + nx][self.ocp.body_rates_slice] - self._rate_bias,  # x_1's
-                        -self.rate_limit, self.rate_limit)
+        u0 = np.minimum(np.maximum(w[nx:nz], self.lbu), self.ubu)  # u_0 (np.clip: slower)
+        rates = np.minimum(np.maximum(  # x_1's
+            w[nz:nz + nx][self.ocp.body_rates_slice] - self._rate_bias, -self.rate_limit),
+            self.rate_limit)
         command = ControlCommand(
             status=stats.status, thrust_n=float(u0[0]), torque_n_m=u0[1:4].copy(),
             body_rates_rad_s=rates.copy(),

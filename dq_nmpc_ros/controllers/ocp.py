@@ -35,7 +35,7 @@ class ReferenceWindow:
     :meth:`at` gives the numbers of ``references_from_samples(samples.interpolate(times))``
     (:meth:`ReferenceSamples.blend` interpolates for both; held past the window's ends)
     without building a validated ReferenceSamples: every column in one pass, then the
-    slerped attitude put in (62 µs a step; 82 µs with one pass per quantity).
+    slerped attitude put in (the slerp's per-segment part computed once per window).
     """
 
     def __init__(self, samples):
@@ -44,7 +44,7 @@ class ReferenceWindow:
 
     def at(self, times):
         """(K, 17) stage references at ``times`` (K,) s (finite; held past the ends)."""
-        lerp, rotation, _ = self.samples.blend(np.asarray(times, dtype=float))
+        lerp, rotation = self.samples.blend(np.asarray(times, dtype=float))
         refs = lerp(self._packed)
         refs[:, 6:10] = rotation
         return refs

@@ -38,7 +38,8 @@ import dataclasses
 
 import numpy as np
 
-from dq_nmpc_ros.algebra import quat_from_matrix, quat_slerp
+from dq_nmpc_ros.algebra import quat_from_matrix
+from dq_nmpc_ros.algebra.quaternion import slerp_blend, slerp_segments
 
 #: Below this |a + g e_z| (m/s²) the vehicle is in free fall (see module docstring).
 FREE_FALL_EPS_M_S2 = 1e-3
@@ -299,7 +300,8 @@ class ReferenceSamples:
         times = np.asarray(times, dtype=float).reshape(-1)
         if not np.all(np.isfinite(times)):
             raise ValueError(f'times must be finite, got {times.tolist()}')
-        lerp, rotation, thrust = self.blend(times)
+        lerp, rotation = self.blend(times)
+        thrust = lerp(self.thrust_n[:, None])[:, 0]
         return ReferenceSamples(
             time_s=_strictly_increasing_or_raise(times), position=lerp(self.position),
             velocity=lerp(self.velocity), acceleration=lerp(self.acceleration),
@@ -310,31 +312,45 @@ class ReferenceSamples:
     def blend(self, times):
         """The interpolation at finite ``times`` (M,) s, without building a ReferenceSamples.
 
-        Returns ``(lerp, rotation (M, 4), thrust_n (M,))`` where ``lerp(values)`` blends any
-        (K, n) per-sample array the same way; used on the controller's hot path.
+        Returns ``(lerp, rotation (M, 4))`` where ``lerp(values)`` blends any (K, n)
+        per-sample array the same way; used on the controller's hot path. The slerp's
+        per-segment part is computed once per window (:func:`slerp_segments`).
         """
         count = self.time_s.size
         if count == 1:
             lower = np.zeros(times.size, dtype=int)
             upper, frac = lower, np.zeros(times.size)
         else:
-            clamped = np.clip(times, self.time_s[0], self.time_s[-1])
-            lower = np.clip(np.searchsorted(self.time_s, clamped, side='right') - 1, 0,
-                            count - 2)
+            t = self.time_s
+            # ufuncs, not np.clip: its Python wrappers cost more than the arithmetic here
+            clamped = np.minimum(np.maximum(times, t[0]), t[-1])
+            lower = np.minimum(np.maximum(t.searchsorted(clamped, side='right') - 1, 0),
+                               count - 2)
             upper = lower + 1
-            frac = (clamped - self.time_s[lower]) / (self.time_s[upper] - self.time_s[lower])
+            t_lower = t[lower]
+            frac = (clamped - t_lower) / (t[upper] - t_lower)
         w0, w1 = (1.0 - frac)[:, None], frac[:, None]
 
         def lerp(values):
             return w0 * values[lower] + w1 * values[upper]
 
-        between = (frac > 0.0) & (frac < 1.0)
-        rotation = np.where(frac[:, None] >= 1.0, self.rotation[upper], self.rotation[lower])
-        if np.any(between):
-            rotation[between] = quat_slerp(self.rotation[lower[between]],
-                                           self.rotation[upper[between]], frac[between])
-        thrust = (1.0 - frac) * self.thrust_n[lower] + frac * self.thrust_n[upper]
-        return lerp, rotation, thrust
+        start = self.rotation[lower]
+        if count == 1:
+            return lerp, start
+        b_short, theta, inverse_sin, tiny = self._slerp_segments()
+        slerped = slerp_blend(start, b_short[lower], theta[lower], inverse_sin[lower],
+                              tiny[lower], frac)
+        # the samples themselves at fractions 0 and 1: exact at the sample times
+        rotation = np.where(w1 >= 1.0, self.rotation[upper], np.where(w1 > 0.0, slerped, start))
+        return lerp, rotation
+
+    def _slerp_segments(self):
+        """:func:`slerp_segments` of consecutive rotations, computed on first use."""
+        segments = self.__dict__.get('_segments')
+        if segments is None:
+            segments = slerp_segments(self.rotation[:-1], self.rotation[1:])
+            object.__setattr__(self, '_segments', segments)  # frozen: a cache, not a field
+        return segments
 
 
 def _strictly_increasing_or_raise(times):
