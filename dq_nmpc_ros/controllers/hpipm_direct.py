@@ -9,7 +9,9 @@ CPU allows, else the CasADi wheel's generic one; :mod:`.hpipm_build`), creates
 HPIPM's objects once (x_0 as an eliminated equality, ``nbxe``), boxes only the
 bounded variables, and reads the linearization's output arrays in place. It
 solves the same QP as the conic interface and returns the multipliers in CasADi's
-convention; the tests compare the two on recorded QPs.
+convention; the tests compare the two on recorded QPs. With ``riccati_first`` a solve
+first tries the QP's equality-constrained minimizer (``ocp_riccati.c``) and calls HPIPM only
+when that is not the QP's solution.
 
 :func:`load_library` returns None (and logs why) when there is no compiler or
 the headers are missing; the caller then uses CasADi's interface.

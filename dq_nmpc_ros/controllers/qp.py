@@ -177,7 +177,9 @@ class DirectHpipmQp(_RetriedQp):
     """HPIPM through :mod:`.hpipm_direct`: the same QP, without CasADi's per-call set-up.
 
     Data CasADi's interface would refuse (non-finite numbers, crossed bounds) is refused
-    by the binding before HPIPM sees it. 'robust' mode (the retry, or the primary if
+    by the binding before HPIPM sees it. ``hpipm_riccati_first``: the primary and the full
+    SQP's precise twin first try the QP's equality-constrained minimizer (see
+    :class:`~.hpipm_direct.DirectHpipm`). 'robust' mode (the retry, or the primary if
     configured) runs on the generic BLASFEO build: the Haswell build's HPIPM (a newer
     version) ends in MAX_ITER or MIN_STEP in robust mode on most recorded flight QPs that
     the generic one solves in 3 iterations.

@@ -6,7 +6,7 @@ command. Statements comparing with the paper are computed from the numbers.
 
 import datetime
 
-from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments import common, solve_time
 from dq_nmpc_ros.experiments.solve_time import TARGET_P50_MS, TARGET_P99_MS
 from dq_nmpc_ros.experiments.report_sections import (
     _f, _figure, _regulation_hessian_section, _regulation_schedule_section, _regulation_section,
@@ -271,9 +271,6 @@ def _timing_section(lines, timing, commands):
             met = (r['step_ms']['p50'] <= TARGET_P50_MS and r['step_ms']['p99'] <= TARGET_P99_MS)
             lines += [f'{common.LABELS[r["controller"]]}: target {"met" if met else "**not met**"}'
                       f' in this run (p50 {r["step_ms"]["p50"]:.3f} ms, p99 '
-                      f'{r["step_ms"]["p99"]:.3f} ms; {r.get("riccati_first_qps", 0)} of '
-                      f'{r.get("rti_steps")} QPs solved by the Riccati recursion alone, no '
-                      f'inequality active; HPIPM iterations p50 on the others '
-                      f'{r.get("hpipm_iterations", {}).get("p50")}, BLASFEO '
+                      f'{r["step_ms"]["p99"]:.3f} ms; {solve_time.qp_paths(r)}; BLASFEO '
                       f'{r.get("blasfeo_build")}).', '']
     lines += ['Commands:', '', '```'] + [commands[k] for k in timing] + ['```', '']

@@ -102,6 +102,19 @@ def run(args):
     }
 
 
+def qp_paths(result):
+    """How the run's RTI QPs were solved, in words (HPIPM: Riccati alone or interior point)."""
+    if result['qp_solver'] != 'hpipm':
+        return f'{result["qp_solver"]} on every QP'
+    alone, total = result.get('riccati_first_qps', 0), result['rti_steps']
+    iterations = result['hpipm_iterations']
+    text = f'{alone} of {total} QPs solved by the Riccati recursion alone (no inequality active)'
+    if alone < total:
+        text += (f', HPIPM iterations on the others p50 {iterations["p50"]:g} max '
+                 f'{iterations["max"]}')
+    return text
+
+
 def table(result):
     """Percentiles; the issue's target beside DQ-NMPC at N = 20 with HPIPM."""
     s, lin, qp = result['step_ms'], result['linearization_ms'], result['qp_ms']
@@ -115,10 +128,7 @@ def table(result):
         rows.append(['target (issue 14)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
     title = (f'solve-time: {common.LABELS[result["controller"]]}, N={result["horizon_steps"]}, '
              f'{result["qp_solver"]}, {result["steps"]} timed steps ({result["rti_steps"]} '
-             f'pure RTI, {result.get("riccati_first_qps", 0)} of their QPs solved by the '
-             f'Riccati recursion alone), statuses {result["statuses"]}, HPIPM iterations on '
-             f'the others p50 {result["hpipm_iterations"]["p50"]:g} max '
-             f'{result["hpipm_iterations"]["max"]}, '
+             f'pure RTI; {qp_paths(result)}), statuses {result["statuses"]}, '
              f'BLASFEO {result["blasfeo_build"]} ({result["blasfeo_reason"]}), cpu '
              f'{result["cpu"]} (ms, wall clock)')
     return common.format_table(['', 'p50', 'p90', 'p99', 'max'], rows, title)
