@@ -38,6 +38,11 @@ SIM_RATE_FRACTION = 0.8
 #: 0.6 m RMSE).
 REFERENCE_PROBE_MS = 19.0
 SLOW_PROBE_MS = 1.5 * REFERENCE_PROBE_MS
+#: The controller's in-node solve p99 over its p50 above which the host preempted the VM: the
+#: tracking RTI step is the same arithmetic every step (a quiet AMD EPYC VM: 0.43 / 0.60 ms,
+#: 1.4x; a CI run of 2026-12-17 21:45 on a slowed host: 0.55 / 4.60 ms, 8.4x, 157 Hz, while
+#: its speed probes read below SLOW_PROBE_MS).
+SOLVE_SPREAD_LIMIT = 4.0
 
 
 @contextlib.contextmanager
@@ -85,8 +90,10 @@ class MachineCheck:
     sim, which does little work per tick, delivered less than ``SIM_RATE_FRACTION`` of its
     timer (the machine did not run ready processes), or when a single thread ran
     :func:`~dq_nmpc_ros.experiments.common.speed_probe_ms` slower than ``SLOW_PROBE_MS``
-    before or after (a host that shares its cores: every step costs that much longer). A
-    rate or a tracking error measured on such a machine says nothing about the controller.
+    before or after (a host that shares its cores: every step costs that much longer), or
+    when the controller's own solve p99 exceeds ``SOLVE_SPREAD_LIMIT`` times its p50 (the host
+    preempted the VM between the probes). A rate measured on such a machine says nothing
+    about the controller.
     """
 
     def __init__(self):
@@ -97,11 +104,12 @@ class MachineCheck:
         from dq_nmpc_ros.experiments.common import speed_probe_ms
         return speed_probe_ms()
 
-    def starved(self, odometry_stamps_s, nominal_hz=SIM_ODOMETRY_HZ):
+    def starved(self, odometry_stamps_s, nominal_hz=SIM_ODOMETRY_HZ, diagnostics=None):
         """The reason (str), or '' if the machine kept up.
 
         ``odometry_stamps_s``: the sim's odometry (or ground-truth) stamps (s) over the
-        measured window; ``nominal_hz``: the rate it was set to.
+        measured window; ``nominal_hz``: the rate it was set to; ``diagnostics``: the
+        controller's last diagnostics values (``solve_ms_p50``, ``solve_ms_p99``), or None.
         """
         self.probes_ms.append(self._probe())
         # No odometry at all is a failure for the test to find, not a sign of a slow machine.
@@ -110,11 +118,27 @@ class MachineCheck:
         if rate is not None and rate < SIM_RATE_FRACTION * nominal_hz:
             reasons.append(f'the sim delivered {rate:.1f} Hz of its {nominal_hz:g} Hz '
                            f'(< {SIM_RATE_FRACTION:.0%})')
+        spread = _solve_spread(diagnostics)
+        if spread:
+            reasons.append(spread)
         slowest = max(self.probes_ms)
         if slowest > SLOW_PROBE_MS:
             reasons.append(f'speed probe {slowest:.0f} ms > {SLOW_PROBE_MS:.1f} ms (a quiet '
                            f'host of this VM type reads 8-20 ms)')
         return 'machine starved: ' + '; '.join(reasons) if reasons else ''
+
+
+def _solve_spread(diagnostics):
+    """Why the controller's solve times say the VM was preempted, or ''."""
+    try:
+        p50, p99 = float(diagnostics['solve_ms_p50']), float(diagnostics['solve_ms_p99'])
+    except (TypeError, KeyError, ValueError):
+        return ''
+    if p50 > 0.0 and p99 > SOLVE_SPREAD_LIMIT * p50:
+        return (f"the controller's solve p99 {p99:.2f} ms is {p99 / p50:.1f} times its p50 "
+                f'{p50:.2f} ms (> {SOLVE_SPREAD_LIMIT:g}x: the same step every time, so the '
+                f'host preempted the VM)')
+    return ''
 
 
 def _param_text(value):

@@ -168,8 +168,10 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
         _check_step_windows(diagnostics)
         codes = group.stop_all()
     assert codes == {'reference': 0, 'sim': 0, 'controller': 0}, codes
-    starved = machine.starved(stamps)
-    if starved:  # everything else was checked; only the rate cannot be judged
+    # A rate short of the target is judged only if the machine kept up (everything else was
+    # checked); a rate that meets it passes on any machine.
+    starved = rate < RATE_FRACTION * expected and machine.starved(stamps, diagnostics=last)
+    if starved:
         pytest.skip(f'control rate {rate:.1f} Hz not judged: {starved}')
     assert rate >= RATE_FRACTION * expected, f'control rate {rate:.1f} Hz'
 
@@ -208,8 +210,8 @@ def test_timer_trigger_rate_and_odometry_pause(ros_domain_env, tmp_path):
         start_s = probe.now_s()
         probe.spin_for(5.0)
         rate = control_rate(diagnostics, start_s + 0.5)
-        print(f'timer trigger: control rate {rate:.1f} Hz, '
-              f'{latest_diagnostics(diagnostics)}')
+        timer_diagnostics = latest_diagnostics(diagnostics)
+        print(f'timer trigger: control rate {rate:.1f} Hz, {timer_diagnostics}')
         measured_stamps = [conv.stamp_to_seconds(m.header.stamp) for _, m in truth
                            if conv.stamp_to_seconds(m.header.stamp) >= start_s + 0.5]
 
@@ -243,8 +245,10 @@ def test_timer_trigger_rate_and_odometry_pause(ros_domain_env, tmp_path):
         assert 'missed_timer_ticks' in latest_diagnostics(diagnostics)
         codes = group.stop_all()
     assert set(codes.values()) == {0}, codes
-    starved = machine.starved(measured_stamps)
-    if starved:  # the pause and resume were checked; only the rate cannot be judged
+    # As in the odometry-trigger test: a short rate is judged only if the machine kept up.
+    starved = (rate < RATE_FRACTION * TIMER_RATE_HZ
+               and machine.starved(measured_stamps, diagnostics=timer_diagnostics))
+    if starved:
         pytest.skip(f'control rate {rate:.1f} Hz not judged: {starved}')
     assert rate >= RATE_FRACTION * TIMER_RATE_HZ, f'control rate {rate:.1f} Hz'
 
