@@ -209,8 +209,11 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     if (!ws_memory) { free(s->memory); free(block); free(s); return NULL; }
     d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, ws_memory);
     s->riccati = aligned_alloc(64, OCP_RICCATI_BLOCKS * LD * LD * sizeof(double));
-    s->factors = malloc((size_t)N * OCP_STAGE_FACTORS * sizeof(double) + sizeof(double));
-    if (!s->riccati || !s->factors) {
+    /* the factors only for riccati_first (the Newton check stores none) */
+    s->factors = riccati_first
+                 ? malloc((size_t)N * OCP_STAGE_FACTORS * sizeof(double) + sizeof(double))
+                 : NULL;
+    if (!s->riccati || (riccati_first && !s->factors)) {
         free(s->riccati); free(s->factors); free(ws_memory); free(s->memory); free(block);
         free(s);
         return NULL;
@@ -283,7 +286,7 @@ static void scatter_matrices(hd_solver *s, const double *h, const double *a) {
  * H_ii the variable's own diagonal entry, stands for the bound). Pivots below 1e-12 of their
  * diagonal entry count as not positive; a NaN or inf in the blocks reaches a pivot through P
  * and fails that test. A Newton QP that fails it mostly ends in HPIPM's MIN_STEP or MAX_ITER
- * (sqp.py); it costs about one interior-point iteration. Returns 1 or 0, and 1 (no check:
+ * (sqp.py); it costs about half an interior-point iteration. Returns 1 or 0, and 1 (no check:
  * HPIPM decides) for blocks larger than LD. */
 int hd_newton_check(hd_solver *s, const double *h, const double *a, const double *lam_x,
                     double active) {

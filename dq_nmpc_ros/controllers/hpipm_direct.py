@@ -279,9 +279,9 @@ class DirectHpipm:
         Non-finite data or crossed bounds are refused before HPIPM (negative status).
         """
         self._library.hd_solve(*self._arguments)
-        status, iterations = int(self.info[0]), int(self.info[1])
         if self.info[2]:
             return True, 0, RICCATI_FIRST_MESSAGE
+        status, iterations = int(self.info[0]), int(self.info[1])
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
 
     def reduced_hessians_positive_definite(self, lam_x, active=ACTIVE_MULTIPLIER):

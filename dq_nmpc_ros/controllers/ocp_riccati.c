@@ -169,6 +169,7 @@ static int ocp_riccati_backward(const ocp_blocks *o, const int *x_offset, const 
     }
     for (k = N - 1; k >= 0; --k) {
         int nx1 = o->nx[k + 1], nxk = o->nx[k], nuk = o->nu[k];
+        double *f = g ? factors + (size_t)k * OCP_STAGE_FACTORS : NULL;
         if ((nx_last >= 0 && nxk != nx_last) || (nu_last >= 0 && nuk != nu_last)) {
             clear_blocks(work + LD * LD, OCP_RICCATI_BLOCKS - 1);  /* all but P */
         }
@@ -188,7 +189,6 @@ static int ocp_riccati_backward(const ocp_blocks *o, const int *x_offset, const 
             if (lam_x && fabs(lam_x[u_offset[k] + i]) > active)
                 M[i + i * LD] += ACTIVE_CURVATURE * (1.0 + fabs(o->R[k][i + i * nuk]));
         if (g) {  /* v = P b + p; h = r + B' v */
-            double *f = factors + (size_t)k * OCP_STAGE_FACTORS;
             compact(nx1, nx1, P, f + F_P);
             memcpy(f + F_PV, p, sizeof(double) * nx1);
             memcpy(v, p, sizeof(double) * nx1);
@@ -201,7 +201,6 @@ static int ocp_riccati_backward(const ocp_blocks *o, const int *x_offset, const 
         forward_substitute(nuk, nxk, M, inverse, G, LD);
         if (g) {
             forward_substitute(nuk, 1, M, inverse, h, LD);
-            double *f = factors + (size_t)k * OCP_STAGE_FACTORS;
             compact(nuk, nuk, M, f + F_L);
             compact(nuk, nxk, G, f + F_G);
             memcpy(f + F_H, h, sizeof(double) * nuk);
@@ -298,9 +297,8 @@ static void ocp_x0_force(const ocp_blocks *o, const int *x_offset, const int *u_
                          const double *pi, double *out) {
     int i, j, nx0 = o->nx[0], nu0 = o->nu[0], nx1 = o->N > 0 ? o->nx[1] : 0;
     const double *x = w + x_offset[0], *u = w + u_offset[0];
-    for (i = 0; i < nx0; ++i) out[i] = g[x_offset[0] + i];
-    for (j = 0; j < nx0; ++j)
-        for (i = 0; i < nx0; ++i) out[i] += o->Q[0][i + j * nx0] * x[j];
+    memcpy(out, g + x_offset[0], sizeof(double) * nx0);
+    gemv(nx0, nx0, o->Q[0], nx0, x, out);
     for (i = 0; i < nx0; ++i) {
         double sum = 0.0;
         for (j = 0; j < nu0; ++j) sum += o->S[0][j + i * nu0] * u[j];
