@@ -10,7 +10,7 @@ sparse QP in CasADi's convention, as :mod:`.qp`'s back ends do.
 import casadi as ca
 import numpy as np
 
-from dq_nmpc_ros.controllers.qp_solution import QpSolution, failed_solution
+from dq_nmpc_ros.controllers.qp_solution import QpBackend, QpSolution, failed_solution
 
 
 class DenseScatter:
@@ -86,7 +86,7 @@ def convexified_newton_qp(hessian, gradient, rows, lower, upper, active):
     return _mirrored(hessian, NEWTON_EIGENVALUE_FLOOR), gradient
 
 
-class CondensedDaqp:
+class CondensedDaqp(QpBackend):
     """DAQP on the QP condensed onto the input steps (Δu_0 ... Δu_{N-1})."""
 
     def __init__(self, linearization, config):
@@ -131,11 +131,11 @@ class CondensedDaqp:
         offset[N * nz:] = x_offset
         return matrix, offset
 
-    def solve(self, out, precise=False, newton=False, lam_x=None):
+    def solve(self, out, precise=False, newton=False, lam_x=None, retry=True):
         """Solve from the linearization's outputs (dict of nonzero arrays) -> QpSolution.
 
-        ``precise`` and ``lam_x`` are accepted for the interface; DAQP is always solved to
-        its tolerance.
+        ``precise``, ``lam_x`` and ``retry`` are accepted for the interface; DAQP is always
+        solved to its tolerance, and never retried.
         ``newton`` (an indefinite Hessian is possible): DAQP needs a positive definite
         condensed Hessian, which :func:`convexified_newton_qp` makes, on the active set of
         this solver's last QP.

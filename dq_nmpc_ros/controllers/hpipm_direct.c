@@ -47,6 +47,7 @@ typedef struct {
     double *factors;  /* and the factors it stores (riccati_first) */
     int riccati_first;
     double x0_curvature, *x0_added;  /* see hd_create */
+    double tol_stat, tol_comp;  /* the options' tolerances: hd_set_tolerances' floor */
 } hd_solver;
 
 static void *take(char **cursor, size_t bytes) {
@@ -204,6 +205,8 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                       !strcmp(name, "tau_min");
         d_ocp_qp_ipm_arg_set((char *)name, is_real ? (void *)&real : (void *)&integer, &s->arg);
     }
+    s->tol_stat = s->arg.res_g_max;
+    s->tol_comp = s->arg.res_m_max;
     hpipm_size_t ws_size = d_ocp_qp_ipm_ws_memsize(&s->dim, &s->arg);
     void *ws_memory = calloc(1, ws_size + 64);
     if (!ws_memory) { free(s->memory); free(block); free(s); return NULL; }
@@ -221,6 +224,15 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     s->block = block;
     s->ws_memory = ws_memory;
     return s;
+}
+
+/* The stationarity and complementarity tolerances of the solves that follow: the larger of
+ * each value and the one the options set at creation (0 restores those). */
+void hd_set_tolerances(hd_solver *s, double tol_stat, double tol_comp) {
+    double stat = tol_stat > s->tol_stat ? tol_stat : s->tol_stat;
+    double comp = tol_comp > s->tol_comp ? tol_comp : s->tol_comp;
+    d_ocp_qp_ipm_arg_set_tol_stat(&stat, &s->arg);
+    d_ocp_qp_ipm_arg_set_tol_comp(&comp, &s->arg);
 }
 
 void hd_free(hd_solver *s) {

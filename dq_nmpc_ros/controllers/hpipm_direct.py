@@ -101,6 +101,8 @@ def _build(build):
     library.hd_solve.restype = None
     library.hd_newton_check.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_double]
     library.hd_newton_check.restype = ctypes.c_int
+    library.hd_set_tolerances.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double]
+    library.hd_set_tolerances.restype = None
     library.hpipm_build = build
     return library
 
@@ -283,6 +285,15 @@ class DirectHpipm:
             return True, 0, RICCATI_FIRST_MESSAGE
         status, iterations = int(self.info[0]), int(self.info[1])
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
+
+    def set_tolerances(self, stationarity, complementarity):
+        """Set HPIPM's tol_stat and tol_comp for the solves that follow.
+
+        Each is kept no tighter than the options' (HPIPM's own unless given at creation);
+        0 restores those.
+        """
+        self._library.hd_set_tolerances(self._handle, float(stationarity),
+                                        float(complementarity))
 
     def reduced_hessians_positive_definite(self, lam_x, active=ACTIVE_MULTIPLIER):
         """Whether the Riccati recursion of the QP now in the outputs meets only positive pivots.

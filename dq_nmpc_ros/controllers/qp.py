@@ -17,7 +17,7 @@ import numpy as np
 from dq_nmpc_ros.controllers import hpipm_direct
 from dq_nmpc_ros.controllers.condensed_qp import CondensedDaqp
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
-from dq_nmpc_ros.controllers.qp_solution import QpSolution, failed_solution
+from dq_nmpc_ros.controllers.qp_solution import QpBackend, QpSolution, failed_solution
 
 LOG = logging.getLogger(__name__)
 #: The message of a Newton QP refused by its curvature check, unsolved.
@@ -34,11 +34,19 @@ NOT_POSITIVE_DEFINITE = 'refused: a reduced Hessian is not positive definite'
 #: 199/200). A factor of 10: 85131 / 52845, 1000: 86827 / 51691, 1e4: 92087 / 58627. The RTI's
 #: QPs (Gauss-Newton) gain nothing: there it took 3 HPIPM iterations instead of 2.
 FULL_SQP_X0_CURVATURE = 100.0
+#: The full SQP's QPs stop at these fractions of the SQP's KKT tolerance, but never tighter
+#: than the twin's own HPIPM tolerances ('speed' mode: stationarity 1e-6, complementarity 1e-8),
+#: the rule of inexact Newton methods (each QP solved a decade beyond what the SQP asks).
+#: sqp-iterations seeds 0-4, 100 poses, tolerance 1e-4, DQ-NMPC, HPIPM, AMD EPYC: converged
+#: 100/100 either way, mean iterations 16.9 -> 16.6, 8 % fewer HPIPM iterations, median solve
+#: 20.0 -> 18.9 ms (alternated in one process); baseline 98/100 either way, 11.8 iterations.
+QP_STATIONARITY_FRACTION = 0.1
+QP_COMPLEMENTARITY_FRACTION = 0.01
 #: QP inputs that are outputs of the linearization (same arrays, no copies).
 SHARED = {'h': 'H', 'g': 'g', 'a': 'A', 'lba': 'lba', 'uba': 'uba', 'lbx': 'lbx', 'ubx': 'ubx'}
 
 
-class _RetriedQp:
+class _RetriedQp(QpBackend):
     """A QP back end whose failed solve is retried once by a more robust twin.
 
     HPIPM's fast modes occasionally fail on hard QPs (large errors); the retry in
@@ -54,7 +62,7 @@ class _RetriedQp:
     #: The BLASFEO build HPIPM runs on ('x64-haswell', 'generic'), or None (not HPIPM).
     blasfeo_build = None
 
-    def solve(self, out, precise=False, newton=False, lam_x=None):
+    def solve(self, out, precise=False, newton=False, lam_x=None, retry=True):
         """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution.
 
         ``precise``: use the tight twin (full SQP converges to its tolerance only on QPs
@@ -63,7 +71,8 @@ class _RetriedQp:
         Gauss-Newton), not retried in robust mode. ``lam_x`` (nw,): the iterate's bound
         multipliers; with ``newton``, a back end that can check the QP's curvature first
         (:meth:`newton_curvature_ok`) refuses a QP that fails, without solving it
-        (iterations 0, message :data:`NOT_POSITIVE_DEFINITE`).
+        (iterations 0, message :data:`NOT_POSITIVE_DEFINITE`). ``retry`` False: a failure is
+        final (no robust twin), for QPs whose caller has a fallback of its own.
         """
         chosen = self.precise if precise and self.precise else self.primary
         if newton and self.newton is not None:
@@ -71,17 +80,13 @@ class _RetriedQp:
             if lam_x is not None and not self.newton_curvature_ok(lam_x):
                 return failed_solution(self.lin, NOT_POSITIVE_DEFINITE)
         solution = self._solve(chosen)
-        if not solution.success and not newton and self.retry is not None:
+        if not solution.success and retry and not newton and self.retry is not None:
             retried = self._solve(self.retry)
             retried.iterations += solution.iterations
             retried.message = f'retried in robust mode after: {solution.message}'
             if retried.success:
                 return retried
         return solution
-
-    def newton_curvature_ok(self, lam_x):
-        """Whether the Newton QP now in the outputs is worth solving (no check here: True)."""
-        return True
 
 
 class SparseQp(_RetriedQp):
@@ -139,6 +144,16 @@ class SparseQp(_RetriedQp):
                           str(stats.get('return_status', stats.get('unified_return_status', ''))))
 
 
+def full_sqp_qp_tolerances(tolerance):
+    """(stationarity, complementarity) tolerances for a full SQP's QPs; (0, 0) for None.
+
+    The binding keeps its own where these are tighter (hpipm_direct.DirectHpipm.set_tolerances).
+    """
+    if tolerance is None:
+        return 0.0, 0.0
+    return QP_STATIONARITY_FRACTION * tolerance, QP_COMPLEMENTARITY_FRACTION * tolerance
+
+
 def precise_mode(mode):
     """HPIPM mode of the full SQP's tight twin of a QP in ``mode``.
 
@@ -188,6 +203,7 @@ class DirectHpipmQp(_RetriedQp):
     def __init__(self, linearization, config, lin_outputs, library):
         self.lin = linearization
         self.out = lin_outputs
+        self._sqp_tolerance = None  # the precise twins have HPIPM's own tolerances
 
         def make(mode, precise=False, newton=False, riccati_first=True):
             chosen = library
@@ -223,6 +239,15 @@ class DirectHpipmQp(_RetriedQp):
     def newton_curvature_ok(self, lam_x):
         """The binding's Riccati check (hpipm_direct), the bounds active in ``lam_x`` held."""
         return self.newton.reduced_hessians_positive_definite(lam_x)
+
+    def set_sqp_tolerance(self, tolerance):
+        """Stop the precise twins' QPs at :func:`full_sqp_qp_tolerances` of ``tolerance``."""
+        if tolerance == self._sqp_tolerance:
+            return
+        self._sqp_tolerance = tolerance
+        for twin in (self.precise, self.newton):
+            if twin is not None:
+                twin.set_tolerances(*full_sqp_qp_tolerances(tolerance))
 
 
 def make_qp(linearization, config, lin_outputs):

@@ -1,4 +1,4 @@
-"""The result type every QP back end returns (:mod:`.qp`, :mod:`.condensed_qp`)."""
+"""The QP back ends' result type and common base (:mod:`.qp`, :mod:`.condensed_qp`)."""
 
 import dataclasses
 
@@ -26,3 +26,20 @@ def failed_solution(linearization, message):
     nan = np.full(linearization.nw, np.nan)
     return QpSolution(nan, np.zeros(linearization.sparsity_a.size1()),
                       np.zeros(linearization.nw), False, 0, message)
+
+
+class QpBackend:
+    """What the SQP asks of a QP back end beyond ``solve``; the defaults do nothing."""
+
+    def newton_curvature_ok(self, lam_x):
+        """Whether the Newton QP now in the outputs is worth solving (no check here: True).
+
+        ``lam_x`` (nw,): the iterate's bound multipliers (the active bounds are held).
+        """
+        return True
+
+    def set_sqp_tolerance(self, tolerance):
+        """Stop the full SQP's QPs at ``qp.full_sqp_qp_tolerances(tolerance)``.
+
+        No-op here: the back end keeps its own tolerances.
+        """

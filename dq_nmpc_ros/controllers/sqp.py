@@ -38,7 +38,8 @@ iteration is tried again with rising Levenberg-Marquardt terms
 (:data:`NEWTON_REGULARIZATIONS`), and then taken with the Gauss-Newton Hessian, as
 is the next one (:data:`NEWTON_PAUSE`). HPIPM's direct binding refuses a rung whose
 reduced Hessians (bounds active at the iterate held) are not positive definite before
-solving it (:meth:`~.qp.DirectHpipmQp.newton_curvature_ok`). ``SolveStats.exact_steps`` counts the
+solving it (:meth:`~.qp.DirectHpipmQp.newton_curvature_ok`; the first rung that passes is
+searched from the one the last Newton step passed at). ``SolveStats.exact_steps`` counts the
 Newton steps taken; refused attempts' QP iterations and line-search evaluations
 count as work done. HPIPM solves these
 QPs with its classical Riccati recursion, which needs only the reduced Hessians
@@ -180,6 +181,7 @@ class SqpSolver(LineSearch):
         self._a_size = self.lin.sparsity_a.size1()
         self._gap_rows = np.concatenate(self.lin.gap_rows())
         self._newton_pause = 0  # iterations left without a Newton attempt
+        self._newton_rung = 0  # the ladder's rung the last curvature check passed at
         self._exact_cost = False  # this solve's Gauss-Newton QPs take the exact-cost Hessian
         self.step_length = 1.0  # of the last iteration's step (the line search's alpha)
         self._signs = None  # each node's pose-error branch in the last solve (DQ-NMPC)
@@ -354,8 +356,10 @@ class SqpSolver(LineSearch):
         """The Lagrangian's step, regularized in turn, else Gauss-Newton's (module docstring)."""
         data = {name: out[name].copy() for name in STEP_MODIFIED_OUTPUTS}
         saved = (self.w, self.lam_a, self.lam_x, list(self._filter), self._merit_penalty)
-        for regularization in NEWTON_REGULARIZATIONS.get(self.config.qp_solver,
-                                                         NEWTON_REGULARIZATIONS_OTHERS):
+        ladder = NEWTON_REGULARIZATIONS.get(self.config.qp_solver, NEWTON_REGULARIZATIONS_OTHERS)
+        first = self._first_convex_rung(out, ladder, damping)
+        out['H'][:] = data['H']
+        for regularization in ladder[first:]:
             out['H'][:] = out[LAGRANGIAN_HESSIAN]
             solution = self._step(out, x0, refs, stats, damping + regularization, line_search,
                                   True, True)
@@ -370,12 +374,37 @@ class SqpSolver(LineSearch):
         self._newton_pause = NEWTON_PAUSE
         return self._step(out, x0, refs, stats, damping, line_search, True, False)
 
+    def _first_convex_rung(self, out, ladder, damping):
+        """Index of the first rung of ``ladder`` whose Newton QP passes the curvature check.
+
+        ``len(ladder)`` if none does. The check is monotone in the regularization δ (the
+        reduced Hessian is Zᵀ(H + δI)Z = ZᵀHZ + δZᵀZ), so the search starts at the rung this
+        solve last found and walks down while the check passes, up while it fails: about
+        two checks (~30 µs each) per Newton step where the rung holds still, against one per
+        rung from zero. The rungs above it need no check. Leaves ``out['H']`` modified.
+        """
+        def convex(index):
+            out['H'][:] = out[LAGRANGIAN_HESSIAN]
+            if damping + ladder[index] > 0.0:
+                out['H'][self._hessian_diagonal] += damping + ladder[index]
+            return self.qp.newton_curvature_ok(self.lam_x)
+
+        index = min(self._newton_rung, len(ladder) - 1)
+        if convex(index):
+            while index > 0 and convex(index - 1):
+                index -= 1
+        else:
+            index += 1
+            while index < len(ladder) and not convex(index):
+                index += 1
+        self._newton_rung = min(index, len(ladder) - 1)
+        return index
+
     def _step(self, out, x0, refs, stats, damping, line_search, precise, newton):
         """QP step from the linearization ``out``, line search, update (see :meth:`iterate`)."""
         t1 = time.perf_counter()
         self._prepare(out, damping, self._exact_cost and not newton)
-        solution = self.qp.solve(out, precise, newton=newton,
-                                 lam_x=self.lam_x if newton else None)
+        solution = self.qp.solve(out, precise, newton=newton)  # Newton: checked already
         stats.qp_ms += (time.perf_counter() - t1) * 1e3
         stats.qp_iterations += max(solution.iterations, 0)
         stats.riccati_qps += solution.message == RICCATI_FIRST_MESSAGE
@@ -436,12 +465,14 @@ class SqpSolver(LineSearch):
             self.cost_hessian_call is not None
         line_search = False if line_search is None else line_search
         damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
+        if full_sqp:
+            self.qp.set_sqp_tolerance(tolerance)
         # No copies: w and the multipliers are replaced by each iteration, never written in place.
         saved = (self.w, self.lam_a, self.lam_x)
         successes = 0
         self._merit_penalty = 0.0  # Powell's rule starts from the first QP's multipliers
         self._filter, self._theta_max, self._theta_min = [], None, None
-        self._newton_pause = 0
+        self._newton_pause = self._newton_rung = 0
         linearized = None
         given = refs
         for _ in range(max_iterations):

@@ -1,0 +1,120 @@
+"""The full SQP's QPs: their tolerances follow the SQP's, the Newton ladder's curvature search,
+and the second-order correction's QP, which is not retried in robust mode.
+
+Real solvers on sqp-iterations' large-error poses (seed 0 unless stated); HPIPM's iteration
+counts are compared within one run, on one QP.
+"""
+
+import numpy as np
+import pytest
+
+from dq_nmpc_ros.controllers import qp as qp_module
+from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
+from dq_nmpc_ros.controllers.ocp import hover_reference
+from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments.regulation import full_sqp, start_from
+from dq_nmpc_ros.experiments.sqp_iterations import large_error_poses
+
+
+def _pose(seed, index):
+    position, rotation, _ = large_error_poses(seed, index + 1)[index]
+    return np.concatenate([position, np.zeros(3), rotation, np.zeros(3)])
+
+
+def _controller(controller_type, **overrides):
+    config = common.controller_config(controller_type, **{'sqp_hessian': 'exact', **overrides})
+    controller = common.get_controller(config)
+    v = common.vehicle()
+    refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
+                           count=controller.N + 1)
+    return controller, refs
+
+
+def _linearized(controller, refs, x_ne):
+    solver = controller.solver
+    x0 = start_from(controller, x_ne, refs, 'interpolated')
+    return solver, x0, solver._linearize(solver.w, x0, refs.T)
+
+
+def test_full_sqp_qp_tolerances_follow_the_sqp_tolerance():
+    assert qp_module.full_sqp_qp_tolerances(1e-4) == pytest.approx((1e-5, 1e-6))
+    assert qp_module.full_sqp_qp_tolerances(None) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize('controller_type', ['dq', 'baseline'])
+def test_a_loose_sqp_tolerance_loosens_its_qps_and_never_tightens_them(controller_type):
+    """One Gauss-Newton QP solved by the precise twin under several SQP tolerances.
+
+    A loose SQP tolerance stops HPIPM earlier; one tighter than HPIPM's own leaves HPIPM's
+    (the floor); None restores it.
+    """
+    controller, refs = _controller(controller_type)
+    solver, _, out = _linearized(controller, refs, _pose(0, 3))
+    qp = solver.qp
+    assert isinstance(qp, qp_module.DirectHpipmQp)
+    iterations = {}
+    try:
+        for tolerance in (None, 10.0, 1e-12, None):
+            qp.set_sqp_tolerance(tolerance)
+            solution = qp.solve(out, precise=True)
+            assert solution.success, (tolerance, solution.message)
+            iterations.setdefault(tolerance, []).append(solution.iterations)
+    finally:
+        qp.set_sqp_tolerance(None)
+    own = iterations[None][0]
+    assert iterations[None] == [own, own]
+    assert iterations[1e-12] == [own]
+    assert iterations[10.0][0] < own, iterations
+
+
+def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
+    """Each Newton step's search (from the rung the last one passed at) against a scan of
+    every rung at the same point: the same first rung, and the check monotone in the rung.
+
+    sqp-iterations' seed-3 pose 5 climbs the ladder (the search walks up and down there).
+    """
+    controller, refs = _controller('dq')
+    solver = controller.solver
+    search = solver._first_convex_rung
+    calls = []
+
+    def recording(out, ladder, damping):
+        scan = []
+        for regularization in ladder:
+            out['H'][:] = out[LAGRANGIAN_HESSIAN]
+            if damping + regularization > 0.0:
+                out['H'][solver._hessian_diagonal] += damping + regularization
+            scan.append(solver.qp.newton_curvature_ok(solver.lam_x))
+        start = solver._newton_rung
+        calls.append((start, search(out, ladder, damping), scan))
+        return calls[-1][1]
+
+    solver._first_convex_rung = recording
+    try:
+        stats = full_sqp(controller, _pose(3, 5), refs, max_iterations=50, tolerance=1e-4,
+                         line_search=True, guess='interpolated')
+    finally:
+        del solver._first_convex_rung
+    assert stats.status == 'ok', stats.status
+    for start, found, scan in calls:
+        assert scan == sorted(scan), scan  # refused rungs first, then passing ones
+        assert found == (scan.index(True) if True in scan else len(scan)), (start, scan)
+    assert any(found < start for start, found, _ in calls)
+    assert any(found > start for start, found, _ in calls)
+
+
+def test_a_failed_second_order_correction_qp_is_not_retried():
+    """The correction is optional: its QP's failure ends it, without the robust twin's cost.
+
+    With sqp_qp_max_iter 1 the precise twin fails (MAX_ITER) and the robust retry solves
+    the same QP; the correction's QP is not retried, so no correction comes back.
+    """
+    controller, refs = _controller('dq', sqp_qp_max_iter=1)
+    solver, x0, out = _linearized(controller, refs, _pose(0, 3))
+    retried = solver.qp.solve(out, precise=True)
+    assert retried.success and retried.message.startswith('retried in robust mode'), \
+        retried.message
+    final = solver.qp.solve(out, precise=True, retry=False)
+    assert not final.success and final.message == 'MAX_ITER', final.message
+    trial = solver._trial_values(solver.w + retried.step, x0, refs.T)
+    assert solver._second_order_correction(trial, retried, out) is None
