@@ -1,14 +1,11 @@
-"""The full SQP's QPs: their tolerances follow the SQP's, the Newton ladder's curvature search,
-and the second-order correction's QP, which is not retried in robust mode.
+"""The full SQP's QPs: the Newton ladder's curvature search, and the second-order
+correction's QP, which is not retried in robust mode.
 
-Real solvers on sqp-iterations' large-error poses (seed 0 unless stated); HPIPM's iteration
-counts are compared within one run, on one QP.
+Real solvers on sqp-iterations' large-error poses (seed 0 unless stated).
 """
 
 import numpy as np
-import pytest
 
-from dq_nmpc_ros.controllers import qp as qp_module
 from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.experiments import common
@@ -36,40 +33,10 @@ def _linearized(controller, refs, x_ne):
     return solver, x0, solver._linearize(solver.w, x0, refs.T)
 
 
-def test_full_sqp_qp_tolerances_follow_the_sqp_tolerance():
-    assert qp_module.full_sqp_qp_tolerances(1e-4) == pytest.approx((1e-5, 1e-6))
-    assert qp_module.full_sqp_qp_tolerances(None) == (0.0, 0.0)
-
-
-@pytest.mark.parametrize('controller_type', ['dq', 'baseline'])
-def test_a_loose_sqp_tolerance_loosens_its_qps_and_never_tightens_them(controller_type):
-    """One Gauss-Newton QP solved by the precise twin under several SQP tolerances.
-
-    A loose SQP tolerance stops HPIPM earlier; one tighter than HPIPM's own leaves HPIPM's
-    (the floor); None restores it.
-    """
-    controller, refs = _controller(controller_type)
-    solver, _, out = _linearized(controller, refs, _pose(0, 3))
-    qp = solver.qp
-    assert isinstance(qp, qp_module.DirectHpipmQp)
-    iterations = {}
-    try:
-        for tolerance in (None, 10.0, 1e-12, None):
-            qp.set_sqp_tolerance(tolerance)
-            solution = qp.solve(out, precise=True)
-            assert solution.success, (tolerance, solution.message)
-            iterations.setdefault(tolerance, []).append(solution.iterations)
-    finally:
-        qp.set_sqp_tolerance(None)
-    own = iterations[None][0]
-    assert iterations[None] == [own, own]
-    assert iterations[1e-12] == [own]
-    assert iterations[10.0][0] < own, iterations
-
-
 def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
     """Each Newton step's search (from the rung the last one passed at) against a scan of
-    every rung at the same point: the same first rung, and the check monotone in the rung.
+    every rung at the same point, its Hessian shifted in Python: the same answers with the
+    binding's shift, the same first rung, and the check monotone in the rung.
 
     sqp-iterations' seed-3 pose 5 climbs the ladder (the search walks up and down there).
     """
@@ -79,12 +46,14 @@ def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
     calls = []
 
     def recording(out, ladder, damping):
-        scan = []
+        scan, shifted = [], []
         for regularization in ladder:
             out['H'][:] = out[LAGRANGIAN_HESSIAN]
+            shifted.append(solver.qp.newton_curvature_ok(solver.lam_x, damping + regularization))
             if damping + regularization > 0.0:
                 out['H'][solver._hessian_diagonal] += damping + regularization
             scan.append(solver.qp.newton_curvature_ok(solver.lam_x))
+        assert shifted == scan  # the binding's shift checks the QP the rung's Hessian makes
         start = solver._newton_rung
         calls.append((start, search(out, ladder, damping), scan))
         return calls[-1][1]

@@ -47,7 +47,8 @@ typedef struct {
     double *factors;  /* and the factors it stores (riccati_first) */
     int riccati_first;
     double x0_curvature, *x0_added;  /* see hd_create */
-    double tol_stat, tol_comp;  /* the options' tolerances: hd_set_tolerances' floor */
+    const int *diagonal;  /* data positions of H's diagonal (hd_set_diagonal), the caller's */
+    int n_diagonal;
 } hd_solver;
 
 static void *take(char **cursor, size_t bytes) {
@@ -205,8 +206,6 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                       !strcmp(name, "tau_min");
         d_ocp_qp_ipm_arg_set((char *)name, is_real ? (void *)&real : (void *)&integer, &s->arg);
     }
-    s->tol_stat = s->arg.res_g_max;
-    s->tol_comp = s->arg.res_m_max;
     hpipm_size_t ws_size = d_ocp_qp_ipm_ws_memsize(&s->dim, &s->arg);
     void *ws_memory = calloc(1, ws_size + 64);
     if (!ws_memory) { free(s->memory); free(block); free(s); return NULL; }
@@ -224,15 +223,6 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     s->block = block;
     s->ws_memory = ws_memory;
     return s;
-}
-
-/* The stationarity and complementarity tolerances of the solves that follow: the larger of
- * each value and the one the options set at creation (0 restores those). */
-void hd_set_tolerances(hd_solver *s, double tol_stat, double tol_comp) {
-    double stat = tol_stat > s->tol_stat ? tol_stat : s->tol_stat;
-    double comp = tol_comp > s->tol_comp ? tol_comp : s->tol_comp;
-    d_ocp_qp_ipm_arg_set_tol_stat(&stat, &s->arg);
-    d_ocp_qp_ipm_arg_set_tol_comp(&comp, &s->arg);
 }
 
 void hd_free(hd_solver *s) {
@@ -292,18 +282,30 @@ static void scatter_matrices(hd_solver *s, const double *h, const double *a) {
     for (e = 0; e < s->n_copy[COPY_A]; ++e) data[dst[e]] = a[src[e]];
 }
 
+/* The data positions of H's diagonal entries, for hd_newton_check's shift; the array stays
+ * the caller's and must outlive s. */
+void hd_set_diagonal(hd_solver *s, const int *positions, int count) {
+    s->diagonal = positions;
+    s->n_diagonal = count;
+}
+
 /* Whether every reduced Hessian R_k + B_k' P_{k+1} B_k of the Riccati recursion (x_0 fixed,
  * inequalities and general rows left out) is positive definite, with the variables whose
  * |lam_x| > active held at their bounds (a curvature of ACTIVE_CURVATURE * (1 + |H_ii|),
  * H_ii the variable's own diagonal entry, stands for the bound). Pivots below 1e-12 of their
  * diagonal entry count as not positive; a NaN or inf in the blocks reaches a pivot through P
  * and fails that test. A Newton QP that fails it mostly ends in HPIPM's MIN_STEP or MAX_ITER
- * (sqp.py); it costs about half an interior-point iteration. Returns 1 or 0, and 1 (no check:
- * HPIPM decides) for blocks larger than LD. */
+ * (sqp.py); it costs about half an interior-point iteration. shift: added to H's diagonal
+ * (hd_set_diagonal) as it is copied, as h[i] + shift (the same numbers as a caller's H with
+ * the shift added). Returns 1 or 0, and 1 (no check: HPIPM decides) for blocks larger than
+ * LD. */
 int hd_newton_check(hd_solver *s, const double *h, const double *a, const double *lam_x,
-                    double active) {
+                    double active, double shift) {
+    int i;
     if (!ocp_fits(&s->o)) return 1;
     scatter_matrices(s, h, a);
+    if (shift != 0.0)
+        for (i = 0; i < s->n_diagonal; ++i) s->data[s->diagonal[i]] += shift;
     return ocp_riccati_backward(&s->o, s->x_offset, s->u_offset, lam_x, active, NULL, NULL,
                                 s->riccati);
 }

@@ -99,10 +99,10 @@ def _build(build):
     library.hd_free.restype = None
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
     library.hd_solve.restype = None
-    library.hd_newton_check.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_double]
+    library.hd_newton_check.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_double] * 2
+    library.hd_set_diagonal.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    library.hd_set_diagonal.restype = None
     library.hd_newton_check.restype = ctypes.c_int
-    library.hd_set_tolerances.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double]
-    library.hd_set_tolerances.restype = None
     library.hpipm_build = build
     return library
 
@@ -176,6 +176,7 @@ class _Layout:
         uu = is_u_r & is_u_c
         map_h[uu] = block['R'][stage_r[uu]] + (local_c[uu] - nx) * nu + (local_r[uu] - nx)
         self.map_h = map_h
+        self.diagonal = np.ascontiguousarray(map_h[rows == cols], dtype=np.intc)  # Q's, R's
 
         # Constraint rows: gap k -> A_k, B_k (the -I of x_{k+1} is implied); general -> C, D.
         row_kind = np.full(lin.sparsity_a.size1(), -1)
@@ -262,6 +263,8 @@ class DirectHpipm:
         if not handle:
             raise MemoryError('hpipm_direct: out of memory creating the solver')
         self._handle = ctypes.c_void_p(handle)
+        library.hd_set_diagonal(self._handle, layout.diagonal.ctypes.data_as(ctypes.c_void_p),
+                                len(layout.diagonal))
         self.step = np.zeros(linearization.nw)
         self.lam_a = np.zeros(dims[2])
         self.lam_x = np.zeros(linearization.nw)
@@ -286,16 +289,7 @@ class DirectHpipm:
         status, iterations = int(self.info[0]), int(self.info[1])
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
 
-    def set_tolerances(self, stationarity, complementarity):
-        """Set HPIPM's tol_stat and tol_comp for the solves that follow.
-
-        Each is kept no tighter than the options' (HPIPM's own unless given at creation);
-        0 restores those.
-        """
-        self._library.hd_set_tolerances(self._handle, float(stationarity),
-                                        float(complementarity))
-
-    def reduced_hessians_positive_definite(self, lam_x, active=ACTIVE_MULTIPLIER):
+    def reduced_hessians_positive_definite(self, lam_x, active=ACTIVE_MULTIPLIER, shift=0.0):
         """Whether the Riccati recursion of the QP now in the outputs meets only positive pivots.
 
         The recursion runs on H and A alone (x_0 fixed, no inequalities), with the variables
@@ -303,11 +297,12 @@ class DirectHpipm:
         their bounds. HPIPM's Riccati recursion needs these pivots positive (its barrier
         terms help only near the bounds): on sqp-iterations' Newton QPs, most of those that
         fail this test end in MIN_STEP or MAX_ITER. Costs about one interior-point iteration.
+        ``shift``: checked as if added to every diagonal entry of H (the outputs unchanged).
         """
         lam_x = np.ascontiguousarray(lam_x, dtype=float)
         return bool(self._library.hd_newton_check(
             self._handle, self._arguments[1], self._arguments[3],
-            lam_x.ctypes.data_as(ctypes.c_void_p), float(active)))
+            lam_x.ctypes.data_as(ctypes.c_void_p), float(active), float(shift)))
 
     def __del__(self):
         handle = getattr(self, '_handle', None)

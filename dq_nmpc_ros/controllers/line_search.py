@@ -41,7 +41,7 @@ class LineSearch:
     def _merit(self, out, penalty):
         """l1 merit ``f + ν c`` (every constraint) and ``c``, at the point of ``out``."""
         rows, bounds = self._violations(out)
-        violation = float(np.sum(rows) + np.sum(bounds))
+        violation = float(rows.sum() + bounds.sum())  # methods: no wrappers (hot in the search)
         return float(out['cost'][0]) + penalty * violation, violation
 
     def _update_penalty(self, out, solution):
@@ -86,7 +86,7 @@ class LineSearch:
             self._theta_max = 1e4 * max(1.0, theta0)
             self._theta_min = 1e-4 * max(1.0, theta0)
         slope = float(out['g'] @ solution.step)
-        if np.max(np.abs(solution.step) / (1.0 + np.abs(self.w))) < TINY_STEP:
+        if (np.abs(solution.step) / (1.0 + np.abs(self.w))).max() < TINY_STEP:
             return solution.step, 1.0  # nothing left to decide (IPOPT's tiny-step rule)
         alpha = 1.0
         while alpha >= ALPHA_MIN:

@@ -34,14 +34,6 @@ NOT_POSITIVE_DEFINITE = 'refused: a reduced Hessian is not positive definite'
 #: 199/200). A factor of 10: 85131 / 52845, 1000: 86827 / 51691, 1e4: 92087 / 58627. The RTI's
 #: QPs (Gauss-Newton) gain nothing: there it took 3 HPIPM iterations instead of 2.
 FULL_SQP_X0_CURVATURE = 100.0
-#: The full SQP's QPs stop at these fractions of the SQP's KKT tolerance, but never tighter
-#: than the twin's own HPIPM tolerances ('speed' mode: stationarity 1e-6, complementarity 1e-8),
-#: the rule of inexact Newton methods (each QP solved a decade beyond what the SQP asks).
-#: sqp-iterations seeds 0-4, 100 poses, tolerance 1e-4, DQ-NMPC, HPIPM, AMD EPYC: converged
-#: 100/100 either way, mean iterations 16.9 -> 16.6, 8 % fewer HPIPM iterations, median solve
-#: 20.0 -> 18.9 ms (alternated in one process); baseline 98/100 either way, 11.8 iterations.
-QP_STATIONARITY_FRACTION = 0.1
-QP_COMPLEMENTARITY_FRACTION = 0.01
 #: QP inputs that are outputs of the linearization (same arrays, no copies).
 SHARED = {'h': 'H', 'g': 'g', 'a': 'A', 'lba': 'lba', 'uba': 'uba', 'lbx': 'lbx', 'ubx': 'ubx'}
 
@@ -144,16 +136,6 @@ class SparseQp(_RetriedQp):
                           str(stats.get('return_status', stats.get('unified_return_status', ''))))
 
 
-def full_sqp_qp_tolerances(tolerance):
-    """(stationarity, complementarity) tolerances for a full SQP's QPs; (0, 0) for None.
-
-    The binding keeps its own where these are tighter (hpipm_direct.DirectHpipm.set_tolerances).
-    """
-    if tolerance is None:
-        return 0.0, 0.0
-    return QP_STATIONARITY_FRACTION * tolerance, QP_COMPLEMENTARITY_FRACTION * tolerance
-
-
 def precise_mode(mode):
     """HPIPM mode of the full SQP's tight twin of a QP in ``mode``.
 
@@ -203,7 +185,6 @@ class DirectHpipmQp(_RetriedQp):
     def __init__(self, linearization, config, lin_outputs, library):
         self.lin = linearization
         self.out = lin_outputs
-        self._sqp_tolerance = None  # the precise twins have HPIPM's own tolerances
 
         def make(mode, precise=False, newton=False, riccati_first=True):
             chosen = library
@@ -236,18 +217,9 @@ class DirectHpipmQp(_RetriedQp):
         return QpSolution(step, solver.lam_a.copy(), solver.lam_x.copy(), success, iterations,
                           message)
 
-    def newton_curvature_ok(self, lam_x):
+    def newton_curvature_ok(self, lam_x, shift=0.0):
         """The binding's Riccati check (hpipm_direct), the bounds active in ``lam_x`` held."""
-        return self.newton.reduced_hessians_positive_definite(lam_x)
-
-    def set_sqp_tolerance(self, tolerance):
-        """Stop the precise twins' QPs at :func:`full_sqp_qp_tolerances` of ``tolerance``."""
-        if tolerance == self._sqp_tolerance:
-            return
-        self._sqp_tolerance = tolerance
-        for twin in (self.precise, self.newton):
-            if twin is not None:
-                twin.set_tolerances(*full_sqp_qp_tolerances(tolerance))
+        return self.newton.reduced_hessians_positive_definite(lam_x, shift=shift)
 
 
 def make_qp(linearization, config, lin_outputs):

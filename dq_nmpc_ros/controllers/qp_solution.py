@@ -31,15 +31,10 @@ def failed_solution(linearization, message):
 class QpBackend:
     """What the SQP asks of a QP back end beyond ``solve``; the defaults do nothing."""
 
-    def newton_curvature_ok(self, lam_x):
+    def newton_curvature_ok(self, lam_x, shift=0.0):
         """Whether the Newton QP now in the outputs is worth solving (no check here: True).
 
-        ``lam_x`` (nw,): the iterate's bound multipliers (the active bounds are held).
+        ``lam_x`` (nw,): the iterate's bound multipliers (the active bounds are held);
+        ``shift``: as if added to the Hessian's diagonal (the outputs are left unchanged).
         """
         return True
-
-    def set_sqp_tolerance(self, tolerance):
-        """Stop the full SQP's QPs at ``qp.full_sqp_qp_tolerances(tolerance)``.
-
-        No-op here: the back end keeps its own tolerances.
-        """

@@ -381,13 +381,13 @@ class SqpSolver(LineSearch):
         reduced Hessian is Zᵀ(H + δI)Z = ZᵀHZ + δZᵀZ), so the search starts at the rung this
         solve last found and walks down while the check passes, up while it fails: about
         two checks (~30 µs each) per Newton step where the rung holds still, against one per
-        rung from zero. The rungs above it need no check. Leaves ``out['H']`` modified.
+        rung from zero. The rungs above it need no check. Leaves the Lagrangian's Hessian in
+        ``out['H']``.
         """
-        def convex(index):
-            out['H'][:] = out[LAGRANGIAN_HESSIAN]
-            if damping + ladder[index] > 0.0:
-                out['H'][self._hessian_diagonal] += damping + ladder[index]
-            return self.qp.newton_curvature_ok(self.lam_x)
+        out['H'][:] = out[LAGRANGIAN_HESSIAN]
+
+        def convex(index):  # the check adds the rung to the diagonal as _prepare does
+            return self.qp.newton_curvature_ok(self.lam_x, damping + ladder[index])
 
         index = min(self._newton_rung, len(ladder) - 1)
         if convex(index):
@@ -465,8 +465,6 @@ class SqpSolver(LineSearch):
             self.cost_hessian_call is not None
         line_search = False if line_search is None else line_search
         damping = self.config.sqp_levenberg_marquardt if full_sqp else 0.0
-        if full_sqp:
-            self.qp.set_sqp_tolerance(tolerance)
         # No copies: w and the multipliers are replaced by each iteration, never written in place.
         saved = (self.w, self.lam_a, self.lam_x)
         successes = 0
