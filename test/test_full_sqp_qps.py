@@ -1,7 +1,6 @@
-"""The full SQP's QPs: the Newton ladder's curvature search, and the second-order
-correction's QP, which is not retried in robust mode.
+"""The full SQP's Newton ladder: its curvature search and the binding's shift.
 
-Real solvers on sqp-iterations' large-error poses (seed 0 unless stated).
+Real solvers on sqp-iterations' large-error poses.
 """
 
 import numpy as np
@@ -70,20 +69,3 @@ def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
         assert found == (scan.index(True) if True in scan else len(scan)), (start, scan)
     assert any(found < start for start, found, _ in calls)
     assert any(found > start for start, found, _ in calls)
-
-
-def test_a_failed_second_order_correction_qp_is_not_retried():
-    """The correction is optional: its QP's failure ends it, without the robust twin's cost.
-
-    With sqp_qp_max_iter 1 the precise twin fails (MAX_ITER) and the robust retry solves
-    the same QP; the correction's QP is not retried, so no correction comes back.
-    """
-    controller, refs = _controller('dq', sqp_qp_max_iter=1)
-    solver, x0, out = _linearized(controller, refs, _pose(0, 3))
-    retried = solver.qp.solve(out, precise=True)
-    assert retried.success and retried.message.startswith('retried in robust mode'), \
-        retried.message
-    final = solver.qp.solve(out, precise=True, retry=False)
-    assert not final.success and final.message == 'MAX_ITER', final.message
-    trial = solver._trial_values(solver.w + retried.step, x0, refs.T)
-    assert solver._second_order_correction(trial, retried, out) is None

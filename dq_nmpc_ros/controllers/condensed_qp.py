@@ -131,11 +131,11 @@ class CondensedDaqp(QpBackend):
         offset[N * nz:] = x_offset
         return matrix, offset
 
-    def solve(self, out, precise=False, newton=False, lam_x=None, retry=True):
+    def solve(self, out, precise=False, newton=False, lam_x=None):
         """Solve from the linearization's outputs (dict of nonzero arrays) -> QpSolution.
 
-        ``precise``, ``lam_x`` and ``retry`` are accepted for the interface; DAQP is always
-        solved to its tolerance, and never retried.
+        ``precise`` and ``lam_x`` are accepted for the interface; DAQP is always solved to
+        its tolerance.
         ``newton`` (an indefinite Hessian is possible): DAQP needs a positive definite
         condensed Hessian, which :func:`convexified_newton_qp` makes, on the active set of
         this solver's last QP.

@@ -158,12 +158,9 @@ class LineSearch:
         """The QP at the iterate with its rows shifted to their values at the trial point.
 
         Solves ``A d = c(w + Δw) - A Δw`` style rows (bounds, linear, stay) and returns
-        the corrected step, or None if that QP failed (not retried in robust mode: the
-        correction is optional, and on sqp-iterations seed 0 the 7 retries of DQ-NMPC's 89
-        correction QPs cost 95 HPIPM iterations each, 2 ms a solve on average). ``out``: the
-        iterate's QP data (trial points are evaluated into other arrays, so it still holds
-        them); it is left with the shifted rows. Called at most once per line search, before
-        any other change to ``out``.
+        the corrected step, or None if that QP failed. ``out``: the iterate's QP data (trial
+        points are evaluated into other arrays, so it still holds them); it is left with the
+        shifted rows. Called at most once per line search, before any other change to ``out``.
         """
         shift = self._constraint_product(out, solution.step)
         lba = trial['lba'] + shift
@@ -171,7 +168,7 @@ class LineSearch:
         out['lba'][:] = lba
         out['uba'][:] = uba
         out['gaps'][:] = -lba[self._gap_rows]
-        corrected = self.qp.solve(out, precise=True, retry=False)
+        corrected = self.qp.solve(out, precise=True)
         if not corrected.success:
             return None
         return corrected.step

@@ -54,7 +54,7 @@ class _RetriedQp(QpBackend):
     #: The BLASFEO build HPIPM runs on ('x64-haswell', 'generic'), or None (not HPIPM).
     blasfeo_build = None
 
-    def solve(self, out, precise=False, newton=False, lam_x=None, retry=True):
+    def solve(self, out, precise=False, newton=False, lam_x=None):
         """Solve the QP whose data the linearization just wrote into ``out`` -> QpSolution.
 
         ``precise``: use the tight twin (full SQP converges to its tolerance only on QPs
@@ -63,8 +63,7 @@ class _RetriedQp(QpBackend):
         Gauss-Newton), not retried in robust mode. ``lam_x`` (nw,): the iterate's bound
         multipliers; with ``newton``, a back end that can check the QP's curvature first
         (:meth:`newton_curvature_ok`) refuses a QP that fails, without solving it
-        (iterations 0, message :data:`NOT_POSITIVE_DEFINITE`). ``retry`` False: a failure is
-        final (no robust twin), for QPs whose caller has a fallback of its own.
+        (iterations 0, message :data:`NOT_POSITIVE_DEFINITE`).
         """
         chosen = self.precise if precise and self.precise else self.primary
         if newton and self.newton is not None:
@@ -72,7 +71,7 @@ class _RetriedQp(QpBackend):
             if lam_x is not None and not self.newton_curvature_ok(lam_x):
                 return failed_solution(self.lin, NOT_POSITIVE_DEFINITE)
         solution = self._solve(chosen)
-        if not solution.success and retry and not newton and self.retry is not None:
+        if not solution.success and not newton and self.retry is not None:
             retried = self._solve(self.retry)
             retried.iterations += solution.iterations
             retried.message = f'retried in robust mode after: {solution.message}'
