@@ -187,10 +187,10 @@ def test_hpipm_newton_qps_climb_a_ladder_of_regularizations():
     sqp-iterations' seed-3 pose 5: with (0, 1) only, the solve ends in line_search_failed
     after 31 iterations on both BLASFEO builds; with the ladder it converges in 15.
     """
-    from dq_nmpc_ros.controllers import sqp
-    assert sqp.NEWTON_REGULARIZATIONS['hpipm'] == (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0,
-                                                   128.0, 256.0)
-    assert 'daqp' not in sqp.NEWTON_REGULARIZATIONS  # its Newton QP is convexified instead
+    from dq_nmpc_ros.controllers import newton_step
+    assert newton_step.NEWTON_REGULARIZATIONS['hpipm'] == (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0,
+                                                           64.0, 128.0, 256.0)
+    assert 'daqp' not in newton_step.NEWTON_REGULARIZATIONS  # its Newton QP is convexified instead
     position, rotation, _ = large_error_poses(3, 20)[5]
     controller, refs = _controller('dq')
     stats = full_sqp(controller, np.concatenate([position, np.zeros(3), rotation, np.zeros(3)]),

@@ -33,10 +33,10 @@ only then.
 with the multipliers of the last QP: Newton steps, which converge where
 Gauss-Newton is repelled (its dropped terms outweigh ``JᵀJ`` at large errors).
 That Hessian is indefinite away from a minimum, so when its QP fails, its step is
-not finite, or the line search cuts it below :data:`EXACT_MIN_STEP`, the
+not finite, or the line search cuts it below :data:`~.newton_step.EXACT_MIN_STEP`, the
 iteration is tried again with rising Levenberg-Marquardt terms
-(:data:`NEWTON_REGULARIZATIONS`), and then taken with the Gauss-Newton Hessian, as
-is the next one (:data:`NEWTON_PAUSE`). HPIPM's direct binding refuses a rung whose
+(:data:`~.newton_step.NEWTON_REGULARIZATIONS`), and then taken with the Gauss-Newton Hessian, as
+is the next one (:data:`~.newton_step.NEWTON_PAUSE`). HPIPM's direct binding refuses a rung whose
 reduced Hessians (bounds active at the iterate held) are not positive definite before
 solving it (:meth:`~.qp.DirectHpipmQp.newton_curvature_ok`; the first rung that passes is
 searched from the one the last Newton step passed at). ``SolveStats.exact_steps`` counts the
@@ -69,7 +69,8 @@ import numpy as np
 
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.line_search import LineSearch
-from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN, Linearization
+from dq_nmpc_ros.controllers.newton_step import NewtonStep
+from dq_nmpc_ros.controllers.linearization import Linearization
 from dq_nmpc_ros.controllers.qp import make_qp
 from dq_nmpc_ros.controllers.qp_solution import RICCATI_FIRST_MESSAGE
 
@@ -82,28 +83,6 @@ STATUS_MAX_ITER = 'max_iter'
 STATUS_LINE_SEARCH_FAILED = 'line_search_failed'
 #: Statuses whose iterate came from successful QPs only (commands may use it).
 USABLE_STATUSES = (STATUS_OK, STATUS_MAX_ITER, STATUS_LINE_SEARCH_FAILED)
-#: ``sqp_hessian: exact``: a Newton step cut shorter than this is refused.
-EXACT_MIN_STEP = 0.5
-#: ``sqp_hessian: exact``: the Levenberg-Marquardt terms tried in turn on the Lagrangian's
-#: Hessian (entries ~1e2-1e4) before Gauss-Newton's step is taken, per QP solver. HPIPM's
-#: Riccati recursion needs every reduced Hessian positive definite; the direct binding checks
-#: that first (qp.NOT_POSITIVE_DEFINITE, about one interior-point iteration), so a fine
-#: ladder is cheap. sqp-iterations, seeds 0-9 (20 poses each), against (0, 1, 4, 16, 64)
-#: without the check: DQ-NMPC 199/200 converged (195/200), 44 % fewer HPIPM iterations;
-#: the baseline 199/200 (200/200), 15 % fewer. DAQP's Newton QP is convexified already
-#: (condensed_qp.convexified_newton_qp); there a ladder measured worse (DQ-NMPC medians
-#: 21/21/21.5/19/23 against 20/24.5/18/20/19.5, seeds 0-4), so it and the rest keep (0, 1).
-NEWTON_REGULARIZATIONS = {'hpipm': (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0)}
-NEWTON_REGULARIZATIONS_OTHERS = (0.0, 1.0)
-#: ``sqp_hessian: exact``: after a refused Newton step, this many iterations go straight to
-#: Gauss-Newton (far from a solution the refusals come in runs; sqp-iterations: the same
-#: convergence, DQ-NMPC's median solve 46 -> 40 ms, the baseline's 16 -> 13 ms).
-NEWTON_PAUSE = 1
-#: The linearization's outputs that a step writes (the Hessian: its rung, damping or
-#: convexification; the rows and gaps: a second-order correction). A refused Newton attempt
-#: puts these back before the next; the others (the Lagrangian's Hessian included) stay as
-#: the linearization left them.
-STEP_MODIFIED_OUTPUTS = ('H', 'lba', 'uba', 'gaps')
 
 
 @dataclasses.dataclass
@@ -145,7 +124,7 @@ class SolveStats:
         return max(self.kkt.values()) if self.kkt else float('nan')
 
 
-class SqpSolver(LineSearch):
+class SqpSolver(LineSearch, NewtonStep):
     """Gauss-Newton SQP (Newton steps on request) on an :class:`~.ocp_definition.OcpDefinition`."""
 
     def __init__(self, ocp, compile_code=None):
@@ -351,54 +330,6 @@ class SqpSolver(LineSearch):
                 return self._newton_step(out, x0, refs, stats, damping, line_search)
             self._newton_pause -= 1
         return self._step(out, x0, refs, stats, damping, line_search, precise, False)
-
-    def _newton_step(self, out, x0, refs, stats, damping, line_search):
-        """The Lagrangian's step, regularized in turn, else Gauss-Newton's (module docstring)."""
-        data = {name: out[name].copy() for name in STEP_MODIFIED_OUTPUTS}
-        saved = (self.w, self.lam_a, self.lam_x, list(self._filter), self._merit_penalty)
-        ladder = NEWTON_REGULARIZATIONS.get(self.config.qp_solver, NEWTON_REGULARIZATIONS_OTHERS)
-        first = self._first_convex_rung(out, ladder, damping)
-        out['H'][:] = data['H']
-        for regularization in ladder[first:]:
-            out['H'][:] = out[LAGRANGIAN_HESSIAN]
-            solution = self._step(out, x0, refs, stats, damping + regularization, line_search,
-                                  True, True)
-            if solution is not None and self.step_length >= EXACT_MIN_STEP:
-                stats.exact_steps += 1
-                return solution
-            self.w, self.lam_a, self.lam_x = saved[:3]
-            self._filter, self._merit_penalty = list(saved[3]), saved[4]
-            stats.sqp_iterations -= 1  # the same iteration, tried again
-            for name, value in data.items():
-                out[name][:] = value
-        self._newton_pause = NEWTON_PAUSE
-        return self._step(out, x0, refs, stats, damping, line_search, True, False)
-
-    def _first_convex_rung(self, out, ladder, damping):
-        """Index of the first rung of ``ladder`` whose Newton QP passes the curvature check.
-
-        ``len(ladder)`` if none does. The check is monotone in the regularization δ (the
-        reduced Hessian is Zᵀ(H + δI)Z = ZᵀHZ + δZᵀZ), so the search starts at the rung this
-        solve last found and walks down while the check passes, up while it fails: about
-        two checks (~30 µs each) per Newton step where the rung holds still, against one per
-        rung from zero. The rungs above it need no check. Leaves the Lagrangian's Hessian in
-        ``out['H']``.
-        """
-        out['H'][:] = out[LAGRANGIAN_HESSIAN]
-
-        def convex(index):  # the check adds the rung to the diagonal as _prepare does
-            return self.qp.newton_curvature_ok(self.lam_x, damping + ladder[index])
-
-        index = min(self._newton_rung, len(ladder) - 1)
-        if convex(index):
-            while index > 0 and convex(index - 1):
-                index -= 1
-        else:
-            index += 1
-            while index < len(ladder) and not convex(index):
-                index += 1
-        self._newton_rung = min(index, len(ladder) - 1)
-        return index
 
     def _step(self, out, x0, refs, stats, damping, line_search, precise, newton):
         """QP step from the linearization ``out``, line search, update (see :meth:`iterate`)."""
