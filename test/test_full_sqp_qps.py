@@ -3,33 +3,9 @@
 Real solvers on sqp-iterations' large-error poses.
 """
 
-import numpy as np
-
 from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
-from dq_nmpc_ros.controllers.ocp import hover_reference
-from dq_nmpc_ros.experiments import common
-from dq_nmpc_ros.experiments.regulation import full_sqp, start_from
-from dq_nmpc_ros.experiments.sqp_iterations import large_error_poses
-
-
-def _pose(seed, index):
-    position, rotation, _ = large_error_poses(seed, index + 1)[index]
-    return np.concatenate([position, np.zeros(3), rotation, np.zeros(3)])
-
-
-def _controller(controller_type, **overrides):
-    config = common.controller_config(controller_type, **{'sqp_hessian': 'exact', **overrides})
-    controller = common.get_controller(config)
-    v = common.vehicle()
-    refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
-                           count=controller.N + 1)
-    return controller, refs
-
-
-def _linearized(controller, refs, x_ne):
-    solver = controller.solver
-    x0 = start_from(controller, x_ne, refs, 'interpolated')
-    return solver, x0, solver._linearize(solver.w, x0, refs.T)
+from dq_nmpc_ros.experiments.regulation import full_sqp
+from sqp_helpers import exact_hessian_controller, large_error_state
 
 
 def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
@@ -39,7 +15,7 @@ def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
 
     sqp-iterations' seed-3 pose 5 climbs the ladder (the search walks up and down there).
     """
-    controller, refs = _controller('dq')
+    controller, refs = exact_hessian_controller('dq')
     solver = controller.solver
     search = solver._first_convex_rung
     calls = []
@@ -59,8 +35,8 @@ def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
 
     solver._first_convex_rung = recording
     try:
-        stats = full_sqp(controller, _pose(3, 5), refs, max_iterations=50, tolerance=1e-4,
-                         line_search=True, guess='interpolated')
+        stats = full_sqp(controller, large_error_state(3, 5), refs, max_iterations=50,
+                         tolerance=1e-4, line_search=True, guess='interpolated')
     finally:
         del solver._first_convex_rung
     assert stats.status == 'ok', stats.status

@@ -26,10 +26,10 @@ from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
 from dq_nmpc_ros.controllers.ocp import hover_reference, interpolated_states, make_ocp
 from dq_nmpc_ros.controllers.reference_nlp import gauss_newton_growth, solve_reference
 from dq_nmpc_ros.controllers.sqp import SqpSolver
-from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.experiments.regulation import full_sqp, start_from
 from dq_nmpc_ros.experiments.sqp_iterations import large_error_poses
 from dq_nmpc_ros.vehicles import VehicleConfig
+from sqp_helpers import exact_hessian_controller, large_error_state
 
 VEHICLE = VehicleConfig()
 N = ControllerConfig().horizon_steps
@@ -37,17 +37,10 @@ N = ControllerConfig().horizon_steps
 
 def _pose(index):
     """Pose ``index`` of sqp-iterations' default draw (seed 0, >= 3 m, >= 120°)."""
-    position, rotation, _ = large_error_poses(0, index + 1)[index]
-    return np.concatenate([position, np.zeros(3), rotation, np.zeros(3)])
+    return large_error_state(0, index)
 
 
-def _controller(controller_type, **overrides):
-    config = common.controller_config(controller_type, **{'sqp_hessian': 'exact', **overrides})
-    controller = common.get_controller(config)
-    v = common.vehicle()
-    refs = hover_reference(np.zeros(3), mass_kg=v.mass_kg, gravity=v.gravity_m_s2,
-                           count=controller.N + 1)
-    return controller, refs
+_controller = exact_hessian_controller
 
 
 @pytest.mark.parametrize('controller_type', ['dq', 'baseline'])
