@@ -3,6 +3,9 @@
 Real solvers on sqp-iterations' large-error poses.
 """
 
+import numpy as np
+import pytest
+
 from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
 from dq_nmpc_ros.experiments.regulation import full_sqp
 from sqp_helpers import exact_hessian_controller, large_error_state
@@ -45,3 +48,15 @@ def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
         assert found == (scan.index(True) if True in scan else len(scan)), (start, scan)
     assert any(found < start for start, found, _ in calls)
     assert any(found > start for start, found, _ in calls)
+
+
+def test_the_check_refuses_a_hessian_of_another_size():
+    """The binding reads ``hessian`` in C: a wrong size or type is a ValueError, not a bad read."""
+    controller, _ = exact_hessian_controller('dq')
+    qp = controller.solver.qp
+    nnz = controller.solver.lin.sparsity_h.nnz()
+    lam_x = np.zeros(controller.solver.lin.nw)
+    for bad in (np.zeros(nnz - 1), np.zeros(nnz, dtype=np.float32), np.zeros(2 * nnz)[::2]):
+        with pytest.raises(ValueError, match='hessian'):
+            qp.newton_curvature_ok(lam_x, 0.0, bad)
+    assert isinstance(qp.newton_curvature_ok(lam_x, 0.0, np.ones(nnz)), bool)

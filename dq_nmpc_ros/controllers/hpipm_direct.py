@@ -100,9 +100,9 @@ def _build(build):
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
     library.hd_solve.restype = None
     library.hd_newton_check.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_double] * 2
+    library.hd_newton_check.restype = ctypes.c_int
     library.hd_set_diagonal.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     library.hd_set_diagonal.restype = None
-    library.hd_newton_check.restype = ctypes.c_int
     library.hpipm_build = build
     return library
 
@@ -289,20 +289,30 @@ class DirectHpipm:
         status, iterations = int(self.info[0]), int(self.info[1])
         return status == 0, iterations, STATUS_MESSAGES.get(status, f'status {status}')
 
-    def reduced_hessians_positive_definite(self, lam_x, active=ACTIVE_MULTIPLIER, shift=0.0):
+    def reduced_hessians_positive_definite(self, lam_x, active=ACTIVE_MULTIPLIER, shift=0.0,
+                                           hessian=None):
         """Whether the Riccati recursion of the QP now in the outputs meets only positive pivots.
 
         The recursion runs on H and A alone (x_0 fixed, no inequalities), with the variables
         whose bound multiplier in ``lam_x`` (nw,) exceeds ``active`` in magnitude held at
         their bounds. HPIPM's Riccati recursion needs these pivots positive (its barrier
         terms help only near the bounds): on sqp-iterations' Newton QPs, most of those that
-        fail this test end in MIN_STEP or MAX_ITER. Costs about one interior-point iteration.
-        ``shift``: checked as if added to every diagonal entry of H (the outputs unchanged).
+        fail this test end in MIN_STEP or MAX_ITER. Costs about half an interior-point
+        iteration. ``shift``: checked as if added to every diagonal entry of H; ``hessian``:
+        H's nonzeros to check in place of the outputs' (same sparsity, float64); neither
+        changes the outputs. ValueError for a ``hessian`` of another size.
         """
         lam_x = np.ascontiguousarray(lam_x, dtype=float)
+        h = self._arguments[1]
+        if hessian is not None:
+            if hessian.dtype != np.float64 or hessian.shape != (int(self._dims[3]),) or \
+                    not hessian.flags['C_CONTIGUOUS']:
+                raise ValueError(f'hessian: {hessian.shape} {hessian.dtype}, expected '
+                                 f'({int(self._dims[3])},) contiguous float64')
+            h = hessian.ctypes.data_as(ctypes.c_void_p)
         return bool(self._library.hd_newton_check(
-            self._handle, self._arguments[1], self._arguments[3],
-            lam_x.ctypes.data_as(ctypes.c_void_p), float(active), float(shift)))
+            self._handle, h, self._arguments[3], lam_x.ctypes.data_as(ctypes.c_void_p),
+            float(active), float(shift)))
 
     def __del__(self):
         handle = getattr(self, '_handle', None)

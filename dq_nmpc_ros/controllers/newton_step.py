@@ -13,7 +13,7 @@ EXACT_MIN_STEP = 0.5
 #: ``sqp_hessian: exact``: the Levenberg-Marquardt terms tried in turn on the Lagrangian's
 #: Hessian (entries ~1e2-1e4) before Gauss-Newton's step is taken, per QP solver. HPIPM's
 #: Riccati recursion needs every reduced Hessian positive definite; the direct binding checks
-#: that first (qp.NOT_POSITIVE_DEFINITE, about one interior-point iteration), so a fine
+#: that first (qp.NOT_POSITIVE_DEFINITE, about half an interior-point iteration), so a fine
 #: ladder is cheap. sqp-iterations, seeds 0-9 (20 poses each), against (0, 1, 4, 16, 64)
 #: without the check: DQ-NMPC 199/200 converged (195/200), 44 % fewer HPIPM iterations;
 #: the baseline 199/200 (200/200), 15 % fewer. DAQP's Newton QP is convexified already
@@ -40,9 +40,7 @@ class NewtonStep:
         data = {name: out[name].copy() for name in STEP_MODIFIED_OUTPUTS}
         saved = (self.w, self.lam_a, self.lam_x, list(self._filter), self._merit_penalty)
         ladder = NEWTON_REGULARIZATIONS.get(self.config.qp_solver, NEWTON_REGULARIZATIONS_OTHERS)
-        first = self._first_convex_rung(out, ladder, damping)
-        out['H'][:] = data['H']
-        for regularization in ladder[first:]:
+        for regularization in ladder[self._first_convex_rung(out, ladder, damping):]:
             out['H'][:] = out[LAGRANGIAN_HESSIAN]
             solution = self._step(out, x0, refs, stats, damping + regularization, line_search,
                                   True, True)
@@ -64,13 +62,13 @@ class NewtonStep:
         reduced Hessian is Zᵀ(H + δI)Z = ZᵀHZ + δZᵀZ), so the search starts at the rung this
         solve last found and walks down while the check passes, up while it fails: about
         two checks (~30 µs each) per Newton step where the rung holds still, against one per
-        rung from zero. The rungs above it need no check. Leaves the Lagrangian's Hessian in
-        ``out['H']``.
+        rung from zero. The rungs above it need no check. The check reads the Lagrangian's
+        Hessian where the linearization left it; ``out`` is not changed.
         """
-        out['H'][:] = out[LAGRANGIAN_HESSIAN]
+        lagrangian = out[LAGRANGIAN_HESSIAN]
 
         def convex(index):  # the check adds the rung to the diagonal as _prepare does
-            return self.qp.newton_curvature_ok(self.lam_x, damping + ladder[index])
+            return self.qp.newton_curvature_ok(self.lam_x, damping + ladder[index], lagrangian)
 
         index = min(self._newton_rung, len(ladder) - 1)
         if convex(index):

@@ -216,9 +216,10 @@ class DirectHpipmQp(_RetriedQp):
         return QpSolution(step, solver.lam_a.copy(), solver.lam_x.copy(), success, iterations,
                           message)
 
-    def newton_curvature_ok(self, lam_x, shift=0.0):
+    def newton_curvature_ok(self, lam_x, shift=0.0, hessian=None):
         """The binding's Riccati check (hpipm_direct), the bounds active in ``lam_x`` held."""
-        return self.newton.reduced_hessians_positive_definite(lam_x, shift=shift)
+        return self.newton.reduced_hessians_positive_definite(lam_x, shift=shift,
+                                                              hessian=hessian)
 
 
 def make_qp(linearization, config, lin_outputs):

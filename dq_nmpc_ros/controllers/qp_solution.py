@@ -31,10 +31,11 @@ def failed_solution(linearization, message):
 class QpBackend:
     """What the SQP asks of a QP back end beyond ``solve``; the defaults do nothing."""
 
-    def newton_curvature_ok(self, lam_x, shift=0.0):
+    def newton_curvature_ok(self, lam_x, shift=0.0, hessian=None):
         """Whether the Newton QP now in the outputs is worth solving (no check here: True).
 
         ``lam_x`` (nw,): the iterate's bound multipliers (the active bounds are held);
-        ``shift``: as if added to the Hessian's diagonal (the outputs are left unchanged).
+        ``shift``: as if added to the Hessian's diagonal; ``hessian``: the Hessian's nonzeros
+        to check in place of the outputs' H (None: H). The outputs are left unchanged.
         """
         return True

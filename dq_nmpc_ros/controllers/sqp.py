@@ -69,8 +69,8 @@ import numpy as np
 
 from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.line_search import LineSearch
-from dq_nmpc_ros.controllers.newton_step import NewtonStep
 from dq_nmpc_ros.controllers.linearization import Linearization
+from dq_nmpc_ros.controllers.newton_step import NewtonStep
 from dq_nmpc_ros.controllers.qp import make_qp
 from dq_nmpc_ros.controllers.qp_solution import RICCATI_FIRST_MESSAGE
 
