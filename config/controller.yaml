@@ -40,6 +40,7 @@ controller:
       hpipm_mu0: 100.0              # HPIPM's initial barrier parameter
       hpipm_tol_comp: 1.0e-05       # HPIPM's complementarity tolerance (speed_abs exit test)
       hpipm_newton_mu0: 10.0        # sqp_hessian exact: HPIPM's mu0 for the Newton QPs
+      hpipm_sqp_blocks: 10          # full SQP: HPIPM on the QP partially condensed into 10 stage blocks (0: none)
       qp_max_iter: 50               # HPIPM's iteration cap in the RTI
       sqp_qp_max_iter: 100          #   and in multi-iteration SQPs (start-up, recovery, sqp mode)
       qp_inf: 10000.0

@@ -12,8 +12,8 @@ HPIPM_BUILDS = ('auto', 'x64-haswell', 'generic')
 #: ControllerConfig fields that shape the built (and compiled) problem: fixed at run time.
 REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_substeps',
                   'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build',
-                  'hpipm_riccati_first', 'hpipm_mu0',
-                  'hpipm_tol_comp', 'hpipm_newton_mu0', 'body_rate_slack_l1', 'body_rate_slack_l2',
+                  'hpipm_riccati_first', 'hpipm_mu0', 'hpipm_tol_comp', 'hpipm_newton_mu0',
+                  'hpipm_sqp_blocks', 'body_rate_slack_l1', 'body_rate_slack_l2',
                   'qp_max_iter', 'sqp_qp_max_iter',
                   'qp_inf', 'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile',
                   'manifold_projection', 'sqp_hessian', 'large_error_hessian', 'pose_error_branch')
@@ -143,6 +143,18 @@ class ControllerConfig(ConfigBase):
     #: In regulation's first full SQP (600 poses, experiment's schedule) DQ-NMPC then
     #: converges on 599/600 trials (10: 600/600). So 1000 is an option, not the default.
     hpipm_newton_mu0: float = 10.0
+    #: Direct binding: the full SQP's QPs (its precise and Newton twins) are partially
+    #: condensed into this many stage blocks before HPIPM solves them (HPIPM's
+    #: d_part_cond_qp, as acados' PARTIAL_CONDENSING_HPIPM; 0 or horizon_steps: none): the
+    #: same QP in fewer, larger stages, which BLASFEO's kernels run faster. The RTI's QPs
+    #: are not condensed (the Riccati-first solve takes nearly all of them). Measured (AMD
+    #: EPYC, N = 20, sqp-iterations' poses): a Newton QP's 10 interior-point iterations 492
+    #: -> 386 µs; full-SQP solve time, seeds 0-2 (60 poses, configurations alternated pose by
+    #: pose, best of 3), DQ-NMPC median 20.7 -> 18.3 ms (per-pose ratio 0.92), baseline 12.3
+    #: -> 11.5 ms (0.93); seeds 0-9 (200 poses) converged DQ-NMPC 198/200 either way,
+    #: baseline 198 -> 199/200. 4 or 5 blocks solve a QP faster still (322 µs at 4), but
+    #: HPIPM then fails more Newton QPs (seed 0: MAX_ITER 4 -> 30), and the solves are slower.
+    hpipm_sqp_blocks: int = 10
     #: HPIPM's iteration cap: qp_max_iter for the RTI's QPs (they take 2-4), sqp_qp_max_iter
     #: for the tight twins of every multi-iteration SQP (start-up, recovery, sqp_mode 'sqp',
     #: the experiments). sqp-iterations, seeds 0-4: at 50 DQ-NMPC's full SQP ended in
@@ -287,6 +299,9 @@ class ControllerConfig(ConfigBase):
                 f'sqp_qp_max_iter must be in [1, 1000], got {self.sqp_qp_max_iter}')
         require(self.hpipm_newton_mu0 > 0.0,
                 f'hpipm_newton_mu0 must be positive, got {self.hpipm_newton_mu0}')
+        require(0 <= self.hpipm_sqp_blocks <= self.horizon_steps,
+                f'hpipm_sqp_blocks must be in [0, horizon_steps = {self.horizon_steps}], got '
+                f'{self.hpipm_sqp_blocks}')
         require(self.hpipm_mu0 > 0.0 and self.hpipm_tol_comp > 0.0,
                 f'hpipm_mu0 and hpipm_tol_comp must be positive, got {self.hpipm_mu0}, '
                 f'{self.hpipm_tol_comp}')

@@ -20,6 +20,14 @@
 #include <hpipm_d_ocp_qp_ipm.h>
 #include <hpipm_d_ocp_qp_sol.h>
 
+/* The next `bytes` (rounded up to 64) of an allocation at *cursor. */
+static void *take(char **cursor, size_t bytes) {
+    void *at = *cursor;
+    *cursor += (bytes + 63) & ~(size_t)63;
+    return at;
+}
+
+#include "hpipm_part_cond.c"
 #include "ocp_riccati.c"
 
 /* The copies from the CasADi arrays into data, in hd_create's map order. */
@@ -42,6 +50,7 @@ typedef struct {
     struct d_ocp_qp_sol sol;
     struct d_ocp_qp_ipm_arg arg;
     struct d_ocp_qp_ipm_ws ws;
+    part_cond cond;  /* cond.blocks > 0: arg and ws are on cond.dim2 (hpipm_part_cond.c) */
     double *scratch;
     double *riccati;  /* ocp_riccati_backward's work space */
     double *factors;  /* and the factors it stores (riccati_first) */
@@ -50,12 +59,6 @@ typedef struct {
     const int *diagonal;  /* data positions of H's diagonal (hd_set_diagonal), the caller's */
     int n_diagonal;
 } hd_solver;
-
-static void *take(char **cursor, size_t bytes) {
-    void *at = *cursor;
-    *cursor += (bytes + 63) & ~(size_t)63;
-    return at;
-}
 
 /* dims: N, nw, na, nnz_h, nnz_a, data_size; stage arrays of length N+1.
  * soft_l1, soft_l2 > 0 (either): the state boxes of stages 1..N (the body rates) are soft,
@@ -67,7 +70,9 @@ static void *take(char **cursor, size_t bytes) {
  * QPs, whose x_0 block is often indefinite, HPIPM then fails less often and needs fewer
  * iterations (measured: qp.FULL_SQP_X0_CURVATURE). riccati_first: each solve first tries the
  * equality-constrained minimizer (riccati_first_solve) and calls HPIPM only when it is not the
- * QP's solution. Returns NULL when memory is short. */
+ * QP's solution. blocks in (0, N): HPIPM solves the QP partially condensed into that many
+ * stage blocks (hpipm_part_cond.c), the solution expanded back; else the N stages. Returns
+ * NULL when memory is short. */
 hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *nbx,
                      const int *nbu, const int *ng, const int *stage_offsets,
                      const int *idxbx, const int *idxbu,
@@ -77,7 +82,7 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                      const int *general_row, const int *box_x, const int *box_u,
                      int mode, int n_options, const char *const *option_names,
                      const double *option_values, double inf, double soft_l1,
-                     double soft_l2, double x0_curvature, int riccati_first) {
+                     double soft_l2, double x0_curvature, int riccati_first, int blocks) {
     int N = dims[0], k, i, total_nbx = 0, total_nbu = 0;
     size_t data_size = (size_t)dims[5];
     hd_solver *s = calloc(1, sizeof(hd_solver));
@@ -193,7 +198,17 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
         free(idxs); free(l1); free(l2); free(zero);
     }
     d_ocp_qp_sol_create(&s->dim, &s->sol, take(&cursor, sol_size));
-    d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, take(&cursor, arg_size));
+    struct d_ocp_qp_dim *ipm_dim = &s->dim;
+    void *arg_memory = take(&cursor, arg_size);
+    if (blocks > 0 && blocks < N) {
+        if (!part_cond_create(&s->cond, &s->dim, N, blocks)) {
+            part_cond_free(&s->cond); free(s->memory); free(block); free(s);
+            return NULL;
+        }
+        ipm_dim = &s->cond.dim2;
+        arg_memory = part_cond_arg_memory(&s->cond);
+    }
+    d_ocp_qp_ipm_arg_create(ipm_dim, &s->arg, arg_memory);
     d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &s->arg);
     /* options by HPIPM's field names; integer fields get the value rounded */
     for (i = 0; i < n_options; ++i) {
@@ -206,18 +221,21 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                       !strcmp(name, "tau_min");
         d_ocp_qp_ipm_arg_set((char *)name, is_real ? (void *)&real : (void *)&integer, &s->arg);
     }
-    hpipm_size_t ws_size = d_ocp_qp_ipm_ws_memsize(&s->dim, &s->arg);
+    hpipm_size_t ws_size = d_ocp_qp_ipm_ws_memsize(ipm_dim, &s->arg);
     void *ws_memory = calloc(1, ws_size + 64);
-    if (!ws_memory) { free(s->memory); free(block); free(s); return NULL; }
-    d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, ws_memory);
+    if (!ws_memory) {
+        part_cond_free(&s->cond); free(s->memory); free(block); free(s);
+        return NULL;
+    }
+    d_ocp_qp_ipm_ws_create(ipm_dim, &s->arg, &s->ws, ws_memory);
     s->riccati = aligned_alloc(64, OCP_RICCATI_BLOCKS * LD * LD * sizeof(double));
     /* the factors only for riccati_first (the Newton check stores none) */
     s->factors = riccati_first
                  ? malloc((size_t)N * OCP_STAGE_FACTORS * sizeof(double) + sizeof(double))
                  : NULL;
     if (!s->riccati || (riccati_first && !s->factors)) {
-        free(s->riccati); free(s->factors); free(ws_memory); free(s->memory); free(block);
-        free(s);
+        free(s->riccati); free(s->factors); free(ws_memory); part_cond_free(&s->cond);
+        free(s->memory); free(block); free(s);
         return NULL;
     }
     s->block = block;
@@ -229,6 +247,7 @@ void hd_free(hd_solver *s) {
     if (!s) return;
     free(s->riccati);
     free(s->factors);
+    part_cond_free(&s->cond);
     free(s->ws_memory);
     free(s->memory);
     free(s->block);
@@ -418,7 +437,10 @@ void hd_solve(hd_solver *s, const double *h, const double *g, const double *a,
             d_ocp_qp_set_ug(k, s->o.ug[k], &s->qp);
         }
     }
-    d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);
+    if (s->cond.blocks)
+        part_cond_solve(&s->cond, &s->qp, &s->sol, &s->arg, &s->ws);
+    else
+        d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);
     d_ocp_qp_ipm_get_status(&s->ws, &status);
     d_ocp_qp_ipm_get_iter(&s->ws, &iterations);
     info[0] = status;

@@ -31,8 +31,9 @@ from dq_nmpc_ros.controllers.qp_solution import RICCATI_FIRST_MESSAGE
 
 LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name('hpipm_direct.c')
-#: The Riccati kernels hpipm_direct.c includes.
-RICCATI_SOURCE = Path(__file__).with_name('ocp_riccati.c')
+#: What hpipm_direct.c includes: the Riccati kernels and the partial condensing.
+INCLUDED_SOURCES = tuple(Path(__file__).with_name(name)
+                         for name in ('ocp_riccati.c', 'hpipm_part_cond.c'))
 MODES = {'speed_abs': 0, 'speed': 1, 'balance': 2, 'robust': 3}
 #: HPIPM's return codes (hpipm_common.h), and the binding's own refusals (negative).
 STATUS_MESSAGES = {0: 'SUCCESS', 1: 'MAX_ITER', 2: 'MIN_STEP', 3: 'NAN_SOL', 4: 'INCONS_EQ',
@@ -77,10 +78,11 @@ def _build(build):
     text = SOURCE.read_text()
     # codegen.CFLAGS (-march=native: the Riccati kernels' loops vectorize; the CPU is in the
     # cache key).
-    flags = [*CFLAGS, *build.compile_flags(), f'-I{RICCATI_SOURCE.parent}',
+    flags = [*CFLAGS, *build.compile_flags(), f'-I{SOURCE.parent}',
              *(['-DHD_HPIPM_NSBX'] if build.name != 'generic' else [])]
-    key = hashlib.sha256('\n'.join([text, RICCATI_SOURCE.read_text(), ca.__version__,
-                                    cpu_signature(), *flags]).encode()).hexdigest()[:20]
+    key = hashlib.sha256('\n'.join([text, *(path.read_text() for path in INCLUDED_SOURCES),
+                                    ca.__version__, cpu_signature(), *flags]
+                                   ).encode()).hexdigest()[:20]
     path = compile_c_library(f'hpipm_direct_{key}', text, flags)
     if path is None:
         return None
@@ -94,7 +96,7 @@ def _build(build):
                                                    ctypes.POINTER(ctypes.c_char_p), _DOUBLE_P,
                                                    ctypes.c_double, ctypes.c_double,
                                                    ctypes.c_double, ctypes.c_double,
-                                                   ctypes.c_int])
+                                                   ctypes.c_int, ctypes.c_int])
     library.hd_free.argtypes = [ctypes.c_void_p]
     library.hd_free.restype = None
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
@@ -237,11 +239,15 @@ class DirectHpipm:
     ``riccati_first``: each solve first computes the equality-constrained minimizer (one
     Riccati recursion, x_0 pinned, ``ocp_riccati.c``) and returns it, with 0 iterations, when
     it is the QP's solution: every reduced Hessian positive definite and every inequality met
-    (then every inequality multiplier is zero). Otherwise HPIPM solves the QP.
+    (then every inequality multiplier is zero). Otherwise HPIPM solves the QP. ``blocks`` in
+    (0, N): HPIPM solves the QP partially condensed into that many stage blocks (HPIPM's
+    ``d_part_cond_qp``) and the solution is expanded back to the N stages; the step and the
+    multipliers are the same QP's, in the same convention (the riccati_first solve and the
+    Newton check stay on the N stages).
     """
 
     def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf,
-                 soft_rates=(0.0, 0.0), x0_curvature=0.0, riccati_first=False):
+                 soft_rates=(0.0, 0.0), x0_curvature=0.0, riccati_first=False, blocks=0):
         self._library = library
         self.build = library.hpipm_build
         layout = _Layout(linearization)
@@ -259,10 +265,12 @@ class DirectHpipm:
             (ctypes.c_char_p * max(len(options), 1))(*[name.encode() for name in options]),
             np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf),
             float(soft_rates[0]), float(soft_rates[1]), float(x0_curvature),
-            int(bool(riccati_first)))
+            int(bool(riccati_first)), int(blocks))
         if not handle:
             raise MemoryError('hpipm_direct: out of memory creating the solver')
         self._handle = ctypes.c_void_p(handle)
+        #: The stage blocks HPIPM solves the QP in (0: the N stages, not condensed).
+        self.blocks = int(blocks) if 0 < blocks < layout.N else 0
         library.hd_set_diagonal(self._handle, layout.diagonal.ctypes.data_as(ctypes.c_void_p),
                                 len(layout.diagonal))
         self.step = np.zeros(linearization.nw)

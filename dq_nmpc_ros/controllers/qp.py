@@ -175,17 +175,18 @@ class DirectHpipmQp(_RetriedQp):
     Data CasADi's interface would refuse (non-finite numbers, crossed bounds) is refused
     by the binding before HPIPM sees it. ``hpipm_riccati_first``: the primary and the full
     SQP's precise twin first try the QP's equality-constrained minimizer (see
-    :class:`~.hpipm_direct.DirectHpipm`). 'robust' mode (the retry, or the primary if
-    configured) runs on the generic BLASFEO build: the Haswell build's HPIPM (a newer
-    version) ends in MAX_ITER or MIN_STEP in robust mode on most recorded flight QPs that
-    the generic one solves in 3 iterations.
+    :class:`~.hpipm_direct.DirectHpipm`). The full SQP's twins (precise, Newton) give HPIPM
+    the QP partially condensed into ``hpipm_sqp_blocks`` stage blocks. 'robust' mode (the
+    retry, or the primary if configured) runs on the generic BLASFEO build: the Haswell
+    build's HPIPM (a newer version) ends in MAX_ITER or MIN_STEP in robust mode on most
+    recorded flight QPs that the generic one solves in 3 iterations.
     """
 
     def __init__(self, linearization, config, lin_outputs, library):
         self.lin = linearization
         self.out = lin_outputs
 
-        def make(mode, precise=False, newton=False, riccati_first=True):
+        def make(mode, precise=False, newton=False, riccati_first=True, blocks=0):
             chosen = library
             if mode == 'robust' and library.hpipm_build.name != 'generic':
                 chosen = hpipm_direct.load_library('generic') or library
@@ -193,18 +194,20 @@ class DirectHpipmQp(_RetriedQp):
                                             hpipm_options(config, mode, precise, newton),
                                             config.qp_inf, soft_rates,
                                             FULL_SQP_X0_CURVATURE if precise else 0.0,
-                                            riccati_first and config.hpipm_riccati_first)
+                                            riccati_first and config.hpipm_riccati_first,
+                                            blocks)
 
         soft_rates = (config.body_rate_slack_l1, config.body_rate_slack_l2)
 
         self.primary = make(config.hpipm_mode)
-        self.precise = make(precise_mode(config.hpipm_mode), precise=True)
+        self.precise = make(precise_mode(config.hpipm_mode), precise=True,
+                            blocks=config.hpipm_sqp_blocks)
         if config.sqp_hessian == 'exact':
             # Not on the Newton QPs: far from the solution bounds are active (sqp-iterations
             # seed 0, DQ-NMPC: 8 of 568 full-SQP QPs had none), and the curvature check has
             # just run the same recursion.
             self.newton = make(precise_mode(config.hpipm_mode), precise=True, newton=True,
-                               riccati_first=False)
+                               riccati_first=False, blocks=config.hpipm_sqp_blocks)
         self.blasfeo_build = self.primary.build.name
         if config.hpipm_mode != 'robust':
             self.retry = make('robust', riccati_first=False)  # the primary tried it

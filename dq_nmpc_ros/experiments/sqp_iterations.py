@@ -34,7 +34,8 @@ NAME = 'sqp-iterations'
 HELP = 'full-SQP iterations to convergence on random large-error poses (Fig. SQP)'
 QP_SOLVERS = ('hpipm', 'daqp')
 #: Optional task keys and the ControllerConfig fields they set.
-TASK_OPTIONS = {'branch': 'pose_error_branch', 'newton_mu0': 'hpipm_newton_mu0'}
+TASK_OPTIONS = {'branch': 'pose_error_branch', 'newton_mu0': 'hpipm_newton_mu0',
+                'blocks': 'hpipm_sqp_blocks'}
 
 
 def add_arguments(parser):
@@ -58,10 +59,22 @@ def add_arguments(parser):
                         default=ControllerConfig.hpipm_newton_mu0,
                         help="HPIPM's initial barrier parameter for the Newton QPs (default: "
                              "HPIPM's own; see hpipm_newton_mu0 in controllers/config.py)")
+    parser.add_argument('--hpipm-sqp-blocks', type=_block_count,
+                        default=ControllerConfig.hpipm_sqp_blocks,
+                        help='HPIPM on the QPs partially condensed into this many stage blocks '
+                             '(0: none; see hpipm_sqp_blocks in controllers/config.py)')
     common.add_pose_error_branch_argument(parser)
     parser.add_argument('--reference', action=argparse.BooleanOptionalAction, default=True,
                         help='also solve each pose with IPOPT, exact Hessian (default on)')
     common.add_common_arguments(parser)
+
+
+def _block_count(text):
+    """Argument type: hpipm_sqp_blocks, validated as ControllerConfig does."""
+    try:
+        return ControllerConfig(hpipm_sqp_blocks=int(text)).hpipm_sqp_blocks
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def large_error_poses(seed, count, min_distance_m=3.0, min_angle_deg=120.0):
@@ -134,7 +147,7 @@ def run(args):
               'max_iterations': args.max_iterations, 'tolerance': args.tolerance,
               'line_search': args.line_search, 'hessian': args.sqp_hessian,
               'guess': args.initial_guess, 'branch': args.pose_error_branch,
-              'newton_mu0': args.hpipm_newton_mu0}
+              'newton_mu0': args.hpipm_newton_mu0, 'blocks': args.hpipm_sqp_blocks}
              for c in common.CONTROLLERS for q in args.qp_solvers
              for i, (p, r, _) in enumerate(poses)]
     solves = common.run_trials(_solve, tasks, args.jobs, label=NAME)
@@ -174,6 +187,7 @@ def run(args):
         'globalization': common.controller_config('dq').sqp_globalization,
         'hessian': args.sqp_hessian, 'initial_guess': args.initial_guess,
         'pose_error_branch': args.pose_error_branch, 'hpipm_newton_mu0': args.hpipm_newton_mu0,
+        'hpipm_sqp_blocks': args.hpipm_sqp_blocks,
         'seed': args.seed, 'initial_distance_m': [float(np.linalg.norm(p)) for p, _, _ in poses],
         'initial_angle_rad': [a for _, _, a in poses]}
     return result
