@@ -152,3 +152,38 @@ def test_the_block_count_is_validated():
         with pytest.raises(ValueError, match=f'hpipm_sqp_blocks.*got {bad}'):
             ControllerConfig(hpipm_sqp_blocks=bad)
     assert ControllerConfig(hpipm_sqp_blocks=20).hpipm_sqp_blocks == 20
+
+
+def test_a_tight_full_sqp_takes_its_last_qps_on_the_n_stages():
+    """qp.CONDENSED_KKT_FLOOR: to a 1e-7 tolerance, the iterations from KKT residuals below
+    1e-6 solve on the N-stage twins, after condensed ones (measured on sqp-iterations' seeds
+    0-1, poses 0-9: all 20 converge, 5 switch); to 1e-4 none switches; the flag is off after
+    each solve. (To 1e-8 the condensed QPs stalled at 2-4e-8: test_exact_cost_hessian.)"""
+    controller, refs = exact_hessian_controller('dq')
+    qp = controller.solver.qp
+    names = ('newton_stages', 'precise_stages', 'newton', 'precise')
+    calls = []
+    for name in names:
+        twin = getattr(qp, name)
+        original = twin.solve
+        twin.solve = lambda _o=original, _n=name: calls.append(_n) or _o()
+    switched = 0
+    try:
+        for seed, index in ((seed, index) for seed in (0, 1) for index in range(10)):
+            for tolerance in (1e-4, 1e-7):
+                calls.clear()
+                stats = full_sqp(controller, large_error_state(seed, index), refs,
+                                 max_iterations=100, tolerance=tolerance, line_search=True,
+                                 guess='interpolated')
+                assert stats.status == 'ok', (seed, index, tolerance, stats.status)
+                assert qp.on_stages is False
+                stages = [i for i, name in enumerate(calls) if name.endswith('_stages')]
+                if tolerance == 1e-4:
+                    assert not stages, (seed, index)
+                elif stages:
+                    switched += 1
+                    assert stages[0] > 0 and stages[-1] == len(calls) - 1, calls
+    finally:
+        for name in names:
+            del getattr(qp, name).solve
+    assert switched >= 2

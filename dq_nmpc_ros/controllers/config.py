@@ -147,7 +147,9 @@ class ControllerConfig(ConfigBase):
     #: condensed into this many stage blocks before HPIPM solves them (HPIPM's
     #: d_part_cond_qp, as acados' PARTIAL_CONDENSING_HPIPM; 0 or horizon_steps: none): the
     #: same QP in fewer, larger stages, which BLASFEO's kernels run faster. The RTI's QPs
-    #: are not condensed (the Riccati-first solve takes nearly all of them). Measured (AMD
+    #: are not condensed (the Riccati-first solve takes nearly all of them), nor a full SQP's
+    #: iterations once its KKT residuals are below qp.CONDENSED_KKT_FLOOR (1e-6: the
+    #: condensed solutions are accurate to about 1e-8 only). Measured (AMD
     #: EPYC, N = 20, sqp-iterations' poses): a Newton QP's 10 interior-point iterations 492
     #: -> 386 µs; full-SQP solve time, seeds 0-2 (60 poses, configurations alternated pose by
     #: pose, best of 3), DQ-NMPC median 20.7 -> 18.3 ms (per-pose ratio 0.92), baseline 12.3

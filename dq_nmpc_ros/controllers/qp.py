@@ -9,6 +9,7 @@ the step with multipliers in CasADi's convention, ``H Δw + g + Aᵀ λ_a + λ_x
 - ``qrqp`` and ``osqp``: CasADi's other sparse plugins, for comparison.
 """
 
+import functools
 import logging
 
 import casadi as ca
@@ -34,6 +35,14 @@ NOT_POSITIVE_DEFINITE = 'refused: a reduced Hessian is not positive definite'
 #: 199/200). A factor of 10: 85131 / 52845, 1000: 86827 / 51691, 1e4: 92087 / 58627. The RTI's
 #: QPs (Gauss-Newton) gain nothing: there it took 3 HPIPM iterations instead of 2.
 FULL_SQP_X0_CURVATURE = 100.0
+#: A full SQP with a tolerance: its iterations from an iterate whose KKT residuals are all
+#: below this take their
+#: QPs on the N stages (:attr:`~.qp_solution.QpBackend.on_stages`), not partially condensed
+#: (hpipm_sqp_blocks): the condensed QPs' solutions, expanded, are accurate to about 1e-8 in
+#: the N-stage KKT conditions, where a full SQP to 1e-8 stalled at 1.8e-8 and 4.3e-8 (100
+#: iterations, max_iter) on two of test_exact_cost_hessian's poses that converge in 17 and 11
+#: on the N stages. Solves to tolerances >= this stop before they switch.
+CONDENSED_KKT_FLOOR = 1e-6
 #: QP inputs that are outputs of the linearization (same arrays, no copies).
 SHARED = {'h': 'H', 'g': 'g', 'a': 'A', 'lba': 'lba', 'uba': 'uba', 'lbx': 'lbx', 'ubx': 'ubx'}
 
@@ -51,6 +60,10 @@ class _RetriedQp(QpBackend):
     precise = None
     #: The precise twin with hpipm_newton_mu0, for the Newton QPs of sqp_hessian 'exact'.
     newton = None
+    #: The precise and Newton twins on the N stages where those are partially condensed
+    #: (else None), for the iterations with ``on_stages``.
+    precise_stages = None
+    newton_stages = None
     #: The BLASFEO build HPIPM runs on ('x64-haswell', 'generic'), or None (not HPIPM).
     blasfeo_build = None
 
@@ -66,8 +79,10 @@ class _RetriedQp(QpBackend):
         (iterations 0, message :data:`NOT_POSITIVE_DEFINITE`).
         """
         chosen = self.precise if precise and self.precise else self.primary
+        if precise and self.on_stages and self.precise_stages is not None:
+            chosen = self.precise_stages
         if newton and self.newton is not None:
-            chosen = self.newton
+            chosen = self.newton_stages if self.on_stages and self.newton_stages else self.newton
             if lam_x is not None and not self.newton_curvature_ok(lam_x):
                 return failed_solution(self.lin, NOT_POSITIVE_DEFINITE)
         solution = self._solve(chosen)
@@ -200,14 +215,18 @@ class DirectHpipmQp(_RetriedQp):
         soft_rates = (config.body_rate_slack_l1, config.body_rate_slack_l2)
 
         self.primary = make(config.hpipm_mode)
-        self.precise = make(precise_mode(config.hpipm_mode), precise=True,
-                            blocks=config.hpipm_sqp_blocks)
+        precise = functools.partial(make, precise_mode(config.hpipm_mode), precise=True)
+        self.precise = precise(blocks=config.hpipm_sqp_blocks)
+        if self.precise.blocks:
+            self.precise_stages = precise()
         if config.sqp_hessian == 'exact':
             # Not on the Newton QPs: far from the solution bounds are active (sqp-iterations
             # seed 0, DQ-NMPC: 8 of 568 full-SQP QPs had none), and the curvature check has
             # just run the same recursion.
-            self.newton = make(precise_mode(config.hpipm_mode), precise=True, newton=True,
-                               riccati_first=False, blocks=config.hpipm_sqp_blocks)
+            newton = functools.partial(precise, newton=True, riccati_first=False)
+            self.newton = newton(blocks=config.hpipm_sqp_blocks)
+            if self.newton.blocks:
+                self.newton_stages = newton()
         self.blasfeo_build = self.primary.build.name
         if config.hpipm_mode != 'robust':
             self.retry = make('robust', riccati_first=False)  # the primary tried it

@@ -31,6 +31,11 @@ def failed_solution(linearization, message):
 class QpBackend:
     """What the SQP asks of a QP back end beyond ``solve``; the defaults do nothing."""
 
+    #: Set by the SQP per iteration: solve on the N stages, not partially condensed (near a
+    #: tight tolerance: :data:`.qp.CONDENSED_KKT_FLOOR`). Back ends that never condense
+    #: ignore it.
+    on_stages = False
+
     def newton_curvature_ok(self, lam_x, shift=0.0, hessian=None):
         """Whether the Newton QP now in the outputs is worth solving (no check here: True).
 

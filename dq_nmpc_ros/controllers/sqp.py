@@ -71,7 +71,7 @@ from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.line_search import LineSearch
 from dq_nmpc_ros.controllers.linearization import Linearization
 from dq_nmpc_ros.controllers.newton_step import NewtonStep
-from dq_nmpc_ros.controllers.qp import make_qp
+from dq_nmpc_ros.controllers.qp import CONDENSED_KKT_FLOOR, make_qp
 from dq_nmpc_ros.controllers.qp_solution import RICCATI_FIRST_MESSAGE
 
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
@@ -415,6 +415,9 @@ class SqpSolver(LineSearch, NewtonStep):
             if signs is not None and self._signs is not None and \
                     signs.tobytes() != self._signs.tobytes():
                 linearized = None  # a node's branch changed: linearize again
+            # Near a tight tolerance the condensed QPs are not accurate enough (qp.py).
+            self.qp.on_stages = (tolerance is not None and bool(stats.kkt)
+                                 and stats.kkt_max < CONDENSED_KKT_FLOOR)
             solution = self.iterate(x0, refs, stats, damping, line_search, full_sqp, linearized)
             if solution is not None and not np.isfinite(self.w).all():
                 stats.status = STATUS_NONFINITE
@@ -436,5 +439,6 @@ class SqpSolver(LineSearch, NewtonStep):
         else:
             if tolerance is not None:
                 stats.status = STATUS_MAX_ITER
+        self.qp.on_stages = False
         stats.step_ms = (time.perf_counter() - start) * 1e3
         return stats
