@@ -1,4 +1,5 @@
-"""The full SQP's Newton ladder: its curvature search and the binding's shift.
+"""The full SQP's QPs: the Newton ladder's curvature search and the binding's shift, and the
+partially condensed QPs (hpipm_sqp_blocks) against the same QPs on the N stages.
 
 Real solvers on sqp-iterations' large-error poses.
 """

@@ -36,9 +36,9 @@ NOT_POSITIVE_DEFINITE = 'refused: a reduced Hessian is not positive definite'
 #: QPs (Gauss-Newton) gain nothing: there it took 3 HPIPM iterations instead of 2.
 FULL_SQP_X0_CURVATURE = 100.0
 #: A full SQP with a tolerance: its iterations from an iterate whose KKT residuals are all
-#: below this take their
-#: QPs on the N stages (:attr:`~.qp_solution.QpBackend.on_stages`), not partially condensed
-#: (hpipm_sqp_blocks): the condensed QPs' solutions, expanded, are accurate to about 1e-8 in
+#: below this take their QPs on the N stages (:attr:`~.qp_solution.QpBackend.on_stages`),
+#: not partially condensed (hpipm_sqp_blocks): the condensed QPs' solutions, expanded, are
+#: accurate to about 1e-8 in
 #: the N-stage KKT conditions, where a full SQP to 1e-8 stalled at 1.8e-8 and 4.3e-8 (100
 #: iterations, max_iter) on two of test_exact_cost_hessian's poses that converge in 17 and 11
 #: on the N stages. Solves to tolerances >= this stop before they switch.
@@ -76,13 +76,15 @@ class _RetriedQp(QpBackend):
         Gauss-Newton), not retried in robust mode. ``lam_x`` (nw,): the iterate's bound
         multipliers; with ``newton``, a back end that can check the QP's curvature first
         (:meth:`newton_curvature_ok`) refuses a QP that fails, without solving it
-        (iterations 0, message :data:`NOT_POSITIVE_DEFINITE`).
+        (iterations 0, message :data:`NOT_POSITIVE_DEFINITE`). With :attr:`on_stages`, the
+        precise and Newton twins' N-stage versions solve where those are condensed.
         """
         chosen = self.precise if precise and self.precise else self.primary
         if precise and self.on_stages and self.precise_stages is not None:
             chosen = self.precise_stages
         if newton and self.newton is not None:
-            chosen = self.newton_stages if self.on_stages and self.newton_stages else self.newton
+            on_stages = self.on_stages and self.newton_stages is not None
+            chosen = self.newton_stages if on_stages else self.newton
             if lam_x is not None and not self.newton_curvature_ok(lam_x):
                 return failed_solution(self.lin, NOT_POSITIVE_DEFINITE)
         solution = self._solve(chosen)
