@@ -24,6 +24,8 @@ setup(
         ('share/' + PACKAGE + '/config', _files('config/*.yaml')),
         ('share/' + PACKAGE + '/config/vehicles', _files('config/vehicles/*.yaml')),
         ('share/' + PACKAGE + '/config/examples', _files('config/examples/*.yaml')),
+        ('share/' + PACKAGE + '/config/arenas', _files('config/arenas/*.yaml')),
+        ('share/' + PACKAGE + '/config/missions', _files('config/missions/*.yaml')),
         ('share/' + PACKAGE + '/launch', _files('launch/*')),
     ],
     install_requires=['setuptools'],
