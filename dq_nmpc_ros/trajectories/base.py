@@ -94,6 +94,22 @@ def finite_float(name, value):
     return number
 
 
+def positive_float(name, value):
+    """``value`` as a float, or ValueError naming ``name`` unless it is finite and > 0."""
+    value = finite_float(name, value)
+    if not value > 0.0:
+        raise ValueError(f'{name} must be a positive finite number, got {value!r}')
+    return value
+
+
+def non_negative_float(name, value):
+    """``value`` as a float, or ValueError naming ``name`` unless it is finite and >= 0."""
+    value = finite_float(name, value)
+    if not value >= 0.0:
+        raise ValueError(f'{name} must be a finite number >= 0, got {value!r}')
+    return value
+
+
 def check_time(t):
     """Return the time ``t`` (s) as a float, or raise ValueError if it is not finite."""
     return finite_float('time t', t)

@@ -10,9 +10,10 @@ import dataclasses
 import math
 
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.trajectories.composed import Delayed
 from dq_nmpc_ros.trajectories.sources import (
-    PAPER_AGGRESSIVE_V_MAX_M_S, PAPER_ROBUSTNESS_V_MAX_M_S, Circle, Delayed, Hover, Lissajous,
-    Setpoint, paper_trajectory,
+    PAPER_AGGRESSIVE_V_MAX_M_S, PAPER_ROBUSTNESS_V_MAX_M_S, Circle, Hover, Lissajous, Setpoint,
+    paper_trajectory,
 )
 
 TRAJECTORY_TYPES = ('hover', 'setpoint', 'circle', 'lissajous', 'aggressive')
@@ -23,6 +24,25 @@ MIN_PUBLISH_RATE_HZ = 20.0
 def _require_vector(name, values, size):
     require(len(values) == size, f'{name} needs {size} numbers, got {list(values)}')
     require_finite(name, *values)
+
+
+def check_window(window_points, window_dt_s, publish_rate_hz):
+    """Raise ValueError naming the field unless a reference window's settings are valid.
+
+    ``window_points`` >= 2, ``window_dt_s`` (s) > 0, ``publish_rate_hz`` (Hz) >=
+    :data:`MIN_PUBLISH_RATE_HZ`; shared by the reference node and the flight manager.
+    """
+    require(window_points >= 2, f'window_points must be >= 2, got {window_points}')
+    require_finite('window_dt_s', window_dt_s)
+    require(window_dt_s > 0.0, f'window_dt_s must be positive, got {window_dt_s}')
+    require_finite('publish_rate_hz', publish_rate_hz)
+    require(publish_rate_hz >= MIN_PUBLISH_RATE_HZ,
+            f'publish_rate_hz must be >= {MIN_PUBLISH_RATE_HZ}, got {publish_rate_hz}')
+
+
+def window_times(t, window_points, window_dt_s):
+    """A window's sample times (window_points,) s: ``t, t + dt, ...`` (s)."""
+    return [float(t) + i * window_dt_s for i in range(window_points)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,13 +173,7 @@ class ReferenceConfig(ConfigBase):
             value = getattr(self, name)
             require_finite(name, value)
             require(value >= 0.0, f'{name} must be >= 0, got {value}')
-        require(self.window_points >= 2,
-                f'window_points must be >= 2, got {self.window_points}')
-        require_finite('window_dt_s', self.window_dt_s)
-        require(self.window_dt_s > 0.0, f'window_dt_s must be positive, got {self.window_dt_s}')
-        require_finite('publish_rate_hz', self.publish_rate_hz)
-        require(self.publish_rate_hz >= MIN_PUBLISH_RATE_HZ,
-                f'publish_rate_hz must be >= {MIN_PUBLISH_RATE_HZ}, got {self.publish_rate_hz}')
+        check_window(self.window_points, self.window_dt_s, self.publish_rate_hz)
 
     @property
     def window_span_s(self):
@@ -168,7 +182,7 @@ class ReferenceConfig(ConfigBase):
 
     def window_times(self, t):
         """Window sample times (window_points,) s starting at ``t`` (s)."""
-        return [float(t) + i * self.window_dt_s for i in range(self.window_points)]
+        return window_times(t, self.window_points, self.window_dt_s)
 
     def check_covers(self, horizon_steps, horizon_s):
         """Raise ValueError unless the window reaches a controller horizon.
@@ -195,11 +209,13 @@ class ReferenceConfig(ConfigBase):
         return PAPER_ROBUSTNESS_V_MAX_M_S
 
 
-def make_trajectory(config):
+def make_trajectory(config, end_s=math.inf):
     """The :class:`TrajectorySource` that ``config`` (a ReferenceConfig) describes.
 
-    Wrapped in :class:`~dq_nmpc_ros.trajectories.sources.Delayed` when
-    ``start_delay_s > 0``.
+    Wrapped in :class:`~dq_nmpc_ros.trajectories.composed.Delayed` when
+    ``start_delay_s > 0``. ``end_s`` (s, before any delay): circle, lissajous and
+    aggressive slow down over their last ``ramp_s`` seconds and rest from ``end_s`` on
+    (default math.inf: endless); hover and setpoint ignore it.
     """
     if not isinstance(config, ReferenceConfig):
         raise ValueError(f'make_trajectory needs a ReferenceConfig, got {config!r}')
@@ -213,13 +229,14 @@ def make_trajectory(config):
     elif kind == 'circle':
         c = config.circle
         source = Circle(c.radius_m, config.speed_m_s, c.height_m, c.center_m, c.clockwise,
-                        c.yaw_mode, c.yaw_rad, config.ramp_s)
+                        c.yaw_mode, c.yaw_rad, config.ramp_s, end_s)
     elif kind == 'lissajous':
         li = config.lissajous
         source = Lissajous(li.amplitudes_m, li.frequencies, li.phases_rad, li.center_m,
-                           config.speed_m_s, li.yaw_rad, config.ramp_s)
+                           config.speed_m_s, li.yaw_rad, config.ramp_s, end_s)
     else:
-        source = paper_trajectory('aggressive', v_max=config.speed_m_s, ramp_s=config.ramp_s)
+        source = paper_trajectory('aggressive', v_max=config.speed_m_s, ramp_s=config.ramp_s,
+                                  end_s=end_s)
     if config.start_delay_s > 0.0 and not math.isinf(config.start_delay_s):
         source = Delayed(source, config.start_delay_s)
     return source

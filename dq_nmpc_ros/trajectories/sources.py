@@ -24,7 +24,7 @@ from scipy.optimize import minimize_scalar
 
 from dq_nmpc_ros.algebra import as_finite_vector
 from dq_nmpc_ros.trajectories.base import (
-    FlatOutput, TrajectorySource, check_time, finite_float,
+    FlatOutput, TrajectorySource, check_time, finite_float, non_negative_float, positive_float,
 )
 
 #: Peak speed (m/s) of the paper's robustness study (circle and Lissajous).
@@ -33,20 +33,6 @@ PAPER_ROBUSTNESS_V_MAX_M_S = 4.68
 PAPER_AGGRESSIVE_V_MAX_M_S = 13.66
 #: The paper's flight arena (m): x, y, z extent (11 x 4.5 x 3.65).
 PAPER_ARENA_M = (11.0, 4.5, 3.65)
-
-
-def _positive(name, value):
-    value = finite_float(name, value)
-    if not value > 0.0:
-        raise ValueError(f'{name} must be a positive finite number, got {value!r}')
-    return value
-
-
-def _non_negative(name, value):
-    value = finite_float(name, value)
-    if not value >= 0.0:
-        raise ValueError(f'{name} must be a finite number >= 0, got {value!r}')
-    return value
 
 
 def wrap_angle(angle):
@@ -107,7 +93,7 @@ class Setpoint(TrajectorySource):
         self.goal_position = as_finite_vector(goal_position, 3, 'goal_position')
         self.start_yaw = finite_float('start_yaw', start_yaw)
         self.goal_yaw = finite_float('goal_yaw', goal_yaw)
-        self._duration = _positive('duration_s', duration_s)
+        self._duration = positive_float('duration_s', duration_s)
         self._delta_yaw = wrap_angle(self.goal_yaw - self.start_yaw)
 
     @property
@@ -126,36 +112,62 @@ class Setpoint(TrajectorySource):
 
 
 class PhaseRamp:
-    """Phase ``θ(t)`` (rad) growing at ``rate_rad_s`` after a smooth start ramp.
+    """Phase ``θ(t)`` (rad) growing at ``rate_rad_s`` after a smooth start ramp, with an end.
 
     For ``t <= 0``: θ = 0 at rest. For ``0 < t < T`` (T = ``ramp_s``): the
     phase rate is ``Ω s(t/T)`` with the smoothstep
-    ``s(x) = 35x⁴ - 84x⁵ + 70x⁶ - 20x⁷`` (s, s', s'', s''' vanish or match at
-    both ends), so θ(t) = Ω T S(t/T) with ``S = ∫s``, ``S(1) = ½``. For
-    ``t >= T``: θ = Ω (t - T/2). θ is C4; ``ramp_s = 0`` means no ramp
+    ``s(x) = 35x⁴ - 84x⁵ + 70x⁶ - 20x⁷`` (s and its first three derivatives
+    vanish or match at both ends), so θ(t) = Ω T S(t/T) with ``S = ∫s``,
+    ``S(1) = ½``. Then θ = Ω (t - T/2). θ is C4; ``ramp_s = 0`` means no ramp
     (θ = Ω t for t >= 0, already at full rate at t = 0; the rate jumps there).
+
+    ``end_s`` (s, default math.inf: endless): the phase comes to rest at ``end_s``, its rate
+    falling as ``Ω (1 - s(u / E))`` over the last ``E = stop_ramp_s`` seconds (default
+    ``ramp_s``; u = t - (end_s - E)), C4 too; from ``end_s`` on θ holds. Raises ValueError
+    unless ``end_s >= ramp_s + stop_ramp_s``.
     """
 
-    def __init__(self, rate_rad_s, ramp_s=0.0):
+    def __init__(self, rate_rad_s, ramp_s=0.0, end_s=math.inf, stop_ramp_s=None):
         self.rate = finite_float('rate_rad_s', rate_rad_s)
-        self.ramp_s = _non_negative('ramp_s', ramp_s)
+        self.ramp_s = non_negative_float('ramp_s', ramp_s)
+        self.stop_ramp_s = self.ramp_s if stop_ramp_s is None else \
+            non_negative_float('stop_ramp_s', stop_ramp_s)
+        end_s = float(end_s)
+        if math.isnan(end_s) or end_s < self.ramp_s + self.stop_ramp_s:
+            raise ValueError(f'end_s must be >= ramp_s + stop_ramp_s = '
+                             f'{self.ramp_s + self.stop_ramp_s}, got {end_s!r}')
+        self.end_s = end_s
+        self.stop_start_s = end_s - self.stop_ramp_s
 
     def derivatives(self, t):
         """(5,) array: θ (rad), θ̇ (rad/s), θ̈, θ⁽³⁾, θ⁽⁴⁾ at time ``t`` (s)."""
         rate, ramp = self.rate, self.ramp_s
         if t < 0.0 or (t == 0.0 and ramp > 0.0):
             return np.zeros(5)
-        if t >= ramp:
+        if t < ramp:
+            big_s, s0, s1, s2, s3 = _smoothstep(t / ramp)
+            return np.array([rate * ramp * big_s, rate * s0, rate * s1 / ramp,
+                             rate * s2 / ramp ** 2, rate * s3 / ramp ** 3])
+        if t <= self.stop_start_s:
             return np.array([rate * (t - 0.5 * ramp), rate, 0.0, 0.0, 0.0])
-        x = t / ramp
-        x2, x3 = x * x, x * x * x
-        big_s = x2 * x3 * (7.0 - 14.0 * x + 10.0 * x2 - 2.5 * x3)
-        s0 = x2 * x2 * (35.0 - 84.0 * x + 70.0 * x2 - 20.0 * x3)
-        s1 = x3 * (140.0 - 420.0 * x + 420.0 * x2 - 140.0 * x3)
-        s2 = x2 * (420.0 - 1680.0 * x + 2100.0 * x2 - 840.0 * x3)
-        s3 = x * (840.0 - 5040.0 * x + 8400.0 * x2 - 4200.0 * x3)
-        return np.array([rate * ramp * big_s, rate * s0, rate * s1 / ramp,
-                         rate * s2 / ramp ** 2, rate * s3 / ramp ** 3])
+        theta_stop = rate * (self.stop_start_s - 0.5 * ramp)
+        stop = self.stop_ramp_s
+        if t >= self.end_s:
+            return np.array([theta_stop + 0.5 * rate * stop, 0.0, 0.0, 0.0, 0.0])
+        u = t - self.stop_start_s
+        big_s, s0, s1, s2, s3 = _smoothstep(u / stop)
+        return np.array([theta_stop + rate * (u - stop * big_s), rate * (1.0 - s0),
+                         -rate * s1 / stop, -rate * s2 / stop ** 2, -rate * s3 / stop ** 3])
+
+
+def _smoothstep(x):
+    """``(S, s, s', s'', s''')`` of the degree-7 smoothstep at ``x`` in [0, 1] (S = ∫s)."""
+    x2, x3 = x * x, x * x * x
+    return (x2 * x3 * (7.0 - 14.0 * x + 10.0 * x2 - 2.5 * x3),
+            x2 * x2 * (35.0 - 84.0 * x + 70.0 * x2 - 20.0 * x3),
+            x3 * (140.0 - 420.0 * x + 420.0 * x2 - 140.0 * x3),
+            x2 * (420.0 - 1680.0 * x + 2100.0 * x2 - 840.0 * x3),
+            x * (840.0 - 5040.0 * x + 8400.0 * x2 - 4200.0 * x3))
 
 
 def _compose(curve_derivatives, phase):
@@ -180,16 +192,17 @@ class Circle(TrajectorySource):
 
     ``p(θ) = (cx + R cos θ, cy ± R sin θ, height_m)`` (``+`` counter-clockwise
     seen from above, ``-`` for ``clockwise``), θ = (speed/R) t after the
-    optional ``ramp_s`` (s) start ramp (:class:`PhaseRamp`). It starts at
+    optional ``ramp_s`` (s) start ramp (:class:`PhaseRamp`); with a finite ``end_s`` (s) it
+    slows down over the last ``ramp_s`` seconds and rests from ``end_s`` on. It starts at
     ``(cx + R, cy, height_m)``. ``center`` is (2,) m (x, y). ``yaw_mode``
     ``'constant'`` holds ``yaw`` (rad); ``'tangent'`` points body x along the
     direction of travel (yaw = ±(θ + π/2), continuous, also during the ramp).
     """
 
     def __init__(self, radius_m, speed_m_s, height_m=1.5, center=(0.0, 0.0), clockwise=False,
-                 yaw_mode='constant', yaw=0.0, ramp_s=0.0):
-        self.radius_m = _positive('radius_m', radius_m)
-        self.speed_m_s = _positive('speed_m_s', speed_m_s)
+                 yaw_mode='constant', yaw=0.0, ramp_s=0.0, end_s=math.inf):
+        self.radius_m = positive_float('radius_m', radius_m)
+        self.speed_m_s = positive_float('speed_m_s', speed_m_s)
         self.height_m = finite_float('height_m', height_m)
         self.center = as_finite_vector(center, 2, 'center')
         self.clockwise = bool(clockwise)
@@ -197,12 +210,12 @@ class Circle(TrajectorySource):
             raise ValueError(f"yaw_mode must be 'constant' or 'tangent', got {yaw_mode!r}")
         self.yaw_mode = yaw_mode
         self.yaw = finite_float('yaw', yaw)
-        self.phase = PhaseRamp(self.speed_m_s / self.radius_m, ramp_s)
+        self.phase = PhaseRamp(self.speed_m_s / self.radius_m, ramp_s, end_s)
 
     @property
     def duration_s(self):
-        """Endless: math.inf."""
-        return math.inf
+        """``end_s`` (s): math.inf unless it was given."""
+        return self.phase.end_s
 
     @property
     def period_s(self):
@@ -244,26 +257,27 @@ class Lissajous(TrajectorySource):
     start ramp, :class:`PhaseRamp`), where Ω (rad/s) is chosen once so that the
     peak speed over one period equals ``v_max_m_s``: Ω = v_max / max_θ |dp/dθ|,
     the maximum found on a dense grid and refined by a bounded scalar search.
-    ``yaw`` (rad) is held constant.
+    ``yaw`` (rad) is held constant. A finite ``end_s`` (s) slows it down over the last
+    ``ramp_s`` seconds to rest at ``end_s``.
     """
 
     def __init__(self, amplitudes, frequencies=(1.0, 2.0, 1.0), phases=(0.0, 0.0, 0.0),
                  center=(0.0, 0.0, 1.5), v_max_m_s=PAPER_ROBUSTNESS_V_MAX_M_S, yaw=0.0,
-                 ramp_s=0.0):
+                 ramp_s=0.0, end_s=math.inf):
         self.amplitudes = as_finite_vector(amplitudes, 3, 'amplitudes')
         self.frequencies = as_finite_vector(frequencies, 3, 'frequencies')
         if np.any(self.frequencies <= 0.0):
             raise ValueError(f'frequencies must be positive, got {self.frequencies.tolist()}')
         self.phases = as_finite_vector(phases, 3, 'phases')
         self.center = as_finite_vector(center, 3, 'center')
-        self.v_max_m_s = _positive('v_max_m_s', v_max_m_s)
+        self.v_max_m_s = positive_float('v_max_m_s', v_max_m_s)
         self.yaw = finite_float('yaw', yaw)
         moving = np.abs(self.amplitudes) > 0.0
         if not np.any(moving):
             raise ValueError(f'amplitudes must not all be zero, got {self.amplitudes.tolist()}')
         self.period_rad = _common_period(self.frequencies[moving])
         self.peak_curve_speed = self._peak_curve_speed()
-        self.phase = PhaseRamp(self.v_max_m_s / self.peak_curve_speed, ramp_s)
+        self.phase = PhaseRamp(self.v_max_m_s / self.peak_curve_speed, ramp_s, end_s)
 
     def _curve_speed(self, theta):
         """|dp/dθ| (m/rad) at phases ``theta`` (K,)."""
@@ -295,8 +309,8 @@ class Lissajous(TrajectorySource):
 
     @property
     def duration_s(self):
-        """Endless: math.inf."""
-        return math.inf
+        """``end_s`` (s): math.inf unless it was given."""
+        return self.phase.end_s
 
     def flat_output(self, t):
         """Flat output at ``t`` (s)."""
@@ -377,7 +391,7 @@ _DEFAULT_RAMP_S = {'circle': 2.0, 'lissajous': 2.0, 'aggressive': 4.0}
 PAPER_TRAJECTORIES = ('hover', 'circle', 'lissajous', 'aggressive')
 
 
-def paper_trajectory(name, v_max=None, ramp_s=None):
+def paper_trajectory(name, v_max=None, ramp_s=None, end_s=math.inf):
     """A trajectory of the DQ-NMPC paper by ``name``, world ENU, arena centred at (0, 0).
 
     - ``'hover'``: hold (0, 0, 1.5) m, yaw 0.
@@ -397,7 +411,8 @@ def paper_trajectory(name, v_max=None, ramp_s=None):
       any 4.2 g trajectory needs more than 42 N per kg.
 
     ``ramp_s`` (s): phase-rate start ramp so the trajectory starts at rest
-    (default 2 s for circle and lissajous, 4 s for aggressive; 0 = none).
+    (default 2 s for circle and lissajous, 4 s for aggressive; 0 = none); ``end_s`` (s):
+    where a finite one ends at rest after a ramp of the same length (hover ignores it).
     Raises ValueError for an unknown name.
     """
     if name not in PAPER_TRAJECTORIES:
@@ -407,32 +422,9 @@ def paper_trajectory(name, v_max=None, ramp_s=None):
     ramp = _DEFAULT_RAMP_S[name] if ramp_s is None else ramp_s
     if name == 'circle':
         speed = PAPER_ROBUSTNESS_V_MAX_M_S if v_max is None else v_max
-        return Circle(speed_m_s=speed, ramp_s=ramp, **_ROBUST_CIRCLE)
+        return Circle(speed_m_s=speed, ramp_s=ramp, end_s=end_s, **_ROBUST_CIRCLE)
     if name == 'lissajous':
         speed = PAPER_ROBUSTNESS_V_MAX_M_S if v_max is None else v_max
-        return Lissajous(v_max_m_s=speed, ramp_s=ramp, **_ROBUST_LISSAJOUS)
+        return Lissajous(v_max_m_s=speed, ramp_s=ramp, end_s=end_s, **_ROBUST_LISSAJOUS)
     speed = PAPER_AGGRESSIVE_V_MAX_M_S if v_max is None else v_max
-    return Lissajous(v_max_m_s=speed, ramp_s=ramp, **_AGGRESSIVE_LISSAJOUS)
-
-
-class Delayed(TrajectorySource):
-    """``source`` started ``delay_s`` (s) later: ``flat_output(t) = source(t - delay_s)``.
-
-    Sources hold their start at rest before t = 0, so the delayed one holds the
-    start for the first ``delay_s`` seconds.
-    """
-
-    def __init__(self, source, delay_s):
-        if not isinstance(source, TrajectorySource):
-            raise ValueError(f'source must be a TrajectorySource, got {source!r}')
-        self.source = source
-        self.delay_s = _non_negative('delay_s', delay_s)
-
-    @property
-    def duration_s(self):
-        """The source's duration plus the delay (s)."""
-        return self.source.duration_s + self.delay_s
-
-    def flat_output(self, t):
-        """The source's flat output at ``t - delay_s``."""
-        return self.source.flat_output(check_time(t) - self.delay_s)
+    return Lissajous(v_max_m_s=speed, ramp_s=ramp, end_s=end_s, **_AGGRESSIVE_LISSAJOUS)
