@@ -44,6 +44,7 @@ setup(
             'reference = dq_nmpc_ros.ros.reference_node:main',
             'px4_bridge = dq_nmpc_ros.ros.bridge_node:main',
             'px4_sim = dq_nmpc_ros.tools.px4_sim:main',
+            'flight_manager = dq_nmpc_ros.ros.flight_manager_node:main',
         ],
     },
 )

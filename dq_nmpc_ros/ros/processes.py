@@ -49,6 +49,7 @@ EXECUTABLE_MODULES = {
     'reference': 'dq_nmpc_ros.ros.reference_node',
     'px4_bridge': 'dq_nmpc_ros.ros.bridge_node',
     'px4_sim': 'dq_nmpc_ros.tools.px4_sim',
+    'flight_manager': 'dq_nmpc_ros.ros.flight_manager_node',
     'bag': 'dq_nmpc_ros.tools.bag',
 }
 """Executable (setup.py console script; ``bag``: ``python -m`` only) -> module with ``main``."""

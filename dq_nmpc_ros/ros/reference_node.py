@@ -33,6 +33,20 @@ _EXTRA = {'world_frame': ('world', 'world frame id (ENU) of the reference poses'
           'vehicle': ('paper_quad', 'vehicle name or file (gravity for the flatness)')}
 
 
+def reference_window(source, source_time_s, times_s, vehicle, stamp_s, world_frame,
+                     body_frame):
+    """A ``reference/trajectory`` message: ``source`` sampled at its own times ``times_s``.
+
+    ``source_time_s`` (s): the source's time at ``stamp_s`` (s, the node clock), so point k's
+    ``time_from_start`` is ``times_s[k] - source_time_s``; full references by flatness for
+    ``vehicle`` (a VehicleConfig). Shared by this node and the flight manager.
+    """
+    samples = sample_reference(source, times_s, vehicle)
+    msg = conv.samples_to_trajectory(samples, source_time_s, world_frame, body_frame)
+    msg.header.stamp = conv.seconds_to_stamp(stamp_s)
+    return msg
+
+
 class ReferenceNode(Node):
     """See the module docstring. Raises ValueError (ParameterError) for bad parameters."""
 
@@ -74,10 +88,8 @@ class ReferenceNode(Node):
     def window(self, now_s):
         """The message for node-clock time ``now_s`` (s)."""
         t = now_s - self.start_s
-        samples = sample_reference(self.source, self.config.window_times(t), self.vehicle)
-        msg = conv.samples_to_trajectory(samples, t, self.world_frame, self.body_frame)
-        msg.header.stamp = conv.seconds_to_stamp(now_s)
-        return msg
+        return reference_window(self.source, t, self.config.window_times(t), self.vehicle,
+                                now_s, self.world_frame, self.body_frame)
 
     def _on_timer(self):
         self.pub.publish(self.window(self._now_s()))
