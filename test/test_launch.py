@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from dq_nmpc_ros.ros.bridge_node import BridgeNodeConfig
+from dq_nmpc_ros.ros.flight_manager_config import FlightManagerNodeConfig
 from dq_nmpc_ros.ros.node_config import ControllerNodeConfig, SimNodeConfig
 from dq_nmpc_ros.trajectories.config import ReferenceConfig
 
@@ -26,11 +27,12 @@ NODE_PARAMETERS = {
     'sim': set(SimNodeConfig().to_flat()),
     'reference': set(ReferenceConfig().to_flat()),
     'px4_bridge': set(BridgeNodeConfig().to_flat()),
+    'flight_manager': set(FlightManagerNodeConfig().to_flat()),
 }
 #: What each launch file must start.
 EXPECTED = {
-    'flight.launch.py': {'sim', 'reference', 'controller'},
-    'px4.launch.py': {'reference', 'controller', 'px4_bridge'},
+    'flight.launch.py': {'sim', 'reference', 'controller', 'flight_manager'},
+    'px4.launch.py': {'reference', 'controller', 'px4_bridge', 'flight_manager'},
 }
 
 
@@ -130,3 +132,41 @@ def test_px4_launch_takes_the_url_and_flies_on_px4_odometry():
     controller = next(n for n in launch.nodes() if n[0] == 'controller')
     assert controller[3] == ['odom'] and arguments['controller_odom'][0] == 'px4/odom'
     ReferenceConfig(trajectory=arguments['trajectory'][0]).validate()
+
+
+def _literal_overrides(launch, executable):
+    """``{parameter: value}`` of a node's literal (constant) overrides in a launch file."""
+    for call in launch.calls('node'):
+        if launch.value(call.args[0]) == executable and len(call.args) > 2:
+            return {launch.value(k): launch.value(v)
+                    for k, v in zip(call.args[2].keys, call.args[2].values)}
+    raise AssertionError(f'no {executable} node')
+
+
+def test_the_flight_manager_reaches_its_vehicle():
+    sim = _literal_overrides(LaunchFile(LAUNCH / 'flight.launch.py'), 'flight_manager')
+    assert 'arm_service' not in sim  # the defaults: sim/arm, sim/kill, no OFFBOARD
+    defaults = FlightManagerNodeConfig()
+    assert (defaults.arm_service, defaults.kill_service, defaults.offboard_service) == (
+        'sim/arm', 'sim/kill', '')
+    px4 = _literal_overrides(LaunchFile(LAUNCH / 'px4.launch.py'), 'flight_manager')
+    assert {k: px4[k] for k in ('arm_service', 'kill_service', 'offboard_service')} == {
+        'arm_service': 'px4_bridge/arm', 'kill_service': 'px4_bridge/kill',
+        'offboard_service': 'px4_bridge/offboard'}
+    assert 'odom_topic' in px4  # the controller's odometry (controller_odom)
+
+
+@pytest.mark.parametrize('name', sorted(EXPECTED))
+def test_the_manager_and_the_reference_node_never_both_publish_references(name):
+    launch = LaunchFile(LAUNCH / name)
+    conditions = {}
+    for call in launch.calls('node'):
+        keywords = {k.arg: k.value for k in call.keywords}
+        condition = keywords.get('condition')
+        if condition is not None:
+            conditions[launch.value(call.args[0])] = (
+                condition.func.id, launch.value(condition.args[0].args[0])
+                if isinstance(condition.args[0], ast.Call) else condition.args[0].id)
+    assert conditions == {'reference': ('UnlessCondition', 'manager'),
+                          'flight_manager': ('IfCondition', 'manager')}, conditions
+    assert launch.arguments()['use_flight_manager'] == ('true', ['true', 'false'])
