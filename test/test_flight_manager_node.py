@@ -291,7 +291,7 @@ def test_phases_from_the_floor_and_back(rig_factory, tmp_path):
 
 
 def test_vehicle_refusal_and_takeoff_timeout(rig_factory):
-    rig = rig_factory()
+    rig = rig_factory(overrides={'kill_service': 'nowhere/kill'})
     rig.wait_phase('disarmed')
     rig.first_call('takeoff')
     rig.arm_answer = (False, 'PX4: arming denied: preflight checks failed')
@@ -311,6 +311,9 @@ def test_vehicle_refusal_and_takeoff_timeout(rig_factory):
     assert rig.arm_calls == [True, True, False]
     assert ('takeoff aborted: climbed 0.00 m in 1.5 s (< takeoff_min_climb_m = 0.1 m): '
             'disarming') in rig.manager.log_text()
+    # A kill with no kill service: refused by ROS, reported; the phase is disarmed anyway.
+    assert rig.call('kill')[:2] == (False, 'kill: service /nowhere/kill is not available')
+    assert rig.phase() == 'disarmed' and rig.kill_calls == []
 
 
 def test_odometry_lost_in_the_air_lands_and_on_the_floor_disarms(rig_factory):
@@ -369,9 +372,13 @@ def test_arena_refusals_goal_and_breach(rig_factory, tmp_path):
         rig.goal_pub.publish(msg)
 
     rig.probe.wait_for(lambda: rig.goal_pub.get_subscription_count() > 0, 10.0, 'flight/goal')
+    wrong = conv.pose_to_pose_stamped(rig.probe.now_s(), [1.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0],
+                                      frame_id='map')
+    rig.goal_pub.publish(wrong)
     goal(0.0, 3.0, 1.0)  # beyond the 2.25 m wall
     rig.spin(1.0)
     assert "goal refused: the move leaves the arena" in rig.manager.log_text()
+    assert "goal refused: frame_id 'map' is not world_frame 'world'" in rig.manager.log_text()
     assert '> 1.75 m (max 2.25 m - margin 0.5 m)' in rig.manager.log_text()
     goal(1.0, 1.0, 1.5)
     rig.probe.wait_for(lambda: np.allclose(window_positions(rig.windows[-1:])[0],
