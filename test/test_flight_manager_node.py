@@ -375,6 +375,7 @@ def test_arena_refusals_goal_and_breach(rig_factory, tmp_path):
     wrong = conv.pose_to_pose_stamped(rig.probe.now_s(), [1.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0],
                                       frame_id='map')
     rig.goal_pub.publish(wrong)
+    rig.spin(0.5)  # keep last 1: one goal at a time
     goal(0.0, 3.0, 1.0)  # beyond the 2.25 m wall
     rig.spin(1.0)
     assert "goal refused: the move leaves the arena" in rig.manager.log_text()
