@@ -6,6 +6,7 @@ disarm, kill, offboard) as told. Time is explicit: ``Flight.run`` steps it at 25
 """
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -462,3 +463,22 @@ def test_the_flight_tool_mission_flies_from_its_start_hint():
     flight.run_until('mission', 10.0)
     assert flight.manager.motion.approach_s == 0.0  # the takeoff ends at the circle's start
     flight.run_until('disarmed', 30.0)
+
+
+def test_config_names_bad_values_and_the_shipped_file_holds_the_defaults():
+    from dq_nmpc_ros.common.paths import config_file
+    from dq_nmpc_ros.ros.flight_manager_config import FlightManagerNodeConfig
+
+    shipped = FlightManagerNodeConfig.from_yaml(config_file('flight_manager.yaml'),
+                                                node='flight_manager')
+    assert shipped == FlightManagerNodeConfig() and shipped.core() == FlightConfig()
+    for fields, message in (({'land_speed_m_s': 0.0}, 'land_speed_m_s must be in [0.01, 5.0]'),
+                            ({'odom_timeout_s': math.nan}, 'odom_timeout_s must be finite'),
+                            ({'takeoff_min_climb_m': 2.0}, 'takeoff_min_climb_m (2.0) must be '
+                                                           'below takeoff_height_m (1.5)'),
+                            ({'publish_rate_hz': 5.0}, 'publish_rate_hz must be >= 20.0'),
+                            ({'arm_service': ''}, 'arm_service must be a ROS name'),
+                            ({'land_detector': {'trigger_time_s': -1.0}},
+                             'trigger_time_s must be positive')):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            FlightManagerNodeConfig.from_dict(fields)

@@ -225,3 +225,14 @@ def require_finite(name, *values):
     for value in values:
         if not math.isfinite(value):
             raise ValueError(f'{name} must be finite, got {value!r}')
+
+
+def require_ranges(config, ranges):
+    """Raise ValueError unless each ``(field, low, high)`` of ``ranges`` is finite in [low, high].
+
+    ``config``: the object whose attributes are checked (a config in its ``validate()``).
+    """
+    for name, low, high in ranges:
+        value = getattr(config, name)
+        require_finite(name, value)
+        require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')

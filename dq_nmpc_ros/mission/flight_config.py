@@ -8,7 +8,7 @@ values and their reasons: docs/flight.md and ``config/flight_manager.yaml``.
 
 import dataclasses
 
-from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_ranges
 from dq_nmpc_ros.mission.land_detector import LandDetectorConfig
 
 #: ``(field, low, high)``, inclusive: the numeric fields of :class:`FlightConfig`.
@@ -72,10 +72,7 @@ class FlightConfig(ConfigBase):
 
     def validate(self):
         """Raise ValueError for a bad value, naming it."""
-        for name, low, high in FLIGHT_RANGES:
-            value = getattr(self, name)
-            require_finite(name, value)
-            require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')
+        require_ranges(self, FLIGHT_RANGES)
         require(self.takeoff_min_climb_m < self.takeoff_height_m,
                 f'takeoff_min_climb_m ({self.takeoff_min_climb_m}) must be below '
                 f'takeoff_height_m ({self.takeoff_height_m})')

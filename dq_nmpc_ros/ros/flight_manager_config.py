@@ -8,7 +8,7 @@ publish its reference. Read by ``config/flight_manager.yaml``, the ROS parameter
 import dataclasses
 
 from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
-from dq_nmpc_ros.common.config_io import require, require_finite
+from dq_nmpc_ros.common.config_io import require, require_ranges
 from dq_nmpc_ros.mission.flight_config import FLIGHT_RANGES, FlightConfig
 from dq_nmpc_ros.trajectories.config import check_window
 
@@ -68,10 +68,7 @@ class FlightManagerNodeConfig(FlightConfig):
             _require_name(name, getattr(self, name))
         _require_name('offboard_service', self.offboard_service, empty_ok=True)
         check_window(self.window_points, self.window_dt_s, self.publish_rate_hz)
-        for name, low, high in NODE_RANGES:
-            value = getattr(self, name)
-            require_finite(name, value)
-            require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')
+        require_ranges(self, NODE_RANGES)
 
     def core(self):
         """The :class:`FlightConfig` part (the core manager's rules)."""
