@@ -263,7 +263,11 @@ class FlightManager(FlightProgress):
         return Answer(True, f'goto in {motion.length_s:.1f} s')
 
     def on_command_result(self, t, command, success, message):
-        """The vehicle's answer to ``command`` -> the :class:`Answer` (maybe a follow-up)."""
+        """The vehicle's answer to ``command`` -> the :class:`Answer` (maybe a follow-up).
+
+        It changes the phase, not ``vehicle_armed``: only ``vehicle/armed`` does, so a stale
+        ``vehicle/armed`` sample that arrives after the answer is not taken as a change.
+        """
         if self.pending is command:
             self.pending = None
         if not success:
@@ -276,7 +280,6 @@ class FlightManager(FlightProgress):
         if kind == 'arm':
             if not success:
                 return self._failed('arm', message)
-            self.vehicle_armed = True
             if self.phase == 'disarmed':
                 state = self._fresh_state(t)
                 self.rest_z_m = None if state is None else float(state[2])
@@ -285,13 +288,10 @@ class FlightManager(FlightProgress):
         if kind == 'disarm':
             if not success:
                 return self._failed('disarm', message)
-            self.vehicle_armed = False
             if self.phase in ('armed', 'landed'):
                 self._set_phase(t, 'disarmed', command.reason)
             return Answer(True, f'disarmed: {message}')
-        if success:
-            self.vehicle_armed = False
-        else:
+        if not success:
             self._emit('error', f'kill failed: {message} (phase disarmed: the controller '
                                 f'sends its idle stream)')
         return Answer(bool(success), f'kill: {message}')
