@@ -40,7 +40,7 @@ FAST = {'takeoff_height_m': 1.0, 'takeoff_speed_m_s': 1.0, 'land_speed_m_s': 0.5
         'disarm_retry_s': 0.5, 'vehicle_call_timeout_s': 3.0}
 MISSION = {'name': 'test_circle', 'steps': [
     {'takeoff': {}},
-    {'trajectory': {'name': 'circle', 'duration_s': 6.0, 'v_max_m_s': 1.0, 'ramp_s': 1.0,
+    {'trajectory': {'name': 'circle', 'duration_s': 30.0, 'v_max_m_s': 1.0, 'ramp_s': 1.0,
                     'circle': {'radius_m': 0.5, 'height_m': 1.0, 'center_m': [-0.5, 0.0]}}},
     {'land': {}}]}
 
@@ -351,11 +351,14 @@ def test_restarted_manager_holds_a_flying_vehicle(rig_factory):
     np.testing.assert_allclose(held[-1], [0.5, -0.3, 1.2], atol=1e-6)
     assert rig.arm_calls == []
     rig.manager.stop()  # the manager dies; the vehicle stays where it is, armed
-    rig.manager = None
+    rig.spin(1.0)  # take the old manager's last messages
     rig.states.clear()
     rig.start_manager()
+    line = 'phase None -> hold: the vehicle is armed, in the air: holding where it stops'
+    rig.probe.wait_for(lambda: line in rig.manager.log_text(), 15.0, 'the takeover',
+                       rig._feed, FEED_PERIOD_S)
     rig.wait_phase('hold', 10.0)
-    assert "the vehicle is armed, in the air: holding where it stops" in rig.manager.log_text()
+    assert rig.states[0][1].data == 'hold' and rig.arm_calls == []
 
 
 def test_arena_refusals_goal_and_breach(rig_factory, tmp_path):

@@ -106,6 +106,9 @@ class FlightManager(FlightProgress):
         if self.phase is None or previous == self.vehicle_armed:
             return
         if not armed and self.phase != 'disarmed':
+            if self._pending('disarm'):  # ours, seen before the service's answer
+                self._set_phase(t, 'disarmed', self.pending.reason)
+                return
             self.counters['vehicle_disarms'] += 1
             level = 'error' if self.phase in FLYING_PHASES else 'info'
             self._set_phase(t, 'disarmed', 'the vehicle reports disarmed', level)
