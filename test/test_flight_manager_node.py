@@ -60,6 +60,7 @@ class VehicleRig:
         self.arm_answer = (True, 'armed')  # (success, message) of the next arm request
         self.arm_calls, self.kill_calls = [], []
         self.states = probe.record(qos.TOPIC_FLIGHT_STATE, String, qos.FLIGHT_STATE_QOS)
+        self._phase_cursor = 0
         self.steps = probe.record(qos.TOPIC_FLIGHT_STEP, String, qos.FLIGHT_STATE_QOS)
         self.windows = probe.record(qos.TOPIC_REFERENCE_TRAJECTORY, MultiDOFJointTrajectory,
                                     qos.REFERENCE_SUBSCRIPTION_QOS)
@@ -151,9 +152,20 @@ class VehicleRig:
         self.probe.spin_for(seconds, self._feed, FEED_PERIOD_S)
 
     def wait_phase(self, phase, timeout=15.0):
-        self.probe.wait_for(lambda: self.phase() == phase, timeout,
-                            f'flight/state {phase} (last {self.phase()!r})', self._feed,
-                            FEED_PERIOD_S)
+        """Wait until ``phase`` is published after the previous wait's (or is the current one).
+
+        A phase may last a few ms (``landed`` -> ``disarmed`` once the disarm is accepted), so
+        the history is searched, not only the newest message.
+        """
+        def seen():
+            for index in range(self._phase_cursor, len(self.states)):
+                if self.states[index][1].data == phase:
+                    self._phase_cursor = index + 1
+                    return True
+            return self.phase() == phase
+
+        self.probe.wait_for(seen, timeout, f'flight/state {phase} (last {self.phase()!r})',
+                            self._feed, FEED_PERIOD_S)
 
     def phase(self):
         return self.states[-1][1].data if self.states else None
