@@ -309,3 +309,40 @@ def test_closed_loop_removes_the_steady_rate_and_position_offset_of_a_constant_m
     # The torque estimate is not claimed in this mode.
     assert np.all(exact.disturbance[:, 3:6] == 0.0)
     assert np.all(shipped.disturbance[:, 3:6] == 0.0)
+
+
+def test_estimate_disturbance_false_holds_the_estimate_and_the_solve_uses_it(dq_controller):
+    # The controller node's freeze before takeoff: the estimator takes the sample with
+    # hold=True (the estimate stays, bit for bit), the OCP keeps predicting with it, and the
+    # next unfrozen step learns again from a one-step difference.
+    plant = Plant(VEHICLE, PlantConfig(input_mode='rates_thrust', motor_time_constant_s=0.0,
+                                       external_force_n=(2.0, -1.5, 1.0)))
+    plant.reset(hover_state((0.0, 0.0, 1.0)))
+    refs = hover_reference((0.0, 0.0, 1.0), mass_kg=VEHICLE.mass_kg,
+                           gravity=VEHICLE.gravity_m_s2, count=dq_controller.N + 1)
+    dq_controller.reset()
+
+    def fly(steps, estimate):
+        for _ in range(steps):
+            time_s, state = plant.measured_state()
+            command = dq_controller.step(state, refs, time_s, estimate_disturbance=estimate)
+            plant.command_rates_thrust(command.body_rates_rad_s, command.thrust_n)
+            plant.advance(PERIOD_S)
+        return command
+
+    fly(50, True)
+    learned = dq_controller.disturbance_estimate
+    assert np.linalg.norm(learned[0:3]) > 0.5
+    held = dq_controller.estimator.held
+    command = fly(30, False)
+    np.testing.assert_array_equal(dq_controller.disturbance_estimate, learned)
+    np.testing.assert_array_equal(command.disturbance_force_n, learned[0:3])
+    np.testing.assert_array_equal(
+        dq_controller.solver.lin_call.inputs['disturbance'].reshape(dq_controller.N, -1),
+        np.tile(learned, (dq_controller.N, 1)))
+    assert dq_controller.estimator.held == held + 30
+    resets = dq_controller.estimator.resets
+    fly(1, True)
+    assert np.any(dq_controller.disturbance_estimate != learned)
+    assert dq_controller.estimator.resets == resets  # the held samples kept the chain
+    dq_controller.reset()

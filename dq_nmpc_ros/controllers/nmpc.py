@@ -35,7 +35,8 @@ measured state and the previous command (the one applied since) to a
 :class:`~dq_nmpc_ros.estimation.disturbance.DisturbanceEstimator` (held while the safe
 command is active), and both OCPs predict with its bounded estimate, constant over the
 horizon. Disabled, the OCP's disturbance parameters stay zero: the solves are those of
-a controller without an estimator. Steps without ``time_s`` do not update the estimate.
+a controller without an estimator. Steps without ``time_s`` do not update the estimate;
+steps with ``estimate_disturbance=False`` hold it (the controller node, before takeoff).
 With ``disturbance.input_mode`` 'rates_thrust' the torque estimate stays zero (the
 autopilot's rate loop, not the OCP's torque, acts) and the commanded body rates are the
 prediction's minus the estimator's rate-tracking bias (the offset a moment leaves in the
@@ -165,7 +166,7 @@ class NmpcController:
             self.reset_disturbance()
 
     # --- the control step -----------------------------------------------------------------
-    def step(self, x_ne, refs, time_s=None, predict=True):
+    def step(self, x_ne, refs, time_s=None, predict=True, estimate_disturbance=True):
         """Solve for the command.
 
         ``x_ne`` (13,): measured ``(p, v, r, ω)``, world ENU / body FLU.
@@ -173,7 +174,9 @@ class NmpcController:
         (see :func:`~.ocp.pack_reference`). ``time_s``: the state's time, used to
         shift the warm start; None means no shift. ``predict``: fill the command's
         ``predicted_states`` (False saves the conversion; :meth:`predicted_states` gives them
-        until the next step).
+        until the next step). ``estimate_disturbance``: False freezes the estimate (the
+        estimator takes the sample with ``hold=True``: the estimate is held, the sample
+        becomes the previous one); the solve predicts with the held estimate.
         """
         x_ne = self._valid_state(x_ne)
         refs = self._valid_reference(refs)
@@ -185,7 +188,7 @@ class NmpcController:
             return self._fallback(SolveStats(status=status), x_ne, predict)
         if self.config.disturbance.enabled:
             started = time.perf_counter()
-            self._update_disturbance(x_ne, time_s)
+            self._update_disturbance(x_ne, time_s, hold=not estimate_disturbance)
             self._estimator_ms = (time.perf_counter() - started) * 1e3
         x0 = self.to_ocp_state(x_ne)
         solver = self.solver
@@ -217,14 +220,18 @@ class NmpcController:
         self.failures = 0
         return self._command(stats, predict=predict)
 
-    def _update_disturbance(self, x_ne, time_s):
-        """Feed the estimator; the OCP predicts with its (clamped, finite) estimate."""
+    def _update_disturbance(self, x_ne, time_s, hold=False):
+        """Feed the estimator; the OCP predicts with its (clamped, finite) estimate.
+
+        ``hold``: the estimate is held (as while the safe command is active).
+        """
         if time_s is None:
             return
         last = self.last_command
         self.estimator.update(
             time_s, x_ne, None if last is None else last.thrust_n,
-            None if last is None else last.torque_n_m, hold=last is not None and last.safe,
+            None if last is None else last.torque_n_m,
+            hold=hold or (last is not None and last.safe),
             rates_rad_s=None if last is None else last.body_rates_rad_s)
         self._estimate = self.estimator.parameters()
         self._disturbance[:] = self._estimate
