@@ -26,6 +26,15 @@ controller:
     visualization_rate_hz: 10.0
     goal_speed_m_s: 0.5            # reference/pose goal: minimum-jerk move over
     goal_min_duration_s: 2.0       #   max(goal_min_duration_s, distance / goal_speed_m_s)
+    # --- flight phases (docs/flight.md, "The controller's side") ---
+    # true: fly only in the phases the flight manager's flight/state names (takeoff, hold,
+    # mission, landing); before that, on the floor and without any flight/state: the idle
+    # stream (thrust at thrust_min_n, zero rates, no solve). reference/pose goals refused (the
+    # manager takes them on flight/goal). false: track references from the first odometry.
+    wait_for_flight_manager: true  # (read-only)
+    flight_manager_timeout_s: 1.0  # flying, no flight/state this long (s): hold in place
+    airborne_height_m: 0.05        # estimator frozen until this far above the rest height (m)
+    arena_file: ''                 # arena YAML or shipped name (paper); '' = none (read-only)
     # --- the NMPC (dq_nmpc_ros.controllers.config.ControllerConfig) ---
     nmpc:
       controller_type: dq

@@ -18,6 +18,9 @@ from launch_ros.actions import Node
 PACKAGE = 'dq_nmpc_ros'
 # ROS parameter names the launch arguments set (ControllerConfig / ReferenceConfig fields).
 CONTROLLER_TYPE_PARAM = 'nmpc.controller_type'
+# No flight manager here: the sim starts in the air and the controller tracks the reference
+# node from the first odometry (docs/flight.md, "The controller's side").
+WAIT_FOR_MANAGER_PARAM = 'wait_for_flight_manager'
 TRAJECTORY_PARAM = 'trajectory'
 
 
@@ -46,5 +49,6 @@ def generate_launch_description():
                               description='reference trajectory name (see reference.yaml)'),
         node('sim', 'sim.yaml'),
         node('reference', 'reference.yaml', {TRAJECTORY_PARAM: trajectory}),
-        node('controller', 'controller.yaml', {CONTROLLER_TYPE_PARAM: controller_type}),
+        node('controller', 'controller.yaml', {CONTROLLER_TYPE_PARAM: controller_type,
+                                               WAIT_FOR_MANAGER_PARAM: False}),
     ])

@@ -1,7 +1,9 @@
 """Shared helpers of the ROS tests: node processes and an in-process probe node.
 
 - :func:`node_argv`: the command line of ``python -m <the node's module>`` with a parameter
-  file and ``-p`` overrides.
+  file and ``-p`` overrides; a controller gets :data:`CONTROLLER_TEST_OVERRIDES` first
+  (:func:`controller_override_args` for a command line built otherwise,
+  :func:`controller_parameter_overrides` for a node built in the test's process).
 - :func:`write_params`: a ROS 2 parameter file for one node from a nested dict.
 - :class:`MachineCheck`: whether the machine was too slow or busy to judge a real-time figure;
   :func:`stamp_rate_hz`: the rate of a list of stamps.
@@ -43,6 +45,12 @@ SLOW_PROBE_MS = 1.5 * REFERENCE_PROBE_MS
 #: 1.4x; a CI run of 2026-12-17 21:45 on a slowed host: 0.55 / 4.60 ms, 8.4x, 157 Hz, while
 #: its speed probes read below SLOW_PROBE_MS).
 SOLVE_SPREAD_LIMIT = 4.0
+#: What every controller a test starts gets over the shipped parameter file, unless the test
+#: overrides it: no flight manager, so the controller tracks from the first odometry (the
+#: tests that start in the air, play bags or inject faults). The flight phases' tests set
+#: ``wait_for_flight_manager: true`` themselves.
+CONTROLLER_TEST_OVERRIDES = {'wait_for_flight_manager': False}
+CONTROLLER_NODES = ('controller', 'controller_lifecycle')
 
 
 @contextlib.contextmanager
@@ -149,19 +157,37 @@ def _param_text(value):
     return str(value)
 
 
+def _override_args(overrides):
+    return [arg for name, value in overrides.items()
+            for arg in ('-p', f'{name}:={_param_text(value)}')]
+
+
+def controller_override_args():
+    """``['-p', 'k:=v', ...]`` of :data:`CONTROLLER_TEST_OVERRIDES` (after ``--ros-args``)."""
+    return _override_args(CONTROLLER_TEST_OVERRIDES)
+
+
+def controller_parameter_overrides():
+    """:data:`CONTROLLER_TEST_OVERRIDES` as rclpy Parameters (a node's ``parameter_overrides``)."""
+    from rclpy.parameter import Parameter
+
+    return [Parameter(name, value=value) for name, value in CONTROLLER_TEST_OVERRIDES.items()]
+
+
 def node_argv(node, params_file='default', overrides=None):
     """``[python, -m, <module of node>, --ros-args, --params-file F, -p k:=v ...]``.
 
-    ``params_file``: a path, ``'default'`` (the shipped ``config/<node>.yaml``) or None.
+    ``params_file``: a path, ``'default'`` (the shipped ``config/<node>.yaml``) or None. A
+    controller's overrides are :data:`CONTROLLER_TEST_OVERRIDES` updated with ``overrides``.
     """
     argv = [sys.executable, '-m', EXECUTABLE_MODULES[node], '--ros-args']
     if params_file == 'default':
         params_file = config_file(f'{node}.yaml')
     if params_file is not None:
         argv += ['--params-file', str(params_file)]
-    for name, value in (overrides or {}).items():
-        argv += ['-p', f'{name}:={_param_text(value)}']
-    return argv
+    if node in CONTROLLER_NODES:
+        overrides = {**CONTROLLER_TEST_OVERRIDES, **(overrides or {})}
+    return argv + _override_args(overrides or {})
 
 
 def write_params(path, node, parameters):

@@ -18,7 +18,7 @@ from geometry_msgs.msg import TwistStamped
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from nav_msgs.msg import Odometry, Path
-from ros_helpers import Probe
+from ros_helpers import Probe, controller_override_args
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dq_nmpc_ros.common.paths import config_file
@@ -37,7 +37,8 @@ READY_TIMEOUT_S = 90.0
 
 def _argv(overrides=()):
     argv = [sys.executable, '-m', EXECUTABLE_MODULES['controller_lifecycle'], '--ros-args',
-            '-r', f'__ns:={NAMESPACE}', '--params-file', str(config_file('controller.yaml'))]
+            '-r', f'__ns:={NAMESPACE}', '--params-file', str(config_file('controller.yaml')),
+            *controller_override_args()]
     for item in overrides:
         argv += ['-p', item]
     return argv

@@ -14,7 +14,7 @@ from rclpy.serialization import serialize_message
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.trajectories import ReferenceConfig, make_trajectory, sample_reference
 from dq_nmpc_ros.vehicles import VehicleConfig
-from ros_helpers import in_process_context
+from ros_helpers import controller_parameter_overrides, in_process_context
 
 HOVER = [0.0, 0.0, 1.5] + [0.0] * 3 + [1.0, 0.0, 0.0, 0.0] + [0.0] * 3
 
@@ -24,7 +24,8 @@ def controller():
     from dq_nmpc_ros.ros.controller_node import ControllerNode
 
     with in_process_context() as context:
-        node = ControllerNode(context=context)
+        node = ControllerNode(context=context,
+                              parameter_overrides=controller_parameter_overrides())
         try:
             yield node
         finally:
@@ -60,9 +61,11 @@ def test_the_watchdog_is_the_only_timer(controller):
 
 
 def test_only_the_subscriptions_carry_qos_event_handlers(controller):
-    # Each handler is a waitable the executor walks on every wake-up (qos.QUIET_PUBLISHER_EVENTS)
+    # Each handler is a waitable the executor walks on every wake-up (qos.QUIET_PUBLISHER_EVENTS);
+    # 8 publishers: cmd/rates_thrust, cmd/wrench, predicted_path, reference/path, markers,
+    # /diagnostics, disturbance/estimate, controller/step
     ours = [p for p in controller.publishers if p.topic_name != '/parameter_events']
-    assert len(ours) == 7 and all(not p.event_handlers for p in ours), \
+    assert len(ours) == 8 and all(not p.event_handlers for p in ours), \
         {p.topic_name: len(p.event_handlers) for p in ours}
     # an incompatible QoS or type on our inputs is still logged
     assert all(len(s.event_handlers) == 2 for s in controller.subscriptions)

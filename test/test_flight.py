@@ -283,6 +283,7 @@ def test_command_lines(tmp_path):
     overrides = _pairs(controller, '-p')
     assert 'nmpc.controller_type:=baseline' in overrides
     assert 'trigger:=timer' in overrides and 'timer_rate_hz:=150.0' in overrides
+    assert 'wait_for_flight_manager:=false' in overrides  # no flight manager in these flights
     assert plan.rate_cap_hz == 150.0  # read from the user's file
     [(name, sim, ready)] = plan.vehicle_processes()
     assert name == 'sim' and re.search(ready, 'sim ready: ...')

@@ -32,7 +32,7 @@ from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messa
 from dq_nmpc_ros.mavlink.link import MavlinkLink
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.vehicles import load_vehicle
-from ros_helpers import in_process_context
+from ros_helpers import controller_parameter_overrides, in_process_context
 
 VEHICLE = load_vehicle('paper_quad')
 EDGE = [math.nan, math.inf, -math.inf, 1e300, -1e300, 1e-300, -1e-300, 5e-324, 0.0, -0.0,
@@ -118,7 +118,8 @@ def nodes():
     controller = bridge = px4 = None
     with in_process_context() as context:
         try:
-            controller = ControllerNode(context=context)
+            controller = ControllerNode(context=context,
+                                        parameter_overrides=controller_parameter_overrides())
             bridge = BridgeNode(context=context, parameter_overrides=[
                 Parameter('url', value=f'udpin:127.0.0.1:{port}'),
                 Parameter('vehicle', value='paper_quad')])

@@ -16,7 +16,7 @@ import pytest
 from colcon_helpers import PACKAGE, install_env
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from ros_helpers import Probe
+from ros_helpers import Probe, controller_override_args
 
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
@@ -34,7 +34,8 @@ def test_controller_runs_from_the_install_tree(colcon_install, ros_domain_env, t
     params = colcon_install / 'share' / PACKAGE / 'config' / 'controller.yaml'
     assert params.is_file()
 
-    controller = NodeProcess([str(executable), '--ros-args', '--params-file', str(params)],
+    controller = NodeProcess([str(executable), '--ros-args', '--params-file', str(params),
+                              *controller_override_args()],
                              env=env, log_path=tmp_path / 'controller.log', name='controller')
     with controller, Probe(ros_domain_env) as probe:
         controller.wait_for_line('controller ready', READY_TIMEOUT_S)

@@ -16,9 +16,10 @@ WEIGHT_N = 9.81
 
 
 def _values(**changes):
-    values = dict.fromkeys(cd.SOLVER_KEYS + cd.ODOMETRY_KEYS + cd.REFERENCE_KEYS, 0)
+    values = dict.fromkeys(cd.SOLVER_KEYS + cd.ODOMETRY_KEYS + cd.REFERENCE_KEYS
+                           + cd.FLIGHT_KEYS, 0)
     values.update(status='ok', control_rate_hz=199.0, odometry_age_s=0.004,
-                  reference='trajectory')
+                  reference='trajectory', wait_for_flight_manager=False)
     values.update(changes)
     return values
 
@@ -29,7 +30,7 @@ def test_each_concern_has_its_level():
     statuses = diagnostics.statuses(_values(), True, False, False, command)
     assert [s.name for s in statuses] == [f'/uav1/controller: {c}' for c in cd.CONCERNS]
     assert {s.hardware_id for s in statuses} == {'/uav1'}
-    assert [s.level for s in statuses] == [DiagnosticStatus.OK] * 4
+    assert [s.level for s in statuses] == [DiagnosticStatus.OK] * 5
     assert statuses[3].message == 'no disturbance estimator'
     # Odometry refused in this window: only the odometry status warns; next window OK again.
     statuses = diagnostics.statuses(_values(refused_clock_skew=3), True, False, False, command)
@@ -48,7 +49,8 @@ def test_each_concern_has_its_level():
     fresh = cd.ControllerDiagnostics('/controller', '')
     statuses = fresh.statuses(_values(reference='none'), False, False, False, None)
     assert [s.level for s in statuses] == [DiagnosticStatus.STALE, DiagnosticStatus.WARN,
-                                           DiagnosticStatus.STALE, DiagnosticStatus.OK]
+                                           DiagnosticStatus.STALE, DiagnosticStatus.OK,
+                                           DiagnosticStatus.OK]
     assert statuses[0].hardware_id == '/'
     keys = diag_msgs.diagnostic_values(diag_msgs.diagnostic_statuses(0.0, statuses), ': solver')
     assert set(keys) == set(cd.SOLVER_KEYS)

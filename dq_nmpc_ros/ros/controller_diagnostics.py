@@ -7,7 +7,8 @@ apart, and the name ``<fully qualified node name>: <concern>``:
 
 Concerns and their levels (first match):
 
-- ``solver``: OK "inactive" (an inactive lifecycle node); STALE no command yet; ERROR a safe
+- ``solver``: OK "inactive" (an inactive lifecycle node); STALE no command yet; OK "idle
+  stream" (the last setpoint was the idle stream: status ``idle``); ERROR a safe
   fallback command in this window; WARN solver failures in this window; else OK. Keys:
   status, rates, latency and solve-time percentiles, iterations, KKT, counters; and each
   step's times of the window (``solve_ms_window``, ``latency_ms_window``,
@@ -22,6 +23,10 @@ Concerns and their levels (first match):
   WARN holding the first pose (no reference yet); else OK "tracking trajectory|goal".
 - ``disturbance estimate``: :func:`disturbance_status` (OK "no disturbance estimator" when
   the controller's commands carry no estimate).
+- ``flight`` (the flight phases, :mod:`dq_nmpc_ros.ros.controller_flight`): OK "no flight
+  manager" without ``wait_for_flight_manager``; ERROR the manager is lost (holding); WARN a
+  ``flight/state`` refused in this window; WARN no ``flight/state`` yet (idle stream); else OK
+  with the phase and what the controller does in it. Keys: :data:`FLIGHT_KEYS`.
 
 The window is the time since the previous diagnostics tick; counters are cumulative.
 """
@@ -51,8 +56,14 @@ ODOMETRY_KEYS = (
     'refused_invalid_odometry', 'refused_wrong_frame', 'refused_duplicate_stamp',
     'refused_out_of_order_stamp', 'refused_clock_skew')
 REFERENCE_KEYS = ('reference', 'references_received', 'references_filled',
-                  'refused_invalid_reference', 'refused_invalid_goal')
-CONCERNS = ('solver', 'odometry', 'reference', 'disturbance estimate')
+                  'refused_invalid_reference', 'refused_invalid_goal', 'refused_outside_arena')
+#: ``mode``: idle, track or lost (flight_gate); ``flight_state_age_s``: since the last valid
+#: ``flight/state`` (inf: none yet); ``arena``: ``arena_file`` or ``none``.
+FLIGHT_KEYS = ('wait_for_flight_manager', 'phase', 'mode', 'flight_manager_seen',
+               'flight_state_age_s', 'manager_lost', 'manager_losses', 'idle_setpoints',
+               'estimator_frozen', 'references_while_manager_lost', 'arena',
+               'refused_invalid_flight_state')
+CONCERNS = ('solver', 'odometry', 'reference', 'disturbance estimate', 'flight')
 #: Fields of a ControlCommand that hold a disturbance estimate (read when they exist):
 #: force (3,) N in the world frame, torque (3,) N·m in the body frame.
 DISTURBANCE_FORCE_FIELD = 'disturbance_force_n'
@@ -143,6 +154,9 @@ class ControllerDiagnostics:
             out['solver'] = ('ok', 'inactive (lifecycle): no setpoints')
         elif command is None:
             out['solver'] = ('stale', 'no command yet')
+        elif values['status'] == 'idle':
+            out['solver'] = ('ok', f'idle stream at {values["control_rate_hz"]:.0f} Hz (no '
+                                   f'solve)')
         elif window_safe:
             out['solver'] = ('error', 'safe fallback command (solver failures)')
         elif values['window_failures']:
@@ -168,8 +182,27 @@ class ControllerDiagnostics:
             out['reference'] = ('warn', 'no reference yet: holding the first odometry pose')
         else:
             out['reference'] = ('ok', f'tracking {reference}')
+        out['flight'] = self._flight_level(values)
         self._previous = dict(values)
         return out
+
+    def _flight_level(self, values):
+        """``(level, message)`` of the flight concern (see the module docstring)."""
+        if not values['wait_for_flight_manager']:
+            return 'ok', 'no flight manager: tracking from the first odometry'
+        phase = values['phase']
+        if values['manager_lost']:
+            return 'error', f'flight manager lost in phase {phase}: holding position'
+        refused = self._grew(values, ('refused_invalid_flight_state',))
+        if refused:
+            return 'warn', f'{refused} flight/state message(s) refused'
+        if phase == 'none':
+            return 'warn', 'no flight/state yet: idle stream'
+        if values['mode'] == 'idle':
+            return 'ok', f'phase {phase}: idle stream'
+        frozen = values['estimator_frozen']
+        return 'ok', f'phase {phase}: NMPC' + (
+            ' (disturbance estimate frozen until airborne)' if frozen else '')
 
     def statuses(self, values, has_odometry, timed_out, window_safe, command, active=True,
                  estimator_values=None):
@@ -181,17 +214,19 @@ class ControllerDiagnostics:
         clamps_grew = clamps - int(self._previous.get(CLAMPS_KEY, 0))
         levels = self.levels(values, has_odometry, timed_out, window_safe, command, active)
         self._previous[CLAMPS_KEY] = clamps
-        keys = {'solver': SOLVER_KEYS, 'odometry': ODOMETRY_KEYS, 'reference': REFERENCE_KEYS}
+        keys = {'solver': SOLVER_KEYS, 'odometry': ODOMETRY_KEYS, 'reference': REFERENCE_KEYS,
+                'flight': FLIGHT_KEYS}
         out = []
-        for concern in CONCERNS[:3]:
-            level, message = levels[concern]
-            out.append(diag_msgs.diagnostic_status(
-                f'{self.node_name}: {concern}', self.hardware_id, level, message,
-                {k: values[k] for k in keys[concern]}))
-        level, message, disturbance = disturbance_status(command, estimator_values,
-                                                         clamps_grew)
-        out.append(diag_msgs.diagnostic_status(f'{self.node_name}: {CONCERNS[3]}',
-                                               self.hardware_id, level, message, disturbance))
+        for concern in CONCERNS:
+            if concern == 'disturbance estimate':
+                level, message, concern_values = disturbance_status(command, estimator_values,
+                                                                    clamps_grew)
+            else:
+                level, message = levels[concern]
+                concern_values = {k: values[k] for k in keys[concern]}
+            out.append(diag_msgs.diagnostic_status(f'{self.node_name}: {concern}',
+                                                   self.hardware_id, level, message,
+                                                   concern_values))
         return out
 
 
@@ -283,6 +318,7 @@ class ControllerOutputs:
             'references_filled': self.counts['reference_filled'],
         }
         values.update({f'refused_{kind}': count for kind, count in self.refused.items()})
+        values.update(self.flight_values())
         return values
 
     def _count_missed_ticks(self):

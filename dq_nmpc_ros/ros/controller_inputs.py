@@ -11,8 +11,11 @@ Odometry and reference windows arrive as CDR bytes (raw subscriptions) and are r
 Needs from the node: ``config`` (ControllerNodeConfig), ``vehicle``, ``controller``,
 ``counts`` (a Counter), ``_tick_pending``, ``_off_path`` (an OffPathQueue: reference windows
 are read off the control path), ``_control_step()`` and rclpy's ``get_clock`` /
-``get_logger``. State (``_init_inputs``): ``_latest`` ``(stamp_s, x13, perf_counter at
-receipt)``, ``_reference`` ``('hold', refs) | ('trajectory' | 'goal', ReferenceWindow)``,
+``get_logger``; the flight side's checks (:mod:`dq_nmpc_ros.ros.controller_flight`). State
+(``_init_inputs``): ``_latest`` ``(stamp_s, x13, perf_counter at receipt)``, ``_reference``
+``(kind, refs | ReferenceWindow, stamp_s)``: ``('hold', refs)`` or ``('trajectory' | 'goal',
+ReferenceWindow)`` with the window's header stamp or the stamp of the odometry a hold or goal
+was planned from,
 ``refused`` (count per :data:`REFUSAL_KINDS`), ``_timed_out``, ``odometry_lag_s`` (s).
 """
 
@@ -37,7 +40,8 @@ from dq_nmpc_ros.trajectories.goal import plan_goal
 #: jittery odometry can be made up right after.
 TOKEN_BUCKET_SPAN_S = 0.05
 REFUSAL_KINDS = ('invalid_odometry', 'wrong_frame', 'duplicate_stamp', 'out_of_order_stamp',
-                 'clock_skew', 'invalid_reference', 'invalid_goal')
+                 'clock_skew', 'invalid_reference', 'invalid_goal', 'outside_arena',
+                 'invalid_flight_state')
 
 
 class ControllerInputs:
@@ -50,7 +54,7 @@ class ControllerInputs:
         self._last_valid_mono = None
         self._timed_out = False
         self._late_logged = False      # the late-odometry line of this outage was logged
-        self._reference = None         # ('hold', refs) | ('trajectory' | 'goal', ReferenceWindow)
+        self._reference = None         # (kind, refs | ReferenceWindow, stamp_s)
         self._tokens = 2.0
         self._tokens_time = None
         self._mocap = MocapStateEstimator(self.config.mocap_filter_cutoff_hz)
@@ -169,7 +173,7 @@ class ControllerInputs:
         self._last_valid_mono = time.monotonic() - lag
         self._latest = (stamp_s, state, received)
         if self._reference is None:
-            self._reference = ('hold', self._hold_references(state))
+            self._reference = self._hold(stamp_s, state)
             self.get_logger().info(
                 f'first valid odometry: holding position {np.round(state[0:3], 3).tolist()} '
                 f'until a reference arrives')
@@ -194,6 +198,10 @@ class ControllerInputs:
         elif self._tick_pending:  # timer mode: a tick that waited for this odometry
             self._tick_pending = False
             self._control_step()
+
+    def _hold(self, stamp_s, state):
+        """A hold at ``state``'s position and yaw, planned from odometry stamped ``stamp_s``."""
+        return ('hold', self._hold_references(state), stamp_s)
 
     def _hold_references(self, state):
         yaw = yaw_of(state[6:10])
@@ -238,6 +246,9 @@ class ControllerInputs:
         if samples is None:
             self._refuse('invalid_reference', note)
             return
+        if self._ignored_while_lost() or self._outside_arena('reference', samples.position,
+                                                               airborne=False):
+            return
         if note:
             self.counts['reference_filled'] += 1
             if 'reference_filled' not in self._logged:
@@ -245,14 +256,20 @@ class ControllerInputs:
                 self.get_logger().warning(f'reference accepted with {note}')
         if self._reference is None or self._reference[0] != 'trajectory':
             self.get_logger().info(f'tracking reference/trajectory ({len(samples)} points)')
-        self._reference = ('trajectory', ReferenceWindow(samples))
+        stamp_s = msg.stamp_s if isinstance(msg, TrajectoryArrays) else \
+            conv.stamp_to_seconds(msg.header.stamp)
+        self._reference = ('trajectory', ReferenceWindow(samples), stamp_s)
         self.counts['references'] += 1
 
     def _on_goal(self, msg):
+        if self._goal_owned_by_manager():
+            return
         pose = self._pose('goal', msg, 'invalid_goal')
         if pose is None:
             return
         _, position, rotation = pose
+        if self._outside_arena('goal', [position], airborne=True):
+            return
         if self._latest is None:
             self._refuse('invalid_goal', 'a goal needs odometry first (the move starts from '
                                          'the current pose)')
@@ -262,7 +279,7 @@ class ControllerInputs:
         samples, duration = plan_goal(state, start_s, position, rotation, self.vehicle,
                                       cfg.goal_speed_m_s, cfg.goal_min_duration_s,
                                       hold_s=self.controller.stage_times_s[-1])
-        self._reference = ('goal', ReferenceWindow(samples))
+        self._reference = ('goal', ReferenceWindow(samples), start_s)
         self.get_logger().info(f'goal {np.round(position, 3).tolist()}: minimum-jerk move '
                                f'over {duration:.2f} s, then hover')
 

@@ -8,11 +8,15 @@ Topics (relative names; QoS from :mod:`dq_nmpc_ros.ros.qos`):
   full-state points; a new message replaces the old one; sampled (slerp for the attitude) at
   the odometry stamp plus the NMPC's stage times; past its end the last point is held;
 - in ``reference/pose`` (geometry_msgs/PoseStamped, reliable): a goal: minimum-jerk move from
-  the current position and yaw to the goal's position and yaw (roll/pitch level), then hover;
+  the current position and yaw to the goal's position and yaw (roll/pitch level), then hover
+  (refused with ``wait_for_flight_manager``); in ``flight/state`` (std_msgs/String, reliable,
+  transient local; only with ``wait_for_flight_manager``): the flight manager's phase;
 - out ``cmd/rates_thrust`` (TwistStamped, sensor data), ``cmd/wrench`` (WrenchStamped),
   ``predicted_path`` (nav_msgs/Path); setpoints are stamped with the stamp of the odometry
-  they were computed from. Off the control path: ``/diagnostics`` (DiagnosticArray, ~2 Hz, one
-  status per concern: :mod:`dq_nmpc_ros.ros.controller_diagnostics`), ``reference/path`` and
+  they were computed from; after each, its record on ``controller/step``
+  (:mod:`dq_nmpc_ros.ros.step_record`). Off the control path: ``/diagnostics``
+  (DiagnosticArray, ~2 Hz, one status per concern:
+  :mod:`dq_nmpc_ros.ros.controller_diagnostics`), ``reference/path`` and
   ``visualization/markers`` for RViz (:mod:`dq_nmpc_ros.ros.visualization`).
 - The managed (lifecycle) variant is :mod:`dq_nmpc_ros.ros.controller_lifecycle_node`.
 
@@ -28,11 +32,15 @@ Behaviour:
   a stamp); a tick delayed past the next one by the scheduler is counted in
   ``missed_timer_ticks`` and never replayed.
 - **Publishing**: the setpoint (``cmd/rates_thrust``) first, into a reused message; then the
-  wrench, the disturbance estimate and the bookkeeping. Then one job off the control path
-  (:mod:`dq_nmpc_ros.ros.off_path`): reading a new reference window (it arrives as CDR
-  bytes), or, when due at its rate, the diagnostics, ``predicted_path`` (the newest
-  prediction) or the RViz topics. These have no timers of their own: with no setpoint for
+  wrench, the step record, the disturbance estimate and the bookkeeping. Then one job off
+  the control path (:mod:`dq_nmpc_ros.ros.off_path`): reading a new reference window (it
+  arrives as CDR bytes), or, when due at its rate, the diagnostics, ``predicted_path`` (the
+  newest prediction) or the RViz topics. These have no timers of their own: with no setpoint for
   ``max(0.02 s, 3 periods)`` the 20 Hz watchdog timer runs them (at most at 20 Hz).
+- **Flight phases** (``wait_for_flight_manager``, default): the idle stream (thrust at its
+  lower bound, zero rates, no solve) until ``flight/state`` names a phase in the air; the
+  manager lost while flying -> hold in place; the arena's refusals
+  (:mod:`dq_nmpc_ros.ros.controller_flight`, docs/flight.md).
 - **Before the first valid odometry** nothing is published. Until a reference arrives the
   node holds the first valid odometry's position and yaw, level and at rest.
 - **Odometry timeout**: no valid odometry for ``odom_timeout_s`` -> no setpoints (logged
@@ -76,6 +84,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
+from std_msgs.msg import Float64MultiArray, String
 from rclpy.lifecycle import LifecyclePublisher
 from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -87,13 +96,16 @@ from dq_nmpc_ros.controllers.sqp import USABLE_STATUSES
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.controller_diagnostics import ControllerDiagnostics, ControllerOutputs
+from dq_nmpc_ros.ros.controller_flight import ControllerFlight, step_record_message
 from dq_nmpc_ros.ros.controller_inputs import ControllerInputs
+from dq_nmpc_ros.ros.flight_gate import IDLE
 from dq_nmpc_ros.ros.disturbance_topic import DisturbancePublisher
 from dq_nmpc_ros.ros.node_config import (
     CONTROLLER_RANGES, CONTROLLER_READ_ONLY, ControllerNodeConfig,
 )
 from dq_nmpc_ros.ros.off_path import OffPathQueue
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
+from dq_nmpc_ros.ros.step_record import FLAG_ESTIMATOR_FROZEN, FLAG_SAFE, TOPIC_CONTROLLER_STEP
 from dq_nmpc_ros.ros.throttle import LogThrottle
 from dq_nmpc_ros.vehicles import load_vehicle
 
@@ -106,14 +118,15 @@ OFF_PATH_IDLE_PERIODS = 3.0
 OFF_PATH_IDLE_MIN_S = 0.02
 
 
-class ControllerCore(ControllerInputs, ControllerOutputs):
+class ControllerCore(ControllerInputs, ControllerFlight, ControllerOutputs):
     """The controller's behaviour, shared by :class:`ControllerNode` and the lifecycle node.
 
     A mixin for an rclpy ``Node`` (or ``LifecycleNode``): :meth:`_declare` declares and
     validates the parameters, :meth:`_build` loads the vehicle and builds, compiles and warms
     up the solver, :meth:`_create_interfaces` creates the topics and timers (setpoint and RViz
     publishers from ``make_publisher``), :meth:`_destroy_interfaces` removes them. No solve
-    runs while ``_active`` is False. Inputs: :class:`ControllerInputs`; off-path outputs:
+    runs while ``_active`` is False. Inputs: :class:`ControllerInputs`; flight phases, arena
+    and the per-step record: :class:`ControllerFlight`; off-path outputs:
     :class:`ControllerOutputs`.
     """
 
@@ -132,6 +145,7 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
             self.vehicle = load_vehicle(cfg.vehicle)
         except ValueError as error:
             raise ParameterError(f'vehicle: {error}') from error
+        self._load_arena()
         self.get_logger().info(f'building the {cfg.nmpc.controller_type} NMPC '
                                f'(N = {cfg.nmpc.horizon_steps}, {cfg.nmpc.qp_solver}) for '
                                f'{self.vehicle.name}')
@@ -162,9 +176,11 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
                                               event_callbacks=qos.QUIET_PUBLISHER_EVENTS)
         self.pub_disturbance = DisturbancePublisher(make_publisher, qos.SENSOR_QOS,
                                                     cfg.predicted_path_rate_hz, cfg.body_frame)
+        self.pub_step = make_publisher(Float64MultiArray, TOPIC_CONTROLLER_STEP,
+                                       qos.STEP_RECORD_QOS)
         self._publishers = [self.pub_rates, self.pub_wrench, self.pub_path,
                             self.pub_reference_path, self.pub_markers, self.pub_diag,
-                            self.pub_disturbance.publisher]
+                            self.pub_disturbance.publisher, self.pub_step]
         if cfg.use_mocap_pose:
             odometry = self.create_subscription(PoseStamped, qos.TOPIC_MOCAP_POSE,
                                                 self._on_mocap_pose, qos.LATEST_SENSOR_QOS)
@@ -181,6 +197,9 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
                                      raw=True),
             self.create_subscription(PoseStamped, qos.TOPIC_REFERENCE_POSE, self._on_goal,
                                      qos.REFERENCE_SUBSCRIPTION_QOS)]
+        if cfg.wait_for_flight_manager:
+            self._subscriptions_made.append(self.create_subscription(
+                String, qos.TOPIC_FLIGHT_STATE, self._on_flight_state, qos.FLIGHT_STATE_QOS))
         self._timers_made = []
         if cfg.trigger == 'timer':
             # A plain timer: rcl moves a late timer's next call to the next future period, so a
@@ -195,6 +214,7 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
         self._twist_msg = TwistStamped()
         self._wrench_msg = WrenchStamped()
         self._path_msg = Path()
+        self._step_msg = step_record_message()
         # Periodic outputs run after setpoints (off_path), not from timers of their own; the
         # watchdog's timer serves them while no setpoints flow.
         self._off_path.every('predicted_path', 1.0 / cfg.predicted_path_rate_hz,
@@ -257,6 +277,7 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
         self._tick_pending = False     # timer mode: a tick waiting for new odometry
         self._off_path = OffPathQueue(max(OFF_PATH_IDLE_MIN_S, OFF_PATH_IDLE_PERIODS
                                           * self._deadline_ms * 1e-3))
+        self._init_flight()
 
     def _apply_config(self, config):
         """Take a validated new config live (ValueError if it needs a rebuild)."""
@@ -264,6 +285,7 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
             if config.nmpc != self.config.nmpc:
                 self.controller.update_config(config.nmpc)
             self._mocap.cutoff_hz = config.mocap_filter_cutoff_hz
+            self._apply_flight_config(config)
         rate_changed = config.predicted_path_rate_hz != self.config.predicted_path_rate_hz
         self.config = config
         if rate_changed and getattr(self, '_timers_made', None):  # interfaces exist
@@ -299,20 +321,31 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
         self._control_step(started)
 
     def _control_step(self, started=None):
-        """One solve and publish. ``started``: perf_counter of the trigger (default: receipt)."""
+        """One solve (or idle setpoint) and publish; ``started``: the trigger's perf_counter."""
         if not self._active:  # an inactive lifecycle node: no solve, no setpoint
             return
         stamp_s, state, received = self._latest
         started = received if started is None else started
         self._last_solved_stamp = stamp_s
-        # The prediction is converted only when the path timer publishes it.
-        command = self.controller.step(state, self._references(stamp_s), stamp_s, predict=False)
-        rates, torque = command.body_rates_rad_s, command.torque_n_m
-        if not all(map(math.isfinite, (command.thrust_n, command.collective_acceleration_m_s2,
-                                       rates[0], rates[1], rates[2], torque[0], torque[1],
-                                       torque[2]))):
-            self.counts['nonfinite_commands'] += 1  # guaranteed by the controller; never NaN
-            return
+        mode = self._flight_mode(stamp_s, state)
+        if mode == IDLE:  # no solve: the idle stream (controller_flight)
+            command = self._idle_command
+            flags = self._step_flags(mode, reset=True)
+        else:
+            flags = self._step_flags(mode, reset=self.controller.solver.w is None)
+            # The prediction is converted only when the path timer publishes it.
+            command = self.controller.step(
+                state, self._references(stamp_s), stamp_s, predict=False,
+                estimate_disturbance=not flags & FLAG_ESTIMATOR_FROZEN)
+            rates, torque = command.body_rates_rad_s, command.torque_n_m
+            if not all(map(math.isfinite, (command.thrust_n,
+                                           command.collective_acceleration_m_s2, rates[0],
+                                           rates[1], rates[2], torque[0], torque[1],
+                                           torque[2]))):
+                self.counts['nonfinite_commands'] += 1  # guaranteed by the controller
+                return
+            if command.safe:
+                flags |= FLAG_SAFE
         # The setpoint first (the critical path ends at its publish); the rest after.
         # Setpoints carry the stamp of the odometry they were computed from (not now()): a
         # consumer can pair each command with its measurement (bag playback, latency) and
@@ -325,13 +358,21 @@ class ControllerCore(ControllerInputs, ControllerOutputs):
         if cfg.publish_wrench:
             self.pub_wrench.publish(conv.command_to_wrench(command, stamp_s, cfg.body_frame,
                                                            self._wrench_msg))
+        latency_ms = (published - received) * 1e3
+        self._publish_step_record(stamp_s, mode, command.stats.status, command.stats.step_ms,
+                                  latency_ms, flags)
         self.pub_disturbance.maybe_publish(self.controller, state, stamp_s)
-        self._record(command, (published - received) * 1e3,
-                     (published_wall_s - stamp_s) * 1e3 if self._stamps_on_wall_clock
-                     else math.nan)
+        if mode == IDLE:
+            self.counts['setpoints'] += 1
+            self.counts['idle_setpoints'] += 1
+            self._last_command = command
+        else:
+            self._record(command, latency_ms, (published_wall_s - stamp_s) * 1e3
+                         if self._stamps_on_wall_clock else math.nan)
         self._check_deadline((published - started) * 1e3)
-        # The safe command has no prediction; else the iterate stays until the next step.
-        self._path_pending = None if command.safe else stamp_s
+        # The safe command and the idle stream have no prediction; else the iterate stays
+        # until the next step.
+        self._path_pending = None if command.safe or mode == IDLE else stamp_s
         self._off_path.after_publish()
 
     def _publish_path(self):

@@ -54,6 +54,16 @@ class ControllerNodeConfig(ConfigBase):
       subscribes (:mod:`dq_nmpc_ros.ros.visualization`).
     - ``goal_speed_m_s``, ``goal_min_duration_s``: a ``reference/pose`` goal is reached by a
       minimum-jerk move of ``max(goal_min_duration_s, distance / goal_speed_m_s)`` seconds.
+    - ``wait_for_flight_manager``: True: the flight manager's ``flight/state`` decides when
+      the NMPC flies (the idle stream before takeoff and on the floor; goals on
+      ``reference/pose`` refused); False: track references from the first odometry
+      (docs/flight.md, "The controller's side").
+    - ``flight_manager_timeout_s``: in a flying phase, no ``flight/state`` for this long (s)
+      -> the manager counts as lost: hold where the vehicle is.
+    - ``airborne_height_m``: after the idle stream, the disturbance estimate stays frozen
+      until the vehicle is this far (m) above the height where it rested.
+    - ``arena_file``: an arena YAML file or shipped name (:func:`~dq_nmpc_ros.mission.arena.
+      load_arena`); reference windows and goals outside it are refused. ``''``: no arena.
     - ``nmpc``: the :class:`ControllerConfig`.
     """
 
@@ -78,6 +88,10 @@ class ControllerNodeConfig(ConfigBase):
     visualization_rate_hz: float = 10.0
     goal_speed_m_s: float = 0.5
     goal_min_duration_s: float = 2.0
+    wait_for_flight_manager: bool = True
+    flight_manager_timeout_s: float = 1.0
+    airborne_height_m: float = 0.05
+    arena_file: str = ''
     nmpc: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
 
     def validate(self):
@@ -98,7 +112,9 @@ class ControllerNodeConfig(ConfigBase):
                                 ('diagnostics_rate_hz', 0.1, 100.0),
                                 ('visualization_rate_hz', 0.1, 100.0),
                                 ('goal_speed_m_s', 0.01, 20.0),
-                                ('goal_min_duration_s', 0.1, 60.0)):
+                                ('goal_min_duration_s', 0.1, 60.0),
+                                ('flight_manager_timeout_s', 0.1, 60.0),
+                                ('airborne_height_m', 0.0, 10.0)):
             value = getattr(self, name)
             require_finite(name, value)
             require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')
@@ -155,6 +171,7 @@ class SimNodeConfig(ConfigBase):
 CONTROLLER_READ_ONLY = (
     'vehicle', 'world_frame', 'body_frame', 'trigger', 'timer_rate_hz', 'use_mocap_pose',
     'diagnostics_rate_hz', 'odom_queue_depth', 'publish_visualization', 'visualization_rate_hz',
+    'wait_for_flight_manager', 'arena_file',
     *(f'nmpc.{name}' for name in REBUILD_FIELDS),
 )
 SIM_READ_ONLY = ('vehicle', 'odom_rate_hz', 'world_frame', 'body_frame', 'initial_position',
@@ -170,6 +187,7 @@ CONTROLLER_RANGES = {
     'predicted_path_rate_hz': (0.1, 1000.0), 'diagnostics_rate_hz': (0.1, 100.0),
     'visualization_rate_hz': (0.1, 100.0),
     'goal_speed_m_s': (0.01, 20.0), 'goal_min_duration_s': (0.1, 60.0),
+    'flight_manager_timeout_s': (0.1, 60.0), 'airborne_height_m': (0.0, 10.0),
     'nmpc.horizon_steps': (2, 200), 'nmpc.horizon_s': (1e-3, 10.0),
     'nmpc.integrator_substeps': (1, 20), 'nmpc.qp_max_iter': (1, 1000),
     'nmpc.sqp_max_iter': (1, 10000), 'nmpc.recovery_sqp_iterations': (1, 1000),
@@ -197,6 +215,11 @@ DESCRIPTIONS = {
     'publish_predicted_path': 'publish predicted_path (nav_msgs/Path) for RViz',
     'publish_visualization': 'publish reference/path and visualization/markers for RViz',
     'visualization_rate_hz': 'rate of reference/path and visualization/markers (Hz)',
+    'wait_for_flight_manager': 'true: fly only in the phases flight/state names (idle stream '
+                               'before); false: track from the first odometry',
+    'flight_manager_timeout_s': 'flying without flight/state this long: hold in place (s)',
+    'airborne_height_m': 'disturbance estimate frozen until this far above the rest height (m)',
+    'arena_file': "arena YAML file or shipped name; windows and goals outside refused; '': none",
     'odom_rate_hz': 'odom and sim/ground_truth publish rate (Hz)',
     'initial_position': 'initial position (m, world ENU)',
     'hold_hover_thrust': 'hold hover thrust until the first command arrives',

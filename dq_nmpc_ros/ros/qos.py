@@ -12,6 +12,10 @@
   keep last 1, volatile. Volatile subscriptions match volatile and transient-local publishers
   alike (a ``ros2 topic pub`` goal with default QoS included); the reference window is
   republished at >= 20 Hz, so a late joiner waits at most one period.
+- :data:`FLIGHT_STATE_QOS` (``flight/state``): reliable, keep last 1, transient local, so a
+  controller that starts late gets the current phase at once (docs/flight.md).
+- :data:`STEP_RECORD_QOS` (``controller/step``): reliable, keep last 100, volatile: a
+  recorder keeps every per-step record through a short stall.
 - :data:`DEFAULT_QOS` (``predicted_path``, ``reference/path``, ``visualization/markers``,
   ``/diagnostics``): reliable, keep last 10.
 - :data:`QUIET_PUBLISHER_EVENTS`: the ``event_callbacks`` of the control-path nodes'
@@ -39,6 +43,12 @@ REFERENCE_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 REFERENCE_SUBSCRIPTION_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                                         history=HistoryPolicy.KEEP_LAST, depth=1,
                                         durability=DurabilityPolicy.VOLATILE)
+FLIGHT_STATE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                              history=HistoryPolicy.KEEP_LAST, depth=1,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STEP_RECORD_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                             history=HistoryPolicy.KEEP_LAST, depth=100,
+                             durability=DurabilityPolicy.VOLATILE)
 DEFAULT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=10,
                          durability=DurabilityPolicy.VOLATILE)
@@ -62,6 +72,8 @@ TOPIC_CMD_WRENCH = 'cmd/wrench'
 TOPIC_PREDICTED_PATH = 'predicted_path'
 TOPIC_REFERENCE_PATH = 'reference/path'
 TOPIC_MARKERS = 'visualization/markers'
+TOPIC_FLIGHT_STATE = 'flight/state'
+TOPIC_FLIGHT_GOAL = 'flight/goal'
 #: Absolute: diagnostic_aggregator and rqt_robot_monitor read /diagnostics; the statuses'
 #: hardware_id (the namespace) and names keep vehicles apart.
 TOPIC_DIAGNOSTICS = '/diagnostics'

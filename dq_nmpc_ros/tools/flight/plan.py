@@ -58,6 +58,8 @@ CONTROL_SLICE_MS = 0.0
 #: 1.76-3.74 ms without, and 1.9-2.1 against 5.4-5.6 ms beside a busy loop (README, "The
 #: main job"). Below the interrupt threads of a PREEMPT_RT kernel (50).
 CONTROL_PRIORITY = 10
+#: The controller's parameter for the flight manager (docs/flight.md).
+P_WAIT_FOR_FLIGHT_MANAGER = 'wait_for_flight_manager'
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
@@ -231,8 +233,13 @@ class Plan:
         return options
 
     def controller_argv(self):
-        """Command line of the controller node."""
-        overrides = {P_VEHICLE: self.vehicle, P_CONTROLLER_TYPE: self.controller_type}
+        """Command line of the controller node.
+
+        No flight manager: the flight starts in the air and the controller tracks the
+        reference node from the first odometry.
+        """
+        overrides = {P_VEHICLE: self.vehicle, P_CONTROLLER_TYPE: self.controller_type,
+                     P_WAIT_FOR_FLIGHT_MANAGER: False}
         if self.args.rate is not None:
             overrides[P_TRIGGER] = 'timer'
             overrides[P_TIMER_RATE] = float(self.args.rate)
