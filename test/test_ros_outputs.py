@@ -94,3 +94,35 @@ def test_reference_path_poses_and_stamps():
     assert [conv.stamp_to_seconds(p.header.stamp) for p in path.poses] == [10.0, 10.1, 10.2]
     assert [p.pose.position.x for p in path.poses] == [0.0, 1.0, 2.0]
     assert path.header.frame_id == 'world'
+
+
+def test_the_flight_concern_and_the_idle_solver_status():
+    diagnostics = cd.ControllerDiagnostics('/controller', '')
+    command = types.SimpleNamespace()
+
+    def flight(**changes):
+        values = _values(**{'wait_for_flight_manager': True, 'phase': 'armed', 'mode': 'idle',
+                            **changes})
+        statuses = diagnostics.statuses(values, True, False, False, command)
+        return statuses[0], statuses[cd.CONCERNS.index('flight')]
+
+    solver, status = flight(status='idle')
+    assert (status.level, status.message) == (DiagnosticStatus.OK, 'phase armed: idle stream')
+    assert solver.level == DiagnosticStatus.OK and solver.message.startswith('idle stream at')
+    keys = diag_msgs.diagnostic_values(diag_msgs.diagnostic_statuses(0.0, [status]))
+    assert set(keys) == set(cd.FLIGHT_KEYS)
+    assert flight(phase='none')[1].level == DiagnosticStatus.WARN
+    # A refusal warns in its window only.
+    assert flight(refused_invalid_flight_state=1)[1].level == DiagnosticStatus.WARN
+    assert flight(refused_invalid_flight_state=1)[1].level == DiagnosticStatus.OK
+    _, status = flight(phase='takeoff', mode='track', estimator_frozen=True,
+                       refused_invalid_flight_state=1)
+    assert status.message == 'phase takeoff: NMPC (disturbance estimate frozen until airborne)'
+    _, status = flight(phase='hold', mode='lost', manager_lost=True,
+                       refused_invalid_flight_state=1)
+    assert (status.level, status.message) == (
+        DiagnosticStatus.ERROR, 'flight manager lost in phase hold: holding position')
+    # An arena refusal warns on the reference status.
+    reference = diagnostics.statuses(_values(refused_outside_arena=1), True, False, False,
+                                     command)[2]
+    assert reference.level == DiagnosticStatus.WARN
