@@ -203,8 +203,8 @@ class Rig:
 def rig_factory(ros_domain_env, tmp_path):
     rigs = []
 
-    def make(**kwargs):
-        rig = Rig(ros_domain_env, tmp_path, **kwargs)
+    def make(rig_type=Rig, **kwargs):
+        rig = rig_type(ros_domain_env, tmp_path, **kwargs)
         rigs.append(rig)
         return rig
 

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Float64MultiArray, String
-from test_faults import VEHICLE, Rig, assert_bounded, window
+from test_faults import (  # noqa: F401 (rig_factory: the fixture flight_rigs uses)
+    VEHICLE, Rig, assert_bounded, rig_factory, window,
+)
 
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
@@ -100,18 +102,10 @@ class FlightRig(Rig):
 
 
 @pytest.fixture
-def flight_rigs(ros_domain_env, tmp_path):
-    rigs = []
-
-    def make(overrides, **kwargs):
-        rig = FlightRig(ros_domain_env, tmp_path, overrides, **kwargs)
-        rigs.append(rig)
-        return rig
-
-    yield make
-    for rig in rigs:
-        rig.group.stop_all()
-        rig.probe.close()
+def flight_rigs(request):
+    """``make(overrides, **kwargs)``: a FlightRig, stopped after the test (test_faults')."""
+    make = request.getfixturevalue('rig_factory')
+    return lambda overrides, **kwargs: make(rig_type=FlightRig, overrides=overrides, **kwargs)
 
 
 def _assert_idle(rig, phase, count=20):

@@ -37,21 +37,18 @@ SENSOR_QOS = sensor_qos(5)
 LATEST_SENSOR_QOS = sensor_qos(1)
 
 
-REFERENCE_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                                     history=HistoryPolicy.KEEP_LAST, depth=1,
-                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-REFERENCE_SUBSCRIPTION_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                                        history=HistoryPolicy.KEEP_LAST, depth=1,
-                                        durability=DurabilityPolicy.VOLATILE)
-FLIGHT_STATE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                              history=HistoryPolicy.KEEP_LAST, depth=1,
-                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STEP_RECORD_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                             history=HistoryPolicy.KEEP_LAST, depth=100,
-                             durability=DurabilityPolicy.VOLATILE)
-DEFAULT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST, depth=10,
-                         durability=DurabilityPolicy.VOLATILE)
+def reliable_qos(depth, transient_local=False):
+    """Reliable, keep-last ``depth``; transient local or volatile."""
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      depth=int(depth), durability=DurabilityPolicy.TRANSIENT_LOCAL
+                      if transient_local else DurabilityPolicy.VOLATILE)
+
+
+REFERENCE_PUBLISHER_QOS = reliable_qos(1, transient_local=True)
+REFERENCE_SUBSCRIPTION_QOS = reliable_qos(1)
+FLIGHT_STATE_QOS = reliable_qos(1, transient_local=True)
+STEP_RECORD_QOS = reliable_qos(100)
+DEFAULT_QOS = reliable_qos(10)
 
 #: No rclpy default QoS-event handlers (incompatible QoS, incompatible type) on a publisher.
 #: Each handler is a waitable that the executor walks in Python on every wake-up: the
