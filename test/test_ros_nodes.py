@@ -132,7 +132,8 @@ def test_closed_loop_circle_odometry_trigger(ros_domain_env, tmp_path):
         assert [s.name for s in statuses] == [f'/controller: {c}' for c in CONCERNS]
         assert {s.hardware_id for s in statuses} == {'/'}
         assert [s.level for s in statuses] == [DiagnosticStatus.STALE, DiagnosticStatus.WARN,
-                                               DiagnosticStatus.STALE, DiagnosticStatus.OK]
+                                               DiagnosticStatus.STALE, DiagnosticStatus.OK,
+                                               DiagnosticStatus.OK]
 
         group.start(node_argv('sim', overrides={'initial_position': CIRCLE_START}),
                     name='sim', ready_pattern='sim ready')
