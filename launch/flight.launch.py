@@ -25,6 +25,9 @@ from launch_ros.actions import Node
 PACKAGE = 'dq_nmpc_ros'
 # ROS parameter names the launch arguments set (ControllerConfig / ReferenceConfig fields).
 CONTROLLER_TYPE_PARAM = 'nmpc.controller_type'
+# Without the flight manager the controller tracks the reference node from the first odometry
+# (docs/flight.md, "The controller's side"); with it, it waits for the manager's phases.
+WAIT_FOR_MANAGER_PARAM = 'wait_for_flight_manager'
 TRAJECTORY_PARAM = 'trajectory'
 MISSION_PARAM = 'mission_file'
 ARENA_PARAM = 'arena_file'
@@ -65,7 +68,8 @@ def generate_launch_description():
         node('sim', 'sim.yaml'),
         node('reference', 'reference.yaml', {TRAJECTORY_PARAM: trajectory},
              condition=UnlessCondition(manager)),
-        node('controller', 'controller.yaml', {CONTROLLER_TYPE_PARAM: controller_type}),
+        node('controller', 'controller.yaml', {CONTROLLER_TYPE_PARAM: controller_type,
+                                               WAIT_FOR_MANAGER_PARAM: manager}),
         node('flight_manager', 'flight_manager.yaml',
              {MISSION_PARAM: LaunchConfiguration('mission'),
               ARENA_PARAM: LaunchConfiguration('arena')}, condition=IfCondition(manager)),

@@ -16,9 +16,10 @@ WEIGHT_N = 9.81
 
 
 def _values(**changes):
-    values = dict.fromkeys(cd.SOLVER_KEYS + cd.ODOMETRY_KEYS + cd.REFERENCE_KEYS, 0)
+    values = dict.fromkeys(cd.SOLVER_KEYS + cd.ODOMETRY_KEYS + cd.REFERENCE_KEYS
+                           + cd.FLIGHT_KEYS, 0)
     values.update(status='ok', control_rate_hz=199.0, odometry_age_s=0.004,
-                  reference='trajectory')
+                  reference='trajectory', wait_for_flight_manager=False)
     values.update(changes)
     return values
 
@@ -29,7 +30,7 @@ def test_each_concern_has_its_level():
     statuses = diagnostics.statuses(_values(), True, False, False, command)
     assert [s.name for s in statuses] == [f'/uav1/controller: {c}' for c in cd.CONCERNS]
     assert {s.hardware_id for s in statuses} == {'/uav1'}
-    assert [s.level for s in statuses] == [DiagnosticStatus.OK] * 4
+    assert [s.level for s in statuses] == [DiagnosticStatus.OK] * 5
     assert statuses[3].message == 'no disturbance estimator'
     # Odometry refused in this window: only the odometry status warns; next window OK again.
     statuses = diagnostics.statuses(_values(refused_clock_skew=3), True, False, False, command)
@@ -48,7 +49,8 @@ def test_each_concern_has_its_level():
     fresh = cd.ControllerDiagnostics('/controller', '')
     statuses = fresh.statuses(_values(reference='none'), False, False, False, None)
     assert [s.level for s in statuses] == [DiagnosticStatus.STALE, DiagnosticStatus.WARN,
-                                           DiagnosticStatus.STALE, DiagnosticStatus.OK]
+                                           DiagnosticStatus.STALE, DiagnosticStatus.OK,
+                                           DiagnosticStatus.OK]
     assert statuses[0].hardware_id == '/'
     keys = diag_msgs.diagnostic_values(diag_msgs.diagnostic_statuses(0.0, statuses), ': solver')
     assert set(keys) == set(cd.SOLVER_KEYS)
@@ -92,3 +94,35 @@ def test_reference_path_poses_and_stamps():
     assert [conv.stamp_to_seconds(p.header.stamp) for p in path.poses] == [10.0, 10.1, 10.2]
     assert [p.pose.position.x for p in path.poses] == [0.0, 1.0, 2.0]
     assert path.header.frame_id == 'world'
+
+
+def test_the_flight_concern_and_the_idle_solver_status():
+    diagnostics = cd.ControllerDiagnostics('/controller', '')
+    command = types.SimpleNamespace()
+
+    def flight(**changes):
+        values = _values(**{'wait_for_flight_manager': True, 'phase': 'armed', 'mode': 'idle',
+                            **changes})
+        statuses = diagnostics.statuses(values, True, False, False, command)
+        return statuses[0], statuses[cd.CONCERNS.index('flight')]
+
+    solver, status = flight(status='idle')
+    assert (status.level, status.message) == (DiagnosticStatus.OK, 'phase armed: idle stream')
+    assert solver.level == DiagnosticStatus.OK and solver.message.startswith('idle stream at')
+    keys = diag_msgs.diagnostic_values(diag_msgs.diagnostic_statuses(0.0, [status]))
+    assert set(keys) == set(cd.FLIGHT_KEYS)
+    assert flight(phase='none')[1].level == DiagnosticStatus.WARN
+    # A refusal warns in its window only.
+    assert flight(refused_invalid_flight_state=1)[1].level == DiagnosticStatus.WARN
+    assert flight(refused_invalid_flight_state=1)[1].level == DiagnosticStatus.OK
+    _, status = flight(phase='takeoff', mode='track', estimator_frozen=True,
+                       refused_invalid_flight_state=1)
+    assert status.message == 'phase takeoff: NMPC (disturbance estimate frozen until airborne)'
+    _, status = flight(phase='hold', mode='lost', manager_lost=True,
+                       refused_invalid_flight_state=1)
+    assert (status.level, status.message) == (
+        DiagnosticStatus.ERROR, 'flight manager lost in phase hold: holding position')
+    # An arena refusal warns on the reference status.
+    reference = diagnostics.statuses(_values(refused_outside_arena=1), True, False, False,
+                                     command)[2]
+    assert reference.level == DiagnosticStatus.WARN

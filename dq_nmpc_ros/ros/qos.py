@@ -15,6 +15,8 @@
 - :data:`FLIGHT_STATE_QOS` (``flight/state``): reliable, keep last 1, transient local, so a
   controller that starts late gets the current phase at once (docs/flight.md). The same
   profile carries ``flight/step``, ``vehicle/armed`` and ``vehicle/landed_state``.
+- :data:`STEP_RECORD_QOS` (``controller/step``): reliable, keep last 100, volatile: a
+  recorder keeps every per-step record through a short stall.
 - :data:`DEFAULT_QOS` (``predicted_path``, ``reference/path``, ``visualization/markers``,
   ``/diagnostics``): reliable, keep last 10.
 - :data:`QUIET_PUBLISHER_EVENTS`: the ``event_callbacks`` of the control-path nodes'
@@ -36,18 +38,18 @@ SENSOR_QOS = sensor_qos(5)
 LATEST_SENSOR_QOS = sensor_qos(1)
 
 
-REFERENCE_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                                     history=HistoryPolicy.KEEP_LAST, depth=1,
-                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-REFERENCE_SUBSCRIPTION_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                                        history=HistoryPolicy.KEEP_LAST, depth=1,
-                                        durability=DurabilityPolicy.VOLATILE)
-FLIGHT_STATE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                              history=HistoryPolicy.KEEP_LAST, depth=1,
-                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-DEFAULT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST, depth=10,
-                         durability=DurabilityPolicy.VOLATILE)
+def reliable_qos(depth, transient_local=False):
+    """Reliable, keep-last ``depth``; transient local or volatile."""
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      depth=int(depth), durability=DurabilityPolicy.TRANSIENT_LOCAL
+                      if transient_local else DurabilityPolicy.VOLATILE)
+
+
+REFERENCE_PUBLISHER_QOS = reliable_qos(1, transient_local=True)
+REFERENCE_SUBSCRIPTION_QOS = reliable_qos(1)
+FLIGHT_STATE_QOS = reliable_qos(1, transient_local=True)
+STEP_RECORD_QOS = reliable_qos(100)
+DEFAULT_QOS = reliable_qos(10)
 
 #: No rclpy default QoS-event handlers (incompatible QoS, incompatible type) on a publisher.
 #: Each handler is a waitable that the executor walks in Python on every wake-up: the
