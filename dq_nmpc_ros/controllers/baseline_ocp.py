@@ -30,6 +30,7 @@ class BaselineOcp(OcpDefinition):
     body_rates_slice = slice(10, 13)
     unit_quaternion_slice = slice(6, 10)
     sign_slice = slice(6, 10)
+    position_slice = slice(0, 3)
 
     def continuous_dynamics(self, x, u, disturbance=None):
         """Eqs. 1-2 with the optional disturbance (6,) (force world N, torque body N·m)."""
@@ -44,6 +45,10 @@ class BaselineOcp(OcpDefinition):
     def to_ne_state(self, x):
         """Identity."""
         return x
+
+    def position(self, x):
+        """``p`` (3,) m: the state's first three entries."""
+        return x[self.position_slice]
 
     def _state_error(self, x, ref):
         position, velocity, rotation, rates, _, _ = split_reference(ref)

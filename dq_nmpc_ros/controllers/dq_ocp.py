@@ -32,7 +32,9 @@ and so are its Gauss-Newton terms.
 import numpy as np
 
 from dq_nmpc_ros.algebra.backend import ops_for
-from dq_nmpc_ros.algebra.dual_quaternion import dq_error, dq_from_pose, dq_log, dq_normalize
+from dq_nmpc_ros.algebra.dual_quaternion import (
+    dq_error, dq_from_pose, dq_log, dq_normalize, dq_translation,
+)
 from dq_nmpc_ros.algebra.quaternion import rotate, rotate_inverse
 from dq_nmpc_ros.controllers.ocp_definition import OcpDefinition, split_reference
 from dq_nmpc_ros.vehicles.dynamics import (
@@ -66,6 +68,10 @@ class DqOcp(OcpDefinition):
     def to_ne_state(self, x):
         """(q̂, ω, v_b) -> (p, v, r, ω)."""
         return dq_to_ne_state(x)
+
+    def position(self, x):
+        """``p = 2 D ⊗ P*`` (3,) m of the state's dual quaternion (bilinear in q̂)."""
+        return dq_translation(x[0:8])
 
     def _pose_and_twist_error(self, x, ref, short_way=True):
         position_d, velocity_d, rotation_d, rates_d, _, _ = split_reference(ref)

@@ -10,6 +10,7 @@ import numpy as np
 from dq_nmpc_ros.algebra.quaternion import quat_exp, quat_multiply, rotation_between
 from dq_nmpc_ros.controllers.baseline_ocp import BaselineOcp
 from dq_nmpc_ros.controllers.dq_ocp import DqOcp
+from dq_nmpc_ros.mission.arena import Arena
 
 
 def pack_reference(position, velocity, rotation, body_rates, thrust_n, torque_n_m):
@@ -95,10 +96,16 @@ def interpolated_states(x_ne, reference, duration_s, count):
     return states
 
 
-def make_ocp(config, vehicle, controller_type=None):
-    """Return the OCP definition named by ``controller_type`` (default: config's)."""
+def make_ocp(config, vehicle, controller_type=None, arena=None):
+    """Return the OCP definition named by ``controller_type`` (default: config's).
+
+    ``arena``: an :class:`~dq_nmpc_ros.mission.arena.Arena` (soft position constraints on
+    nodes 1..N) or None (none). ValueError for an unknown type or an arena of another type.
+    """
     name = controller_type or config.controller_type
     classes = {'dq': DqOcp, 'baseline': BaselineOcp}
     if name not in classes:
         raise ValueError(f'unknown controller type {name!r}; choose from {sorted(classes)}')
-    return classes[name](config, vehicle)
+    if arena is not None and not isinstance(arena, Arena):
+        raise ValueError(f'arena must be an Arena or None, got {arena!r}')
+    return classes[name](config, vehicle, arena)

@@ -30,10 +30,16 @@ class OcpDefinition:
     body_rates_slice = slice(0, 0)
     #: Slice of the state holding the quaternion that must stay unit.
     unit_quaternion_slice = slice(0, 0)
+    #: Slice of the state holding the world position (m), or None when the position is a
+    #: function of the state (:meth:`position`); the arena then takes general rows, not boxes.
+    position_slice = None
 
-    def __init__(self, config, vehicle):
+    def __init__(self, config, vehicle, arena=None):
         self.config = config
         self.vehicle = vehicle
+        #: The :class:`~dq_nmpc_ros.mission.arena.Arena` whose walls and ceiling (less the
+        #: margin) bound the predicted positions of nodes 1..N, softly; None: no arena.
+        self.arena = arena
         self.nu = INPUT_SIZE
         self.inertia = vehicle.inertia_matrix
         self.step_s = config.step_s
@@ -116,6 +122,23 @@ class OcpDefinition:
             lower[self.body_rates_slice] = -rates
             upper[self.body_rates_slice] = rates
         return lower, upper
+
+    def position(self, x):
+        """World position (3,) m, ENU, of the state (nx,), numeric or symbolic."""
+        raise NotImplementedError
+
+    def arena_bounds(self):
+        """``(axes, low, high)``: the arena's constrained axes (int array) and their bounds (m).
+
+        From :meth:`~dq_nmpc_ros.mission.arena.Arena.constraint_bounds`: an axis with a finite
+        bound on either side is constrained (an infinite side, the floor, stays ±inf). Empty
+        arrays without an arena.
+        """
+        if self.arena is None:
+            return np.zeros(0, dtype=int), np.zeros(0), np.zeros(0)
+        low, high = (np.asarray(b, dtype=float) for b in self.arena.constraint_bounds())
+        axes = np.flatnonzero(np.isfinite(low) | np.isfinite(high))
+        return axes, low[axes], high[axes]
 
     def hover_input(self):
         """Input that balances gravity with zero torque (4,)."""
