@@ -14,6 +14,7 @@ REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_s
                   'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build',
                   'hpipm_riccati_first', 'hpipm_mu0', 'hpipm_tol_comp', 'hpipm_newton_mu0',
                   'hpipm_sqp_blocks', 'body_rate_slack_l1', 'body_rate_slack_l2',
+                  'arena_slack_l1', 'arena_slack_l2',
                   'qp_max_iter', 'sqp_qp_max_iter',
                   'qp_inf', 'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile',
                   'manifold_projection', 'sqp_hessian', 'large_error_hessian', 'pose_error_branch')
@@ -227,6 +228,14 @@ class ControllerConfig(ConfigBase):
     #: (logged). 0, 0: hard bounds.
     body_rate_slack_l1: float = 0.0
     body_rate_slack_l2: float = 0.0
+    #: The arena's soft position constraints (NmpcController(..., arena=...); none without
+    #: one): a slack s per wall side at nodes 1..N, penalized by arena_slack_l1 s +
+    #: arena_slack_l2 s² / 2 (1/m, 1/m²: cost units). l1 above the constraints' largest
+    #: multiplier makes the penalty exact (a prediction that can stay inside has zero slack);
+    #: l1 must be > 0. Only the direct HPIPM binding: the other back ends refuse an arena
+    #: (ValueError). Measured: docs/flight.md ("Arena").
+    arena_slack_l1: float = 1.0e4
+    arena_slack_l2: float = 1.0e2
     #: DQ-NMPC's pose-error branch (controllers/dq_ocp.py): 'short_way' (the log of the
     #: shorter of q̂ and -q̂ at every linearization, the paper's) or 'hysteresis' (RTI steps:
     #: each node keeps its branch through π until the other is shorter by attitude_hysteresis,
@@ -312,6 +321,12 @@ class ControllerConfig(ConfigBase):
         require(self.body_rate_slack_l1 >= 0.0 and self.body_rate_slack_l2 >= 0.0,
                 f'body_rate_slack_l1 and body_rate_slack_l2 must be >= 0, got '
                 f'{self.body_rate_slack_l1}, {self.body_rate_slack_l2}')
+        require_finite('arena_slack_l1', self.arena_slack_l1)
+        require_finite('arena_slack_l2', self.arena_slack_l2)
+        require(self.arena_slack_l1 > 0.0,
+                f'arena_slack_l1 must be > 0 (the exact penalty), got {self.arena_slack_l1}')
+        require(self.arena_slack_l2 >= 0.0,
+                f'arena_slack_l2 must be >= 0, got {self.arena_slack_l2}')
         require(self.qp_inf >= 1.0, f'qp_inf must be >= 1, got {self.qp_inf}')
         require(1 <= self.sqp_max_iter <= 10000,
                 f'sqp_max_iter must be in [1, 10000], got {self.sqp_max_iter}')
