@@ -40,15 +40,19 @@ the cost's reference is adjusted to (:mod:`~dq_nmpc_ros.controllers.offset_free`
 import casadi as ca
 import numpy as np
 
+from dq_nmpc_ros.controllers.arena_constraints import ArenaConstraints
 from dq_nmpc_ros.controllers.codegen import compile_function
 from dq_nmpc_ros.controllers.ocp_definition import REFERENCE_SIZE
 from dq_nmpc_ros.controllers.offset_free import offset_free_reference
+from dq_nmpc_ros.controllers.qp_layout import QpLayout
 from dq_nmpc_ros.vehicles.dynamics import DISTURBANCE_SIZE
 
 #: Inputs and outputs of the linearization function, in order.
 INPUTS = ('w', 'x0', 'refs', 'sqrt_w', 'sqrt_wn', 'bounds', 'norm_bounds', 'lam_a', 'lam_x',
           'disturbance')
 OUTPUTS = ('H', 'g', 'A', 'lba', 'uba', 'lbx', 'ubx', 'cost', 'kkt', 'gaps', 'jac_x', 'jac_u')
+#: The extra input with an arena (:mod:`.arena_constraints`): its bounds and slack weights.
+ARENA_INPUT = 'arena'
 #: Outputs of the values function (:meth:`Linearization._values_function`), a subset of OUTPUTS.
 VALUE_OUTPUTS = ('lba', 'uba', 'lbx', 'ubx', 'cost')
 #: The extra output of ``sqp_hessian: exact``: the Lagrangian's Hessian, H's sparsity.
@@ -60,7 +64,7 @@ def _cost_hessian(residual, variables):
     return ca.densify(ca.hessian(0.5 * ca.sumsqr(residual), variables)[0])
 
 
-class Linearization:
+class Linearization(QpLayout):
     """Builds the QP data of one SQP iteration for an OCP definition."""
 
     def __init__(self, ocp, compile_code=True):
@@ -77,6 +81,7 @@ class Linearization:
         self.large_error_exact_cost = (config.large_error_exact_cost
                                        and self.hessian != 'exact_cost')
         self.nh = 1 if self.unit_norm in ('equality', 'inequality') else 0
+        self._init_arena(ocp)
         self.stage_weight_size = len(ocp.stage_weights()) + 1
         self.terminal_weight_size = len(ocp.terminal_weights()) + 1
         stage, terminal = self._stage_functions()
@@ -96,6 +101,17 @@ class Linearization:
         self.lbu, self.ubu, self.lbs, self.ubs = lbu, ubu, lbs, ubs
         self.sparsity_h = self.function.sparsity_out(0)
         self.sparsity_a = self.function.sparsity_out(2)
+
+    def _init_arena(self, ocp):
+        """The arena's constraints (:mod:`.arena_constraints`), or none (``arena`` None)."""
+        self.arena = (None if ocp.arena is None
+                      else ArenaConstraints(ocp, self.N, self.nx, self.nu))
+        #: General rows per node 1..N: the unit-norm row, then the arena's (DQ-NMPC).
+        self.na = 0 if self.arena is None else self.arena.rows_per_node
+        self.ng = self.nh + self.na
+        if self.na:
+            self.arena.rows = np.concatenate(self.arena_rows())
+        self.input_names = INPUTS + ((ARENA_INPUT,) if self.arena is not None else ())
 
     # --- symbolic construction ------------------------------------------------------
     def _residual(self, error, sqrt_weights, x):
@@ -167,7 +183,7 @@ class Linearization:
         return ca.mtimes(jac.T, jac)
 
     def _horizon_function(self, stage, terminal):
-        N, nx, nu, nz, nh = self.N, self.nx, self.nu, self.nz, self.nh
+        N, nx, nu, nz = self.N, self.nx, self.nu, self.nz
         w = ca.MX.sym('w', self.nw)
         x0 = ca.MX.sym('x0', nx)
         refs = ca.MX.sym('refs', REFERENCE_SIZE, N + 1)
@@ -175,10 +191,12 @@ class Linearization:
         sqrt_wn = ca.MX.sym('sqrt_wn', self.terminal_weight_size)
         bounds = ca.MX.sym('bounds', 4, max(nx, nu))  # rows: lbu, ubu, lbs, ubs (padded)
         norm_bounds = ca.MX.sym('norm_bounds', 2)
-        n_rows = N * nx + N * nh
+        n_rows = N * nx + N * self.ng
         lam_a = ca.MX.sym('lam_a', n_rows)
         lam_x = ca.MX.sym('lam_x', self.nw)
         disturbance = ca.MX.sym('disturbance', DISTURBANCE_SIZE, N)
+        arena = (ca.MX.sym(ARENA_INPUT, 4, self.arena.count) if self.arena is not None
+                 else None)
 
         z = ca.reshape(w[0:N * nz], nz, N)
         xs, us = z[0:nx, :], z[nx:nz, :]
@@ -196,26 +214,45 @@ class Linearization:
                               terminal_block)
 
         hessian = blocks(hess, hess_n)
+        nodes = ca.horzcat(xs[:, 1:], x_last)  # the nodes 1..N
         extra_outputs = [blocks(lagrangian[0], lagrangian_n[0])] if lagrangian else []
+        if extra_outputs and self.na:
+            extra_outputs[0] = extra_outputs[0] + self.arena.curvature(nodes, lam_a)
         gradient = ca.vertcat(ca.vec(grad), grad_n)
 
-        a_matrix = self._constraint_matrix(jac_x, jac_u, jac_h, jac_h_n)
-        lba, uba, lower_w, upper_w = self._bounds(w, x0, bounds, norm_bounds, gaps, h, h_n)
-        cost = ca.sum2(costs) + cost_n
-        kkt = self._kkt(gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps)
-        return ca.Function(
-            f'lin_{self.ocp.name}_n{N}_{self.unit_norm}_{self.hessian}',
-            [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds, lam_a, lam_x, disturbance],
+        jac_p = self.arena.jacobians(nodes) if self.na else None
+        a_matrix = self._constraint_matrix(jac_x, jac_u, jac_h, jac_h_n, jac_p)
+        lba, uba, lower_w, upper_w = self._bounds(w, x0, bounds, norm_bounds, gaps, h, h_n,
+                                                  arena, nodes)
+        cost = self._with_penalty(ca.sum2(costs) + cost_n, lba, uba, lower_w, upper_w, arena)
+        kkt = self._kkt(gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps,
+                        arena)
+        name = f'lin_{self.ocp.name}_n{N}_{self.unit_norm}_{self.hessian}'
+        if self.arena is not None:
+            name += f'_arena{"".join(str(a) for a in self.arena.axes)}'
+        function = ca.Function(
+            name, [w, x0, refs, sqrt_w, sqrt_wn, bounds, norm_bounds, lam_a, lam_x, disturbance,
+                   *([arena] if arena is not None else [])],
             [hessian, gradient, a_matrix, lba, uba, lower_w, upper_w, cost, kkt, gaps, jac_x,
-             jac_u, *extra_outputs], list(INPUTS),
+             jac_u, *extra_outputs], list(self.input_names),
             list(OUTPUTS) + [LAGRANGIAN_HESSIAN] * len(extra_outputs))
+        if extra_outputs and function.sparsity_out(LAGRANGIAN_HESSIAN) != hessian.sparsity():
+            raise RuntimeError("H_lagrangian: its layout differs from the linearization's H")
+        return function
 
-    def _stack_constraint_rows(self, jac_x, jac_u, jac_h, jac_h_n):
+    def _with_penalty(self, cost, lba, uba, lower_w, upper_w, arena):
+        """``cost`` plus the arena's slack penalty at the point (``cost`` itself without one)."""
+        if self.arena is None:
+            return cost
+        return cost + self.arena.penalty(*self.arena.margins(lba, uba, lower_w, upper_w), arena)
+
+    def _stack_constraint_rows(self, jac_x, jac_u, jac_h, jac_h_n, jac_p=None):
         """A from the stage Jacobians, block by block (rows: module docstring).
 
         Any CasADi matrix type; :meth:`_constraint_matrix` runs it once on numbered DM nonzeros.
+        ``jac_p`` (na, N nx): the arena rows' Jacobians of nodes 1..N (DQ-NMPC), or None.
         """
-        N, nx, nu, nz, nh = self.N, self.nx, self.nu, self.nz, self.nh
+        N, nx, nu, nz, nh, na = self.N, self.nx, self.nu, self.nz, self.nh, self.na
         zeros = type(jac_x)
         minus_eye = -zeros.eye(nx)
         rows = []
@@ -227,18 +264,23 @@ class Linearization:
             if nh and k > 0:
                 rows.append(ca.horzcat(zeros(nh, k * nz), jac_h[:, k * nx:(k + 1) * nx],
                                        zeros(nh, self.nw - k * nz - nx)))
+            if na and k > 0:
+                rows.append(ca.horzcat(zeros(na, k * nz), jac_p[:, (k - 1) * nx:k * nx],
+                                       zeros(na, self.nw - k * nz - nx)))
         if nh:
             rows.append(ca.horzcat(zeros(nh, N * nz), jac_h_n))
+        if na:
+            rows.append(ca.horzcat(zeros(na, N * nz), jac_p[:, (N - 1) * nx:]))
         return ca.vertcat(*rows)
 
-    def _constraint_matrix(self, jac_x, jac_u, jac_h, jac_h_n):
+    def _constraint_matrix(self, jac_x, jac_u, jac_h, jac_h_n, jac_p=None):
         """A (MX) as one gather of the stage Jacobians' nonzeros and the constant -1.
 
         :meth:`_stack_constraint_rows` generated as it is (slices and concatenations) cost
         ~7 µs more of DQ-NMPC's ~100 µs linearization at N = 20 (measured); run once on
         numbered nonzeros (DM), it gives A's sparsity and where each nonzero comes from.
         """
-        parts = [jac_x, jac_u, jac_h, jac_h_n]
+        parts = [jac_x, jac_u, jac_h, jac_h_n] + ([jac_p] if jac_p is not None else [])
         numbered, count = [], 0
         for part in parts:
             nnz = part.sparsity().nnz()
@@ -251,13 +293,16 @@ class Linearization:
         stacked = ca.vertcat(*[ca.vec(part.nz[:]) for part in parts], ca.MX(-1.0))
         return ca.MX(traced.sparsity(), stacked[source.tolist()])
 
-    def _bounds(self, w, x0, bounds, norm_bounds, gaps, h, h_n):
+    def _bounds(self, w, x0, bounds, norm_bounds, gaps, h, h_n, arena=None, nodes=None):
         """The QP's row bounds (lba, uba) and step bounds (lbx, ubx) at ``w``.
 
         Rows: each stage's gap row (``-gap`` on both sides), then its unit-norm row if any
-        (stages 1..N). The first state's step is pinned to ``x0 - x_0``.
+        and its arena rows if any (stages 1..N). The first state's step is pinned to
+        ``x0 - x_0``. ``arena``: the arena input (or None), ``nodes`` (nx, N) the states of
+        nodes 1..N.
         """
-        N, nx, nu, nh = self.N, self.nx, self.nu, self.nh
+        N, nx, nu, nh, na = self.N, self.nx, self.nu, self.nh, self.na
+        positions = self.arena.positions(nodes) if na else None
         lower, upper = [], []
         for k in range(N):
             lower.append(-gaps[:, k])
@@ -265,11 +310,19 @@ class Linearization:
             if nh and k > 0:
                 lower.append(norm_bounds[0] - h[:, k])
                 upper.append(norm_bounds[1] - h[:, k])
+            if na and k > 0:
+                lower.append(arena[0, :].T - positions[:, k - 1])
+                upper.append(arena[1, :].T - positions[:, k - 1])
         if nh:
             lower.append(norm_bounds[0] - h_n)
             upper.append(norm_bounds[1] - h_n)
+        if na:
+            lower.append(arena[0, :].T - positions[:, N - 1])
+            upper.append(arena[1, :].T - positions[:, N - 1])
         lbu, ubu = bounds[0, 0:nu].T, bounds[1, 0:nu].T
         lbs, ubs = bounds[2, 0:nx].T, bounds[3, 0:nx].T
+        if self.arena is not None and self.arena.boxes:
+            lbs, ubs = self.arena.state_bounds(lbs, ubs, arena)
         lower_w = ca.vertcat(ca.repmat(ca.vertcat(lbs, lbu), N, 1), lbs) - w
         upper_w = ca.vertcat(ca.repmat(ca.vertcat(ubs, ubu), N, 1), ubs) - w
         step_x0 = x0 - w[0:nx]
@@ -290,12 +343,14 @@ class Linearization:
                                                    disturbance)
         cost_n, h_n = self.terminal_model(x_last, refs[:, N], symbols['sqrt_wn'],
                                           disturbance[:, N - 1])
-        gaps = x_plus - ca.horzcat(xs[:, 1:], x_last)
+        nodes = ca.horzcat(xs[:, 1:], x_last)
+        gaps = x_plus - nodes
+        arena = symbols.get(ARENA_INPUT)
         bounds = self._bounds(symbols['w'], symbols['x0'], symbols['bounds'],
-                              symbols['norm_bounds'], gaps, h, h_n)
+                              symbols['norm_bounds'], gaps, h, h_n, arena, nodes)
+        cost = self._with_penalty(ca.sum2(costs) + cost_n, *bounds, arena)
         return ca.Function(f'values_{self.function.name()}', list(symbols.values()),
-                           [*bounds, ca.sum2(costs) + cost_n], list(symbols),
-                           list(VALUE_OUTPUTS))
+                           [*bounds, cost], list(symbols), list(VALUE_OUTPUTS))
 
     def _cost_hessian_function(self):
         """The cost's exact Hessian of the whole horizon in H's (dense-block) layout.
@@ -323,12 +378,13 @@ class Linearization:
         """
         N, nx, nz = self.N, self.nx, self.nz
         symbols = {name: ca.MX.sym(name, self.function.sparsity_in(name))
-                   for name in INPUTS if name not in ('lam_a', 'lam_x')}
+                   for name in self.input_names if name not in ('lam_a', 'lam_x')}
         z = ca.reshape(symbols['w'][0:N * nz], nz, N)
         return symbols, z[0:nx, :], z[nx:nz, :], symbols['w'][N * nz:]
 
-    def _kkt(self, gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps):
-        """KKT residuals (4,) at Δw = 0: see the module docstring."""
+    def _kkt(self, gradient, a_matrix, lba, uba, lower_w, upper_w, lam_a, lam_x, gaps,
+             arena=None):
+        """KKT residuals (4,) at Δw = 0: see the module docstring (arena: its own module's)."""
         nx, nh = self.nx, self.nh
         cap = self.ocp.config.qp_inf
 
@@ -338,11 +394,19 @@ class Linearization:
         # λᵀA, not Aᵀλ: the same sums in the same order, without transposing A (~10 µs)
         stationarity = inf_norm(gradient + ca.mtimes(lam_a.T, a_matrix).T + lam_x)
         equality = ca.fmax(inf_norm(gaps), inf_norm(lower_w[0:nx]))
-        inequality = ca.fmax(ca.mmax(ca.vertcat(lower_w[nx:], -upper_w[nx:])), 0)
-        slack_up = ca.fmin(upper_w[nx:], cap)
-        slack_low = ca.fmin(-lower_w[nx:], cap)
-        complementarity = ca.fmax(ca.mmax(ca.fmax(lam_x[nx:], 0) * slack_up),
-                                  ca.mmax(ca.fmax(-lam_x[nx:], 0) * slack_low))
+        # The bounds after x_0's; the arena's boxes (soft) apart.
+        hard = slice(nx, None) if self.arena is None else self.hard_entries().tolist()
+        inequality = ca.fmax(ca.mmax(ca.vertcat(lower_w[hard], -upper_w[hard])), 0)
+        slack_up = ca.fmin(upper_w[hard], cap)
+        slack_low = ca.fmin(-lower_w[hard], cap)
+        complementarity = ca.fmax(ca.mmax(ca.fmax(lam_x[hard], 0) * slack_up),
+                                  ca.mmax(ca.fmax(-lam_x[hard], 0) * slack_low))
+        if self.arena is not None:
+            soft_stationarity, soft_complementarity = self.arena.kkt_terms(
+                *self.arena.margins(lba, uba, lower_w, upper_w),
+                self.arena.multipliers(lam_a, lam_x), arena, cap)
+            stationarity = ca.fmax(stationarity, soft_stationarity)
+            complementarity = ca.fmax(complementarity, soft_complementarity)
         if nh:
             rows = self.norm_rows()
             norm_low, norm_up = lba[rows], uba[rows]
@@ -357,26 +421,9 @@ class Linearization:
                     ca.mmax(ca.fmax(-lam_rows, 0) * ca.fmin(-norm_low, cap))))
         return ca.vertcat(stationarity, equality, inequality, complementarity)
 
-    def norm_rows(self):
-        """Row indices of the unit-norm constraints in A (after gap k for k >= 1, and last)."""
-        if not self.nh:
-            return []
-        rows, row = [], 0
-        for k in range(self.N):
-            row += self.nx
-            if k > 0:
-                rows.append(row)
-                row += self.nh
-        rows.append(row)
-        return rows
-
-    def gap_rows(self):
-        """Row index arrays (nx,) of each gap constraint in A."""
-        rows, row = [], 0
-        for k in range(self.N):
-            rows.append(np.arange(row, row + self.nx))
-            row += self.nx + (self.nh if k > 0 else 0)
-        return rows
+    def arena_input(self, config):
+        """The ``arena`` input's values (4, axes) for ``config``'s slack weights, or None."""
+        return None if self.arena is None else self.arena.input_matrix(config)
 
     # --- numeric helpers --------------------------------------------------------------
     def bounds_matrix(self):
@@ -393,19 +440,3 @@ class Linearization:
         """Bounds on ``|P|² - 1``: 0 for equality, ±band for inequality."""
         band = self.ocp.config.unit_norm_band if self.unit_norm == 'inequality' else 0.0
         return np.array([-band, band])
-
-    def structure(self):
-        """HPIPM's block sizes ``N, nx, nu, ng``."""
-        ng = [0] + [self.nh] * self.N
-        return {'N': self.N, 'nx': [self.nx] * (self.N + 1), 'nu': [self.nu] * self.N + [0],
-                'ng': ng}
-
-    def split(self, w):
-        """Split ``w`` (nw,) into states (N+1, nx) and inputs (N, nu)."""
-        z = w[:self.N * self.nz].reshape(self.N, self.nz)
-        xs = np.vstack([z[:, :self.nx], w[self.N * self.nz:][None, :]])
-        return xs, z[:, self.nx:]
-
-    def join(self, xs, us):
-        """Inverse of :meth:`split`."""
-        return np.concatenate([np.hstack([xs[:-1], us]).reshape(-1), xs[-1]])
