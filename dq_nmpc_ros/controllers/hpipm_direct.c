@@ -61,8 +61,10 @@ typedef struct {
 } hd_solver;
 
 /* dims: N, nw, na, nnz_h, nnz_a, data_size; stage arrays of length N+1.
- * soft_l1, soft_l2 > 0 (either): the state boxes of stages 1..N (the body rates) are soft,
- * with slacks penalized by soft_l1 |s| + soft_l2 s^2 / 2 (HPIPM's zl/zu and Zl/Zu).
+ * Soft constraints: ns[k] of stage k's constraints (nsbx[k] state boxes, nsg[k] general rows)
+ * have slacks, their indices in HPIPM's order (input boxes, state boxes, general rows) in idxs
+ * (ascending per stage, the stages one after another), each side's slack penalized by
+ * soft_l1 |s| + soft_l2 s^2 / 2 (HPIPM's zl/zu and Zl/Zu; one pair per slack, as idxs).
  * stage_offsets: for each stage the data offsets of A B b Q S R lbx ubx lbu ubu C D lg ug
  * (14 per stage). x0_curvature > 0: each solve adds x0_curvature (1 + |Q_0,ii|) to the
  * diagonal of Q_0 for the x_0 entries whose box is pinned (lbx == ubx), and takes it out of
@@ -81,8 +83,10 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
                      const int *x_offset, const int *u_offset, const int *gap_row,
                      const int *general_row, const int *box_x, const int *box_u,
                      int mode, int n_options, const char *const *option_names,
-                     const double *option_values, double inf, double soft_l1,
-                     double soft_l2, double x0_curvature, int riccati_first, int blocks) {
+                     const double *option_values, double inf, const int *ns,
+                     const int *nsbx, const int *nsg, const int *idxs, const double *soft_l1,
+                     const double *soft_l2, double x0_curvature, int riccati_first,
+                     int blocks) {
     int N = dims[0], k, i, total_nbx = 0, total_nbu = 0;
     size_t data_size = (size_t)dims[5];
     hd_solver *s = calloc(1, sizeof(hd_solver));
@@ -144,17 +148,21 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
     }
 
     d_ocp_qp_dim_create(N, &s->dim, dim_memory);
-    int soft = soft_l1 > 0.0 || soft_l2 > 0.0;
+    int max_ns = 0;
     for (k = 0; k <= N; ++k) {  /* field setters: unambiguous across HPIPM versions */
         d_ocp_qp_dim_set_nx(k, nx[k], &s->dim);
         d_ocp_qp_dim_set_nu(k, nu[k], &s->dim);
         d_ocp_qp_dim_set_nbx(k, nbx[k], &s->dim);
         d_ocp_qp_dim_set_nbu(k, nbu[k], &s->dim);
         d_ocp_qp_dim_set_ng(k, ng[k], &s->dim);
-        d_ocp_qp_dim_set_ns(k, soft && k > 0 ? nbx[k] : 0, &s->dim);
-#ifdef HD_HPIPM_NSBX  /* newer HPIPM: soft state boxes are counted by type */
-        d_ocp_qp_dim_set_nsbx(k, soft && k > 0 ? nbx[k] : 0, &s->dim);
+        d_ocp_qp_dim_set_ns(k, ns[k], &s->dim);
+#ifdef HD_HPIPM_NSBX  /* newer HPIPM: soft constraints are counted by type */
+        d_ocp_qp_dim_set_nsbx(k, nsbx[k], &s->dim);
+        d_ocp_qp_dim_set_nsg(k, nsg[k], &s->dim);
+#else
+        (void)nsbx; (void)nsg;
 #endif
+        max_ns = ns[k] > max_ns ? ns[k] : max_ns;
     }
     /* x_0 is fixed: its box is an equality that HPIPM eliminates (no barrier terms on a
      * zero-width box), as acados does. */
@@ -171,31 +179,22 @@ hd_solver *hd_create(const int *dims, const int *nx, const int *nu, const int *n
         if (nbu[k]) d_ocp_qp_set_idxbu(k, s->o.idxbu[k], &s->qp);
     }
     if (nbx[0]) d_ocp_qp_set_idxbxe(0, s->o.idxbx[0], &s->qp);  /* idxbx[0] = 0..nx-1 */
-    if (soft) {
-        int max_nbx = 0;
-        for (k = 1; k <= N; ++k) max_nbx = nbx[k] > max_nbx ? nbx[k] : max_nbx;
-        int *idxs = calloc((size_t)max_nbx + 1, sizeof(int));
-        double *l1 = calloc((size_t)max_nbx + 1, sizeof(double));
-        double *l2 = calloc((size_t)max_nbx + 1, sizeof(double));
-        double *zero = calloc((size_t)max_nbx + 1, sizeof(double));
-        if (!idxs || !l1 || !l2 || !zero) {
-            free(idxs); free(l1); free(l2); free(zero); free(s->memory); free(block); free(s);
-            return NULL;
-        }
-        for (i = 0; i < max_nbx; ++i) { l1[i] = soft_l1; l2[i] = soft_l2; }
-        for (k = 1; k <= N; ++k) {
-            if (!nbx[k]) continue;
-            /* constraint order within a stage: the input boxes, then the state boxes */
-            for (i = 0; i < nbx[k]; ++i) idxs[i] = nbu[k] + i;
-            d_ocp_qp_set_idxs(k, idxs, &s->qp);
-            d_ocp_qp_set_Zl(k, l2, &s->qp);
-            d_ocp_qp_set_Zu(k, l2, &s->qp);
-            d_ocp_qp_set_zl(k, l1, &s->qp);
-            d_ocp_qp_set_zu(k, l1, &s->qp);
+    if (max_ns) {
+        double *zero = calloc((size_t)max_ns, sizeof(double));
+        if (!zero) { free(s->memory); free(block); free(s); return NULL; }
+        for (k = 0; k <= N; ++k) {
+            if (!ns[k]) continue;
+            /* the setters copy: the caller's arrays need not outlive this */
+            d_ocp_qp_set_idxs(k, (int *)idxs, &s->qp);
+            d_ocp_qp_set_Zl(k, (double *)soft_l2, &s->qp);
+            d_ocp_qp_set_Zu(k, (double *)soft_l2, &s->qp);
+            d_ocp_qp_set_zl(k, (double *)soft_l1, &s->qp);
+            d_ocp_qp_set_zu(k, (double *)soft_l1, &s->qp);
             d_ocp_qp_set_lls(k, zero, &s->qp);
             d_ocp_qp_set_lus(k, zero, &s->qp);
+            idxs += ns[k]; soft_l1 += ns[k]; soft_l2 += ns[k];
         }
-        free(idxs); free(l1); free(l2); free(zero);
+        free(zero);
     }
     d_ocp_qp_sol_create(&s->dim, &s->sol, take(&cursor, sol_size));
     struct d_ocp_qp_dim *ipm_dim = &s->dim;

@@ -94,9 +94,9 @@ def _build(build):
     library.hd_create.restype = ctypes.c_void_p
     library.hd_create.argtypes = ([_INT_P] * 22 + [ctypes.c_int, ctypes.c_int,
                                                    ctypes.POINTER(ctypes.c_char_p), _DOUBLE_P,
-                                                   ctypes.c_double, ctypes.c_double,
-                                                   ctypes.c_double, ctypes.c_double,
-                                                   ctypes.c_int, ctypes.c_int])
+                                                   ctypes.c_double] + [_INT_P] * 4
+                                  + [_DOUBLE_P] * 2 + [ctypes.c_double, ctypes.c_int,
+                                                       ctypes.c_int])
     library.hd_free.argtypes = [ctypes.c_void_p]
     library.hd_free.restype = None
     library.hd_solve.argtypes = [ctypes.c_void_p] + [ctypes.c_void_p] * 11
@@ -116,16 +116,20 @@ def _coordinates(sparsity):
 
 
 class _Layout:
-    """Where every QP number goes: HPIPM's per-stage blocks in one data array."""
+    """Where every QP number goes: HPIPM's per-stage blocks in one data array.
 
-    def __init__(self, linearization):
+    ``soft_rates``, ``soft_arena``: the (l1, l2) slack weights of the body-rate boxes (soft
+    if either is > 0) and of the arena's sides (soft whenever the linearization has an arena).
+    """
+
+    def __init__(self, linearization, soft_rates=(0.0, 0.0), soft_arena=(0.0, 0.0)):
         lin = linearization
         N, nx, nu, nz = lin.N, lin.nx, lin.nu, lin.nz
         self.N = N
         self.nx = np.full(N + 1, nx, dtype=np.intc)
         self.nu = np.array([nu] * N + [0], dtype=np.intc)
-        self.ng = np.array([0] + [lin.nh] * N, dtype=np.intc)
-        bounded_states = np.flatnonzero(np.isfinite(lin.lbs) | np.isfinite(lin.ubs))
+        self.ng = np.array([0] + [lin.ng] * N, dtype=np.intc)
+        bounded_states = lin.box_states()
         bounded_inputs = np.flatnonzero(np.isfinite(lin.lbu) | np.isfinite(lin.ubu))
         # x_0 is fixed by its bounds, so all of it is boxed.
         box_states = [np.arange(nx)] + [bounded_states] * N
@@ -141,8 +145,9 @@ class _Layout:
                                     ).astype(np.intc)
         gap_rows = lin.gap_rows()
         self.gap_row = np.array([rows[0] for rows in gap_rows], dtype=np.intc)
-        general_rows = lin.norm_rows()
-        self.general_row = np.asarray(general_rows, dtype=np.intc)
+        general_rows = lin.general_rows()  # per stage
+        self.general_row = np.concatenate(general_rows).astype(np.intc)
+        self._soft(lin, bounded_states, soft_rates, soft_arena)
 
         offsets = np.zeros((N + 1, len(BLOCKS)), dtype=np.intc)
         size = 0
@@ -186,9 +191,8 @@ class _Layout:
         row_local = np.zeros(lin.sparsity_a.size1(), dtype=int)
         for k, gap in enumerate(gap_rows):
             row_kind[gap], row_stage[gap], row_local[gap] = 0, k, np.arange(nx)
-        general_stages = [k for k in range(N + 1) if self.ng[k]]
-        for k, row in zip(general_stages, general_rows):
-            row_kind[row], row_stage[row], row_local[row] = 1, k, 0
+        for k, rows in enumerate(general_rows):
+            row_kind[rows], row_stage[rows], row_local[rows] = 1, k, np.arange(len(rows))
         rows, cols = _coordinates(lin.sparsity_a)
         stage_c, local_c = stage_of(cols)
         kind, stage, local = row_kind[rows], row_stage[rows], row_local[rows]
@@ -215,9 +219,9 @@ class _Layout:
         self.map_ug = np.full(na, -1, dtype=np.intc)
         for k, gap in enumerate(gap_rows):
             self.map_b[gap] = block['b'][k] + np.arange(nx)
-        for k, row in zip(general_stages, general_rows):
-            self.map_lg[row] = block['lg'][k]
-            self.map_ug[row] = block['ug'][k]
+        for k, rows in enumerate(general_rows):
+            self.map_lg[rows] = block['lg'][k] + np.arange(len(rows))
+            self.map_ug[rows] = block['ug'][k] + np.arange(len(rows))
         self.map_lb = np.full(lin.nw, -1, dtype=np.intc)
         self.map_ub = np.full(lin.nw, -1, dtype=np.intc)
         for k in range(N + 1):
@@ -227,6 +231,39 @@ class _Layout:
                 if count:
                     self.map_lb[start + boxes] = block[lower][k] + np.arange(count)
                     self.map_ub[start + boxes] = block[upper][k] + np.arange(count)
+
+
+    def _soft(self, lin, bounded_states, soft_rates, soft_arena):
+        """The slacks of stages 1..N: ``ns``, ``nsbx``, ``nsg``, ``idxs``, ``soft_l1/l2``.
+
+        HPIPM's constraint order in a stage: input boxes, state boxes, general rows. Soft:
+        the body-rate boxes (either rate weight > 0), the arena's boxes (baseline) or rows
+        (DQ-NMPC: after the unit-norm row).
+        """
+        rate_states = np.arange(lin.nx)[lin.ocp.body_rates_slice]
+        arena_states = lin.arena.state_entries() if lin.arena is not None else []
+        rates_soft = soft_rates[0] > 0.0 or soft_rates[1] > 0.0
+        boxes = []  # (position among the state boxes, l1, l2)
+        for i, state in enumerate(bounded_states):
+            if rates_soft and state in rate_states:
+                boxes.append((i, *soft_rates))
+            elif state in arena_states:
+                boxes.append((i, *soft_arena))
+        rows = [(j, *soft_arena) for j in range(lin.nh, lin.ng)]
+        idxs, l1, l2 = [], [], []
+        for k in range(1, self.N + 1):
+            nbu, nbx = int(self.nbu[k]), int(self.nbx[k])
+            for offset, entries in ((nbu, boxes), (nbu + nbx, rows)):
+                idxs += [offset + e[0] for e in entries]
+                l1 += [e[1] for e in entries]
+                l2 += [e[2] for e in entries]
+        self.nsbx = np.array([0] + [len(boxes)] * self.N, dtype=np.intc)
+        self.nsg = np.array([0] + [len(rows)] * self.N, dtype=np.intc)
+        self.ns = self.nsbx + self.nsg
+        # one entry more than used: ctypes needs an array even without slacks
+        self.idxs = np.array(idxs + [0], dtype=np.intc)
+        self.soft_l1 = np.array(l1 + [0.0])
+        self.soft_l2 = np.array(l2 + [0.0])
 
 
 class DirectHpipm:
@@ -247,10 +284,11 @@ class DirectHpipm:
     """
 
     def __init__(self, library, linearization, lin_outputs, mode, options, qp_inf,
-                 soft_rates=(0.0, 0.0), x0_curvature=0.0, riccati_first=False, blocks=0):
+                 soft_rates=(0.0, 0.0), x0_curvature=0.0, riccati_first=False, blocks=0,
+                 soft_arena=(0.0, 0.0)):
         self._library = library
         self.build = library.hpipm_build
-        layout = _Layout(linearization)
+        layout = _Layout(linearization, soft_rates, soft_arena)
         self._layout = layout  # the C side keeps pointers into its arrays
         dims = np.array([layout.N, linearization.nw, linearization.sparsity_a.size1(),
                          linearization.sparsity_h.nnz(), linearization.sparsity_a.nnz(),
@@ -264,8 +302,8 @@ class DirectHpipm:
             layout.general_row, layout.box_x, layout.box_u, MODES[mode], len(options),
             (ctypes.c_char_p * max(len(options), 1))(*[name.encode() for name in options]),
             np.array([float(v) for v in options.values()] or [0.0]), float(qp_inf),
-            float(soft_rates[0]), float(soft_rates[1]), float(x0_curvature),
-            int(bool(riccati_first)), int(blocks))
+            layout.ns, layout.nsbx, layout.nsg, layout.idxs, layout.soft_l1, layout.soft_l2,
+            float(x0_curvature), int(bool(riccati_first)), int(blocks))
         if not handle:
             raise MemoryError('hpipm_direct: out of memory creating the solver')
         self._handle = ctypes.c_void_p(handle)

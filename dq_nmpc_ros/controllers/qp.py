@@ -152,6 +152,10 @@ class SparseQp(_RetriedQp):
                           str(stats.get('return_status', stats.get('unified_return_status', ''))))
 
 
+#: HPIPM's own initial barrier parameter per mode (d_ocp_qp_ipm_arg_set_default).
+HPIPM_DEFAULT_MU0 = {'speed_abs': 10.0, 'speed': 10.0, 'balance': 10.0, 'robust': 100.0}
+
+
 def precise_mode(mode):
     """HPIPM mode of the full SQP's tight twin of a QP in ``mode``.
 
@@ -162,7 +166,7 @@ def precise_mode(mode):
     return 'speed' if mode == 'speed_abs' else mode
 
 
-def hpipm_options(config, mode, precise=False, newton=False):
+def hpipm_options(config, mode, precise=False, newton=False, arena=False):
     """HPIPM options beyond the mode ``mode`` (names of HPIPM's ``d_ocp_qp_ipm_arg_set``).
 
     comp_dual_sol_eq: the fast modes skip the equality multipliers otherwise, and the KKT
@@ -170,7 +174,9 @@ def hpipm_options(config, mode, precise=False, newton=False):
     (config.hpipm_mu0, hpipm_tol_comp) apply to the fast modes; the 'robust' retry and the
     ``precise`` twin keep HPIPM's own values, except that ``newton`` (the precise twin of the
     Newton QPs) starts at config.hpipm_newton_mu0. The precise twins stop at
-    config.sqp_qp_max_iter iterations, the others at qp_max_iter.
+    config.sqp_qp_max_iter iterations, the others at qp_max_iter. ``arena`` (soft position
+    constraints): mu0 at least config.arena_slack_l1, the size of the slack bounds'
+    multipliers (started below them, HPIPM took about twice the iterations: docs/flight.md).
     """
     options = {'iter_max': config.sqp_qp_max_iter if precise else config.qp_max_iter,
                'comp_dual_sol_eq': 1}
@@ -183,6 +189,8 @@ def hpipm_options(config, mode, precise=False, newton=False):
         options.update(mu0=config.hpipm_mu0, tol_comp=config.hpipm_tol_comp)
     if newton:
         options['mu0'] = config.hpipm_newton_mu0
+    if arena:
+        options['mu0'] = max(options.get('mu0', HPIPM_DEFAULT_MU0[mode]), config.arena_slack_l1)
     return options
 
 
@@ -208,13 +216,15 @@ class DirectHpipmQp(_RetriedQp):
             if mode == 'robust' and library.hpipm_build.name != 'generic':
                 chosen = hpipm_direct.load_library('generic') or library
             return hpipm_direct.DirectHpipm(chosen, linearization, lin_outputs, mode,
-                                            hpipm_options(config, mode, precise, newton),
+                                            hpipm_options(config, mode, precise, newton, arena),
                                             config.qp_inf, soft_rates,
                                             FULL_SQP_X0_CURVATURE if precise else 0.0,
                                             riccati_first and config.hpipm_riccati_first,
-                                            blocks)
+                                            blocks, soft_arena)
 
         soft_rates = (config.body_rate_slack_l1, config.body_rate_slack_l2)
+        soft_arena = (config.arena_slack_l1, config.arena_slack_l2)
+        arena = linearization.arena is not None
 
         self.primary = make(config.hpipm_mode)
         precise = functools.partial(make, precise_mode(config.hpipm_mode), precise=True)
@@ -246,9 +256,32 @@ class DirectHpipmQp(_RetriedQp):
                                                               hessian=hessian)
 
 
+def require_arena_backend(config):
+    """Raise ValueError unless ``config``'s QP back end can take an arena (soft rows).
+
+    Only the direct HPIPM binding has slacks. Hard position bounds instead would make the QP
+    infeasible whenever the prediction cannot stay inside (a vehicle at the margin, fast
+    towards a wall): qp_failed, then the safe command at the wall; so the others refuse.
+    """
+    if config.qp_solver != 'hpipm' or config.hpipm_interface != 'direct':
+        raise ValueError(
+            f"an arena (soft position constraints) needs the direct HPIPM binding (qp_solver "
+            f"'hpipm', hpipm_interface 'direct'); got qp_solver {config.qp_solver!r}, "
+            f"hpipm_interface {config.hpipm_interface!r}")
+
+
 def make_qp(linearization, config, lin_outputs):
-    """The QP back end named by ``config.qp_solver``, reading ``lin_outputs`` in place."""
+    """The QP back end named by ``config.qp_solver``, reading ``lin_outputs`` in place.
+
+    ValueError for a linearization with an arena on a back end other than the direct HPIPM
+    binding (:func:`require_arena_backend`; also when that binding cannot be built).
+    """
+    if linearization.arena is not None:
+        require_arena_backend(config)
     backend = _make_qp(linearization, config, lin_outputs)
+    if linearization.arena is not None and not isinstance(backend, DirectHpipmQp):
+        raise ValueError('an arena (soft position constraints) needs the direct HPIPM '
+                         'binding, which could not be built here (see the log)')
     if (config.body_rate_slack_l1 > 0.0 or config.body_rate_slack_l2 > 0.0) and \
             not isinstance(backend, DirectHpipmQp):
         LOG.warning('soft body-rate bounds need the direct HPIPM binding; %s keeps them hard',
