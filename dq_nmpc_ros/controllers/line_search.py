@@ -2,7 +2,8 @@
 
 :class:`LineSearch` is a mixin of :class:`~.sqp.SqpSolver` (it uses the solver's
 ``w``, ``qp``, ``config``, ``_trial_values`` (cost and bounds at a trial point), the row
-indices of A (``_a_rows``, ``_a_cols``, ``_a_size``, ``_gap_rows``) and its line-search
+indices of A (``_a_rows``, ``_a_cols``, ``_a_size``, ``_gap_rows``), the arena's soft sides
+(``_soft_rows`` of A, ``_soft_entries`` of w: in the cost, never a violation) and its line-search
 state ``_filter``, ``_theta_max``, ``_theta_min``, ``_merit_penalty``). See the module docstring of
 :mod:`~.sqp` for what the searches do; each returns ``(step, alpha)`` to take, or None
 when no step length down to :data:`ALPHA_MIN` passes.
@@ -31,12 +32,37 @@ SOC_MAX_VIOLATION = 10.0
 class LineSearch:
     """Line searches over the QP step of an SQP iteration (mixin of SqpSolver)."""
 
-    @staticmethod
-    def _violations(out):
-        """Per-row violations of the QP rows and of the variable bounds at the point of ``out``."""
+    def _violations(self, out):
+        """Per-row violations of the QP rows and of the variable bounds at the point of ``out``.
+
+        The arena's soft sides count zero: their slacks' penalty is in the cost.
+        """
         rows = np.maximum(out['lba'], 0.0) + np.maximum(-out['uba'], 0.0)
         bounds = np.maximum(out['lbx'], 0.0) + np.maximum(-out['ubx'], 0.0)
+        if self._soft_rows.size or self._soft_entries.size:
+            rows[self._soft_rows] = 0.0
+            bounds[self._soft_entries] = 0.0
         return rows, bounds
+
+    def _cost_slope(self, out, step):
+        """Directional derivative of the cost along ``step``: ``gᵀ step``, plus the arena's.
+
+        The arena's slack penalty (in the cost) changes along the step where a side is
+        violated (:meth:`~.arena_constraints.ArenaConstraints.violation_slope`).
+        """
+        slope = float(out['g'] @ step)
+        arena = self.lin.arena
+        if arena is None:
+            return slope
+        if arena.boxes:
+            entries = self._soft_entries
+            low, high, change = out['lbx'][entries], out['ubx'][entries], step[entries]
+        else:
+            rows = self._soft_rows
+            low, high = out['lba'][rows], out['uba'][rows]
+            change = self._constraint_product(out, step)[rows]
+        return slope + arena.violation_slope(low, high, change, self.config.arena_slack_l1,
+                                             self.config.arena_slack_l2)
 
     def _merit(self, out, penalty):
         """l1 merit ``f + ν c`` (every constraint) and ``c``, at the point of ``out``."""
@@ -85,7 +111,7 @@ class LineSearch:
         if self._theta_max is None:
             self._theta_max = 1e4 * max(1.0, theta0)
             self._theta_min = 1e-4 * max(1.0, theta0)
-        slope = float(out['g'] @ solution.step)
+        slope = self._cost_slope(out, solution.step)
         if (np.abs(solution.step) / (1.0 + np.abs(self.w))).max() < TINY_STEP:
             return solution.step, 1.0  # nothing left to decide (IPOPT's tiny-step rule)
         alpha = 1.0
@@ -127,7 +153,7 @@ class LineSearch:
         """
         penalty = self._update_penalty(out, solution)
         merit0, violation0 = self._merit(out, penalty)
-        slope = float(out['g'] @ solution.step) - penalty * violation0
+        slope = self._cost_slope(out, solution.step) - penalty * violation0
         slack = 1e-12 * max(1.0, abs(merit0))  # round-off of the merit itself
         if not np.isfinite(merit0):
             return None

@@ -109,10 +109,14 @@ def _advance(rows, steps):
 class NmpcController:
     """DQ-NMPC or the baseline, by ``config.controller_type``, on an SQP-RTI solver."""
 
-    def __init__(self, config, vehicle, compile_code=None):
+    def __init__(self, config, vehicle, compile_code=None, arena=None):
         self.config = config
         self.vehicle = vehicle
-        self.ocp = make_ocp(config, vehicle)
+        #: The :class:`~dq_nmpc_ros.mission.arena.Arena` the prediction stays in (soft
+        #: position constraints on nodes 1..N), or None. Fixed: a new arena needs a new
+        #: controller. ValueError on a QP back end other than the direct HPIPM binding.
+        self.arena = arena
+        self.ocp = make_ocp(config, vehicle, arena=arena)
         self.solver = SqpSolver(self.ocp, compile_code=compile_code)
         self.N = config.horizon_steps
         self.stage_times_s = np.arange(self.N + 1) * config.step_s

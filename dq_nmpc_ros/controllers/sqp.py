@@ -71,7 +71,7 @@ from dq_nmpc_ros.controllers.fastcall import BufferedFunction
 from dq_nmpc_ros.controllers.line_search import LineSearch
 from dq_nmpc_ros.controllers.linearization import Linearization
 from dq_nmpc_ros.controllers.newton_step import NewtonStep
-from dq_nmpc_ros.controllers.qp import CONDENSED_KKT_FLOOR, make_qp
+from dq_nmpc_ros.controllers.qp import CONDENSED_KKT_FLOOR, make_qp, require_arena_backend
 from dq_nmpc_ros.controllers.qp_solution import RICCATI_FIRST_MESSAGE
 
 KKT_NAMES = ('stationarity', 'equality', 'inequality', 'complementarity')
@@ -132,6 +132,8 @@ class SqpSolver(LineSearch, NewtonStep):
         self.ocp = ocp
         self.config = config
         compile_code = config.compile if compile_code is None else compile_code
+        if ocp.arena is not None:
+            require_arena_backend(config)  # before the (slow) build
         self.lin = Linearization(ocp, compile_code=compile_code)
         self.lin_call = BufferedFunction(self.lin.function, rebind_results=False)
         # The line search's trial points: the same inputs (shared arrays), no derivatives.
@@ -146,6 +148,14 @@ class SqpSolver(LineSearch, NewtonStep):
         inputs = self.lin_call.inputs
         inputs['bounds'][:] = self.lin.bounds_matrix().reshape(-1, order='F')
         inputs['norm_bounds'][:] = self.lin.norm_bounds()
+        arena = self.lin.arena_input(config)
+        if arena is not None:
+            inputs['arena'][:] = arena.reshape(-1, order='F')
+        # The arena's sides (A rows, w entries): in the cost, not in a line search's violation.
+        self._soft_rows = (np.concatenate(self.lin.arena_rows()) if self.lin.arena_rows()
+                           else np.zeros(0, dtype=int))
+        self._soft_entries = (self.lin.arena.soft_entries() if self.lin.arena is not None
+                              else np.zeros(0, dtype=int))
         # Nonzero indices of the Hessian's diagonal, for Levenberg-Marquardt damping in place.
         self._hessian_diagonal = np.flatnonzero(
             ca.project(ca.DM.eye(self.lin.nw), self.lin.sparsity_h).nonzeros())
