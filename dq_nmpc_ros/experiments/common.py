@@ -76,15 +76,17 @@ def controller_config(controller_type, estimator=None, **options):
     return config
 
 
-def get_controller(config):
+def get_controller(config, arena=None):
     """An :class:`~dq_nmpc_ros.controllers.nmpc.NmpcController` for ``config``, built once.
 
-    Cached per process by the (hashable, frozen) config; ``reset()`` it before a flight.
+    Cached per process by the (hashable, frozen) config and ``arena`` (an
+    :class:`~dq_nmpc_ros.mission.arena.Arena` or None); ``reset()`` it before a flight.
     """
     from dq_nmpc_ros.controllers.nmpc import NmpcController
-    if config not in _CONTROLLERS:
-        _CONTROLLERS[config] = NmpcController(config, vehicle())
-    return _CONTROLLERS[config]
+    key = config if arena is None else (config, arena)
+    if key not in _CONTROLLERS:
+        _CONTROLLERS[key] = NmpcController(config, vehicle(), arena=arena)
+    return _CONTROLLERS[key]
 
 
 class CachedSource(TrajectorySource):
@@ -432,13 +434,20 @@ def status_counts(statuses):
     return counts
 
 
-def fly(config, source, plant_config, duration_s, control_rate_hz=100.0, initial_state=None):
-    """Fly ``source`` with the controller of ``config`` on a plant; -> ClosedLoopResult."""
+def fly(config, source, plant_config, duration_s, control_rate_hz=100.0, initial_state=None,
+        arena=None, wrap=None):
+    """Fly ``source`` with the controller of ``config`` on a plant; -> ClosedLoopResult.
+
+    ``arena``: the controller's arena (None: none); ``wrap``: a callable that returns what
+    flies in place of the controller (e.g. one that records its predictions), or None.
+    """
     from dq_nmpc_ros.simulation.closed_loop import run_closed_loop
     from dq_nmpc_ros.simulation.plant import Plant
     # The estimator learns what the plant applies: torque (wrench) or rates (rate loop).
     config = config.replace(disturbance__input_mode=plant_config.input_mode)
-    controller = get_controller(config)
+    controller = get_controller(config, arena)
+    if wrap is not None:
+        controller = wrap(controller)
     plant = Plant(vehicle(), plant_config)
     return run_closed_loop(controller, source, plant, duration_s, control_rate_hz,
                            initial_state=initial_state)

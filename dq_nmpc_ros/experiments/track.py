@@ -5,11 +5,15 @@ controller runs at ``--control-rate-hz`` in the chosen input mode, and the
 metrics (:meth:`ClosedLoopResult.metrics`) are taken over ``t >= --after`` s:
 position RMSE (m), orientation RMSE (rad), the summed step-to-step change of
 the thrust (N) and body-rate (rad/s) commands, and the controller's step-time
-percentiles (ms, wall clock on this machine).
+percentiles (ms, wall clock on this machine). ``--arena FILE`` flies with the arena's soft
+position constraints and adds ``arena`` (:mod:`~.arena_metrics`) to the result;
+``--radius`` sets the circle's radius (e.g. one that leaves the arena).
 """
 
-from dq_nmpc_ros.experiments import common
-from dq_nmpc_ros.trajectories.sources import PAPER_ROBUSTNESS_V_MAX_M_S, paper_trajectory
+from dq_nmpc_ros.experiments import arena_metrics, common
+from dq_nmpc_ros.trajectories.sources import (
+    PAPER_ROBUSTNESS_V_MAX_M_S, Circle, paper_trajectory,
+)
 
 NAME = 'track'
 HELP = 'fly the offline simulator along a trajectory and print the tracking metrics'
@@ -31,17 +35,38 @@ def add_arguments(parser):
                         help='the disturbance estimator (default %(default)s)')
     parser.add_argument('--after', type=float, default=common.METRICS_AFTER_S,
                         help='metrics over t >= AFTER s (default %(default)s)')
+    parser.add_argument('--radius', type=common.positive_float, default=None,
+                        help="circle radius (m); default the paper's 2.0")
+    arena_metrics.add_arena_argument(parser)
     common.add_common_arguments(parser, jobs=False, plot=True)
+
+
+def trajectory(args):
+    """The paper trajectory of ``args`` (the circle with ``--radius``, if given)."""
+    source = paper_trajectory(args.trajectory, v_max=args.v_max)
+    if args.radius is not None:
+        if args.trajectory != 'circle':
+            raise ValueError(f'--radius applies to the circle only, not {args.trajectory!r}')
+        source = Circle(radius_m=args.radius, speed_m_s=source.speed_m_s,
+                        height_m=source.height_m, center=source.center,
+                        ramp_s=source.phase.ramp_s)
+    return source
 
 
 def run(args):
     """Fly and return the metrics dict (issue 3's keys plus details)."""
-    source = paper_trajectory(args.trajectory, v_max=args.v_max)
+    source = trajectory(args)
     v_max = peak_speed(source)
     config = common.controller_config(args.controller, estimator=args.estimator)
     plant = common.ideal_plant_config(args.input_mode, seed=args.seed)
-    result = common.fly(config, common.CachedSource(source), plant, args.duration,
-                        args.control_rate_hz)
+    arena = None
+    if args.arena is None:
+        result = common.fly(config, common.CachedSource(source), plant, args.duration,
+                            args.control_rate_hz)
+    else:
+        result, arena = arena_metrics.fly_in_arena(config, common.CachedSource(source), plant,
+                                                   args.duration, args.control_rate_hz,
+                                                   args.arena)
     metrics = result.metrics(after_s=args.after)
     return {
         'controller': args.controller, 'trajectory': args.trajectory,
@@ -58,6 +83,7 @@ def run(args):
         'converged': metrics['converged'], 'diverged': bool(result.diverged),
         'flown_s': float(result.time_s[-1]) if len(result.time_s) else 0.0,
         'statuses': common.status_counts(result.statuses),
+        'radius_m': getattr(source, 'radius_m', None), 'arena': arena,
         '_series': {'t': result.time_s, 'pos_err': result.position_errors,
                     'ori_err': result.orientation_errors},
     }
