@@ -16,9 +16,14 @@ One call of :attr:`Linearization.function` evaluates, for every stage at once
   (H's layout, the linearization's inputs less the multipliers), evaluated only when a
   solve from a large error takes it;
 
+- with an arena (:mod:`.arena_constraints`, the input ``arena``): DQ-NMPC's position rows
+  and their Jacobians (the baseline's are boxes), the slack penalty in ``cost``, soft KKT
+  terms, and the rows' curvature in the Lagrangian's and the exact cost's Hessians;
+
 and assembles them into the sparse QP in the step ``Δw`` that HPIPM's
 structure expects: rows ``[gap_0, C_0, gap_1, C_1, ..., C_N]`` with the gap rows
-``A_k Δx_k + B_k Δu_k - Δx_{k+1} = -gap_k``.
+``A_k Δx_k + B_k Δu_k - Δx_{k+1} = -gap_k`` (``C_k``: stage k's general rows, the unit norm's
+then the arena's).
 
 It also returns the KKT residuals at ``w`` for given multipliers (CasADi's
 convention ``∇f + Aᵀ λ_a + λ_x = 0``), as inf-norms: stationarity, equality
@@ -215,6 +220,8 @@ class Linearization(QpLayout):
 
         hessian = blocks(hess, hess_n)
         nodes = ca.horzcat(xs[:, 1:], x_last)  # the nodes 1..N
+        if self.hessian == 'exact_cost' and self.na:
+            hessian = self._with_arena_curvature(hessian, nodes, lam_a)
         extra_outputs = [blocks(lagrangian[0], lagrangian_n[0])] if lagrangian else []
         if extra_outputs and self.na:
             extra_outputs[0] = extra_outputs[0] + self.arena.curvature(nodes, lam_a)
@@ -239,6 +246,16 @@ class Linearization(QpLayout):
         if extra_outputs and function.sparsity_out(LAGRANGIAN_HESSIAN) != hessian.sparsity():
             raise RuntimeError("H_lagrangian: its layout differs from the linearization's H")
         return function
+
+    def _with_arena_curvature(self, hessian, nodes, lam_a):
+        """An exact cost's Hessian plus DQ-NMPC's arena rows' curvature ``Σ λᵀ∇²p`` (MX).
+
+        The rows are bilinear in q̂ and their multipliers reach ~1e4: without their curvature
+        the exact-cost SQP iterations diverged from a pose held 2.5 m below a reference above
+        the ceiling (the iterates' gaps grew about 1.3x per iteration), with it they stay
+        converged (docs/flight.md). ``lam_a``: the last QP's multipliers (``lam_a`` input).
+        """
+        return hessian + self.arena.curvature(nodes, lam_a)
 
     def _with_penalty(self, cost, lba, uba, lower_w, upper_w, arena):
         """``cost`` plus the arena's slack penalty at the point (``cost`` itself without one)."""
@@ -355,30 +372,35 @@ class Linearization(QpLayout):
     def _cost_hessian_function(self):
         """The cost's exact Hessian of the whole horizon in H's (dense-block) layout.
 
-        Inputs: the values function's (the linearization's, less the multipliers); output
+        Inputs: the values function's (the linearization's, less the multipliers; with DQ-NMPC's
+        arena rows also ``lam_a``, for their curvature: :meth:`_with_arena_curvature`); output
         ``H``. For the solves from large errors (its blocks are convexified before the QP).
         """
         N, nz = self.N, self.nz
-        symbols, xs, us, x_last = self._point_symbols()
+        symbols, xs, us, x_last = self._point_symbols(lam_a=bool(self.na))
         refs, disturbance = symbols['refs'], symbols['disturbance']
         stages = self._stage_cost_hessian.map(N)(xs, us, refs[:, 0:N], symbols['sqrt_w'],
                                                  disturbance)
         terminal = self._terminal_cost_hessian(x_last, refs[:, N], symbols['sqrt_wn'],
                                                disturbance[:, N - 1])
         hessian = ca.diagcat(*[stages[:, k * nz:(k + 1) * nz] for k in range(N)], terminal)
+        if self.na:
+            hessian = self._with_arena_curvature(hessian, ca.horzcat(xs[:, 1:], x_last),
+                                                 symbols['lam_a'])
         if hessian.sparsity() != self.function.sparsity_out('H'):
             raise RuntimeError("cost_hessian: its layout differs from the linearization's H")
         return ca.Function(f'cost_hessian_{self.function.name()}', list(symbols.values()),
                            [hessian], list(symbols), ['H'])
 
-    def _point_symbols(self):
-        """Symbols of the inputs less the multipliers, and w's states and inputs.
+    def _point_symbols(self, lam_a=False):
+        """Symbols of the inputs less the multipliers (but ``lam_a`` if asked), w's parts.
 
         -> (symbols by name, states (nx, N), inputs (nu, N), last state (nx,)).
         """
         N, nx, nz = self.N, self.nx, self.nz
+        left_out = ('lam_x',) if lam_a else ('lam_a', 'lam_x')
         symbols = {name: ca.MX.sym(name, self.function.sparsity_in(name))
-                   for name in self.input_names if name not in ('lam_a', 'lam_x')}
+                   for name in self.input_names if name not in left_out}
         z = ca.reshape(symbols['w'][0:N * nz], nz, N)
         return symbols, z[0:nx, :], z[nx:nz, :], symbols['w'][N * nz:]
 
@@ -420,23 +442,3 @@ class Linearization(QpLayout):
                     ca.mmax(ca.fmax(lam_rows, 0) * ca.fmin(norm_up, cap)),
                     ca.mmax(ca.fmax(-lam_rows, 0) * ca.fmin(-norm_low, cap))))
         return ca.vertcat(stationarity, equality, inequality, complementarity)
-
-    def arena_input(self, config):
-        """The ``arena`` input's values (4, axes) for ``config``'s slack weights, or None."""
-        return None if self.arena is None else self.arena.input_matrix(config)
-
-    # --- numeric helpers --------------------------------------------------------------
-    def bounds_matrix(self):
-        """The (4, max(nx, nu)) bounds input: rows lbu, ubu, lbs, ubs (inf-padded)."""
-        width = max(self.nx, self.nu)
-        matrix = np.zeros((4, width))
-        matrix[0, :self.nu] = self.lbu
-        matrix[1, :self.nu] = self.ubu
-        matrix[2, :self.nx] = self.lbs
-        matrix[3, :self.nx] = self.ubs
-        return matrix
-
-    def norm_bounds(self):
-        """Bounds on ``|P|² - 1``: 0 for equality, ±band for inequality."""
-        band = self.ocp.config.unit_norm_band if self.unit_norm == 'inequality' else 0.0
-        return np.array([-band, band])

@@ -3,7 +3,8 @@
 Decision variables ``w = (x_0, u_0, ..., x_{N-1}, u_{N-1}, x_N)``; rows of A: each stage's gap
 rows, then (stages 1..N) its general rows: the unit-norm row, then the arena's (DQ-NMPC).
 The mixin reads the linearization's sizes (``N``, ``nx``, ``nu``, ``nz``, ``nw``, ``nh``,
-``na``, ``ng``), its state bounds ``lbs``, ``ubs`` and ``arena``.
+``na``, ``ng``), its bounds ``lbu``, ``ubu``, ``lbs``, ``ubs``, ``ocp`` and ``arena``; it also
+gives the numeric inputs of the bounds (:meth:`QpLayout.bounds_matrix`, ...).
 """
 
 import numpy as np
@@ -58,6 +59,25 @@ class QpLayout:
         """Indices in w after x_0's whose bounds are hard (all but the arena's boxes)."""
         soft = self.arena.soft_entries() if self.arena is not None else []
         return np.setdiff1d(np.arange(self.nx, self.nw), soft)
+
+    def arena_input(self, config):
+        """The ``arena`` input's values (4, axes) for ``config``'s slack weights, or None."""
+        return None if self.arena is None else self.arena.input_matrix(config)
+
+    def bounds_matrix(self):
+        """The (4, max(nx, nu)) bounds input: rows lbu, ubu, lbs, ubs (inf-padded)."""
+        width = max(self.nx, self.nu)
+        matrix = np.zeros((4, width))
+        matrix[0, :self.nu] = self.lbu
+        matrix[1, :self.nu] = self.ubu
+        matrix[2, :self.nx] = self.lbs
+        matrix[3, :self.nx] = self.ubs
+        return matrix
+
+    def norm_bounds(self):
+        """Bounds on ``|P|² - 1``: 0 for equality, ±band for inequality."""
+        band = self.ocp.config.unit_norm_band if self.unit_norm == 'inequality' else 0.0
+        return np.array([-band, band])
 
     def structure(self):
         """HPIPM's block sizes ``N, nx, nu, ng``."""
