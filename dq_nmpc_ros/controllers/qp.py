@@ -236,6 +236,12 @@ class DirectHpipmQp(_RetriedQp):
             # seed 0, DQ-NMPC: 8 of 568 full-SQP QPs had none), and the curvature check has
             # just run the same recursion.
             newton = functools.partial(precise, newton=True, riccati_first=False)
+            if arena:
+                # Robust mode (iterative refinement, the generic build): 'speed' ends the Newton
+                # QPs of DQ-NMPC with active arena rows in MAX_ITER, and a failed Newton QP is
+                # not retried but climbs the regularization ladder (docs/flight.md).
+                newton = functools.partial(make, 'robust', precise=True, newton=True,
+                                           riccati_first=False)
             self.newton = newton(blocks=config.hpipm_sqp_blocks)
             if self.newton.blocks:
                 self.newton_stages = newton()
