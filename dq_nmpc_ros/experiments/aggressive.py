@@ -7,12 +7,14 @@ bound is 42 N) and its body rates at about 18 rad/s (the rate limits are
 10, 10, 4 rad/s), so no controller can track it exactly with this vehicle.
 The outcome of each controller is reported as it happens: solver status counts,
 divergence (and when), RMSE, the speed and acceleration reached, and whether
-the vehicle stayed inside the arena. Metrics are over t >= 1 s.
+the vehicle stayed inside the arena. Metrics are over t >= 1 s. ``--arena FILE``: both fly
+with that arena's soft position constraints, and each flight adds ``arena``
+(:mod:`~.arena_metrics`).
 """
 
 import numpy as np
 
-from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments import arena_metrics, common
 from dq_nmpc_ros.trajectories.sources import (
     PAPER_AGGRESSIVE_V_MAX_M_S, PAPER_ARENA_M, paper_trajectory,
 )
@@ -29,6 +31,7 @@ def add_arguments(parser):
     parser.add_argument('--input-mode', choices=common.INPUT_MODES, default='rates_thrust')
     parser.add_argument('--estimator', choices=common.ESTIMATOR_CHOICES, default='on',
                         help='the disturbance estimator (default %(default)s)')
+    arena_metrics.add_arena_argument(parser)
     common.add_common_arguments(parser)
 
 
@@ -37,9 +40,13 @@ def _flight(task):
     from dq_nmpc_ros.trajectories.flatness import sample_reference
     source = common.CachedSource(paper_trajectory('aggressive'))
     config = common.controller_config(task['controller'], estimator=task['estimator'])
-    result = common.fly(config, source, common.ideal_plant_config(task['input_mode'],
-                                                                  seed=task['seed']),
-                        task['duration_s'])
+    plant = common.ideal_plant_config(task['input_mode'], seed=task['seed'])
+    arena = None
+    if task.get('arena') is None:
+        result = common.fly(config, source, plant, task['duration_s'])
+    else:
+        result, arena = arena_metrics.fly_in_arena(config, source, plant, task['duration_s'],
+                                                   100.0, task['arena'])
     metrics = result.metrics(after_s=common.METRICS_AFTER_S)
     t = result.time_s
     velocity = result.states[:, 3:6]
@@ -72,7 +79,7 @@ def _flight(task):
                                          else float('nan')),
         'thrust_saturated_fraction': float(np.mean(result.thrust_n >= thrust_max - 1e-6))
         if len(t) else float('nan'),
-        'inside_arena': inside,
+        'inside_arena': inside, 'arena': arena,
         'step_ms': metrics['step_ms'],
         'series': {'t': t.tolist(), 'speed': speed.tolist(), 'acc_g': (acceleration / GRAVITY)
                    .tolist(), 'ref_speed': ref_speed.tolist(),
@@ -85,14 +92,15 @@ def _flight(task):
 def run(args):
     """Fly both controllers."""
     tasks = [{'controller': c, 'input_mode': args.input_mode, 'seed': args.seed,
-              'duration_s': args.duration, 'estimator': args.estimator}
+              'duration_s': args.duration, 'estimator': args.estimator, 'arena': args.arena}
              for c in common.CONTROLLERS]
     flights = common.run_trials(_flight, tasks, args.jobs, label=NAME)
     series = {f['controller']: f.pop('series') for f in flights}
     return {'controllers': {f['controller']: f for f in flights},
             'settings': {'duration_s': args.duration, 'input_mode': args.input_mode,
                          'estimator': args.estimator,
-                         'v_max_m_s': PAPER_AGGRESSIVE_V_MAX_M_S, 'arena_m': PAPER_ARENA_M},
+                         'v_max_m_s': PAPER_AGGRESSIVE_V_MAX_M_S, 'arena_m': PAPER_ARENA_M,
+                         'arena_file': args.arena},
             '_series': series}
 
 
@@ -105,14 +113,18 @@ def table(result):
         rows.append([common.LABELS[c], outcome, f['statuses'], f['pos_rmse_m'],
                      f['ori_rmse_rad'], f['max_pos_err_m'], f['max_speed_m_s'],
                      f['max_acceleration_g'], f['inside_arena']])
+    headers = ['', 'outcome', 'statuses', 'pos RMSE m', 'ori RMSE rad', 'max pos err m',
+               'max speed m/s', 'max acc g', 'in arena']
+    if result['settings'].get('arena_file'):
+        headers += ['min margin m', 'prediction beyond m']
+        for row, f in zip(rows, result['controllers'].values()):
+            row += [f['arena']['min_margin_m'], f['arena']['prediction_max_violation_m']]
     any_flight = next(iter(result['controllers'].values()))
     title = (f'aggressive: reference peaks {any_flight["reference_max_speed_m_s"]:.2f} m/s, '
              f'{any_flight["reference_max_acceleration_g"]:.2f} g; '
              f'{result["settings"]["input_mode"]} (paper: DQ-NMPC tracks it, the baseline '
              'finds no feasible solution)')
-    return common.format_table(['', 'outcome', 'statuses', 'pos RMSE m', 'ori RMSE rad',
-                                'max pos err m', 'max speed m/s', 'max acc g', 'in arena'],
-                               rows, title)
+    return common.format_table(headers, rows, title)
 
 
 def plot(result, path):

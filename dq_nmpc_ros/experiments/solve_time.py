@@ -12,14 +12,17 @@ holds how many pure RTI steps' QPs the Riccati recursion solved alone (``riccati
 ``hpipm_riccati_first``: no inequality active), HPIPM's iterations on the others (p50, max;
 NaN and 0 when there are none) and the BLASFEO
 build HPIPM ran on (``--hpipm-build`` chooses it; ``auto`` takes the Haswell build when
-the CPU and the install allow, see :mod:`dq_nmpc_ros.controllers.hpipm_build`).
+the CPU and the install allow, see :mod:`dq_nmpc_ros.controllers.hpipm_build`). ``--arena
+FILE`` flies with that arena's soft position constraints (the Lissajous stays inside them: what
+the rows cost when inactive) and adds ``arena`` (:mod:`~.arena_metrics`) to the JSON.
 """
 
 import numpy as np
 
 from dq_nmpc_ros.controllers import hpipm_build
 from dq_nmpc_ros.controllers.config import HPIPM_BUILDS
-from dq_nmpc_ros.experiments import common
+from dq_nmpc_ros.experiments import arena_metrics, common
+from dq_nmpc_ros.mission.arena import load_arena
 from dq_nmpc_ros.simulation.metrics import percentiles
 from dq_nmpc_ros.trajectories.sources import PAPER_ROBUSTNESS_V_MAX_M_S, paper_trajectory
 
@@ -54,6 +57,7 @@ def add_arguments(parser):
     parser.add_argument('--warmup', type=int, default=200,
                         help='untimed steps before (default %(default)s)')
     parser.add_argument('--control-rate-hz', type=common.positive_float, default=100.0)
+    arena_metrics.add_arena_argument(parser)
     common.add_common_arguments(parser, jobs=False, plot=False)
 
 
@@ -66,8 +70,15 @@ def run(args):
                                       hpipm_riccati_first=not args.no_riccati_first)
     source = common.CachedSource(paper_trajectory('lissajous', v_max=PAPER_ROBUSTNESS_V_MAX_M_S))
     total = args.warmup + args.steps
-    result = common.fly(config, source, common.ideal_plant_config('rates_thrust', seed=args.seed),
-                        total / args.control_rate_hz, args.control_rate_hz)
+    plant = common.ideal_plant_config('rates_thrust', seed=args.seed)
+    arena = None
+    if args.arena is None:
+        result = common.fly(config, source, plant, total / args.control_rate_hz,
+                            args.control_rate_hz)
+    else:
+        result, arena = arena_metrics.fly_in_arena(config, source, plant,
+                                                   total / args.control_rate_hz,
+                                                   args.control_rate_hz, args.arena)
     timed = slice(args.warmup, None)
     step_ms = np.asarray(result.step_ms)[timed]
     iterations = np.asarray(result.sqp_iterations)[timed]
@@ -76,7 +87,8 @@ def run(args):
     by_riccati = np.asarray(result.riccati_qps)[timed][rti] > 0
     # HPIPM's iterations on the RTI QPs it solved (the others took the Riccati recursion alone)
     qp_iterations = np.asarray(result.qp_iterations)[timed][rti][~by_riccati]
-    qp = common.get_controller(config).solver.qp
+    qp = common.get_controller(config, None if args.arena is None else load_arena(args.arena)
+                               ).solver.qp
     return {
         'controller': args.controller, 'horizon_steps': args.horizon_steps,
         'qp_solver': args.qp_solver, 'riccati_first': not args.no_riccati_first,
@@ -98,7 +110,7 @@ def run(args):
         'blasfeo_reason': _blasfeo_reason(qp),
         'statuses': common.status_counts(statuses), 'diverged': bool(result.diverged),
         'pos_rmse_m': result.metrics(after_s=args.warmup / args.control_rate_hz)['pos_rmse_m'],
-        'cpu': common.cpu_model(),
+        'cpu': common.cpu_model(), 'arena': arena,
     }
 
 
@@ -130,5 +142,6 @@ def table(result):
              f'{result["qp_solver"]}, {result["steps"]} timed steps ({result["rti_steps"]} '
              f'pure RTI; {qp_paths(result)}), statuses {result["statuses"]}, '
              f'BLASFEO {result["blasfeo_build"]} ({result["blasfeo_reason"]}), cpu '
-             f'{result["cpu"]} (ms, wall clock)')
+             f'{result["cpu"]} (ms, wall clock)'
+             + (f', arena {result["arena"]["file"]}' if result.get('arena') else ''))
     return common.format_table(['', 'p50', 'p90', 'p99', 'max'], rows, title)

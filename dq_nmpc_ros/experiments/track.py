@@ -123,6 +123,11 @@ def table(result):
              f'{result["estimator"]}, '
              f'{result["flown_s"]:.2f} s flown, metrics after {result["metrics_after_s"]} s; '
              f'du = summed |Δf| N, |Δω| rad/s)')
+    arena = result.get('arena')
+    if arena:
+        title += (f'; arena {arena["file"]}: inside {arena["inside"]}, min margin '
+                  f'{arena["min_margin_m"]:.4f} m, prediction beyond the bounds by at most '
+                  f'{arena["prediction_max_violation_m"]:.2e} m')
     return common.format_table(['', 'pos RMSE m', 'ori RMSE rad', 'du (f, ω)', 'step p50 ms',
                                 'step p99 ms', 'converged'], rows, title)
 
