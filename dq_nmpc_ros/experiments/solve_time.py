@@ -14,7 +14,10 @@ NaN and 0 when there are none) and the BLASFEO
 build HPIPM ran on (``--hpipm-build`` chooses it; ``auto`` takes the Haswell build when
 the CPU and the install allow, see :mod:`dq_nmpc_ros.controllers.hpipm_build`). ``--arena
 FILE`` flies with that arena's soft position constraints (the Lissajous stays inside them: what
-the rows cost when inactive) and adds ``arena`` (:mod:`~.arena_metrics`) to the JSON.
+the rows cost when inactive) and adds ``arena`` (:mod:`~.arena_metrics`) to the JSON; with
+``--compare-arena`` also ``interleaved`` (:func:`~.arena_metrics.interleaved_rti`: the same
+steps through the controllers with and without it, alternately, timed over the timed steps).
+``--trajectory aggressive`` flies the aggressive Lissajous instead (HPIPM solves most QPs).
 """
 
 import numpy as np
@@ -57,7 +60,13 @@ def add_arguments(parser):
     parser.add_argument('--warmup', type=int, default=200,
                         help='untimed steps before (default %(default)s)')
     parser.add_argument('--control-rate-hz', type=common.positive_float, default=100.0)
+    parser.add_argument('--trajectory', choices=('lissajous', 'aggressive'),
+                        default='lissajous', help='lissajous at 4.68 m/s (default) or the '
+                                                  'aggressive one at 13.66 m/s')
     arena_metrics.add_arena_argument(parser)
+    parser.add_argument('--compare-arena', action='store_true',
+                        help='with --arena: also time the same steps with and without it, '
+                             'interleaved')
     common.add_common_arguments(parser, jobs=False, plot=False)
 
 
@@ -68,7 +77,10 @@ def run(args):
     config = common.controller_config(args.controller, horizon_steps=args.horizon_steps,
                                       qp_solver=args.qp_solver, hpipm_build=args.hpipm_build,
                                       hpipm_riccati_first=not args.no_riccati_first)
-    source = common.CachedSource(paper_trajectory('lissajous', v_max=PAPER_ROBUSTNESS_V_MAX_M_S))
+    if args.compare_arena and args.arena is None:
+        raise ValueError('--compare-arena needs --arena FILE')
+    v_max = PAPER_ROBUSTNESS_V_MAX_M_S if args.trajectory == 'lissajous' else None
+    source = common.CachedSource(paper_trajectory(args.trajectory, v_max=v_max))
     total = args.warmup + args.steps
     plant = common.ideal_plant_config('rates_thrust', seed=args.seed)
     arena = None
@@ -89,6 +101,11 @@ def run(args):
     qp_iterations = np.asarray(result.qp_iterations)[timed][rti][~by_riccati]
     qp = common.get_controller(config, None if args.arena is None else load_arena(args.arena)
                                ).solver.qp
+    interleaved = None
+    if args.compare_arena:
+        interleaved = arena_metrics.interleaved_rti(
+            config, source, plant, total / args.control_rate_hz, args.control_rate_hz,
+            args.arena, after_s=args.warmup / args.control_rate_hz)
     return {
         'controller': args.controller, 'horizon_steps': args.horizon_steps,
         'qp_solver': args.qp_solver, 'riccati_first': not args.no_riccati_first,
@@ -110,7 +127,8 @@ def run(args):
         'blasfeo_reason': _blasfeo_reason(qp),
         'statuses': common.status_counts(statuses), 'diverged': bool(result.diverged),
         'pos_rmse_m': result.metrics(after_s=args.warmup / args.control_rate_hz)['pos_rmse_m'],
-        'cpu': common.cpu_model(), 'arena': arena,
+        'cpu': common.cpu_model(), 'trajectory': args.trajectory, 'arena': arena,
+        'interleaved': interleaved,
     }
 
 
@@ -136,6 +154,10 @@ def table(result):
     est = result.get('estimator_us')
     if est:
         rows.append(['estimator (µs)', est['p50'], est['p90'], est['p99'], est['max']])
+    for key, record in (result.get('interleaved') or {}).items():
+        s = record['step_ms']
+        label = 'step (interleaved, arena)' if key == 'arena' else 'step (interleaved, none)'
+        rows.append([label, s['p50'], s['p90'], s['p99'], s['max']])
     if result['horizon_steps'] == 20 and result['qp_solver'] == 'hpipm':
         rows.append(['target (issue 14)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
     title = (f'solve-time: {common.LABELS[result["controller"]]}, N={result["horizon_steps"]}, '
