@@ -208,3 +208,37 @@ def test_the_arena_controller_runs_on_the_direct_binding_with_its_slacks():
     assert list(lin.box_states()) == [0, 1, 2, 10, 11, 12] and lin.ng == 0
     dq = controller('dq', PAPER).solver.lin
     assert dq.ng == 3 and dq.sparsity_a.size1() == dq.N * (dq.nx + 3)
+
+
+def test_bounds_violation_counts_each_side_and_ignores_the_open_one():
+    low, high = PAPER.constraint_bounds()  # z has no lower bound
+    inside = [[0.0, 0.0, 1.0], [4.9, -1.7, 3.1], [0.0, 0.0, -50.0]]
+    assert bounds_violation_m(inside, low, high) == 0.0
+    assert bounds_violation_m([[5.25, 0.0, 1.0]], low, high) == pytest.approx(0.25)
+    assert bounds_violation_m([[0.0, -2.0, 1.0], [0.0, 0.0, 3.5]], low, high) == \
+        pytest.approx(0.35)
+
+
+def test_track_and_solve_time_report_the_arena(tmp_path):
+    """track --arena: the circle of radius 4 m leaves the arena; the vehicle stays inside, the
+    prediction at the bound. solve-time --compare-arena: both controllers' timings."""
+    import json
+
+    from dq_nmpc_ros.experiments.__main__ import run_command
+    path = tmp_path / 'track.json'
+    run_command(['track', '--controller', 'baseline', '--trajectory', 'circle', '--radius', '4',
+                 '--duration', '2.5', '--arena', 'config/arenas/paper.yaml', '--json', path],
+                quiet=True)
+    arena = json.loads(path.read_text())['arena']
+    assert arena['inside'] and 0.49 < arena['min_margin_m'] < 0.5  # at the y bound
+    assert 0.0 <= arena['prediction_max_violation_m'] < 1e-3
+    # at most the slack's price l1 + l2 s (reached where node 1 had to cross the bound)
+    assert 1e2 < arena['max_multiplier'] <= 1e4 + 1e2 * arena['prediction_max_violation_m'] + 1e-6
+    path = tmp_path / 'solve_time.json'
+    run_command(['solve-time', '--controller', 'baseline', '--steps', '20', '--warmup', '10',
+                 '--arena', 'paper', '--compare-arena', '--json', path], quiet=True)
+    result = json.loads(path.read_text())
+    assert result['arena']['inside'] and result['arena']['prediction_max_violation_m'] == 0.0
+    for key in ('none', 'arena'):
+        assert result['interleaved'][key]['rti_steps'] == 20
+        assert result['interleaved'][key]['statuses'] == {'ok': 30}
