@@ -348,6 +348,7 @@ def test_without_a_manager_it_tracks_at_once_and_the_arena_refuses(flight_rigs, 
         rig.ref_pub.publish(window(stamp, positions))
         rig.wait_count('refused_outside_arena', count)
     log = rig.controller.log_text()
+    assert 'the OCP keeps the prediction in: arena paper' in log
     assert 'reference point 1 is outside the arena: x = 5.30 m > 5.00 m (max 5.5 m - margin ' \
         '0.5 m)' in log
     assert rig.log_count('refused outside arena') == 1

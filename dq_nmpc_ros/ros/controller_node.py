@@ -139,7 +139,7 @@ class ControllerCore(ControllerInputs, ControllerFlight, ControllerOutputs):
         self.config = self.params.config
 
     def _build(self):
-        """Vehicle, solver (built and compiled), warm-up solve, state (ParameterError: vehicle)."""
+        """Vehicle, arena, solver (built, compiled), warm-up solve, state (ParameterError: bad ones)."""
         cfg = self.config
         try:
             self.vehicle = load_vehicle(cfg.vehicle)
@@ -149,7 +149,12 @@ class ControllerCore(ControllerInputs, ControllerFlight, ControllerOutputs):
         self.get_logger().info(f'building the {cfg.nmpc.controller_type} NMPC '
                                f'(N = {cfg.nmpc.horizon_steps}, {cfg.nmpc.qp_solver}) for '
                                f'{self.vehicle.name}')
-        self.controller = NmpcController(cfg.nmpc, self.vehicle)
+        arena_text = 'no arena' if self.arena is None else f'arena {cfg.arena_file}'
+        self.get_logger().info(f'the OCP keeps the prediction in: {arena_text}')
+        try:
+            self.controller = NmpcController(cfg.nmpc, self.vehicle, arena=self.arena)
+        except ValueError as error:  # e.g. an arena with a QP back end that cannot take it
+            raise ParameterError(f'arena_file: {error}') from error
         self._warm_up()
         self._init_state()
         self._diagnostics = ControllerDiagnostics(self.get_fully_qualified_name(),

@@ -63,7 +63,9 @@ class ControllerNodeConfig(ConfigBase):
     - ``airborne_height_m``: after the idle stream, the disturbance estimate stays frozen
       until the vehicle is this far (m) above the height where it rested.
     - ``arena_file``: an arena YAML file or shipped name (:func:`~dq_nmpc_ros.mission.arena.
-      load_arena`); reference windows and goals outside it are refused. ``''``: no arena.
+      load_arena`); reference windows and goals outside it are refused, and the OCP keeps
+      the predicted positions inside the walls and ceiling less the margin (soft; needs the
+      direct HPIPM binding, else the node refuses to start). ``''``: no arena.
     - ``nmpc``: the :class:`ControllerConfig`.
     """
 
