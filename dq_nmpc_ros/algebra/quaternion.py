@@ -107,6 +107,21 @@ def yaw_of(r):
     return float(np.arctan2(x_axis[1], x_axis[0]))
 
 
+def level_rotation(r):
+    """The level rotation (4,) with the heading of ``r`` (4,): yaw kept, roll and pitch zero.
+
+    The heading is :func:`yaw_of`'s (the body x axis in the world x-y plane); the result is
+    ``(cos ψ/2, 0, 0, sin ψ/2)`` with the sign that keeps it in ``r``'s hemisphere
+    (``r · result >= 0``). numpy or CasADi.
+    """
+    ops = ops_for(r)
+    x_axis = rotate(r, ops.asvec([1.0, 0.0, 0.0]))
+    half = 0.5 * ops.atan2(x_axis[1], x_axis[0])
+    level = ops.stack([ops.cos(half), 0.0, 0.0, ops.sin(half)])
+    same_side = r[0] * level[0] + r[3] * level[3] >= 0.0
+    return ops.if_else(same_side, level, -level)
+
+
 def short_way_sign(w):
     """Return +1 where the scalar part ``w >= 0`` and -1 elsewhere.
 

@@ -1,4 +1,4 @@
-"""Simulator configuration: plant rate, rate loop, mismatch, disturbances, noise, latency."""
+"""Simulator configuration: plant rate, rate loop, ground, mismatch, disturbances, noise."""
 
 import dataclasses
 
@@ -39,6 +39,31 @@ class RateLoopConfig(ConfigBase):
 
 
 @dataclasses.dataclass(frozen=True)
+class GroundConfig(ConfigBase):
+    """A flat floor the vehicle rests on (see :class:`~dq_nmpc_ros.simulation.plant.Plant`).
+
+    - ``enabled``: off by default, so the offline experiments fly without it, with the
+      plant's step built exactly as without a ground model;
+    - ``height_m``: world ENU z of the vehicle's origin when it rests on the floor (the
+      floor plus the landing gear);
+    - ``hard_landing_speed_m_s``: a touchdown faster than this (vertical speed, m/s) counts
+      as a hard landing.
+    """
+
+    enabled: bool = False
+    height_m: float = 0.0
+    hard_landing_speed_m_s: float = 1.0
+
+    def validate(self):
+        """Raise ValueError for a non-finite height or a non-positive speed, naming it."""
+        require_finite('ground.height_m', self.height_m)
+        require_finite('ground.hard_landing_speed_m_s', self.hard_landing_speed_m_s)
+        require(self.hard_landing_speed_m_s > 0.0,
+                f'ground.hard_landing_speed_m_s must be positive, got '
+                f'{self.hard_landing_speed_m_s}')
+
+
+@dataclasses.dataclass(frozen=True)
 class PlantConfig(ConfigBase):
     """How the simulated vehicle differs from the controller's model, and what it measures.
 
@@ -53,6 +78,8 @@ class PlantConfig(ConfigBase):
     #: 'wrench': thrust and torque applied directly.
     input_mode: str = 'rates_thrust'
     rate_loop: RateLoopConfig = dataclasses.field(default_factory=RateLoopConfig)
+    #: The floor (off by default).
+    ground: GroundConfig = dataclasses.field(default_factory=GroundConfig)
     #: Mismatch between plant and model: multipliers of mass, inertia and drag.
     mass_factor: float = 1.0
     inertia_factor: float = 1.0
