@@ -116,6 +116,11 @@ class LandDetector:
         self._maybe_landed = _Hysteresis(stage_s)
         self._landed = _Hysteresis(stage_s)
 
+    def reset(self, landed=True):
+        """Set every stage to ``landed`` (False: an in-air start, as after an in-air restart)."""
+        for stage in (self._ground_contact, self._maybe_landed, self._landed):
+            stage.reset(bool(landed))
+
     @property
     def state(self):
         """The current :class:`LandState`."""
