@@ -9,6 +9,15 @@ PX4_MAIN_MODES = {'MANUAL': 1, 'ALTCTL': 2, 'POSCTL': 3, 'AUTO': 4, 'ACRO': 5,
                   'OFFBOARD': 6, 'STABILIZED': 7, 'RATTITUDE': 8}
 PX4_MAIN_MODE_OFFBOARD = PX4_MAIN_MODES['OFFBOARD']
 PX4_MAIN_MODE_POSCTL = PX4_MAIN_MODES['POSCTL']
+PX4_MAIN_MODE_AUTO = PX4_MAIN_MODES['AUTO']
+#: PX4 AUTO sub modes (``custom_mode`` bits 24-31), from ``px4_custom_mode.h`` (7 is unused).
+PX4_AUTO_SUB_MODES = {'READY': 1, 'TAKEOFF': 2, 'LOITER': 3, 'MISSION': 4, 'RTL': 5, 'LAND': 6,
+                      'FOLLOW_TARGET': 8, 'PRECLAND': 9}
+PX4_AUTO_TAKEOFF = PX4_AUTO_SUB_MODES['TAKEOFF']
+PX4_AUTO_LOITER = PX4_AUTO_SUB_MODES['LOITER']
+PX4_AUTO_LAND = PX4_AUTO_SUB_MODES['LAND']
+_MAIN_MODE_NAMES = {number: name for name, number in PX4_MAIN_MODES.items()}
+_AUTO_SUB_MODE_NAMES = {number: name for name, number in PX4_AUTO_SUB_MODES.items()}
 
 #: SET_ATTITUDE_TARGET type_mask: ignore the attitude (bit 7); rates and thrust used.
 TYPE_MASK_RATES_THRUST = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
@@ -24,6 +33,22 @@ def px4_custom_mode(main_mode, sub_mode=0):
 def px4_main_mode(custom_mode):
     """PX4 main mode (bits 16-23) of a HEARTBEAT ``custom_mode``."""
     return (int(custom_mode) >> 16) & 0xFF
+
+
+def px4_sub_mode(custom_mode):
+    """PX4 sub mode (bits 24-31) of a HEARTBEAT ``custom_mode``."""
+    return (int(custom_mode) >> 24) & 0xFF
+
+
+def px4_mode_name(main_mode, sub_mode=0):
+    """``'OFFBOARD'``, ``'AUTO.LOITER'``, ...; unknown numbers as ``'MODE_<n>'`` / ``'AUTO.<n>'``.
+
+    The sub mode is named for AUTO only (PX4's other main modes have none that matter here).
+    """
+    name = _MAIN_MODE_NAMES.get(int(main_mode), f'MODE_{int(main_mode)}')
+    if int(main_mode) == PX4_MAIN_MODE_AUTO and sub_mode:
+        name += '.' + _AUTO_SUB_MODE_NAMES.get(int(sub_mode), str(int(sub_mode)))
+    return name
 
 
 @dataclasses.dataclass

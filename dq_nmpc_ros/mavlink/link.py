@@ -18,15 +18,16 @@ from dq_nmpc_ros.algebra import as_finite_vector
 from dq_nmpc_ros.mavlink import frames
 from dq_nmpc_ros.mavlink.commands import (
     ARM_FORCE_MAGIC, PX4_MAIN_MODE_OFFBOARD, TYPE_MASK_RATES_THRUST, CommandResult,
-    CommandSender, PendingCommand, px4_main_mode,
+    CommandSender, PendingCommand, px4_main_mode, px4_sub_mode,
 )
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
 from dq_nmpc_ros.mavlink.signing import load_signing_key, refuse_unsigned
 from dq_nmpc_ros.mavlink.timesync import TimesyncEstimator, timesync_answer
 from dq_nmpc_ros.mavlink.telemetry import (
-    STATE_FIELDS, STREAM_MIN_RATE_HZ, Attitude, Battery, LinkCounters, LocalPosition, Odometry,
-    SetpointStream, StatusText, VehicleState, state_fields_finite, unit_or_none,
+    LANDED_STATE_NAMES, STATE_FIELDS, STREAM_MIN_RATE_HZ, Attitude, Battery, LinkCounters,
+    LocalPosition, Odometry, SetpointStream, StatusText, VehicleState, state_fields_finite,
+    unit_or_none,
 )
 
 _UINT16_MAX = 65535
@@ -172,12 +173,21 @@ class MavlinkLink:
         state.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         state.custom_mode = msg.custom_mode
         state.main_mode = px4_main_mode(msg.custom_mode)
+        state.sub_mode = px4_sub_mode(msg.custom_mode)
         state.system_status = msg.system_status
         state.autopilot = msg.autopilot
         state.vehicle_type = msg.type
         state.connected = True
         state.link_lost = False
         return state
+
+    def _on_extended_sys_state(self, msg, now):
+        """EXTENDED_SYS_STATE -> ``state.landed_state`` (an out-of-range value is malformed)."""
+        if msg.landed_state not in LANDED_STATE_NAMES:
+            self.counters.malformed += 1
+            return None
+        self.state.landed_state = int(msg.landed_state)
+        return self.state
 
     def _on_command_ack(self, msg, now):
         return self.commands.on_ack(msg.command, msg.result, msg.progress, now)
@@ -245,6 +255,7 @@ class MavlinkLink:
 
     _HANDLERS = {
         'HEARTBEAT': _on_heartbeat,
+        'EXTENDED_SYS_STATE': _on_extended_sys_state,
         'COMMAND_ACK': _on_command_ack,
         'ATTITUDE_QUATERNION': _on_attitude_quaternion,
         'LOCAL_POSITION_NED': _on_local_position_ned,

@@ -10,12 +10,26 @@ import math
 
 import numpy as np
 
-from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODE_OFFBOARD
+from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODE_OFFBOARD, px4_mode_name
+from dq_nmpc_ros.mavlink.connection import mavlink2
 
 #: A setpoint gap longer than this (s) means the stream fell below 2 Hz and restarts.
 STREAM_MAX_GAP_S = 0.5
 #: PX4 needs the offboard setpoint stream faster than this (Hz) before OFFBOARD.
 STREAM_MIN_RATE_HZ = 2.0
+#: MAV_LANDED_STATE -> the names ``vehicle/landed_state`` carries (docs/flight.md).
+LANDED_STATE_NAMES = {
+    mavlink2.MAV_LANDED_STATE_UNDEFINED: 'undefined',
+    mavlink2.MAV_LANDED_STATE_ON_GROUND: 'on_ground',
+    mavlink2.MAV_LANDED_STATE_IN_AIR: 'in_air',
+    mavlink2.MAV_LANDED_STATE_TAKEOFF: 'takeoff',
+    mavlink2.MAV_LANDED_STATE_LANDING: 'landing',
+}
+
+
+def landed_state_name(landed_state):
+    """MAV_LANDED_STATE number (or None: not reported yet) -> name; unknown -> 'undefined'."""
+    return LANDED_STATE_NAMES.get(landed_state, 'undefined')
 
 
 @dataclasses.dataclass
@@ -23,7 +37,8 @@ class VehicleState:
     """The autopilot as its HEARTBEAT reports it.
 
     ``connected``: a heartbeat arrived within the link-loss timeout;
-    ``link_lost``: heartbeats arrived before but stopped for longer than it.
+    ``link_lost``: heartbeats arrived before but stopped for longer than it;
+    ``landed_state``: MAV_LANDED_STATE of the latest EXTENDED_SYS_STATE (None before one).
     """
 
     heartbeat_count: int = 0
@@ -32,16 +47,23 @@ class VehicleState:
     base_mode: int = 0
     custom_mode: int = 0
     main_mode: int = 0
+    sub_mode: int = 0
     system_status: int = 0
     autopilot: int | None = None
     vehicle_type: int | None = None
     connected: bool = False
     link_lost: bool = False
+    landed_state: int | None = None
 
     @property
     def offboard(self):
         """True if the main mode is OFFBOARD (6)."""
         return self.main_mode == PX4_MAIN_MODE_OFFBOARD
+
+    @property
+    def mode_name(self):
+        """The PX4 mode's name: ``'POSCTL'``, ``'OFFBOARD'``, ``'AUTO.LAND'``, ..."""
+        return px4_mode_name(self.main_mode, self.sub_mode)
 
 
 @dataclasses.dataclass

@@ -21,14 +21,6 @@ from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 #: Ignored MAVLink input (malformed, foreign system) is logged at most this often (s).
 IGNORED_LOG_PERIOD_S = 10.0
 
-_MODE_NAMES = {number: name for name, number in PX4_MAIN_MODES.items()}
-
-
-def mode_name(main_mode):
-    """PX4 main mode number -> name (``'OFFBOARD'``), or ``'MODE_<n>'`` if unknown."""
-    return _MODE_NAMES.get(int(main_mode), f'MODE_{int(main_mode)}')
-
-
 class _Completion:
     """Awaitable that finishes when a :class:`~dq_nmpc_ros.mavlink.commands.PendingCommand` does.
 
@@ -111,10 +103,10 @@ class BridgeSession:
             if self._mode == PX4_MAIN_MODES['OFFBOARD']:
                 self.counts['offboard_exits'] += 1
                 self.get_logger().warning(
-                    f'autopilot left OFFBOARD on its own (now {mode_name(state.main_mode)}); '
+                    f'autopilot left OFFBOARD on its own (now {state.mode_name}); '
                     f'the bridge will not re-enter OFFBOARD by itself (call ~/offboard)')
             else:
-                self.get_logger().info(f'PX4 mode {mode_name(state.main_mode)}')
+                self.get_logger().info(f'PX4 mode {state.mode_name}')
             self._diagnostics_dirty = True
         if self._armed is not None and state.armed != self._armed:
             self.get_logger().info('PX4 armed' if state.armed else 'PX4 disarmed')
@@ -131,7 +123,7 @@ class BridgeSession:
         last = self._last_setpoint_s
         values = {
             'link': self._link_status,
-            'mode': mode_name(state.main_mode) if state.heartbeat_count else 'unknown',
+            'mode': state.mode_name if state.heartbeat_count else 'unknown',
             'armed': bool(state.armed),
             'offboard': bool(state.offboard),
             'forwarding': last is not None and not self._setpoints_stopped,
