@@ -272,4 +272,4 @@ def test_commands_and_setpoints_survive_loss_and_reordering(linked):
     assert link.state.offboard, 'left OFFBOARD under packet loss'
     assert abs(link.odometry.position_enu[2] - 2.0) < 0.5, link.odometry
     assert relay.dropped > 20 and relay.reordered > 10, (relay.dropped, relay.reordered)
-    assert link.disarm().accepted
+    assert link.disarm(force=True).accepted  # in the air: only a forced disarm

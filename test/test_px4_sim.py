@@ -115,13 +115,19 @@ def test_heartbeat_mode_and_commands(sim):
     assert result.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED and not result.accepted
     assert 'after 2 retries' in result.message
     assert poll_until(link, lambda: any('Offboard' in s.text for s in link.statustexts))
-    # An unknown command is unsupported.
-    result = link.send_command(mavlink2.MAV_CMD_NAV_TAKEOFF)
+    # A command px4_sim does not know is unsupported.
+    result = link.send_command(mavlink2.MAV_CMD_DO_CHANGE_SPEED)
     assert result.result == mavlink2.MAV_RESULT_UNSUPPORTED
-    # Arm, see it in the heartbeat, disarm.
+    # Arm, see it in the heartbeat; in the air (held at 2 m until armed, then flying) a disarm
+    # is refused as PX4's commander does, a forced one accepted.
     assert link.arm().accepted
     assert poll_until(link, lambda: link.state.armed)
-    assert link.disarm().accepted
+    result = link.disarm()
+    assert result.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, result
+    assert poll_until(link, lambda: any(s.text == 'Disarming denied: not landed'
+                                        for s in link.statustexts))
+    assert link.state.armed
+    assert link.disarm(force=True).accepted
     assert poll_until(link, lambda: not link.state.armed)
     # Telemetry arrives in ENU (2 m up), with a battery.
     assert poll_until(link, lambda: None not in (link.odometry, link.attitude, link.battery))

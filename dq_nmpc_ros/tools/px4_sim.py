@@ -8,12 +8,18 @@ It follows PX4's rules (PX4 main) where the offboard API meets them:
 - HEARTBEAT at 1 Hz (and at once on a mode or arming change) as MAV_TYPE_QUADROTOR /
   MAV_AUTOPILOT_PX4, system 1 component 1, the PX4 main mode in ``custom_mode`` bits 16-23;
 - COMMAND_LONG -> COMMAND_ACK (every copy, so retransmissions are answered):
-  MAV_CMD_COMPONENT_ARM_DISARM (400) and MAV_CMD_DO_SET_MODE (176): POSCTL always, OFFBOARD
-  when it is *available* as in PX4's ``offboardCheck.cpp``: an offboard setpoint arrived within
-  ``COM_OF_LOSS_T`` (body rates need no estimate). There is no "stream first" rule: one
+  MAV_CMD_COMPONENT_ARM_DISARM (400), MAV_CMD_DO_SET_MODE (176: POSCTL, OFFBOARD when it is
+  *available* as in PX4's ``offboardCheck.cpp``, AUTO.LOITER / TAKEOFF / LAND),
+  MAV_CMD_NAV_TAKEOFF (22) and MAV_CMD_NAV_LAND (21), with PX4's commander rules
+  (:mod:`~dq_nmpc_ros.tools.px4_sim_commander`: a disarm in the air is refused unless forced,
+  auto-disarm COM_DISARM_LAND / COM_DISARM_PRFLT). There is no "stream first" rule: one
   setpoint, then OFFBOARD, then arm works, as PX4's offboard examples do. A refused mode or
   arming is MAV_RESULT_TEMPORARILY_REJECTED (PX4's commander), anything else UNSUPPORTED.
   ``command_script`` makes it answer IN_PROGRESS / TEMPORARILY_REJECTED / nothing for tests;
+- the modes fly as PX4's navigator and position controller would
+  (:mod:`~dq_nmpc_ros.tools.px4_sim_navigator`); EXTENDED_SYS_STATE carries the land
+  detector's landed state (:class:`~dq_nmpc_ros.mission.land_detector.LandDetector` on the
+  normalized thrust);
 - SET_ATTITUDE_TARGET with ``type_mask`` 128 (body rates FRD, normalized thrust) drives the
   plant in OFFBOARD through px4_sim's own motors (:mod:`~dq_nmpc_ros.simulation.px4_thrust`,
   PX4's THR_MDL_FAC curve), not through the bridge's thrust map;
@@ -30,8 +36,11 @@ It follows PX4's rules (PX4 main) where the offboard API meets them:
 - COM_OF_LOSS_T failsafe: no setpoint for ``com_of_loss_t`` in OFFBOARD -> POSCTL hold and a
   STATUSTEXT; ``--rc-override-after S`` simulates the pilot's mode switch once.
 
-Disarmed, the plant is frozen (there is no ground model). Armed outside OFFBOARD, a small PD
-position/attitude hold keeps it where it was.
+The plant always has a floor (``ground`` of the sim parameters, forced on). It runs also
+while disarmed (motors stopped: a vehicle on the floor rests, one in the air falls), except
+that a start above the floor is held there until the first arm (as by a hand: today's tests
+and flight tool start in the air) and released in flight then, as PX4 after an in-air
+restart.
 """
 
 import json
@@ -42,16 +51,17 @@ import time
 
 import numpy as np
 
-from dq_nmpc_ros.algebra import quat_from_matrix, rotate, rotation_between, yaw_of
 from dq_nmpc_ros.mavlink import frames
-from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_POSCTL
+from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODE_POSCTL
 from dq_nmpc_ros.mavlink.connection import mavlink2, open_connection, read_messages
 from dq_nmpc_ros.mavlink.timesync import TimesyncEstimator, timesync_answer
 from dq_nmpc_ros.simulation.px4_thrust import Px4Thrust
 from dq_nmpc_ros.simulation.px4_vision import VisionFusion, VisionSample
+from dq_nmpc_ros.tools.px4_sim_commander import Px4Commander
 from dq_nmpc_ros.tools.px4_sim_config import (
     Px4SimConfig, build_parser, config_from_args, parse_command_script,
 )
+from dq_nmpc_ros.tools.px4_sim_navigator import Px4Navigator
 from dq_nmpc_ros.tools.px4_sim_telemetry import Px4Telemetry
 from dq_nmpc_ros.vehicles import load_vehicle
 
@@ -61,42 +71,11 @@ _IGNORED_RATES_OR_THRUST = (mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGN
                             | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
                             | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
 _TYPE_MASK_ATTITUDE_IGNORE = mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-#: Position-hold gains: position (1/s²), velocity (1/s), attitude (rad/s per rad).
-HOLD_KP, HOLD_KD, HOLD_K_ATTITUDE = 4.0, 4.0, 6.0
-#: Position hold tilt limit (rad).
-HOLD_MAX_TILT_RAD = 0.5
 #: A scripted IN_PROGRESS command completes this long after its first ACK (s).
 IN_PROGRESS_DELAY_S = 0.3
 
 
-def hold_command(state, hold_position, hold_yaw, mass_kg, gravity_m_s2, rate_limits):
-    """Position + yaw hold: state (13,) ENU/FLU -> (body rates (3,) rad/s FLU, thrust N).
-
-    A PD law on position gives the desired acceleration; the thrust direction follows it
-    (tilt limited), the yaw is held, and the rate command is proportional to the attitude
-    error (body rotation vector).
-    """
-    p, v, r = state[0:3], state[3:6], state[6:10]
-    accel = HOLD_KP * (np.asarray(hold_position) - p) - HOLD_KD * v
-    accel = accel + np.array([0.0, 0.0, gravity_m_s2])
-    accel[2] = max(accel[2], 0.2 * gravity_m_s2)
-    horizontal = np.linalg.norm(accel[:2])
-    max_horizontal = accel[2] * np.tan(HOLD_MAX_TILT_RAD)
-    if horizontal > max_horizontal:
-        accel[:2] *= max_horizontal / horizontal
-    z_axis = accel / np.linalg.norm(accel)
-    heading = np.array([np.cos(hold_yaw), np.sin(hold_yaw), 0.0])
-    y_axis = np.cross(z_axis, heading)
-    y_axis /= np.linalg.norm(y_axis)
-    x_axis = np.cross(y_axis, z_axis)
-    q_desired = quat_from_matrix(np.column_stack([x_axis, y_axis, z_axis]))
-    error = rotation_between(r, q_desired)
-    rates = np.clip(HOLD_K_ATTITUDE * error, -np.asarray(rate_limits), np.asarray(rate_limits))
-    thrust = mass_kg * float(np.dot(accel, rotate(r, [0.0, 0.0, 1.0])))
-    return rates, max(thrust, 0.0)
-
-
-class Px4Sim(Px4Telemetry):
+class Px4Sim(Px4Commander, Px4Navigator, Px4Telemetry):
     """PX4's MAVLink behaviour around a :class:`dq_nmpc_ros.simulation.plant.Plant`.
 
     ``Px4Sim(url, vehicle, plant, config=Px4SimConfig(), system_id=1, component_id=1,
@@ -118,13 +97,13 @@ class Px4Sim(Px4Telemetry):
         self.conn = open_connection(url, system_id, component_id)
         self.mav = self.conn.mav
         self.armed = False
-        self.main_mode = PX4_MAIN_MODE_POSCTL
+        self.main_mode, self.sub_mode = PX4_MAIN_MODE_POSCTL, 0
         self.last_setpoint_s = None
-        self.setpoint = None  # (rates FLU (3,), thrust N)
+        self.setpoint = None  # (rates FLU (3,), thrust N, normalized thrust)
         self.started_s = self.clock()
-        self.hold_position = np.zeros(3)
-        self.hold_yaw = 0.0
-        self.capture_hold()
+        self.held = not plant.on_ground  # a start in the air: held until the first arm
+        self.init_commander()
+        self.init_navigator()
         self.last_advance_s = None
         self.unsimulated_s = 0.0
         self.counts = {'setpoints_ignored': 0, 'commands_received': 0, 'max_confirmation': 0,
@@ -192,7 +171,7 @@ class Px4Sim(Px4Telemetry):
         except ValueError:
             self.counts['setpoints_ignored'] += 1
             return
-        self.setpoint = (rates_flu, thrust_n)
+        self.setpoint = (rates_flu, thrust_n, float(msg.thrust))
         self.last_setpoint_s = now
 
     def on_timesync(self, msg):
@@ -244,48 +223,6 @@ class Px4Sim(Px4Telemetry):
         for _, msg in due:
             self.ack(msg, self.execute(msg, now))
 
-    def offboard_available(self, now):
-        """PX4's offboardCheck: a (body-rate) setpoint within COM_OF_LOSS_T."""
-        last = self.last_setpoint_s
-        return last is not None and now - last < self.config.com_of_loss_t
-
-    def execute(self, msg, now):
-        """Carry out a COMMAND_LONG -> MAV_RESULT."""
-        if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = int(round(msg.param1))
-            if arm not in (0, 1):
-                return mavlink2.MAV_RESULT_UNSUPPORTED
-            if arm and self.main_mode == PX4_MAIN_MODE_OFFBOARD and \
-                    not self.offboard_available(now):
-                self.statustext(mavlink2.MAV_SEVERITY_CRITICAL,
-                                'Arming denied: offboard signal lost')
-                return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
-            if arm and not self.armed:
-                self.capture_hold()
-                self.last_advance_s = now
-            self.armed = bool(arm)
-            return mavlink2.MAV_RESULT_ACCEPTED
-        if msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
-            if not int(msg.param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return mavlink2.MAV_RESULT_UNSUPPORTED
-            mode = int(msg.param2)
-            if mode == PX4_MAIN_MODE_OFFBOARD:
-                if not self.offboard_available(now):
-                    self.statustext(mavlink2.MAV_SEVERITY_CRITICAL,
-                                    'Switching to Offboard is currently not available')
-                    return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
-                if self.main_mode != mode and self.rc_override_after_s is not None:
-                    self.rc_override_at_s = now + self.rc_override_after_s
-                    self.rc_override_after_s = None  # once
-                self.main_mode = mode
-                return mavlink2.MAV_RESULT_ACCEPTED
-            if mode == PX4_MAIN_MODE_POSCTL:
-                if self.main_mode != mode:
-                    self.capture_hold()
-                self.main_mode = mode
-                return mavlink2.MAV_RESULT_ACCEPTED
-        return mavlink2.MAV_RESULT_UNSUPPORTED
-
     # -- behaviour ---------------------------------------------------------------------------
 
     def estimate(self):
@@ -294,59 +231,28 @@ class Px4Sim(Px4Telemetry):
         state[6:10] = state[6:10] / np.linalg.norm(state[6:10])
         return self.vision.estimate(state)
 
-    def capture_hold(self):
-        """Hold the estimated position and heading."""
-        estimate = self.estimate()
-        self.hold_position = estimate[0:3].copy()
-        self.hold_yaw = yaw_of(estimate[6:10])
-
     def statustext(self, severity, text):
         """Send a STATUSTEXT (at most 50 characters)."""
         self.mav.statustext_send(severity, text[:50].encode())
 
-    def check_offboard_loss(self, now):
-        """COM_OF_LOSS_T: no setpoint for the timeout in OFFBOARD -> POSCTL hold."""
-        if self.main_mode != PX4_MAIN_MODE_OFFBOARD or self.offboard_available(now):
-            return
-        self.main_mode = PX4_MAIN_MODE_POSCTL
-        self.capture_hold()
-        self.setpoint = None
-        self.statustext(mavlink2.MAV_SEVERITY_WARNING,
-                        'Failsafe: offboard control lost, Position mode')
-
-    def check_rc_override(self, now):
-        """The simulated RC mode switch: OFFBOARD -> POSCTL hold when its time comes."""
-        if self.rc_override_at_s is None or now < self.rc_override_at_s:
-            return
-        self.rc_override_at_s = None
-        if self.main_mode == PX4_MAIN_MODE_OFFBOARD:
-            self.main_mode = PX4_MAIN_MODE_POSCTL
-            self.capture_hold()
-            self.statustext(mavlink2.MAV_SEVERITY_WARNING, 'RC override: Position mode')
-
-    def command_plant(self):
-        """Feed the plant the setpoint (OFFBOARD) or the hold controller's command."""
-        if self.main_mode == PX4_MAIN_MODE_OFFBOARD and self.setpoint is not None:
-            rates, thrust = self.setpoint
-        else:
-            rates, thrust = hold_command(self.estimate(), self.hold_position, self.hold_yaw,
-                                         self.vehicle.mass_kg, self.vehicle.gravity_m_s2,
-                                         self.vehicle.body_rate_max_rad_s)
-        self.plant.command_rates_thrust(np.asarray(rates, dtype=float), float(thrust))
-
     def advance(self, now):
-        """Integrate the plant up to ``now`` (armed only; at most 50 ms per call); fuse EV."""
+        """Integrate the plant up to ``now`` (at most 50 ms per call; held: not); fuse EV.
+
+        Motors run while armed; disarmed they are stopped.
+        """
         boot_s = self.boot_ns(now) * 1e-9
         self.vision.record_truth(boot_s, self.plant.state)
         self.vision.update(boot_s)
-        if not self.armed or self.last_advance_s is None:
+        if self.held or self.last_advance_s is None:
             self.last_advance_s = now
             return
         self.unsimulated_s += max(min(now - self.last_advance_s, 0.05), 0.0)
         self.last_advance_s = now
         steps = int(self.unsimulated_s / self.plant.dt)
         if steps > 0:
-            self.command_plant()
+            self.plant.set_motors(self.armed)
+            if self.armed:
+                self.command_plant(now, steps * self.plant.dt)
             self.plant.advance(steps * self.plant.dt)
             self.unsimulated_s -= steps * self.plant.dt
 
@@ -357,6 +263,7 @@ class Px4Sim(Px4Telemetry):
         self.check_offboard_loss(now)
         self.check_rc_override(now)
         self.advance(now)
+        self.update_commander(now)
         self.send_due(now)
 
     def wait(self, timeout_s):
@@ -376,6 +283,8 @@ def make_sim(args):
     plant_config = PlantConfig()
     if args.sim_params:
         plant_config = PlantConfig.from_yaml(args.sim_params, node='sim', section='plant')
+    # px4_sim always has a floor (the sim file's ground block gives its height).
+    plant_config = plant_config.replace(**{'ground.enabled': True})
     plant = Plant(vehicle, plant_config, seed=args.seed)
     plant.reset(hover_state(args.initial_position))
     return Px4Sim(args.url, vehicle, plant, config, system_id=args.system_id,

@@ -9,6 +9,7 @@ import dataclasses
 
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
 from dq_nmpc_ros.mavlink.timesync import TimesyncConfig
+from dq_nmpc_ros.mission.land_detector import LandDetectorConfig
 from dq_nmpc_ros.simulation.px4_thrust import Px4ThrustConfig
 from dq_nmpc_ros.simulation.px4_vision import Ekf2VisionConfig
 
@@ -59,11 +60,50 @@ class Px4SimConfig(ConfigBase):
     timesync: TimesyncConfig = dataclasses.field(default_factory=TimesyncConfig)
     #: Scripted COMMAND_ACK answers for tests (:func:`parse_command_script`); '' = none.
     command_script: str = ''
+    #: COM_DISARM_LAND: disarm once landed this long (after a takeoff; <= 0: never).
+    com_disarm_land: float = 2.0
+    #: COM_DISARM_PRFLT: disarm this long after arming unless a takeoff was detected (<= 0: never).
+    com_disarm_prflt: float = 10.0
+    #: COM_SPOOLUP_TIME: no takeoff in a climb-rate mode this soon after arming.
+    com_spoolup_time: float = 1.0
+    #: MIS_TAKEOFF_ALT (m): MAV_CMD_NAV_TAKEOFF's climb when param7 gives no altitude.
+    mis_takeoff_alt: float = 2.5
+    #: NAV_MC_ALT_RAD (m): the takeoff is complete this close below its altitude.
+    nav_mc_alt_rad: float = 0.8
+    #: MPC_TKO_SPEED, MPC_LAND_SPEED (m/s): the takeoff climb and the landing descent.
+    mpc_tko_speed: float = 1.5
+    mpc_land_speed: float = 0.7
+    #: MPC_Z_P (1/s): vertical position gain (the takeoff climb slows near its altitude).
+    mpc_z_p: float = 1.0
+    #: MPC_THR_MIN, MPC_THR_HOVER, MPC_MANTHR_MIN: normalized thrusts of the land detector.
+    mpc_thr_min: float = 0.12
+    mpc_thr_hover: float = 0.5
+    mpc_manthr_min: float = 0.08
+    #: The multicopter land detector's LNDMC_* parameters.
+    land_detector: LandDetectorConfig = dataclasses.field(default_factory=LandDetectorConfig)
+    #: EXTENDED_SYS_STATE rate (PX4's onboard-link stream rate: 5 Hz).
+    extended_sys_state_rate_hz: float = 5.0
 
     def validate(self):
         """Raise ValueError naming a bad value."""
         require_finite('com_of_loss_t', self.com_of_loss_t, self.telemetry_rate_hz,
                        self.status_rate_hz)
+        for name in ('com_disarm_land', 'com_disarm_prflt', 'com_spoolup_time',
+                     'mis_takeoff_alt', 'nav_mc_alt_rad', 'mpc_tko_speed', 'mpc_land_speed',
+                     'mpc_z_p', 'mpc_thr_min', 'mpc_thr_hover', 'mpc_manthr_min',
+                     'extended_sys_state_rate_hz'):
+            require_finite(name, getattr(self, name))
+        for name in ('mis_takeoff_alt', 'nav_mc_alt_rad', 'mpc_tko_speed', 'mpc_land_speed',
+                     'mpc_z_p', 'extended_sys_state_rate_hz'):
+            value = getattr(self, name)
+            require(value > 0.0, f'{name} must be positive, got {value}')
+        require(self.com_spoolup_time >= 0.0,
+                f'com_spoolup_time must be >= 0, got {self.com_spoolup_time}')
+        require(0.0 <= self.mpc_thr_min < self.mpc_thr_hover < 1.0,
+                f'need 0 <= mpc_thr_min < mpc_thr_hover < 1, got {self.mpc_thr_min}, '
+                f'{self.mpc_thr_hover}')
+        require(0.0 <= self.mpc_manthr_min < 1.0,
+                f'mpc_manthr_min must be in [0, 1), got {self.mpc_manthr_min}')
         require(0.0 < self.com_of_loss_t <= 60.0,
                 f'com_of_loss_t must be in (0, 60] s, got {self.com_of_loss_t}')
         require(50.0 <= self.telemetry_rate_hz <= 100.0,

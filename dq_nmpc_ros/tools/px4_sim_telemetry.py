@@ -1,14 +1,18 @@
 """px4_sim's MAVLink output: heartbeat, telemetry of the estimate, status, TIMESYNC requests.
 
 A mixin of :class:`~dq_nmpc_ros.tools.px4_sim.Px4Sim` (it uses the sim's ``mav``, ``plant``,
-``config``, ``vision``, ``timesync``, ``counts``, mode and arming state).
+``config``, ``vision``, ``timesync``, ``counts``, mode, arming and landed state).
+EXTENDED_SYS_STATE goes out at ``extended_sys_state_rate_hz`` (PX4's onboard-link rate, 5 Hz).
 """
 
 import math
 
 from dq_nmpc_ros.mavlink import frames
-from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODE_OFFBOARD, px4_custom_mode
+from dq_nmpc_ros.mavlink.commands import (
+    PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD, px4_custom_mode, px4_mode_name,
+)
 from dq_nmpc_ros.mavlink.connection import mavlink2
+from dq_nmpc_ros.mavlink.telemetry import landed_state_name
 
 #: Simulated-battery SYS_STATUS values.
 BATTERY_MV, BATTERY_PCT = 16200, 95
@@ -26,6 +30,7 @@ NAMED_STATUS = {
     'timesync_high_rtt': 'TS_HIGHRTT',
     'commands_received': 'CMD_RX', 'max_confirmation': 'CMD_CONF',
     'commands_unanswered': 'CMD_NOACK', 'setpoints_ignored': 'SP_IGNORED',
+    'touchdowns': 'TOUCHDOWNS', 'hard_landings': 'HARD_LAND', 'max_penetration_m': 'MAX_PEN_M',
 }
 
 
@@ -35,14 +40,14 @@ class Px4Telemetry:
     def init_output(self):
         """Schedule every periodic message from now."""
         self.next_heartbeat_s = self.next_telemetry_s = self.next_status_s = 0.0
-        self.next_named_s = self.next_timesync_s = 0.0
+        self.next_named_s = self.next_timesync_s = self.next_extended_s = 0.0
         self.reported = None
 
     def base_mode(self):
         """HEARTBEAT base_mode flags for the current mode and arming state."""
         flags = (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                  | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED)
-        if self.main_mode == PX4_MAIN_MODE_OFFBOARD:
+        if self.main_mode in (PX4_MAIN_MODE_OFFBOARD, PX4_MAIN_MODE_AUTO):
             flags |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
         else:
             flags |= (mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
@@ -55,7 +60,8 @@ class Px4Telemetry:
         """PX4 HEARTBEAT: quadrotor, MAV_AUTOPILOT_PX4, main mode in custom_mode bits 16-23."""
         status = mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY
         self.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
-                                self.base_mode(), px4_custom_mode(self.main_mode), status)
+                                self.base_mode(), px4_custom_mode(self.main_mode, self.sub_mode),
+                                status)
 
     def send_telemetry(self, now):
         """ODOMETRY, ATTITUDE_QUATERNION and LOCAL_POSITION_NED of the estimate."""
@@ -77,12 +83,28 @@ class Px4Telemetry:
         """SYS_STATUS with a constant simulated battery."""
         self.mav.sys_status_send(0, 0, 0, 0, BATTERY_MV, -1, BATTERY_PCT, 0, 0, 0, 0, 0, 0)
 
+    def send_extended_sys_state(self):
+        """EXTENDED_SYS_STATE: no VTOL, the landed state."""
+        self.mav.extended_sys_state_send(mavlink2.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+
     def status(self):
-        """px4_sim's counters, EV and TIMESYNC state as a flat dict (JSON-serializable)."""
+        """px4_sim's counters, EV, TIMESYNC and ground state as a flat dict (JSON-serializable).
+
+        ``touchdown_speeds_m_s``: every touchdown's vertical speed, in order.
+        """
         values = dict(self.counts)
         values.update(self.vision.status())
         values.update(self.timesync.status())
-        values.update({'armed': self.armed, 'main_mode': self.main_mode})
+        plant = self.plant
+        values.update({
+            'armed': self.armed, 'main_mode': self.main_mode, 'sub_mode': self.sub_mode,
+            'mode': px4_mode_name(self.main_mode, self.sub_mode),
+            'landed_state': landed_state_name(self.landed_state()),
+            'takeoff_state': self.takeoff_state, 'on_ground': bool(plant.on_ground),
+            'touchdowns': len(plant.touchdowns), 'hard_landings': plant.hard_landings,
+            'touchdown_speeds_m_s': [speed for _, speed in plant.touchdowns],
+            'max_penetration_m': float(plant.max_penetration_m),
+            'disarms': dict(self.disarms)})
         return values
 
     def send_named_values(self, now):
@@ -102,7 +124,7 @@ class Px4Telemetry:
 
         The heartbeat also goes out at once on a mode or arming change.
         """
-        reported = (self.armed, self.main_mode)
+        reported = (self.armed, self.main_mode, self.sub_mode)
         if now >= self.next_heartbeat_s or reported != self.reported:
             self.send_heartbeat()
             self.reported = reported
@@ -110,6 +132,9 @@ class Px4Telemetry:
         if now >= self.next_status_s:
             self.send_status()
             self.next_status_s = now + 1.0
+        if now >= self.next_extended_s:
+            self.send_extended_sys_state()
+            self.next_extended_s = now + 1.0 / self.config.extended_sys_state_rate_hz
         if now >= self.next_named_s:
             self.send_named_values(now)
             self.next_named_s = now + 1.0 / self.config.status_rate_hz
