@@ -249,3 +249,25 @@ def test_without_a_ground_the_step_is_todays_bit_for_bit(mode):
         np.testing.assert_array_equal(old.advance(duration), new.advance(duration))
         np.testing.assert_array_equal(old.applied, new.applied)
         np.testing.assert_array_equal(old.rate_integral, new.rate_integral)
+
+
+def test_a_hop_of_micrometres_after_a_touchdown_is_not_a_second_touchdown():
+    plant = _plant((0.0, 0.0, FLOOR + 0.01))
+    state = plant.state.copy()
+    state[5] = -0.5
+    plant.reset(state)
+    plant.command_rates_thrust(np.zeros(3), 1.001 * WEIGHT)  # more than the weight at contact
+    while not plant.touchdowns:
+        plant.advance(plant.dt)
+    plant.advance(2 * plant.dt)  # lifted off again by the excess thrust, micrometres
+    assert not plant.on_ground and plant.state[2] - FLOOR < 1e-6
+    plant.command_rates_thrust(np.zeros(3), 0.5 * WEIGHT)
+    plant.advance(0.1)
+    assert plant.on_ground and len(plant.touchdowns) == 1
+    assert plant.touchdowns[0][1] == pytest.approx(0.5, abs=0.01)
+    # A real flight (above 1 mm) ends in a recorded touchdown.
+    plant.command_rates_thrust(np.zeros(3), 1.5 * WEIGHT)
+    plant.advance(0.1)
+    plant.command_rates_thrust(np.zeros(3), 0.5 * WEIGHT)
+    plant.advance(0.5)
+    assert plant.on_ground and len(plant.touchdowns) == 2

@@ -52,6 +52,8 @@ CHUNK_POWERS = 7
 #: also the resting flag (1 = on the floor) and the touchdown speed of the step (m/s).
 LOOP_SIZE = NE_STATE_SIZE + 7
 RESTING, TOUCHDOWN_SPEED = LOOP_SIZE, LOOP_SIZE + 1
+#: A flight ending in a touchdown must have risen this high above the floor (m).
+MIN_FLIGHT_HEIGHT_M = 1e-3
 
 
 def hover_state(position=(0.0, 0.0, 0.0)):
@@ -64,7 +66,8 @@ class Plant:
     """A simulated vehicle advanced in fixed steps; see the module docstring.
 
     Ground contact (``config.ground.enabled``): :attr:`on_ground`, :attr:`touchdowns`
-    (``[(time_s, vertical speed m/s)]``, every touchdown), :attr:`hard_landings` (those
+    (``[(time_s, vertical speed m/s)]``, every touchdown after a flight higher than
+    :data:`MIN_FLIGHT_HEIGHT_M`), :attr:`hard_landings` (those
     faster than ``ground.hard_landing_speed_m_s``) and :attr:`max_penetration_m` (the
     deepest any step ended below the floor: 0 by construction, kept as a check).
     """
@@ -208,6 +211,7 @@ class Plant:
         self.rate_setpoint = None
         self.rate_integral = np.zeros(3)
         self.on_ground = False
+        self._flight_peak_m = 0.0  # the current flight's highest point above the floor (m)
         self.touchdowns = []
         self.hard_landings = 0
         self.max_penetration_m = 0.0
@@ -219,6 +223,22 @@ class Plant:
         latency_steps = int(round(self.config.latency_s / self.dt))
         self.history = collections.deque(maxlen=latency_steps + 1)
         self.history.append((self.time_s, self.state.copy()))
+
+    def continue_from(self, other):
+        """Take over another plant's state, time, commands, motors and contact records.
+
+        For a plant rebuilt with new settings mid-run (the sim node's live parameters).
+        """
+        self.set_motors(other.motors_running)
+        self.reset(other.state, other.time_s)
+        self.command_wrench_n = other.command_wrench_n.copy()
+        self.rate_setpoint = None if other.rate_setpoint is None else other.rate_setpoint.copy()
+        self.applied = other.applied.copy()
+        self.rate_integral = other.rate_integral.copy()
+        self.touchdowns = list(other.touchdowns)
+        self.hard_landings = other.hard_landings
+        self.max_penetration_m = other.max_penetration_m
+        self.on_ground = self.on_ground and other.on_ground
 
     def set_motors(self, running):
         """Run (True) or stop (False) the motors: stopped, the target wrench is zero.
@@ -289,16 +309,31 @@ class Plant:
         return self.state
 
     def _record_contact(self, trajectory):
-        """Touchdowns, hard landings, penetration and resting of an advance's trajectory."""
+        """Touchdowns, hard landings, penetration and resting of an advance's trajectory.
+
+        A touchdown counts after a flight that rose :data:`MIN_FLIGHT_HEIGHT_M` above the
+        floor: thrust just above the weight at contact makes hops of micrometres, no flights.
+        """
         ground = self.config.ground
         resting = trajectory[RESTING] > 0.5
+        height = trajectory[2] - ground.height_m
         before = np.concatenate([[self.on_ground], resting[:-1]])
-        for k in np.flatnonzero(resting & ~before):
+        start = 0
+        for k in np.flatnonzero(resting != before):
+            if not resting[k]:  # lift-off: a flight starts
+                start, self._flight_peak_m = k, 0.0
+                continue
+            peak = max(self._flight_peak_m, float(np.max(height[start:k], initial=0.0)))
+            self._flight_peak_m = 0.0
+            if peak < MIN_FLIGHT_HEIGHT_M:
+                continue
             speed = float(trajectory[TOUCHDOWN_SPEED, k])
             self.touchdowns.append((float(self.time_s + (k + 1) * self.dt), speed))
             if speed > ground.hard_landing_speed_m_s:
                 self.hard_landings += 1
-        depth = float(np.max(ground.height_m - trajectory[2]))
+        if not resting[-1]:
+            self._flight_peak_m = max(self._flight_peak_m, float(np.max(height[start:])))
+        depth = float(np.max(-height))
         self.max_penetration_m = max(self.max_penetration_m, depth)
         self.on_ground = bool(resting[-1])
 
