@@ -335,6 +335,7 @@ def test_shipped_sim_yaml_loads():
     from dq_nmpc_ros.common.paths import config_file
 
     config = PlantConfig.from_yaml(config_file('sim.yaml'), node='sim', section='plant')
-    assert config == PlantConfig()
+    # The shipped sim has a floor at z = 0; otherwise the defaults.
+    assert config == PlantConfig().replace(**{'ground.enabled': True})
     with pytest.raises(ValueError, match='unknown PlantConfig key'):
         PlantConfig.from_dict({'rate_hertz': 100.0})

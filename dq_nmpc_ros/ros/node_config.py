@@ -112,9 +112,15 @@ class SimNodeConfig(ConfigBase):
     - ``odom_rate_hz``: rate of ``odom`` and ``sim/ground_truth`` (the mocap rate).
     - ``world_frame``, ``body_frame``: frame ids of the published odometry.
     - ``initial_position`` (3,) m world ENU and ``initial_yaw_rad``: the start, level, at rest.
-    - ``hold_hover_thrust``: until the first command arrives, command hover thrust (m g)
-      and zero body rates (zero torque in wrench mode), so the vehicle waits in the air for
-      the controller instead of falling.
+    - ``hold_hover_thrust``: with ``start_armed``, until the first command arrives, command
+      hover thrust (m g) and zero body rates (zero torque in wrench mode), so the vehicle
+      waits in the air for the controller instead of falling.
+    - ``start_armed``: armed from the start (true: the sim starts flying at
+      ``initial_position``); false: disarmed, motors stopped, until ``~/arm``.
+    - ``command_timeout_s``: armed in the air, no valid command for this long after one came
+      -> the failsafe descent (:class:`~dq_nmpc_ros.simulation.sim_vehicle.SimVehicle`).
+    - ``failsafe_descent_m_s``: the failsafe's level descent speed.
+    - ``auto_disarm_s``: after a landing, disarm once on the floor this long (0: never).
     - ``max_catch_up_s``: after a stall (a paused process, a busy CPU), the plant advances at
       most this much simulated time in one tick; the rest is dropped, so simulated time lags
       the wall clock rather than jumping.
@@ -128,6 +134,10 @@ class SimNodeConfig(ConfigBase):
     initial_position: tuple[float, ...] = (0.0, 0.0, 1.0)
     initial_yaw_rad: float = 0.0
     hold_hover_thrust: bool = True
+    start_armed: bool = True
+    command_timeout_s: float = 0.5
+    failsafe_descent_m_s: float = 0.5
+    auto_disarm_s: float = 2.0
     max_catch_up_s: float = 0.05
     plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
 
@@ -149,6 +159,12 @@ class SimNodeConfig(ConfigBase):
         require_finite('max_catch_up_s', self.max_catch_up_s)
         require(0.0 < self.max_catch_up_s <= 1.0,
                 f'max_catch_up_s must be in (0, 1], got {self.max_catch_up_s}')
+        for name, low, high in (('command_timeout_s', 0.01, 60.0),
+                                ('failsafe_descent_m_s', 0.05, 5.0),
+                                ('auto_disarm_s', 0.0, 600.0)):
+            value = getattr(self, name)
+            require_finite(name, value)
+            require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')
 
 
 #: Parameters fixed for a node's lifetime (need a rebuild, a new timer or new subscriptions).
@@ -158,7 +174,7 @@ CONTROLLER_READ_ONLY = (
     *(f'nmpc.{name}' for name in REBUILD_FIELDS),
 )
 SIM_READ_ONLY = ('vehicle', 'odom_rate_hz', 'world_frame', 'body_frame', 'initial_position',
-                 'initial_yaw_rad', 'plant.rate_hz', 'plant.input_mode')
+                 'initial_yaw_rad', 'start_armed', 'plant.rate_hz', 'plant.input_mode')
 REFERENCE_READ_ONLY = ('publish_rate_hz',)
 
 #: Descriptor ranges (inclusive) of simple numeric parameters.
@@ -177,6 +193,8 @@ CONTROLLER_RANGES = {
 }
 SIM_RANGES = {
     'odom_rate_hz': (1.0, 1000.0), 'max_catch_up_s': (1e-3, 1.0),
+    'command_timeout_s': (0.01, 60.0), 'failsafe_descent_m_s': (0.05, 5.0),
+    'auto_disarm_s': (0.0, 600.0),
     'plant.rate_hz': (50.0, 20000.0), 'plant.latency_s': (0.0, 1.0),
 }
 REFERENCE_RANGES = {'publish_rate_hz': (20.0, 1000.0), 'window_points': (2, 100000)}
@@ -200,6 +218,10 @@ DESCRIPTIONS = {
     'odom_rate_hz': 'odom and sim/ground_truth publish rate (Hz)',
     'initial_position': 'initial position (m, world ENU)',
     'hold_hover_thrust': 'hold hover thrust until the first command arrives',
+    'start_armed': 'armed from the start (false: disarmed, motors stopped, until ~/arm)',
+    'command_timeout_s': 'failsafe descent after this long without a command in the air (s)',
+    'failsafe_descent_m_s': 'the failsafe descent speed (m/s)',
+    'auto_disarm_s': 'disarm this long after landing (s); 0 = never',
 }
 
 

@@ -12,6 +12,9 @@
   keep last 1, volatile. Volatile subscriptions match volatile and transient-local publishers
   alike (a ``ros2 topic pub`` goal with default QoS included); the reference window is
   republished at >= 20 Hz, so a late joiner waits at most one period.
+- :data:`VEHICLE_STATE_QOS` (``vehicle/armed``, ``vehicle/landed_state``): reliable, keep last
+  1, transient local: a late joiner gets the current state at once (published on change
+  and at 1 Hz).
 - :data:`DEFAULT_QOS` (``predicted_path``, ``reference/path``, ``visualization/markers``,
   ``/diagnostics``): reliable, keep last 10.
 - :data:`QUIET_PUBLISHER_EVENTS`: the ``event_callbacks`` of the control-path nodes'
@@ -39,6 +42,7 @@ REFERENCE_PUBLISHER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 REFERENCE_SUBSCRIPTION_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                                         history=HistoryPolicy.KEEP_LAST, depth=1,
                                         durability=DurabilityPolicy.VOLATILE)
+VEHICLE_STATE_QOS = REFERENCE_PUBLISHER_QOS
 DEFAULT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=10,
                          durability=DurabilityPolicy.VOLATILE)
@@ -62,6 +66,8 @@ TOPIC_CMD_WRENCH = 'cmd/wrench'
 TOPIC_PREDICTED_PATH = 'predicted_path'
 TOPIC_REFERENCE_PATH = 'reference/path'
 TOPIC_MARKERS = 'visualization/markers'
+TOPIC_VEHICLE_ARMED = 'vehicle/armed'
+TOPIC_VEHICLE_LANDED_STATE = 'vehicle/landed_state'
 #: Absolute: diagnostic_aggregator and rqt_robot_monitor read /diagnostics; the statuses'
 #: hardware_id (the namespace) and names keep vehicles apart.
 TOPIC_DIAGNOSTICS = '/diagnostics'
