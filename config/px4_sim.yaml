@@ -33,3 +33,32 @@ timesync:
   max_high_deviation: 10
 # Tests only: scripted COMMAND_ACK answers, e.g. "400=IN_PROGRESS;176=TEMPORARILY_REJECTED".
 command_script: ''
+# Commander: auto-disarm (s; <= 0 never). COM_DISARM_LAND: landed this long after a takeoff;
+# COM_DISARM_PRFLT: this long after arming without a takeoff. COM_SPOOLUP_TIME: no takeoff
+# sooner after arming.
+com_disarm_land: 2.0
+com_disarm_prflt: 10.0
+com_spoolup_time: 1.0
+# Navigator / position control: MAV_CMD_NAV_TAKEOFF without an altitude climbs MIS_TAKEOFF_ALT
+# (m); the takeoff is done within NAV_MC_ALT_RAD (m) of its altitude; climb MPC_TKO_SPEED,
+# land MPC_LAND_SPEED (m/s); MPC_Z_P (1/s) slows the climb near the altitude.
+mis_takeoff_alt: 2.5
+nav_mc_alt_rad: 0.8
+mpc_tko_speed: 1.5
+mpc_land_speed: 0.7
+mpc_z_p: 1.0
+# The land detector's thrust thresholds (normalized): MPC_THR_MIN, MPC_THR_HOVER, MPC_MANTHR_MIN.
+mpc_thr_min: 0.12
+mpc_thr_hover: 0.5
+mpc_manthr_min: 0.08
+# The multicopter land detector (LNDMC_TRIG_TIME s, LNDMC_Z_VEL_MAX and LNDMC_XY_VEL_MAX m/s,
+# LNDMC_ROT_MAX rad/s; the ground-contact and maybe-landed thrust fractions).
+land_detector:
+  trigger_time_s: 1.0
+  z_vel_max_m_s: 0.25
+  xy_vel_max_m_s: 1.5
+  rot_max_rad_s: 0.3490658503988659
+  low_thrust_fraction: 0.3
+  min_thrust_fraction: 0.1
+# EXTENDED_SYS_STATE (landed state) rate, Hz: PX4's onboard-link stream rate.
+extended_sys_state_rate_hz: 5.0
