@@ -25,15 +25,24 @@ Topics (relative names; ROS frames world ENU, body FLU, REP 103/105):
   setpoint rate, thrust clamps and the link counters, at ``diagnostics_rate_hz`` and at
   once on a change of link state, mode or arming.
 
-Services: ``~/arm`` (std_srvs/SetBool; ``data`` true arms, false disarms) and
-``~/offboard`` (std_srvs/Trigger). Both fail at once with a clear message when the link is
-down; arming and OFFBOARD also need a fresh setpoint stream (a setpoint within
-``setpoint_timeout_s``; OFFBOARD: > 2 Hz for ``pre_offboard_stream_s``). Disarming needs
-only the link. The callbacks are coroutines: they send the COMMAND_LONG with the link's
-non-blocking API and ``await`` the COMMAND_ACK (or the ``command_ack_timeout_s`` expiry),
-which the poll timer completes, so the single-threaded executor keeps forwarding setpoints
-while a command is in flight (the services have a reentrant callback group of their own, so
-a pending one blocks neither the timers nor the other service).
+- publishes ``vehicle/armed`` (std_msgs/Bool, the HEARTBEAT's armed flag) and
+  ``vehicle/landed_state`` (std_msgs/String: ``undefined``, ``on_ground``, ``takeoff``,
+  ``in_air``, ``landing`` from EXTENDED_SYS_STATE; ``undefined`` before one and while the
+  link is down), reliable and transient local, on change and at 1 Hz, once a heartbeat came.
+
+Services: ``~/arm`` (std_srvs/SetBool; ``data`` true arms, false disarms), ``~/offboard``
+(std_srvs/Trigger) and ``~/kill`` (std_srvs/Trigger: a forced disarm, param2 21196, logged at
+error level: in the air the vehicle falls). All fail at once with a clear message when the
+link is down; arming and OFFBOARD also need a fresh setpoint stream (a setpoint within
+``setpoint_timeout_s``; OFFBOARD: > 2 Hz for ``pre_offboard_stream_s``). Disarming and the
+kill need only the link. A refusal by PX4 comes back in the response with PX4's last
+STATUSTEXT since the request (e.g. ``disarm: MAV_RESULT_TEMPORARILY_REJECTED (after 2
+retries) (PX4: Disarming denied: not landed)``). The callbacks are coroutines: they send
+the COMMAND_LONG with the link's non-blocking API and ``await`` the COMMAND_ACK (or the
+``command_ack_timeout_s`` expiry), which the poll timer completes, so the single-threaded
+executor keeps forwarding setpoints while a command is in flight (the services have a
+reentrant callback group of their own, so a pending one blocks neither the timers nor the
+other services).
 
 Failsafes: setpoints silent for ``setpoint_timeout_s`` -> nothing is forwarded (logged once
 per gap), so PX4's own COM_OF_LOSS_T acts; link loss (no autopilot HEARTBEAT for
@@ -77,6 +86,7 @@ from dq_nmpc_ros.ros import qos
 from dq_nmpc_ros.ros.bridge_session import BridgeSession
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.ros.throttle import LogThrottle
+from dq_nmpc_ros.ros.vehicle_state import VehicleStatePublisher
 from dq_nmpc_ros.vehicles import load_vehicle
 
 
@@ -201,11 +211,13 @@ class BridgeNode(BridgeSession, Node):
                                                  qos.DEFAULT_QOS, event_callbacks=quiet)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, qos.TOPIC_DIAGNOSTICS,
                                                      qos.DEFAULT_QOS, event_callbacks=quiet)
+        self.vehicle_state = VehicleStatePublisher(self)
         # The service coroutines stay pending while they await an ACK; a callback group of
         # their own keeps that from blocking the poll timer (default group) that completes it.
         services = ReentrantCallbackGroup()
         self.create_service(SetBool, '~/arm', self._on_arm, callback_group=services)
         self.create_service(Trigger, '~/offboard', self._on_offboard, callback_group=services)
+        self.create_service(Trigger, '~/kill', self._on_kill, callback_group=services)
         self.create_timer(1.0 / config.poll_rate_hz, self._on_poll)
         self.create_timer(1.0 / config.diagnostics_rate_hz, self._publish_diagnostics)
         self.get_logger().info(
@@ -310,6 +322,7 @@ class BridgeNode(BridgeSession, Node):
         self._report_ignored(now)
         self._check_setpoint_timeout(now)
         self._check_vehicle_state()
+        self._update_vehicle_state()
         if self._diagnostics_dirty:
             self._publish_diagnostics()
 

@@ -3,19 +3,23 @@
 Link supervision, run from the poll timer: link up/down (autopilot HEARTBEAT), PX4 mode and
 arming changes (an exit from OFFBOARD counted, never undone by the bridge), the setpoint
 timeout, ignored MAVLink input (logged at most every :data:`IGNORED_LOG_PERIOD_S`); the link's
-``/diagnostics`` status; the ``~/arm`` and ``~/offboard`` services (refused without a link or,
-for arming and OFFBOARD, a fresh setpoint stream; else they await the COMMAND_ACK without
-blocking the executor). The behaviour is in :mod:`dq_nmpc_ros.ros.bridge_node`'s docstring.
+``/diagnostics`` status; ``vehicle/armed`` and ``vehicle/landed_state``; the ``~/arm``,
+``~/offboard`` and ``~/kill`` services (refused without a link or, for arming and OFFBOARD, a
+fresh setpoint stream; else they await the COMMAND_ACK without blocking the executor). The
+behaviour is in :mod:`dq_nmpc_ros.ros.bridge_node`'s docstring.
 
 Needs from the node: ``config`` (BridgeNodeConfig), ``link`` (MavlinkLink), ``thrust_map``,
 ``counts`` (dict), ``diagnostics_pub``, ``_now_s()`` (the link's clock, s), the setpoint
 stream's ``_last_setpoint_s`` / ``_setpoints_stopped``, ``_last_statustext``,
-``_diagnostics_dirty`` (publish at the next poll) and rclpy's ``get_clock`` / ``get_logger``.
+``_diagnostics_dirty`` (publish at the next poll), ``vehicle_state`` (a
+:class:`~dq_nmpc_ros.ros.vehicle_state.VehicleStatePublisher`) and rclpy's ``get_clock`` /
+``get_logger``.
 """
 
 import math
 
 from dq_nmpc_ros.mavlink.commands import PX4_MAIN_MODES
+from dq_nmpc_ros.mavlink.telemetry import landed_state_name
 from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 
 #: Ignored MAVLink input (malformed, foreign system) is logged at most this often (s).
@@ -45,6 +49,7 @@ class BridgeSession:
         self._link_status = 'waiting'  # waiting | up | down
         self._mode = None
         self._armed = None
+        self._landed_state = None
         self._ignored = {}  # link counter name -> (count seen, time of the last log line)
 
     # -- link supervision ------------------------------------------------------------------
@@ -111,8 +116,23 @@ class BridgeSession:
         if self._armed is not None and state.armed != self._armed:
             self.get_logger().info('PX4 armed' if state.armed else 'PX4 disarmed')
             self._diagnostics_dirty = True
+        if state.landed_state != self._landed_state:
+            self._diagnostics_dirty = True
         self._mode = state.main_mode
         self._armed = state.armed
+        self._landed_state = state.landed_state
+
+    def _update_vehicle_state(self):
+        """vehicle/armed from the HEARTBEAT, vehicle/landed_state from EXTENDED_SYS_STATE.
+
+        Nothing before the first heartbeat; the landed state is ``undefined`` while the link
+        is down (the armed state stays the last one PX4 reported).
+        """
+        state = self.link.state
+        if not state.heartbeat_count:
+            return
+        landed = landed_state_name(state.landed_state if state.connected else None)
+        self.vehicle_state.update(state.armed, landed)
 
     # -- link diagnostics ------------------------------------------------------------------
 
@@ -125,6 +145,7 @@ class BridgeSession:
             'link': self._link_status,
             'mode': state.mode_name if state.heartbeat_count else 'unknown',
             'armed': bool(state.armed),
+            'landed_state': landed_state_name(state.landed_state),
             'offboard': bool(state.offboard),
             'forwarding': last is not None and not self._setpoints_stopped,
             'setpoint_rate_hz': self.link.stream.rate_hz(now),
@@ -183,11 +204,34 @@ class BridgeSession:
             self.get_logger().warning(f'{verb} {refusal}')
             response.success, response.message = False, refusal
             return response
+        sent_s = self._now_s()
         result = await _Completion(self.link.arm(arm, wait=False))
         response.success = bool(result.accepted)
-        response.message = f'{verb}: {result.message}'
-        self._log_outcome(response.success, f'{verb} requested: {result.message}')
+        response.message = f'{verb}: {result.message}{self._px4_said(sent_s)}'
+        self._log_outcome(response.success, f'{verb} requested: {response.message}')
         return response
+
+    async def _on_kill(self, request, response):
+        """``~/kill``: forced disarm (param2 21196), anywhere; needs only the link."""
+        refusal = self._refusal(need_stream=False)
+        if refusal is not None:
+            self.get_logger().error(f'kill {refusal}')
+            response.success, response.message = False, refusal
+            return response
+        self.get_logger().error('kill requested: forced disarm (MAV_CMD_COMPONENT_ARM_DISARM, '
+                                'param2 21196); in the air the vehicle falls')
+        sent_s = self._now_s()
+        result = await _Completion(self.link.arm(False, force=True, wait=False))
+        response.success = bool(result.accepted)
+        response.message = f'kill: {result.message}{self._px4_said(sent_s)}'
+        self.get_logger().error(f'kill: {response.message}')
+        return response
+
+    def _px4_said(self, since_s):
+        """`` (PX4: <text>)`` of the latest STATUSTEXT received since ``since_s``, or ''."""
+        texts = [status.text for status in self.link.statustexts
+                 if status.received_s >= since_s]
+        return f' (PX4: {texts[-1]})' if texts else ''
 
     async def _on_offboard(self, request, response):
         """``~/offboard``: request OFFBOARD (needs a > 2 Hz stream); awaits the COMMAND_ACK."""
