@@ -201,6 +201,27 @@ class Probe:
         self.node.create_subscription(msg_type, topic, callback, qos)
         return records
 
+    def record_diagnostics(self, node):
+        """Record the /diagnostics arrays of ``node`` only (statuses named ``/<node>: ...``).
+
+        The sim and the bridge publish on /diagnostics too; readers of one node's values
+        must not see another's.
+        """
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from dq_nmpc_ros.ros import qos
+
+        records = self.messages[f'/diagnostics of {node}']
+        prefix = f'/{node}: '
+
+        def callback(msg):
+            if msg.status and msg.status[0].name.startswith(prefix):
+                records.append((time.perf_counter(), msg))
+
+        self.node.create_subscription(DiagnosticArray, qos.TOPIC_DIAGNOSTICS, callback,
+                                      qos.DEFAULT_QOS)
+        return records
+
     def publisher(self, topic, msg_type, qos):
         """A publisher on ``topic``."""
         return self.node.create_publisher(msg_type, topic, qos)

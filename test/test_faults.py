@@ -637,7 +637,7 @@ def test_cpu_starvation_reports_missed_deadlines_and_stays_bounded(ros_domain_en
             Probe(ros_domain_env) as probe:
         cmds = probe.record(qos.TOPIC_CMD_RATES_THRUST, TwistStamped, qos.SENSOR_QOS)
         wrenches = probe.record(qos.TOPIC_CMD_WRENCH, WrenchStamped, qos.SENSOR_QOS)
-        diags = probe.record(qos.TOPIC_DIAGNOSTICS, DiagnosticArray, qos.DEFAULT_QOS)
+        diags = probe.record_diagnostics('controller')  # not the sim's
         group.start(node_argv('sim', overrides={'initial_position': [0.0, 0.0, 1.0]}),
                     name='sim', ready_pattern='sim ready')
         # Niceness 10 against two busy loops at 0: about 5 % of the CPU, well below the

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from ros_helpers import MachineCheck, Probe, node_argv, stamp_rate_hz
@@ -49,7 +49,7 @@ def _probe_topics(probe, truth=True, references=True):
             probe.record(qos.TOPIC_GROUND_TRUTH, Odometry, qos.SENSOR_QOS) if truth else [],
             probe.record(qos.TOPIC_REFERENCE_TRAJECTORY, MultiDOFJointTrajectory,
                          qos.REFERENCE_SUBSCRIPTION_QOS) if references else [],
-            probe.record(qos.TOPIC_DIAGNOSTICS, DiagnosticArray, qos.DEFAULT_QOS))
+            probe.record_diagnostics('controller'))
 
 
 def tracking_rmse(truth, references, vehicle, after_s):

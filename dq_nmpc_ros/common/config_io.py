@@ -225,3 +225,15 @@ def require_finite(name, *values):
     for value in values:
         if not math.isfinite(value):
             raise ValueError(f'{name} must be finite, got {value!r}')
+
+
+def require_in_ranges(config, ranges):
+    """Raise ValueError unless each field is a finite number in its closed range.
+
+    ``ranges``: ``(name, low, high)`` triples of ``config``'s fields; the message names the
+    field, the range and the value.
+    """
+    for name, low, high in ranges:
+        value = getattr(config, name)
+        require_finite(name, value)
+        require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')

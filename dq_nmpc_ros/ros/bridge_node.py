@@ -77,7 +77,7 @@ from sensor_msgs.msg import BatteryState
 from std_srvs.srv import SetBool, Trigger
 
 from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
-from dq_nmpc_ros.common.config_io import require, require_finite
+from dq_nmpc_ros.common.config_io import require, require_in_ranges
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.mavlink.link import MavlinkLink
 from dq_nmpc_ros.mavlink.thrust_map import ThrustMap
@@ -118,12 +118,9 @@ class BridgeNodeConfig(BridgeConfig):
         """BridgeConfig's checks, then the node's own; ValueError naming the value."""
         super().validate()
         require(bool(self.vehicle), 'vehicle must name a vehicle file, got an empty string')
-        for name, low, high in (('poll_rate_hz', 10.0, 1000.0),
-                                ('diagnostics_rate_hz', 0.1, 100.0),
-                                ('quaternion_tolerance', 0.0, 0.5)):
-            value = getattr(self, name)
-            require_finite(name, value)
-            require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')
+        require_in_ranges(self, (('poll_rate_hz', 10.0, 1000.0),
+                                 ('diagnostics_rate_hz', 0.1, 100.0),
+                                 ('quaternion_tolerance', 0.0, 0.5)))
         for name in ('frame_id', 'child_frame_id'):
             value = getattr(self, name)
             require(bool(value) and ' ' not in value,

@@ -12,7 +12,7 @@ declared in the parameter descriptors (the configs' ``validate()`` checks everyt
 import dataclasses
 
 from dq_nmpc_ros.algebra.validation import QUATERNION_NORM_TOLERANCE
-from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
+from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite, require_in_ranges
 from dq_nmpc_ros.controllers.config import REBUILD_FIELDS, ControllerConfig
 from dq_nmpc_ros.simulation.config import PlantConfig
 from dq_nmpc_ros.trajectories.config import ReferenceConfig
@@ -89,19 +89,16 @@ class ControllerNodeConfig(ConfigBase):
                 f'odom_queue_depth must be in [1, 1000], got {self.odom_queue_depth}')
         require(self.trigger in TRIGGERS,
                 f'trigger must be one of {list(TRIGGERS)}, got {self.trigger!r}')
-        for name, low, high in (('timer_rate_hz', 1.0, 1000.0), ('rate_cap_hz', 1.0, 1000.0),
-                                ('odom_timeout_s', 1e-3, 10.0), ('max_odom_age_s', 0.0, 1e6),
-                                ('warm_start_reset_gap_s', 0.0, 1e6),
-                                ('quaternion_tolerance', 0.0, 0.5),
-                                ('mocap_filter_cutoff_hz', 0.1, 1000.0),
-                                ('predicted_path_rate_hz', 0.1, 1000.0),
-                                ('diagnostics_rate_hz', 0.1, 100.0),
-                                ('visualization_rate_hz', 0.1, 100.0),
-                                ('goal_speed_m_s', 0.01, 20.0),
-                                ('goal_min_duration_s', 0.1, 60.0)):
-            value = getattr(self, name)
-            require_finite(name, value)
-            require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')
+        require_in_ranges(self, (('timer_rate_hz', 1.0, 1000.0), ('rate_cap_hz', 1.0, 1000.0),
+                                 ('odom_timeout_s', 1e-3, 10.0), ('max_odom_age_s', 0.0, 1e6),
+                                 ('warm_start_reset_gap_s', 0.0, 1e6),
+                                 ('quaternion_tolerance', 0.0, 0.5),
+                                 ('mocap_filter_cutoff_hz', 0.1, 1000.0),
+                                 ('predicted_path_rate_hz', 0.1, 1000.0),
+                                 ('diagnostics_rate_hz', 0.1, 100.0),
+                                 ('visualization_rate_hz', 0.1, 100.0),
+                                 ('goal_speed_m_s', 0.01, 20.0),
+                                 ('goal_min_duration_s', 0.1, 60.0)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,12 +156,9 @@ class SimNodeConfig(ConfigBase):
         require_finite('max_catch_up_s', self.max_catch_up_s)
         require(0.0 < self.max_catch_up_s <= 1.0,
                 f'max_catch_up_s must be in (0, 1], got {self.max_catch_up_s}')
-        for name, low, high in (('command_timeout_s', 0.01, 60.0),
-                                ('failsafe_descent_m_s', 0.05, 5.0),
-                                ('auto_disarm_s', 0.0, 600.0)):
-            value = getattr(self, name)
-            require_finite(name, value)
-            require(low <= value <= high, f'{name} must be in [{low}, {high}], got {value}')
+        require_in_ranges(self, (('command_timeout_s', 0.01, 60.0),
+                                 ('failsafe_descent_m_s', 0.05, 5.0),
+                                 ('auto_disarm_s', 0.0, 600.0)))
 
 
 #: Parameters fixed for a node's lifetime (need a rebuild, a new timer or new subscriptions).
