@@ -89,11 +89,14 @@ class Plant:
         self.rng = np.random.default_rng(c.seed if seed is None else seed)
         self.ground = c.ground.enabled
         self.motors_running = True
-        # Both motor states are built now: building takes too long for a real-time tick.
-        self._steps = {running: self._build_step(running) for running in (True, False)}
+        self._rk4 = None
+        # Building takes too long for a real-time tick: with a ground both motor states are
+        # built now (sharing one RK4 function); without one (the offline experiments) the
+        # stopped-motor step is built on the first set_motors(False) (~0.2 s, once).
+        self._steps = {True: self._build_step(True)}
         self._step = self._steps[True]
         self._accumulated_steps = {}
-        for running in (True, False):
+        for running in (True, False) if self.ground else (True,):
             for power in range(CHUNK_POWERS):
                 self._accumulated(2 ** power, running)
         self.reset(hover_state())
@@ -147,15 +150,10 @@ class Plant:
             wrench, integral_next = ca.DM.zeros(4), ca.DM.zeros(3)
         applied_next = applied + self.motor_alpha * (wrench - applied)
 
-        force = ca.DM(c.external_force_n)
-        moment = ca.DM(c.external_moment_n_m)
-        drag = ca.DM(self.drag)
-
-        def dynamics(state, u):
-            return newton_euler_dynamics(state, u, v.mass_kg, self.inertia, v.gravity_m_s2,
-                                         force_world=force, moment_body=moment, drag_body=drag)
-
-        x_next = rk4_step(dynamics, x, applied_next, self.dt)
+        if self.ground or not motors_running:
+            x_next = self._rk4_function()(x, applied_next)
+        else:  # exactly the graph of the plant before the ground model
+            x_next = rk4_step(self._dynamics, x, applied_next, self.dt)
         r = x_next[6:10]
         x_next = ca.vertcat(x_next[0:6], r / ca.sqrt(ca.sumsqr(r)), x_next[10:13])
         if not self.ground:
@@ -163,6 +161,22 @@ class Plant:
                                                                        integral_next)])
         return self._contact_step(z, command, x_next, applied_next, integral_next,
                                   motors_running)
+
+    def _dynamics(self, state, u):
+        """Newton-Euler dynamics with the plant's drag and constant external loads."""
+        v, c = self.vehicle, self.config
+        return newton_euler_dynamics(state, u, v.mass_kg, self.inertia, v.gravity_m_s2,
+                                     force_world=ca.DM(c.external_force_n),
+                                     moment_body=ca.DM(c.external_moment_n_m),
+                                     drag_body=ca.DM(self.drag))
+
+    def _rk4_function(self):
+        """One RK4 step ``(x (13), wrench (4)) -> x`` as a CasADi function (built once)."""
+        if self._rk4 is None:
+            x, u = ca.SX.sym('x', NE_STATE_SIZE), ca.SX.sym('u', 4)
+            self._rk4 = ca.Function('plant_rk4', [x, u], [rk4_step(self._dynamics, x, u,
+                                                                   self.dt)])
+        return self._rk4
 
     def _contact_step(self, z, command, x_free, applied_next, integral_next, motors_running):
         """The ground-contact part of the step (the module docstring's contact rules)."""
@@ -192,6 +206,8 @@ class Plant:
         key = (steps, motors_running)
         function = self._accumulated_steps.get(key)
         if function is None:
+            if motors_running not in self._steps:
+                self._steps[motors_running] = self._build_step(motors_running)
             function = self._steps[motors_running].mapaccum(steps)
             self._accumulated_steps[key] = function
         return function
