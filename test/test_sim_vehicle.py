@@ -31,9 +31,9 @@ class Clock:
         for _ in range(int(round(seconds / TICK_S))):
             self.now += TICK_S
             if thrust is not None:
-                self.sim.command(self.now, lambda: self.plant.command_rates_thrust(
+                self.sim.command(lambda: self.plant.command_rates_thrust(
                     np.asarray(rates, dtype=float), thrust))
-            self.events += self.sim.advance(self.now, TICK_S)
+            self.events += self.sim.advance(TICK_S)
         return self.plant.state
 
     def texts(self, level=None):
@@ -47,7 +47,7 @@ def test_disarmed_the_motors_stop_and_commands_are_ignored():
     assert clock.plant.state[2] == 0.0 and clock.sim.on_ground
     assert clock.sim.counts['commands_ignored_disarmed'] == 500
     assert clock.plant.applied[0] < 1e-9  # spun down through the motor lag
-    ok, message, _ = clock.sim.arm(clock.now)
+    ok, message, _ = clock.sim.arm()
     assert ok and 'armed on the floor' in message
     clock.run(1.0)  # armed, no command yet: idle on the floor
     assert clock.sim.on_ground
@@ -60,15 +60,15 @@ def test_disarmed_the_motors_stop_and_commands_are_ignored():
 def test_disarm_is_refused_in_the_air_and_accepted_on_the_floor_then_auto_disarm():
     clock = Clock(armed=True, auto_disarm_s=2.0)
     clock.run(0.5, thrust=1.3 * WEIGHT)
-    ok, message, events = clock.sim.disarm(clock.now)
+    ok, message, events = clock.sim.disarm()
     assert not ok and message == DISARM_DENIED == 'Disarming denied: not landed'
     assert clock.sim.armed and clock.sim.counts['disarms_refused'] == 1
     clock.run(1.8, thrust=0.7 * WEIGHT)  # sink back to the floor
     assert clock.sim.on_ground and clock.plant.touchdowns
-    ok, message, _ = clock.sim.disarm(clock.now)  # before the auto-disarm: by request
+    ok, message, _ = clock.sim.disarm()  # before the auto-disarm: by request
     assert ok and not clock.sim.armed
     # Again, and let the auto-disarm (COM_DISARM_LAND) act 2 s after the touchdown.
-    clock.sim.arm(clock.now)
+    clock.sim.arm()
     clock.run(0.5, thrust=1.3 * WEIGHT)
     clock.run(1.8, thrust=0.7 * WEIGHT)
     assert clock.sim.on_ground and clock.sim.armed
@@ -94,7 +94,7 @@ def test_kill_in_the_air_falls_and_touches_down_hard():
     clock = Clock((0.0, 0.0, 1.5), armed=True)
     clock.plant.command_rates_thrust(np.zeros(3), WEIGHT)
     clock.run(0.5)
-    message, events = clock.sim.kill(clock.now)
+    message, events = clock.sim.kill()
     assert 'the vehicle falls' in message and events[0][0] == 'error'
     assert not clock.sim.armed
     clock.run(1.5, thrust=WEIGHT)  # commands after the kill are ignored
@@ -137,7 +137,7 @@ def test_an_arm_request_ends_the_failsafe():
     clock.run(0.2, thrust=WEIGHT)
     clock.run(0.5)
     assert clock.sim.failsafe
-    ok, message, events = clock.sim.arm(clock.now)
+    ok, message, events = clock.sim.arm()
     assert ok and 'failsafe cleared' in message and not clock.sim.failsafe
     clock.run(0.2, thrust=1.5 * WEIGHT)  # applied again: it climbs
     assert clock.plant.state[5] > 0.0 and clock.sim.counts['commands_applied'] > 40

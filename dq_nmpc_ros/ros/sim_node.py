@@ -147,17 +147,16 @@ class SimNode(Node):
         self.vehicle_state.update(self.sim.armed, self.sim.landed_state)
 
     def _on_arm(self, request, response):
-        now = time.monotonic()
         if request.data:
-            response.success, response.message, events = self.sim.arm(now)
+            response.success, response.message, events = self.sim.arm()
         else:
-            response.success, response.message, events = self.sim.disarm(now)
+            response.success, response.message, events = self.sim.disarm()
         self._log(events)
         self._update_vehicle_state()
         return response
 
     def _on_kill(self, request, response):
-        response.message, events = self.sim.kill(time.monotonic())
+        response.message, events = self.sim.kill()
         response.success = True
         self._log(events)
         self._update_vehicle_state()
@@ -194,14 +193,14 @@ class SimNode(Node):
         if rates is None:
             self._refuse(reason)
             return
-        self.sim.command(time.monotonic(), lambda: self.plant.command_rates_thrust(rates, thrust))
+        self.sim.command(lambda: self.plant.command_rates_thrust(rates, thrust))
 
     def _on_wrench(self, msg):
         thrust, torque, reason = conv.wrench_to_thrust_torque(msg)
         if thrust is None:
             self._refuse(reason)
             return
-        self.sim.command(time.monotonic(), lambda: self.plant.command_wrench(thrust, torque))
+        self.sim.command(lambda: self.plant.command_wrench(thrust, torque))
 
     def _on_tick(self):
         now = time.monotonic()
@@ -214,7 +213,7 @@ class SimNode(Node):
         steps = int(self._pending_s / plant.dt + 1e-9)
         if steps:
             try:
-                events = self.sim.advance(now, steps * plant.dt)
+                events = self.sim.advance(steps * plant.dt)
             except FloatingPointError as error:
                 self._failed = True
                 self.get_logger().error(f'plant diverged, publishing stopped: {error}')

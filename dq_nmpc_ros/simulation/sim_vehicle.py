@@ -16,9 +16,10 @@ behaves like a small autopilot in front of it:
 - **auto-disarm** (PX4's COM_DISARM_LAND): armed, after a touchdown since arming, it
   disarms once on the floor ``auto_disarm_s`` of plant time after that touchdown (0: never).
 
-Times ``now_s`` are the caller's clock (s, monotonic). The methods return what happened as
-``(level, text)`` events (level ``'info'``, ``'warn'`` or ``'error'``) for the caller to log:
-each happens once per episode.
+All times are the plant's (simulated) time, so a stalled process (a paused sim, a busy CPU:
+the plant then skips time) does not count as the controller's silence. The methods return
+what happened as ``(level, text)`` events (level ``'info'``, ``'warn'`` or ``'error'``) for
+the caller to log: each happens once per episode.
 """
 
 import numpy as np
@@ -51,7 +52,7 @@ class SimVehicle:
         plant.set_motors(self.armed)
         self.failsafe = False
         self.failsafe_yaw = 0.0
-        self.last_command_s = None  # since arming; None: no command yet
+        self.last_command_s = None  # plant time of the last one since arming (None: none)
         self.armed_at_plant_s = plant.time_s
         self.counts = {'commands_applied': 0, 'commands_ignored_disarmed': 0,
                        'commands_ignored_failsafe': 0, 'failsafes': 0, 'auto_disarms': 0,
@@ -71,7 +72,7 @@ class SimVehicle:
 
     # -- arming ------------------------------------------------------------------------------
 
-    def arm(self, now_s):
+    def arm(self):
         """Arm -> ``(accepted, message, events)``; armed during a failsafe: it ends it."""
         if self.armed:
             if not self.failsafe:
@@ -86,7 +87,7 @@ class SimVehicle:
         where = 'on the floor' if self.on_ground else 'in the air'
         return True, f'armed {where}: motors idle', [('info', f'armed {where}')]
 
-    def disarm(self, now_s):
+    def disarm(self):
         """Disarm (only resting on the floor) -> ``(accepted, message, events)``."""
         if not self.armed:
             return True, 'already disarmed', []
@@ -96,7 +97,7 @@ class SimVehicle:
         self._stop()
         return True, 'disarmed: motors stopped', [('info', 'disarmed on the floor')]
 
-    def kill(self, now_s):
+    def kill(self):
         """Forced disarm anywhere -> ``(message, events)``: the motors stop."""
         self.counts['kills'] += 1
         in_air = not self.on_ground
@@ -120,8 +121,8 @@ class SimVehicle:
 
     # -- commands ----------------------------------------------------------------------------
 
-    def command(self, now_s, apply):
-        """A valid command at ``now_s`` -> True if ``apply()`` fed it to the plant.
+    def command(self, apply):
+        """A valid command -> True if ``apply()`` fed it to the plant.
 
         Applied when armed and not in the failsafe; else ignored and counted.
         """
@@ -132,13 +133,13 @@ class SimVehicle:
             self.counts['commands_ignored_failsafe'] += 1
             return False
         apply()
-        self.last_command_s = now_s
+        self.last_command_s = self.plant.time_s
         self.counts['commands_applied'] += 1
         return True
 
     # -- simulation --------------------------------------------------------------------------
 
-    def advance(self, now_s, duration_s):
+    def advance(self, duration_s):
         """Failsafe check and command, ``plant.advance(duration_s)``, touchdowns, auto-disarm.
 
         Returns the events. Raises FloatingPointError as ``Plant.advance`` does.
@@ -147,7 +148,7 @@ class SimVehicle:
         plant = self.plant
         if self.armed and not self.failsafe and not self.on_ground and \
                 self.last_command_s is not None and \
-                now_s - self.last_command_s > self.command_timeout_s:
+                plant.time_s - self.last_command_s > self.command_timeout_s:
             self.failsafe = True
             self.counts['failsafes'] += 1
             self.failsafe_yaw = yaw_of(plant.state[6:10])
