@@ -553,3 +553,25 @@ def test_commands_are_retransmitted_with_an_incrementing_confirmation(pair):
     assert _confirmations(link, peer, pending) == [0, 1, 2]
     assert not pending.result.accepted and 'after 3 transmissions' in pending.result.message
     assert (link.counters.commands_sent, link.counters.commands_retransmitted) == (2, 3)
+
+
+def test_extended_sys_state_landed_state_and_auto_sub_mode(pair):
+    from dq_nmpc_ros.mavlink.commands import px4_custom_mode as custom_mode
+    from dq_nmpc_ros.mavlink.telemetry import landed_state_name
+
+    link, peer = pair()
+    assert link.state.landed_state is None and landed_state_name(None) == 'undefined'
+    peer.mav.extended_sys_state_send(mavlink2.MAV_VTOL_STATE_UNDEFINED,
+                                     mavlink2.MAV_LANDED_STATE_LANDING)
+    assert poll_until(link, lambda: link.state.landed_state == mavlink2.MAV_LANDED_STATE_LANDING)
+    assert landed_state_name(link.state.landed_state) == 'landing'
+    malformed = link.counters.malformed
+    peer.mav.extended_sys_state_send(mavlink2.MAV_VTOL_STATE_UNDEFINED, 9)  # no such state
+    assert poll_until(link, lambda: link.counters.malformed == malformed + 1)
+    assert link.state.landed_state == mavlink2.MAV_LANDED_STATE_LANDING
+    # AUTO.LOITER: main mode 4, sub mode 3 in bits 24-31.
+    peer.mav.heartbeat_send(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+                            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode(4, 3),
+                            mavlink2.MAV_STATE_ACTIVE)
+    assert poll_until(link, lambda: link.state.mode_name == 'AUTO.LOITER')
+    assert (link.state.main_mode, link.state.sub_mode) == (4, 3)
