@@ -131,7 +131,8 @@ class FlightManagerNode(Node):
         self.create_subscription(Odometry, c.odom_topic, self._on_odom, qos.LATEST_SENSOR_QOS)
         self.create_subscription(TwistStamped, qos.TOPIC_CMD_RATES_THRUST, self._on_command,
                                  qos.LATEST_SENSOR_QOS)
-        self.create_subscription(Bool, qos.TOPIC_VEHICLE_ARMED, self._on_armed, latched)
+        self.create_subscription(Bool, qos.TOPIC_VEHICLE_ARMED, self._on_armed,
+                                 qos.VEHICLE_STATE_QOS)
         self.create_subscription(String, qos.TOPIC_VEHICLE_LANDED_STATE, self._on_landed_state,
                                  latched)
         self.create_subscription(PoseStamped, qos.TOPIC_FLIGHT_GOAL, self._on_goal,

@@ -14,7 +14,10 @@
   republished at >= 20 Hz, so a late joiner waits at most one period.
 - :data:`FLIGHT_STATE_QOS` (``flight/state``): reliable, keep last 1, transient local, so a
   controller that starts late gets the current phase at once (docs/flight.md). The same
-  profile carries ``flight/step``, ``vehicle/armed`` and ``vehicle/landed_state``.
+  profile carries ``flight/step``.
+- :data:`VEHICLE_STATE_QOS` (``vehicle/armed``, ``vehicle/landed_state``): reliable, keep last
+  1, transient local: a late joiner gets the current state at once (published on change
+  and at 1 Hz).
 - :data:`STEP_RECORD_QOS` (``controller/step``): reliable, keep last 100, volatile: a
   recorder keeps every per-step record through a short stall.
 - :data:`DEFAULT_QOS` (``predicted_path``, ``reference/path``, ``visualization/markers``,
@@ -48,6 +51,7 @@ def reliable_qos(depth, transient_local=False):
 REFERENCE_PUBLISHER_QOS = reliable_qos(1, transient_local=True)
 REFERENCE_SUBSCRIPTION_QOS = reliable_qos(1)
 FLIGHT_STATE_QOS = reliable_qos(1, transient_local=True)
+VEHICLE_STATE_QOS = reliable_qos(1, transient_local=True)
 STEP_RECORD_QOS = reliable_qos(100)
 DEFAULT_QOS = reliable_qos(10)
 
