@@ -1,35 +1,36 @@
 """Which BLASFEO/HPIPM build the direct HPIPM binding links against, chosen at run time.
 
-Two builds can be present:
+The builds (:mod:`dq_nmpc_ros.common.fast_hpipm` fetches the fast ones and says where they
+live: the venv's ``opt/dq_nmpc_ros/`` or the user cache ``~/.cache/dq_nmpc_ros/``):
 
-- ``x64-haswell``: BLASFEO's Haswell target (AVX2, FMA kernels) with its HPIPM, fetched by
-  ``scripts/setup_venv.sh`` (``scripts/fetch_fast_hpipm.py``) into
-  ``<venv>/opt/dq_nmpc_ros/hpipm-x64-haswell`` (or ``$DQ_NMPC_HPIPM_HASWELL_DIR``), with
-  the sonames renamed ``libdqblasf.so`` / ``libdqhpm.so`` so that it coexists with CasADi's;
+- ``x64-haswell``: BLASFEO's Haswell target (AVX2, FMA kernels) with its HPIPM, for x86-64;
+- ``armv8a-cortex-a57``: BLASFEO's ARMv8A Cortex-A57 target (NEON, VFPv4) with its HPIPM, for
+  aarch64 (a Jetson);
 - ``generic``: the HPIPM and BLASFEO (generic C target) that the CasADi wheel ships, always
-  there, about 2.4 times slower per interior-point iteration.
+  there, about 2.4 times slower per interior-point iteration (x86-64).
 
-``auto`` takes the Haswell build when the machine is x86-64 and /proc/cpuinfo lists avx2
-and fma (the Haswell kernels stop with an illegal instruction otherwise), and the build is
-installed; else the generic one, with a log line saying why. Nothing here raises.
+The fast libraries carry the sonames ``libdqblasf.so`` / ``libdqhpm.so`` so that they coexist
+with CasADi's. :func:`choose` is the decision, a pure function of the machine, its CPU flags,
+what is installed and whether there is a C compiler; :func:`select` applies it to this
+machine. ``auto`` takes this machine's fast build when the CPU has its flags (a Haswell
+kernel on a CPU without AVX2 stops with an illegal instruction) and it is installed; else the
+generic one, and the reason says why. Nothing here raises.
 """
 
 import ctypes
 import dataclasses
 import functools
 import logging
-import os
 import platform
-import sys
 from pathlib import Path
 
 import casadi as ca
 
+from dq_nmpc_ros.common import fast_hpipm
+from dq_nmpc_ros.controllers import codegen
+
 LOG = logging.getLogger(__name__)
-BUILDS = ('auto', 'x64-haswell', 'generic')
-#: CPU flags the Haswell kernels need (BLASFEO's TARGET_NEED_FEATURE_*; 'pni' is SSE3).
-HASWELL_FLAGS = ('pni', 'avx', 'avx2', 'fma')
-HASWELL_DIR_ENV = 'DQ_NMPC_HPIPM_HASWELL_DIR'
+BUILDS = ('auto', *fast_hpipm.FAST_BUILDS, 'generic')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,16 +66,59 @@ class HpipmBuild:
 
 
 @functools.cache
-def cpu_flags():
-    """The CPU feature flags of /proc/cpuinfo (x86 ``flags``, Arm ``Features``) as a set."""
+def cpuinfo_flags():
+    """The /proc/cpuinfo feature lines as {key: frozenset of flags}; {} when unreadable.
+
+    Keys: ``flags`` (x86) and ``Features`` (Arm).
+    """
+    found = {}
     try:
         for line in Path('/proc/cpuinfo').read_text().splitlines():
             key, _, value = line.partition(':')
             if key.strip() in ('flags', 'Features'):
-                return frozenset(value.split())
+                found.setdefault(key.strip(), frozenset(value.split()))
     except OSError:
         pass
-    return frozenset()
+    return found
+
+
+def choose(machine, flags, installed, compiler=True, requested='auto'):
+    """The build to run and why -> (name, reason). Pure.
+
+    ``machine``: platform.machine() text ('x86_64', 'aarch64', ...). ``flags``: the CPU flags
+    of the /proc/cpuinfo line for that machine (x86 ``flags``, Arm ``Features``; a set), or
+    None when the line is missing (an emulator shows the host's). ``installed``: {fast build
+    name: '' if it is installed, else why not}; a missing name counts as not fetched.
+    ``compiler``: whether a C compiler exists (the direct binding is built with it).
+    ``requested``: 'auto', a fast build's name or 'generic'.
+    """
+    if not compiler:
+        return 'generic', 'no C compiler to build the direct binding with; slower QPs'
+    if requested == 'generic':
+        return 'generic', 'requested'
+    build = (fast_hpipm.FAST_BUILDS.get(requested) if requested != 'auto'
+             else fast_hpipm.for_machine(machine))
+    machine = fast_hpipm.normalized_machine(machine)
+    if build is None:
+        return 'generic', (f'no fast BLASFEO build for the CPU type {machine} (x86-64 with '
+                           f'AVX2/FMA and aarch64 have one); slower QPs')
+    prefix = f'{build.name} BLASFEO not used: '
+    if build.machine != machine:
+        return 'generic', f'{prefix}the CPU is {machine}, it is for {build.machine}; slower QPs'
+    if flags is None and build.machine == 'aarch64':
+        # Every AArch64 Linux userland is built with fp and asimd: nothing to check.
+        have = (f'/proc/cpuinfo lists no Features (emulated?); {", ".join(build.cpu_flags)} '
+                f'are AArch64\'s baseline')
+    else:
+        missing = [flag for flag in build.cpu_flags if flag not in (flags or ())]
+        if missing:
+            return 'generic', (f'{prefix}the CPU lacks {", ".join(missing)} (/proc/cpuinfo); '
+                               f'slower QPs')
+        have = f'the CPU has {", ".join(build.cpu_flags)}'
+    why_not = installed.get(build.name, 'not fetched')
+    if why_not:
+        return 'generic', f'{prefix}{why_not}; slower QPs'
+    return build.name, have
 
 
 def generic_build(reason):
@@ -84,51 +128,27 @@ def generic_build(reason):
                       ('libblasfeo.so', 'libhpipm.so'), reason)
 
 
-def haswell_dir():
-    """Where the Haswell build is (or would be) installed."""
-    override = os.environ.get(HASWELL_DIR_ENV)
-    if override:
-        return Path(override)
-    return Path(sys.prefix) / 'opt' / 'dq_nmpc_ros' / 'hpipm-x64-haswell'
-
-
-def haswell_build(reason):
-    """The Haswell build at :func:`haswell_dir` (not checked)."""
-    root = haswell_dir()
-    return HpipmBuild('x64-haswell', root / 'lib',
-                      (root / 'include' / 'hpipm' / 'include',
-                       root / 'include' / 'blasfeo' / 'include'),
-                      ('libdqblasf.so', 'libdqhpm.so'), reason)
-
-
-def why_not_haswell(machine=None, flags=None):
-    """'' if the Haswell build can run here, else the reason it cannot.
-
-    ``machine`` and ``flags`` default to this machine's (platform.machine(), /proc/cpuinfo).
-    """
-    machine = platform.machine() if machine is None else machine
-    flags = cpu_flags() if flags is None else flags
-    if machine != 'x86_64':
-        return f'the CPU is {machine}, the Haswell build is x86-64 only'
-    missing = [flag for flag in HASWELL_FLAGS if flag not in flags]
-    if missing:
-        return f'the CPU lacks {", ".join(missing)} (/proc/cpuinfo)'
-    build = haswell_build('')
-    if not all((build.lib_dir / name).is_file() for name in build.libraries):
-        return (f'it is not installed in {haswell_dir()} (scripts/setup_venv.sh fetches it; '
-                f'the download may have failed)')
-    return ''
+def fast_build(name, folder, reason):
+    """The fast build ``name`` extracted in ``folder`` (not checked)."""
+    root = Path(folder)
+    return HpipmBuild(name, root / 'lib', (root / 'include' / 'hpipm' / 'include',
+                                           root / 'include' / 'blasfeo' / 'include'),
+                      fast_hpipm.LIBRARIES, reason)
 
 
 def select(requested='auto'):
-    """The build for ``requested`` ('auto', 'x64-haswell' or 'generic') -> HpipmBuild.
+    """The build for ``requested`` ('auto', a fast build's name or 'generic') -> HpipmBuild.
 
-    An unusable Haswell build (even when requested) falls back to the generic one; the
-    returned ``reason`` says why.
+    An unusable fast build (even when requested) falls back to the generic one; the returned
+    ``reason`` says why (:func:`choose` on this machine).
     """
-    if requested == 'generic':
-        return generic_build('requested')
-    reason = why_not_haswell()
-    if reason:
-        return generic_build(f'Haswell BLASFEO not used: {reason}; slower QPs')
-    return haswell_build('the CPU has ' + ', '.join(HASWELL_FLAGS))
+    machine = platform.machine()
+    build = fast_hpipm.for_machine(machine)
+    flags = cpuinfo_flags().get(build.flags_key) if build is not None else None
+    folders = {fast.name: fast_hpipm.installed(fast) for fast in fast_hpipm.FAST_BUILDS.values()}
+    name, reason = choose(machine, flags, {key: why for key, (_, why) in folders.items()},
+                          codegen.compiler() is not None, requested)
+    if name == 'generic':
+        return generic_build(reason)
+    folder = folders[name][0]
+    return fast_build(name, folder, f'{reason}; {folder}')

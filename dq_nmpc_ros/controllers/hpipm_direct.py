@@ -51,9 +51,9 @@ _libraries = {}
 def load_library(requested='auto'):
     """The compiled ``hpipm_direct`` library (ctypes.CDLL), or None if it cannot be built.
 
-    ``requested``: the BLASFEO/HPIPM build, 'auto', 'x64-haswell' or 'generic' (see
+    ``requested``: the BLASFEO/HPIPM build, one of :data:`.hpipm_build.BUILDS` (see
     :mod:`.hpipm_build`). ``library.hpipm_build`` is the :class:`~.hpipm_build.HpipmBuild`
-    in use. A Haswell build that fails falls back to the generic one, with a log line.
+    in use. A fast build that fails falls back to the generic one, with a log line.
     """
     if requested in _libraries:
         return _libraries[requested]
@@ -65,6 +65,9 @@ def load_library(requested='auto'):
     if library is not None:
         (LOG.info if build.name != 'generic' or build.reason == 'requested' else LOG.warning)(
             'HPIPM: BLASFEO build %s (%s)', build.name, build.reason)
+    else:
+        LOG.warning("HPIPM: BLASFEO build generic through CasADi's conic interface (%s)",
+                    build.reason)
     _libraries[requested] = library
     return library
 
