@@ -41,6 +41,10 @@ def test_track_circle_keys_and_accuracy(tmp_path):
     assert 0.0 <= out['pos_rmse_m'] < 0.05 and 0.0 <= out['ori_rmse_rad'] < 0.1
     assert len(out['du_rate']) == 2 and all(v > 0.0 for v in out['du_rate'])
     assert (tmp_path / 'track.png').stat().st_size > 1000
+    # Which BLASFEO build HPIPM ran on, and why (the aarch64 smoke flight prints it).
+    from dq_nmpc_ros.controllers import hpipm_build
+    chosen = hpipm_build.select()
+    assert (out['blasfeo_build'], out['blasfeo_reason']) == (chosen.name, chosen.reason)
 
 
 def test_solve_time_keys_and_order(tmp_path):
@@ -58,13 +62,19 @@ def test_solve_time_keys_and_order(tmp_path):
     assert isinstance(out['cpu'], str) and out['cpu']
     # The Lissajous' QPs have no active bound: the Riccati recursion solves them, HPIPM not.
     assert out['riccati_first'] and out['riccati_first_qps'] == out['rti_steps'] == 40
-    assert out['hpipm_iterations'] == {'p50': None, 'max': 0}  # NaN: no QP went to HPIPM
+    assert out['trajectory'] == 'lissajous' and out['v_max_m_s'] == 4.68
+    assert out['arena'] is None
+    # NaN (null): no QP went to HPIPM.
+    assert out['hpipm_iterations'] == {'p50': None, 'p99': None, 'max': 0, 'hpipm_qps': 0,
+                                       'riccati_first_qps': 40}
+    assert out['hpipm_us_per_iteration'] == {'p50': None, 'p99': None}
     hpipm = _run(tmp_path, ['solve-time', '--controller', 'baseline', '--steps', '40',
                             '--warmup', '20', '--no-riccati-first'])
     assert not hpipm['riccati_first'] and hpipm['riccati_first_qps'] == 0
     iterations = hpipm['hpipm_iterations']
     assert 1 <= iterations['p50'] <= iterations['max'] <= 50
-    assert out['blasfeo_build'] in ('x64-haswell', 'generic') and out['blasfeo_reason']
+    assert out['blasfeo_build'] in ('x64-haswell', 'armv8a-cortex-a57', 'generic')
+    assert out['blasfeo_reason']
     generic = _run(tmp_path, ['solve-time', '--controller', 'baseline', '--steps', '20',
                               '--warmup', '5', '--hpipm-build', 'generic'])
     assert generic['blasfeo_build'] == 'generic' and generic['blasfeo_reason'] == 'requested'
@@ -73,6 +83,25 @@ def test_solve_time_keys_and_order(tmp_path):
                            '--steps', '10', '--warmup', '5'])
     assert daqp['qp_solver'] == 'daqp' and daqp['blasfeo_build'] is None
     assert daqp['blasfeo_reason'] == 'not HPIPM' and daqp['step_ms']['p50'] > 0.0
+
+
+def test_solve_time_on_the_aggressive_lissajous_reports_hpipm_per_iteration(tmp_path):
+    # 1.0-1.2 s into the 13.66 m/s Lissajous' ramp: bounds are active, HPIPM runs.
+    out = _run(tmp_path, ['solve-time', '--trajectory', 'aggressive', '--controller',
+                          'baseline', '--steps', '20', '--warmup', '100'])
+    assert out['trajectory'] == 'aggressive' and out['v_max_m_s'] == 13.66
+    assert out['steps'] == out['rti_steps'] == 20 and not out['diverged']
+    iterations = out['hpipm_iterations']
+    assert iterations['hpipm_qps'] + iterations['riccati_first_qps'] == 20
+    assert iterations['riccati_first_qps'] == out['riccati_first_qps']
+    assert iterations['hpipm_qps'] >= 10
+    assert 1 <= iterations['p50'] <= iterations['p99'] <= iterations['max'] <= 50
+    per = out['hpipm_us_per_iteration']
+    assert set(per) == {'p50', 'p99'} and 0.0 < per['p50'] <= per['p99']
+    # Per iteration is the QP time over the iterations: at most the slowest QP's time.
+    assert per['p50'] <= 1e3 * out['qp_ms']['max']
+    with pytest.raises(SystemExit):
+        _run(tmp_path, ['solve-time', '--trajectory', 'circle'])
 
 
 def test_regulation_in_a_process_pool(tmp_path):

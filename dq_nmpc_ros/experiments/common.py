@@ -76,6 +76,23 @@ def controller_config(controller_type, estimator=None, **options):
     return config
 
 
+def blasfeo_build(qp):
+    """(name, reason) of the BLASFEO build a controller's QP back end ``qp`` runs HPIPM on.
+
+    (None, 'not HPIPM') for DAQP and the other solvers; CasADi's conic interface runs the
+    generic build (its reason: the direct binding's absence, see
+    :mod:`dq_nmpc_ros.controllers.hpipm_build`).
+    """
+    from dq_nmpc_ros.controllers import hpipm_build
+    name = getattr(qp, 'blasfeo_build', None)
+    if name is None:
+        return None, 'not HPIPM'
+    build = getattr(qp.primary, 'build', None)
+    if build is not None:
+        return build.name, build.reason
+    return name, f'CasADi\'s conic interface; the direct binding\'s: {hpipm_build.select().reason}'
+
+
 def get_controller(config):
     """An :class:`~dq_nmpc_ros.controllers.nmpc.NmpcController` for ``config``, built once.
 

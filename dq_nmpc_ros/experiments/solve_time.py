@@ -1,48 +1,49 @@
 """``solve-time``: the controller's step time over K consecutive RTI steps in closed loop.
 
-The controller flies the paper's Lissajous at 4.68 m/s peak speed on the ideal
-plant (rates_thrust mode) at ``--control-rate-hz``. The first ``--warmup``
-steps (the start-up SQP and the phase ramp) are flown but not timed; the next
-``--steps`` steps are. Only the controller's own step is timed (its
+The controller flies ``--trajectory`` on the ideal plant (rates_thrust mode) at
+``--control-rate-hz``, with no arena: ``lissajous`` (default) is the paper's Lissajous at
+4.68 m/s peak speed, where no bound is active; ``aggressive`` is ``paper_trajectory
+('aggressive')``, the paper's 13.66 m/s Lissajous, whose thrust (43.6 N > 42 N) and body
+rates (about 18 rad/s > 10) exceed the bounds, so HPIPM's interior point runs on most steps.
+The first ``--warmup`` steps (the start-up SQP and the phase ramp) are flown but not timed;
+the next ``--steps`` steps are. Only the controller's own step is timed (its
 ``SolveStats.step_ms``, ``linearization_ms`` and ``qp_ms``, wall clock), not
 the plant or the reference. The disturbance estimator's update runs before the
 solve and is timed separately (``estimator_us``, µs; issue 12: <= 20 µs at p50).
 Timings on a loaded machine are inflated. The JSON also
 holds how many pure RTI steps' QPs the Riccati recursion solved alone (``riccati_first_qps``,
-``hpipm_riccati_first``: no inequality active), HPIPM's iterations on the others (p50, max;
-NaN and 0 when there are none) and the BLASFEO
-build HPIPM ran on (``--hpipm-build`` chooses it; ``auto`` takes the Haswell build when
-the CPU and the install allow, see :mod:`dq_nmpc_ros.controllers.hpipm_build`).
+``hpipm_riccati_first``: no inequality active), HPIPM's iterations per step on the others
+(``hpipm_iterations``: p50, p99, max; NaN and 0 when there are none), the QP time per
+interior-point iteration on those steps (``hpipm_us_per_iteration``: p50, p99 of ``qp_ms``
+over the step's HPIPM iterations, µs; it includes the failed Riccati attempt and the
+binding's set-up) and the BLASFEO build HPIPM ran on (``--hpipm-build`` chooses it; ``auto``
+takes the fast build when the CPU and the install allow, see
+:mod:`dq_nmpc_ros.controllers.hpipm_build`).
 """
 
 import numpy as np
 
-from dq_nmpc_ros.controllers import hpipm_build
 from dq_nmpc_ros.controllers.config import HPIPM_BUILDS
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.simulation.metrics import percentiles
 from dq_nmpc_ros.trajectories.sources import PAPER_ROBUSTNESS_V_MAX_M_S, paper_trajectory
 
 NAME = 'solve-time'
-HELP = 'time K consecutive RTI steps in closed loop on the Lissajous at 4.68 m/s'
+HELP = 'time K consecutive RTI steps in closed loop on the Lissajous (4.68 or 13.66 m/s)'
 #: Issue 14's target for both controllers at N = 20 with HPIPM (ms).
 TARGET_P50_MS = 0.25
 TARGET_P99_MS = 0.40
+#: --trajectory -> (paper_trajectory name, peak speed m/s or None: its default).
+TRAJECTORIES = {'lissajous': ('lissajous', PAPER_ROBUSTNESS_V_MAX_M_S),
+                'aggressive': ('aggressive', None)}
 
-
-
-def _blasfeo_reason(qp):
-    """Why HPIPM runs on its BLASFEO build (text); 'not HPIPM' for DAQP."""
-    primary = getattr(qp, 'primary', None)
-    if primary is None:
-        return 'not HPIPM'
-    if hasattr(primary, 'build'):
-        return primary.build.reason
-    return hpipm_build.why_not_haswell() or 'casadi interface'
 
 def add_arguments(parser):
     """Arguments of ``solve-time``."""
     parser.add_argument('--controller', choices=common.CONTROLLERS, default='dq')
+    parser.add_argument('--trajectory', choices=tuple(TRAJECTORIES), default='lissajous',
+                        help='lissajous: 4.68 m/s, no bound active; aggressive: 13.66 m/s, '
+                             'thrust and rate bounds active (default %(default)s)')
     parser.add_argument('--horizon-steps', type=common.positive_int, default=20)
     parser.add_argument('--qp-solver', choices=('hpipm', 'daqp'), default='hpipm')
     parser.add_argument('--hpipm-build', choices=HPIPM_BUILDS, default='auto',
@@ -64,7 +65,9 @@ def run(args):
     config = common.controller_config(args.controller, horizon_steps=args.horizon_steps,
                                       qp_solver=args.qp_solver, hpipm_build=args.hpipm_build,
                                       hpipm_riccati_first=not args.no_riccati_first)
-    source = common.CachedSource(paper_trajectory('lissajous', v_max=PAPER_ROBUSTNESS_V_MAX_M_S))
+    name, v_max = TRAJECTORIES[args.trajectory]
+    trajectory = paper_trajectory(name, v_max=v_max)
+    source = common.CachedSource(trajectory)
     total = args.warmup + args.steps
     result = common.fly(config, source, common.ideal_plant_config('rates_thrust', seed=args.seed),
                         total / args.control_rate_hz, args.control_rate_hz)
@@ -76,9 +79,14 @@ def run(args):
     by_riccati = np.asarray(result.riccati_qps)[timed][rti] > 0
     # HPIPM's iterations on the RTI QPs it solved (the others took the Riccati recursion alone)
     qp_iterations = np.asarray(result.qp_iterations)[timed][rti][~by_riccati]
-    qp = common.get_controller(config).solver.qp
+    hpipm_qp_ms = np.asarray(result.qp_ms)[timed][rti][~by_riccati]
+    ran = qp_iterations > 0
+    us_per_iteration = 1e3 * hpipm_qp_ms[ran] / qp_iterations[ran]
+    build, reason = common.blasfeo_build(common.get_controller(config).solver.qp)
     return {
-        'controller': args.controller, 'horizon_steps': args.horizon_steps,
+        'controller': args.controller, 'trajectory': args.trajectory,
+        'v_max_m_s': float(trajectory.v_max_m_s), 'arena': None,
+        'horizon_steps': args.horizon_steps,
         'qp_solver': args.qp_solver, 'riccati_first': not args.no_riccati_first,
         'steps': int(step_ms.size), 'requested_steps': args.steps,
         'warmup_steps': args.warmup, 'control_rate_hz': args.control_rate_hz,
@@ -90,16 +98,34 @@ def run(args):
                          percentiles(np.asarray(result.estimator_ms)[timed]).items()},
         'rti_steps': int(np.sum(rti)),
         'riccati_first_qps': int(np.sum(by_riccati)),
-        'hpipm_iterations': {'p50': float(np.median(qp_iterations)) if qp_iterations.size
-                             else float('nan'),
-                             'max': int(qp_iterations.max()) if qp_iterations.size else 0},
+        'hpipm_iterations': _iteration_percentiles(qp_iterations, int(np.sum(by_riccati))),
+        'hpipm_us_per_iteration': {key: value for key, value in
+                                   _nan_percentiles(us_per_iteration).items()
+                                   if key in ('p50', 'p99')},
         # None for DAQP (no BLASFEO); the reason says which HPIPM build and why.
-        'blasfeo_build': getattr(qp, 'blasfeo_build', None),
-        'blasfeo_reason': _blasfeo_reason(qp),
+        'blasfeo_build': build, 'blasfeo_reason': reason,
         'statuses': common.status_counts(statuses), 'diverged': bool(result.diverged),
         'pos_rmse_m': result.metrics(after_s=args.warmup / args.control_rate_hz)['pos_rmse_m'],
         'cpu': common.cpu_model(),
     }
+
+
+def _nan_percentiles(values):
+    """:func:`percentiles` of ``values``, NaN for each when there are none."""
+    if values.size:
+        return percentiles(values)
+    return dict.fromkeys(percentiles(np.zeros(1)), float('nan'))
+
+
+def _iteration_percentiles(iterations, riccati_qps):
+    """HPIPM's iterations per QP it solved (p50, p99, max) and how many QPs it solved.
+
+    ``riccati_qps``: the QPs the Riccati recursion solved alone, reported beside them.
+    """
+    spread = _nan_percentiles(iterations.astype(float))
+    return {'p50': spread['p50'], 'p99': spread['p99'],
+            'max': int(iterations.max()) if iterations.size else 0,
+            'hpipm_qps': int(iterations.size), 'riccati_first_qps': riccati_qps}
 
 
 def qp_paths(result):
@@ -112,6 +138,9 @@ def qp_paths(result):
     if alone < total:
         text += (f', HPIPM iterations on the others p50 {iterations["p50"]:g} max '
                  f'{iterations["max"]}')
+        per = result.get('hpipm_us_per_iteration')
+        if per:
+            text += f', {per["p50"]:.1f} µs per iteration (p50; p99 {per["p99"]:.1f})'
     return text
 
 
@@ -126,7 +155,8 @@ def table(result):
         rows.append(['estimator (µs)', est['p50'], est['p90'], est['p99'], est['max']])
     if result['horizon_steps'] == 20 and result['qp_solver'] == 'hpipm':
         rows.append(['target (issue 14)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
-    title = (f'solve-time: {common.LABELS[result["controller"]]}, N={result["horizon_steps"]}, '
+    title = (f'solve-time: {common.LABELS[result["controller"]]} on the '
+             f'{result.get("trajectory", "lissajous")} Lissajous, N={result["horizon_steps"]}, '
              f'{result["qp_solver"]}, {result["steps"]} timed steps ({result["rti_steps"]} '
              f'pure RTI; {qp_paths(result)}), statuses {result["statuses"]}, '
              f'BLASFEO {result["blasfeo_build"]} ({result["blasfeo_reason"]}), cpu '

@@ -5,7 +5,8 @@ controller runs at ``--control-rate-hz`` in the chosen input mode, and the
 metrics (:meth:`ClosedLoopResult.metrics`) are taken over ``t >= --after`` s:
 position RMSE (m), orientation RMSE (rad), the summed step-to-step change of
 the thrust (N) and body-rate (rad/s) commands, and the controller's step-time
-percentiles (ms, wall clock on this machine).
+percentiles (ms, wall clock on this machine). The result also names the BLASFEO build
+HPIPM ran on and why (``blasfeo_build``, ``blasfeo_reason``).
 """
 
 from dq_nmpc_ros.experiments import common
@@ -43,6 +44,7 @@ def run(args):
     result = common.fly(config, common.CachedSource(source), plant, args.duration,
                         args.control_rate_hz)
     metrics = result.metrics(after_s=args.after)
+    build, reason = common.blasfeo_build(common.get_controller(config).solver.qp)
     return {
         'controller': args.controller, 'trajectory': args.trajectory,
         'v_max': float(v_max) if v_max is not None else None,
@@ -58,6 +60,7 @@ def run(args):
         'converged': metrics['converged'], 'diverged': bool(result.diverged),
         'flown_s': float(result.time_s[-1]) if len(result.time_s) else 0.0,
         'statuses': common.status_counts(result.statuses),
+        'blasfeo_build': build, 'blasfeo_reason': reason,
         '_series': {'t': result.time_s, 'pos_err': result.position_errors,
                     'ori_err': result.orientation_errors},
     }
@@ -96,7 +99,8 @@ def table(result):
              f'(v_max {result["v_max"]} m/s, {result["input_mode"]}, estimator '
              f'{result["estimator"]}, '
              f'{result["flown_s"]:.2f} s flown, metrics after {result["metrics_after_s"]} s; '
-             f'du = summed |Δf| N, |Δω| rad/s)')
+             f'du = summed |Δf| N, |Δω| rad/s; BLASFEO {result.get("blasfeo_build")}: '
+             f'{result.get("blasfeo_reason")})')
     return common.format_table(['', 'pos RMSE m', 'ori RMSE rad', 'du (f, ω)', 'step p50 ms',
                                 'step p99 ms', 'converged'], rows, title)
 
