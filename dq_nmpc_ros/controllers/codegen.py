@@ -1,10 +1,11 @@
 """Compile CasADi functions to C with the system compiler, cached on disk.
 
 The cache key is a hash of the function's serialized definition, the compiler
-flags and the CPU (``-march=native`` code must not be loaded on another CPU,
-e.g. a cache copied to the vehicle's computer), so a changed problem never loads
-a stale library. When no C compiler is present (or compiling fails), the
-function runs in CasADi's virtual machine instead and a warning says so.
+flags and the CPU (machine type, /proc/cpuinfo's model and flags: ``-march=native``
+or, on aarch64, ``-mcpu=native`` code must not be loaded on another CPU, e.g. a cache
+copied to the vehicle's computer), so a changed problem never loads a stale library.
+When no C compiler is present (or compiling fails), the function runs in CasADi's
+virtual machine instead and a warning says so.
 """
 
 import functools
@@ -20,13 +21,32 @@ from pathlib import Path
 import casadi as ca
 
 LOG = logging.getLogger(__name__)
+
+
+def native_cpu_flags(machine):
+    """Gcc's compile-for-this-CPU flags on ``machine`` (platform.machine() text), a tuple.
+
+    x86-64: ``-march=native``; aarch64: ``-mcpu=native`` (gcc's Arm spelling: architecture,
+    extensions and tuning of the detected core; when detection fails, e.g. under qemu-user,
+    gcc ignores it); elsewhere none (gcc's ``-march`` values differ per target).
+    """
+    machine = machine.lower()
+    if machine in ('x86_64', 'amd64'):
+        return ('-march=native',)
+    if machine in ('aarch64', 'arm64'):
+        return ('-mcpu=native',)
+    return ()
+
+
 #: -fno-semantic-interposition: in a shared library gcc otherwise calls the generated code's
 #: own helpers (casadi_fmax, casadi_copy, the stage functions) through their exported symbols
 #: and never inlines them (DQ-NMPC's linearization at N = 20: 70 -> 55 µs). -ffp-contract=off:
 #: no fused multiply-adds, so the compiled functions round as CasADi's virtual machine does
 #: (equal to the last bit in test_controllers' comparison; with them, inlined, 2.6e-9 apart
 #: after the start-up's ten SQP iterations), for ~5 µs (60 µs).
-CFLAGS = ('-O3', '-march=native', '-fno-semantic-interposition', '-ffp-contract=off')
+#: The CPU flag depends on the machine (:func:`native_cpu_flags`; x86-64: -march=native).
+CFLAGS = ('-O3', *native_cpu_flags(platform.machine()), '-fno-semantic-interposition',
+          '-ffp-contract=off')
 #: Inline twins of libm's fmax/fmin, the same values as x86-64 glibc's (maxsd/minsd, the
 #: non-NaN argument if one is NaN). gcc calls libm for them (their NaN rules stop it from
 #: inlining), and a linearization's KKT residuals take ~3000: ~7 µs at N = 20 (DQ-NMPC).
@@ -49,7 +69,7 @@ def cache_dir():
 @functools.cache
 def cpu_signature():
     """The machine type and the CPU's model and feature flags (/proc/cpuinfo), as one string."""
-    wanted = ('model name', 'flags', 'Features', 'CPU part')
+    wanted = ('model name', 'flags', 'Features', 'CPU implementer', 'CPU variant', 'CPU part')
     lines = []
     try:
         for line in Path('/proc/cpuinfo').read_text().splitlines():
