@@ -1,10 +1,24 @@
-"""Shared set-up of the full-SQP tests: sqp-iterations' poses and the exact-Hessian controller."""
+"""Shared set-up of the full-SQP tests: sqp-iterations' poses and the exact-Hessian controller,
+and the BLASFEO/HPIPM builds to test on this machine."""
 
 import numpy as np
 
+from dq_nmpc_ros.controllers import hpipm_build
+from dq_nmpc_ros.controllers.config import HPIPM_BUILDS
 from dq_nmpc_ros.controllers.ocp import hover_reference
 from dq_nmpc_ros.experiments import common
 from dq_nmpc_ros.experiments.sqp_iterations import large_error_poses
+
+#: This machine's choice ('auto'): its fast build when that runs here, else the generic one.
+FAST = hpipm_build.select()
+#: The builds to test here: the generic one and, when it runs here, this machine's fast one.
+TEST_BUILDS = ['generic'] + ([FAST.name] if FAST.name != 'generic' else [])
+
+
+def config_build(build):
+    """``build`` as ControllerConfig's ``hpipm_build``: its name, or 'auto' (which selects
+    this machine's fast build) for a fast build that the config does not list by name."""
+    return build if build in HPIPM_BUILDS else 'auto'
 
 
 def large_error_state(seed, index):

@@ -10,15 +10,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dq_nmpc_ros.controllers import hpipm_build, hpipm_direct
+from dq_nmpc_ros.controllers import hpipm_direct
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.linearization import LAGRANGIAN_HESSIAN
 from dq_nmpc_ros.controllers.qp import DirectHpipmQp
 from dq_nmpc_ros.experiments.regulation import full_sqp
-from sqp_helpers import exact_hessian_controller, large_error_state
+from sqp_helpers import TEST_BUILDS, config_build, exact_hessian_controller, large_error_state
 
 #: The BLASFEO/HPIPM builds here (two HPIPM versions: their condensing calls differ).
-SQP_BUILDS = ['generic'] + ([] if hpipm_build.why_not_haswell() else ['x64-haswell'])
+SQP_BUILDS = TEST_BUILDS
 
 
 def test_the_newton_ladder_search_finds_the_first_rung_a_full_scan_finds():
@@ -99,7 +99,7 @@ def test_partially_condensed_qps_are_the_full_sqps_own_qps(build, name, twins):
     end at different KKT points (seen once: objective -28.2 condensed, -83.4 on the N stages;
     the line search decides what the SQP takes). Not bit for bit the same numbers: the
     condensed QP is what HPIPM solved."""
-    controller, refs = exact_hessian_controller(name, hpipm_build=build)
+    controller, refs = exact_hessian_controller(name, hpipm_build=config_build(build))
     solver = controller.solver
     qp = solver.qp
     assert qp.blasfeo_build == build and qp.newton.blocks == qp.precise.blocks == 10

@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dq_nmpc_ros.controllers import hpipm_build, hpipm_direct
+from dq_nmpc_ros.controllers import hpipm_direct
 from dq_nmpc_ros.controllers.config import ControllerConfig
 from dq_nmpc_ros.controllers.nmpc import NmpcController
 from dq_nmpc_ros.controllers.qp import (FULL_SQP_X0_CURVATURE, DirectHpipmQp, SparseQp,
@@ -23,6 +23,7 @@ from dq_nmpc_ros.simulation import Plant, PlantConfig
 from dq_nmpc_ros.simulation.closed_loop import references_from_samples, sample_reference
 from dq_nmpc_ros.trajectories.sources import paper_trajectory
 from dq_nmpc_ros.vehicles import VehicleConfig
+from sqp_helpers import FAST, TEST_BUILDS, config_build
 
 VEHICLE = VehicleConfig()
 DATA = os.path.join(os.path.dirname(__file__), 'data')
@@ -157,27 +158,15 @@ def test_falls_back_to_casadi_without_a_compiler(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert 'status ok' in result.stdout
     assert 'no C compiler found for hpipm_direct' in result.stderr
+    assert ("HPIPM: BLASFEO build generic through CasADi's conic interface (no C compiler"
+            in result.stderr)
 
 
-def test_build_selection_and_its_reasons(tmp_path, monkeypatch):
-    assert 'aarch64' in hpipm_build.why_not_haswell('aarch64', {'avx2', 'fma'})
-    reason = hpipm_build.why_not_haswell('x86_64', {'pni', 'avx', 'sse4_2'})
-    assert 'lacks avx2, fma' in reason
-    monkeypatch.setenv(hpipm_build.HASWELL_DIR_ENV, str(tmp_path))
-    reason = hpipm_build.why_not_haswell('x86_64', set(hpipm_build.HASWELL_FLAGS))
-    assert 'not installed' in reason and str(tmp_path) in reason
-    chosen = hpipm_build.select('auto')
-    assert chosen.name == 'generic' and 'not installed' in chosen.reason
-    assert hpipm_build.select('generic').reason == 'requested'
-
-
-HASWELL_REASON = hpipm_build.why_not_haswell()
-
-
-@pytest.mark.skipif(bool(HASWELL_REASON), reason=f'no Haswell build here: {HASWELL_REASON}')
+@pytest.mark.skipif(FAST.name == 'generic', reason=f'no fast build here: {FAST.reason}')
 @pytest.mark.parametrize('name', ['dq', 'baseline'])
-def test_haswell_and_generic_builds_give_the_same_solutions(name):
-    """The same flight QPs on both builds (two HPIPM versions, two BLASFEO targets).
+def test_fast_and_generic_builds_give_the_same_solutions(name):
+    """The same flight QPs on this machine's fast build (Haswell or ARMv8A) and the generic one
+    (two HPIPM versions, two BLASFEO targets). The tolerances were measured with Haswell's.
 
     Both run the same iterations; only the kernels' rounding differs (FMA, blocking), and the
     interior point stops at the configured tol_comp, so a difference at the stopping point can
@@ -185,9 +174,9 @@ def test_haswell_and_generic_builds_give_the_same_solutions(name):
     3e-8), its median 1e-10; multipliers 1e-4 (the x_0 ones, an eliminated equality
     recovered after the interior point differently by the two versions, measured 7e-6).
     """
-    libraries = {build: hpipm_direct.load_library(build) for build in ('generic', 'x64-haswell')}
+    libraries = {build: hpipm_direct.load_library(build) for build in ('generic', FAST.name)}
     assert {b: lib.hpipm_build.name for b, lib in libraries.items()} == {
-        'generic': 'generic', 'x64-haswell': 'x64-haswell'}
+        'generic': 'generic', FAST.name: FAST.name}
     config = ControllerConfig(controller_type=name)
     options = hpipm_options(config, config.hpipm_mode)
     step_errors = []
@@ -210,10 +199,7 @@ def test_haswell_and_generic_builds_give_the_same_solutions(name):
     assert np.median(step_errors) < 1e-10
 
 
-SOFT_BUILDS = ['generic'] + ([] if HASWELL_REASON else ['x64-haswell'])
-
-
-@pytest.mark.parametrize('build', SOFT_BUILDS)
+@pytest.mark.parametrize('build', TEST_BUILDS)
 @pytest.mark.parametrize('name', ['dq', 'baseline'])
 def test_soft_body_rate_bounds_keep_an_infeasible_qp_solvable(library, build, name):
     """Roll rate 30 rad/s: the torque limit cannot bring it under 10 rad/s by node 1, so the
@@ -223,7 +209,7 @@ def test_soft_body_rate_bounds_keep_an_infeasible_qp_solvable(library, build, na
     refs = hover_reference([0.0, 0.0, 1.0], count=21).T
     results = {}
     for soft in ((0.0, 0.0), (100.0, 10.0)):
-        config = ControllerConfig(controller_type=name, hpipm_build=build,
+        config = ControllerConfig(controller_type=name, hpipm_build=config_build(build),
                                   body_rate_slack_l1=soft[0], body_rate_slack_l2=soft[1])
         controller = NmpcController(config, VEHICLE)
         assert isinstance(controller.solver.qp, DirectHpipmQp)
