@@ -1,5 +1,12 @@
 """Shared pytest set-up: hypothesis profile, the ``ros`` marker, ROS and colcon fixtures.
 
+Where rclpy is not importable (aarch64: the PyPI ROS wheels are x86-64 only;
+``scripts/test_arm64.sh``), the tests that need it are left out, each with its reason: test
+modules whose imports reach rclpy or a message package (directly, through the package's
+modules or the test helpers: ``import_rules.RosNeeds``) are not collected; of the rest,
+tests marked ``ros`` (they start rclpy nodes) and tests whose own body imports ROS are
+skipped. With rclpy importable nothing changes.
+
 Fixtures:
 
 - ``ros_env`` (session): environment ``dict`` for ROS 2 subprocesses, loopback-only discovery
@@ -9,6 +16,7 @@ Fixtures:
   (``<tmp>/install/dq_nmpc_ros``); skips if colcon is not installed.
 """
 
+import importlib.util
 import os
 import random
 import sys
@@ -23,6 +31,17 @@ if str(CHECKOUT) not in sys.path:  # run from anywhere, with or without the edit
 
 from dq_nmpc_ros.ros.processes import ros_environment  # noqa: E402
 
+#: Whether rclpy is importable here (not imported: the ROS wheels re-execute the interpreter).
+HAVE_RCLPY = importlib.util.find_spec('rclpy') is not None
+if not HAVE_RCLPY:
+    from import_rules import RosNeeds
+
+    _ROS_NEEDS = RosNeeds()
+    _IGNORED = {path.name: _ROS_NEEDS.of_file(path)
+                for path in sorted(Path(__file__).parent.glob('test_*.py'))}
+    _IGNORED = {name: module for name, module in _IGNORED.items() if module}
+    collect_ignore = sorted(_IGNORED)
+
 settings.register_profile('ci', derandomize=True, deadline=None)
 settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
 
@@ -34,6 +53,24 @@ def pytest_configure(config):
         'markers', 'ros: starts real rclpy nodes in subprocesses (loopback discovery only)')
     config.addinivalue_line(
         'markers', 'soak: long-running soak of the whole loop (deselect with -m "not soak")')
+
+
+def pytest_collection_modifyitems(config, items):
+    if HAVE_RCLPY:
+        return
+    for item in items:
+        needed = ('rclpy (marked ros: starts rclpy nodes)' if item.get_closest_marker('ros')
+                  else _ROS_NEEDS.of_function(getattr(item, 'function', None)))
+        if needed:
+            item.add_marker(pytest.mark.skip(reason=f'rclpy is not importable; needs {needed}'))
+
+
+def pytest_report_header(config):
+    if not HAVE_RCLPY:
+        return [f'rclpy is not importable: {len(_IGNORED)} test modules left out (their '
+                f'imports need ROS): ' + ', '.join(f'{name} ({module})'
+                                                  for name, module in _IGNORED.items())]
+    return []
 
 
 class _DomainIds:

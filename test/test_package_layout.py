@@ -11,7 +11,8 @@ from pathlib import Path
 
 import colcon_helpers
 import pytest
-from colcon_helpers import CHECKOUT, EXECUTABLES, PACKAGE, find_executable
+from colcon_helpers import CHECKOUT, EXECUTABLES, PACKAGE, TOOL_EXECUTABLES, find_executable
+from import_rules import SOURCE, imports, is_ros_module, source_modules
 
 import dq_nmpc_ros
 from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES
@@ -44,7 +45,8 @@ def test_setup_declares_the_console_scripts(setup_info):
     for line in setup_info['entry_points']['console_scripts']:
         name, target = (part.strip() for part in line.split('='))
         scripts[name] = target
-    assert scripts == {exe: f'{EXECUTABLE_MODULES[exe]}:main' for exe in EXECUTABLES}
+    assert scripts == {**{exe: f'{EXECUTABLE_MODULES[exe]}:main' for exe in EXECUTABLES},
+                       **{exe: f'{module}:main' for exe, module in TOOL_EXECUTABLES.items()}}
 
 
 def test_setup_installs_marker_package_xml_config_and_launch(setup_info):
@@ -118,7 +120,7 @@ def test_find_executable_follows_the_ament_marker(tmp_path):
 
 def test_colcon_build_installs_executables_and_share_files(colcon_install):
     prefix = colcon_install
-    for exe in EXECUTABLES:
+    for exe in (*EXECUTABLES, *TOOL_EXECUTABLES):
         path = find_executable([prefix], PACKAGE, exe)
         assert path == prefix / 'lib' / PACKAGE / exe
         assert os.access(path, os.X_OK)
@@ -134,6 +136,23 @@ def test_colcon_build_installs_executables_and_share_files(colcon_install):
     assert (installed / '__init__.py').is_file()
     assert (installed / 'ros' / 'fastdds_localhost.xml').is_file()
     assert (installed / 'controllers' / 'hpipm_direct.c').is_file()  # built on first use
+
+
+def test_installed_fetch_fast_hpipm_never_fails_without_network(colcon_install, tmp_path):
+    # What `ros2 run dq_nmpc_ros fetch_fast_hpipm` runs; the registry unreachable.
+    env = colcon_helpers.install_env(colcon_install)
+    env.update(PIP_INDEX_URL='http://127.0.0.1:9/simple', PIP_RETRIES='0', PIP_TIMEOUT='2',
+               PIP_NO_INPUT='1', HOME=str(tmp_path))
+    env.pop('PIP_FIND_LINKS', None)
+    executable = find_executable([colcon_install], PACKAGE, 'fetch_fast_hpipm')
+    dest = tmp_path / 'hpipm'
+    result = subprocess.run([str(executable), '--machine', 'aarch64', '--dest', str(dest)],
+                            cwd=tmp_path, env=env, stdin=subprocess.DEVNULL,
+                            capture_output=True, text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr
+    assert 'armv8a-cortex-a57 not installed (no network at fetch time' in result.stderr
+    assert not dest.exists() and (tmp_path / 'hpipm.fetch-failed').is_file()
+    assert (tmp_path / '.cache' / 'dq_nmpc_ros' / 'wheels').is_dir()  # the user's wheel cache
 
 
 def test_installed_copy_imports_and_finds_its_config(colcon_install, tmp_path):
@@ -160,48 +179,8 @@ def test_package_xml_parses_cleanly_with_catkin_pkg():
 
 
 # --- import rules of the source tree (ast only: nothing is imported) ----------------------------
-SOURCE = CHECKOUT / PACKAGE
-#: Top-level modules that only the ROS layer (ros/) and the tools (tools/) may import.
-ROS_MODULES = {'rclpy', 'std_msgs', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'diagnostic_msgs',
-               'visualization_msgs', 'rosgraph_msgs', 'lifecycle_msgs', 'builtin_interfaces',
-               'rcl_interfaces', 'trajectory_msgs', 'std_srvs', 'ament_index_python'}
+#: The layers that may import ROS modules.
 ROS_LAYERS = ('ros', 'tools')
-
-
-def _module_name(path):
-    parts = list(path.relative_to(CHECKOUT).with_suffix('').parts)
-    if parts[-1] == '__init__':
-        parts.pop()
-    return '.'.join(parts)
-
-
-def _source_modules(root=SOURCE):
-    """{module name: ast} of every .py file of the package."""
-    return {_module_name(path): ast.parse(path.read_text(), str(path))
-            for path in sorted(root.rglob('*.py'))}
-
-
-def _imports(name, tree, is_package):
-    """Every module named by an import in ``tree`` (top-level and inside functions)."""
-    found = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            found += [alias.name for alias in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = name.split('.')[:len(name.split('.')) + (1 if is_package else 0)
-                                       - node.level]
-                module = '.'.join(base + ([node.module] if node.module else []))
-            else:
-                module = node.module
-            found.append(module)
-            found += [f'{module}.{alias.name}' for alias in node.names]
-    return found
-
-
-def _is_ros_module(module):
-    top = module.split('.')[0]
-    return top in ROS_MODULES or top.startswith('rosidl_')
 
 
 def ros_import_violations(modules):
@@ -211,8 +190,8 @@ def ros_import_violations(modules):
     for name, tree in modules.items():
         if '.'.join(name.split('.')[:2]) in layers:
             continue
-        for module in _imports(name, tree, False):
-            if _is_ros_module(module):
+        for module in imports(name, tree, False):
+            if is_ros_module(module):
                 violations.append((name, module))
     return violations
 
@@ -227,7 +206,7 @@ def import_cycles(modules):
     graph = {}
     for name, tree in modules.items():
         is_package = (SOURCE / Path(*name.split('.')[1:]) / '__init__.py').is_file()
-        targets = {m for m in _imports(name, tree, is_package) if m in modules and m != name}
+        targets = {m for m in imports(name, tree, is_package) if m in modules and m != name}
         graph[name] = sorted(targets)
     index, low, stack, on_stack, cycles = {}, {}, [], set(), []
 
@@ -259,12 +238,12 @@ def import_cycles(modules):
 
 
 def test_rclpy_and_message_packages_only_in_ros_and_tools():
-    modules = _source_modules()
+    modules = source_modules()
     assert f'{PACKAGE}.ros.controller_node' in modules and f'{PACKAGE}.algebra' in modules
     assert ros_import_violations(modules) == []
     # The ROS layer itself does import them (the check sees imports at any depth).
     layer = {n: t for n, t in modules.items() if n.startswith(f'{PACKAGE}.ros.')}
-    assert any(_is_ros_module(m) for n, t in layer.items() for m in _imports(n, t, False))
+    assert any(is_ros_module(m) for n, t in layer.items() for m in imports(n, t, False))
 
 
 def test_ros_import_check_catches_a_core_module_importing_rclpy(tmp_path):
@@ -277,7 +256,7 @@ def test_ros_import_check_catches_a_core_module_importing_rclpy(tmp_path):
 
 
 def test_no_import_cycles():
-    assert import_cycles(_source_modules()) == []
+    assert import_cycles(source_modules()) == []
 
 
 def test_import_cycle_check_finds_a_two_module_cycle():
