@@ -44,6 +44,8 @@ setup(
             'reference = dq_nmpc_ros.ros.reference_node:main',
             'px4_bridge = dq_nmpc_ros.ros.bridge_node:main',
             'px4_sim = dq_nmpc_ros.tools.px4_sim:main',
+            # Fetches the fast BLASFEO/HPIPM (colcon workspaces: `ros2 run dq_nmpc_ros ...`).
+            'fetch_fast_hpipm = dq_nmpc_ros.common.fast_hpipm:main',
         ],
     },
 )

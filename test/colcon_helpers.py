@@ -21,6 +21,8 @@ from dq_nmpc_ros.ros.processes import find_executable as _find_executable
 CHECKOUT = Path(__file__).resolve().parent.parent
 PACKAGE = 'dq_nmpc_ros'
 EXECUTABLES = ('controller', 'controller_lifecycle', 'sim', 'reference', 'px4_bridge', 'px4_sim')
+#: Console scripts that are not ROS executables: name -> module with ``main``.
+TOOL_EXECUTABLES = {'fetch_fast_hpipm': 'dq_nmpc_ros.common.fast_hpipm'}
 # What a source checkout of the package consists of (copied into the colcon workspace).
 PACKAGE_ITEMS = ('package.xml', 'setup.py', 'setup.cfg', 'LICENSE', 'README.md', 'resource',
                  'config', 'launch', PACKAGE)
