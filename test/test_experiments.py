@@ -98,8 +98,12 @@ def test_solve_time_on_the_aggressive_lissajous_reports_hpipm_per_iteration(tmp_
     assert 1 <= iterations['p50'] <= iterations['p99'] <= iterations['max'] <= 50
     per = out['hpipm_us_per_iteration']
     assert set(per) == {'p50', 'p99'} and 0.0 < per['p50'] <= per['p99']
-    # Per iteration is the QP time over the iterations: at most the slowest QP's time.
+    # Per iteration is the QP time (ms -> µs) over the iterations, on the steps HPIPM ran
+    # (most of these): at most the slowest QP's time, and times the typical iteration count
+    # near the typical QP time (a factor 4: the percentiles are of different step sets).
     assert per['p50'] <= 1e3 * out['qp_ms']['max']
+    typical = per['p50'] * iterations['p50'] / (1e3 * out['qp_ms']['p50'])
+    assert 0.25 < typical < 4.0, typical
     with pytest.raises(SystemExit):
         _run(tmp_path, ['solve-time', '--trajectory', 'circle'])
 
