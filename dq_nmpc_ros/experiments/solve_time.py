@@ -155,8 +155,11 @@ def table(result):
         rows.append(['estimator (µs)', est['p50'], est['p90'], est['p99'], est['max']])
     if result['horizon_steps'] == 20 and result['qp_solver'] == 'hpipm':
         rows.append(['target (issue 14)', TARGET_P50_MS, '-', TARGET_P99_MS, '-'])
+    trajectory = result.get('trajectory', 'lissajous')
     title = (f'solve-time: {common.LABELS[result["controller"]]} on the '
-             f'{result.get("trajectory", "lissajous")} Lissajous, N={result["horizon_steps"]}, '
+             f'{"aggressive " if trajectory == "aggressive" else ""}Lissajous '
+             f'({result.get("v_max_m_s", PAPER_ROBUSTNESS_V_MAX_M_S)} m/s), '
+             f'N={result["horizon_steps"]}, '
              f'{result["qp_solver"]}, {result["steps"]} timed steps ({result["rti_steps"]} '
              f'pure RTI; {qp_paths(result)}), statuses {result["statuses"]}, '
              f'BLASFEO {result["blasfeo_build"]} ({result["blasfeo_reason"]}), cpu '
