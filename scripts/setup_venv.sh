@@ -51,10 +51,11 @@ for name in sys.argv[1:]:
 print(h.hexdigest())' "$ROOT/requirements.txt" "$ROOT/setup.py")"
 fi
 
-# The Haswell BLASFEO/HPIPM for the direct HPIPM binding (optional: on any failure the
-# controller uses CasADi's generic build and logs why; this step never fails the setup).
+# The fast BLASFEO/HPIPM for this CPU (x86-64 Haswell or aarch64 ARMv8A) for the direct HPIPM
+# binding (optional: on any failure the controller uses CasADi's generic build and logs why;
+# this step never fails the setup).
 "$VENV_PY" "$ROOT/scripts/fetch_fast_hpipm.py" \
-    || say "fetching the Haswell BLASFEO/HPIPM failed; the generic build will be used"
+    || say "fetching the fast BLASFEO/HPIPM failed; the generic build will be used"
 
 if [[ -f "$STAMP" && "$(cat "$STAMP")" == "$want" ]]; then
     say "up to date ($VENV)"
