@@ -45,6 +45,8 @@ setup(
             'px4_bridge = dq_nmpc_ros.ros.bridge_node:main',
             'px4_sim = dq_nmpc_ros.tools.px4_sim:main',
             'flight_manager = dq_nmpc_ros.ros.flight_manager_node:main',
+            # Fetches the fast BLASFEO/HPIPM (colcon workspaces: `ros2 run dq_nmpc_ros ...`).
+            'fetch_fast_hpipm = dq_nmpc_ros.common.fast_hpipm:main',
         ],
     },
 )

@@ -22,6 +22,8 @@ CHECKOUT = Path(__file__).resolve().parent.parent
 PACKAGE = 'dq_nmpc_ros'
 EXECUTABLES = ('controller', 'controller_lifecycle', 'sim', 'reference', 'px4_bridge', 'px4_sim',
                'flight_manager')
+#: Console scripts that are not ROS executables: name -> module with ``main``.
+TOOL_EXECUTABLES = {'fetch_fast_hpipm': 'dq_nmpc_ros.common.fast_hpipm'}
 # What a source checkout of the package consists of (copied into the colcon workspace).
 PACKAGE_ITEMS = ('package.xml', 'setup.py', 'setup.cfg', 'LICENSE', 'README.md', 'resource',
                  'config', 'launch', PACKAGE)

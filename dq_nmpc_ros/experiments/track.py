@@ -7,10 +7,12 @@ position RMSE (m), orientation RMSE (rad), the summed step-to-step change of
 the thrust (N) and body-rate (rad/s) commands, and the controller's step-time
 percentiles (ms, wall clock on this machine). ``--arena FILE`` flies with the arena's soft
 position constraints and adds ``arena`` (:mod:`~.arena_metrics`) to the result;
-``--radius`` sets the circle's radius (e.g. one that leaves the arena).
+``--radius`` sets the circle's radius (e.g. one that leaves the arena). The result also names
+the BLASFEO build HPIPM ran on and why (``blasfeo_build``, ``blasfeo_reason``).
 """
 
 from dq_nmpc_ros.experiments import arena_metrics, common
+from dq_nmpc_ros.mission.arena import load_arena
 from dq_nmpc_ros.trajectories.sources import (
     PAPER_ROBUSTNESS_V_MAX_M_S, Circle, paper_trajectory,
 )
@@ -68,6 +70,8 @@ def run(args):
                                                    args.duration, args.control_rate_hz,
                                                    args.arena)
     metrics = result.metrics(after_s=args.after)
+    flown = common.get_controller(config, None if args.arena is None else load_arena(args.arena))
+    build, reason = common.blasfeo_build(flown.solver.qp)
     return {
         'controller': args.controller, 'trajectory': args.trajectory,
         'v_max': float(v_max) if v_max is not None else None,
@@ -84,6 +88,7 @@ def run(args):
         'flown_s': float(result.time_s[-1]) if len(result.time_s) else 0.0,
         'statuses': common.status_counts(result.statuses),
         'radius_m': getattr(source, 'radius_m', None), 'arena': arena,
+        'blasfeo_build': build, 'blasfeo_reason': reason,
         '_series': {'t': result.time_s, 'pos_err': result.position_errors,
                     'ori_err': result.orientation_errors},
     }
@@ -122,7 +127,8 @@ def table(result):
              f'(v_max {result["v_max"]} m/s, {result["input_mode"]}, estimator '
              f'{result["estimator"]}, '
              f'{result["flown_s"]:.2f} s flown, metrics after {result["metrics_after_s"]} s; '
-             f'du = summed |Δf| N, |Δω| rad/s)')
+             f'du = summed |Δf| N, |Δω| rad/s; BLASFEO {result.get("blasfeo_build")}: '
+             f'{result.get("blasfeo_reason")})')
     arena = result.get('arena')
     if arena:
         title += (f'; arena {arena["file"]}: inside {arena["inside"]}, min margin '

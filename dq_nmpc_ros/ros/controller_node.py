@@ -139,7 +139,7 @@ class ControllerCore(ControllerInputs, ControllerFlight, ControllerOutputs):
         self.config = self.params.config
 
     def _build(self):
-        """Vehicle, arena, solver (built, compiled), warm-up solve, state (ParameterError: bad ones)."""
+        """Vehicle, arena, solver (built, compiled), warm-up solve, state (ParameterError)."""
         cfg = self.config
         try:
             self.vehicle = load_vehicle(cfg.vehicle)
