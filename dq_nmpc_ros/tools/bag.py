@@ -7,6 +7,13 @@ Command line (``python -m dq_nmpc_ros.tools.bag ...``; exit code 2: bad argument
     play BAG_DIR [--rate FACTOR] [--remap old:=new ...] [--topics ...] [--start-delay S]
          [--wait-for-subscribers N] [--wait-timeout S] [--clock [HZ]]
     info BAG_DIR
+    replay BAG_DIR [--params FILE] [--controller dq|baseline] [--json FILE] [--plot FILE]
+           [--expect FILE|recorded] [--tolerance X] [--record-expectation FILE] [--live]
+
+``replay`` runs a flight's odometry and reference through the controller offline (or, with
+``--live``, through a controller process) and compares its commands with the recorded ones:
+:mod:`dq_nmpc_ros.tools.replay` (its own exit codes: 1 also for a missing topic or a replay
+that parts from ``--expect``).
 
 Recording stamps messages with their receive time (wall clock, ns) and keeps each topic's QoS
 as rosbag2 does (metadata.yaml ``offered_qos_profiles``; the rules in
@@ -22,6 +29,7 @@ import threading
 import time
 from pathlib import Path
 
+from dq_nmpc_ros.tools.replay import cli as replay_cli
 from dq_nmpc_ros.tools.bag_files import (
     STORAGES, BagError, BagWriter, bag_info, format_info, full_topic, message_class, read_raw,
     recorded_qos,
@@ -343,6 +351,7 @@ def _parser():
                      metavar='HZ', help=f'publish /clock (default {DEFAULT_CLOCK_HZ:g} Hz)')
     inf = sub.add_parser('info', help='topics, types, counts and duration of a bag')
     inf.add_argument('bag_dir', type=Path)
+    replay_cli.add_parser(sub)
     return parser
 
 
@@ -350,6 +359,8 @@ def main(argv=None):
     """Entry point; returns the exit code (0 ok, 1 runtime failure, 2 bad arguments/bag)."""
     parser = _parser()
     args = parser.parse_args(argv)
+    if args.command == 'replay':
+        return replay_cli.run(args)
     try:
         if args.command == 'info':
             print(format_info(bag_info(args.bag_dir)))
