@@ -1,27 +1,28 @@
-"""Rosbag playback into a running controller (issue 4, "Rosbag playback").
+"""Rosbag playback of the committed bag with ``bag replay``: offline and into a controller.
 
-The committed bag ``test/data/circle_bag`` (odometry at 100 Hz and reference windows at
-20 Hz from the offline simulator, made by ``scripts/make_test_bag.py``) and the expected
-setpoints ``test/data/controller_setpoints.json`` (the bag replayed through the controller's
-conversions and core, offline, by the same script).
+The committed bag ``test/data/circle_bag`` (made by ``scripts/make_test_bag.py``: odometry at
+100 Hz and reference windows at 20 Hz from the offline simulator, the commands flown with
+their ``controller/step`` records, the controller's ``params.yaml``) and the expected
+commands ``test/data/controller_setpoints.json`` (the bag's offline replay, ``bag replay
+--record-expectation``'s format, written by the same script).
 
-- Offline (no ROS processes): the bag holds what the script says, and replaying it through
-  the core today still gives the committed expectation to :data:`OFFLINE_TOLERANCE_ULPS`
-  (if this fails the core or config/controller.yaml changed: re-run
-  ``scripts/make_test_bag.py --record-expectation``).
-- ``python -m dq_nmpc_ros.tools.bag play`` (``--rate 0.25``: odometry every 40 ms of wall time, so
-  no message arrives while a solve still runs) into a controller process (odometry
-  triggered, shipped parameters, ``max_odom_age_s: 0`` as the bag's stamps are old): one
-  setpoint per odometry message, carrying its stamp, matching the expectation to
-  :data:`TOLERANCE`.
-- Recorded afresh: ``bag record`` of a ``bag play`` of the committed bag (a new bag with
-  live receipt times), replayed into two fresh controller processes: identical setpoints,
-  and they match the expectation too.
+- Offline (no ROS processes): the bag holds what the script says; ``bag replay`` today
+  still gives the committed expectation to :data:`OFFLINE_TOLERANCE_ULPS` (if this fails the
+  core changed: re-run ``scripts/make_test_bag.py --record-expectation``), and reproduces the
+  bag's own recorded commands (the same code on the same inputs in one process: exactly).
+- ``bag replay --live`` (``bag play --clock --rate 0.25``: odometry every 40 ms of wall time,
+  so no message arrives while a solve still runs) into a controller process (odometry
+  triggered, ``use_sim_time``, the bag's ``params.yaml`` and :data:`CONTROLLER_OVERRIDES`):
+  one setpoint per odometry message, carrying its stamp, matching the expectation to
+  :data:`TOLERANCE` (``--expect`` / ``--tolerance``).
+- Recorded afresh: ``bag record`` of a ``bag play`` of the committed bag's inputs (a new bag
+  with live receipt times), replayed live twice: identical setpoints, matching the
+  expectation too.
 
 Tolerance: node and offline replay run the same float64 code on the same float64 inputs
 (CDR carries doubles exactly), and the bag's windows lie on one shared time grid, so which
 window is current when an odometry message arrives changes the interpolated reference only
-by rounding of the sample times (~1e-16 s). :data:`TOLERANCE` = 1e-6 (rad/s and m/s²) is six
+by rounding of the sample times (~1e-16 s). :data:`TOLERANCE` = 1e-6 (N and rad/s) is six
 orders of magnitude above that, after RTI's amplification over 300 steps, and three below
 anything physically meaningful. A skipped odometry message (a stall longer than the playback
 period on a busy machine: documented node behaviour, not a determinism defect) changes the
@@ -31,17 +32,20 @@ missing stamps.
 
 import importlib.util
 import json
+import shutil
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import TwistStamped
-from ros_helpers import Probe, node_argv
+from ros_helpers import write_params
 
+from dq_nmpc_ros.ros.processes import NodeProcess
 from dq_nmpc_ros.tools.bag_files import bag_info, read_bag, read_raw
-from dq_nmpc_ros.ros import qos
-from dq_nmpc_ros.ros.processes import NodeProcess, ProcessGroup
+from dq_nmpc_ros.tools.replay.compare import read_expectation, values
+from dq_nmpc_ros.tools.replay.offline import replay_bag
+from dq_nmpc_ros.tools.replay.params import PARAMS_FILE_NAME
 
 DATA = Path(__file__).resolve().parent / 'data'
 BAG = DATA / 'circle_bag'
@@ -49,7 +53,7 @@ EXPECTATION = DATA / 'controller_setpoints.json'
 SCRIPT = Path(__file__).resolve().parent.parent / 'scripts' / 'make_test_bag.py'
 TOLERANCE = 1e-6
 #: Offline replay vs the committed expectation: ulps of each quantity's scale (its largest
-#: |value| in the expectation: rates 1.2 rad/s, acceleration 10.8 m/s²). Not bit for bit: the
+#: |value| in the expectation: thrust 10.8 N, rates 1.2 rad/s). Not bit for bit: the
 #: expectation was recorded on one CPU, and the replay runs BLAS kernels (OpenBLAS picks them
 #: per CPU) and CasADi C built with -march=native, which round differently on another CPU
 #: (AMD EPYC: 7.2e-14 rad/s, 326 ulps of the rate scale). Measured over 16 builds here
@@ -61,15 +65,16 @@ PLAY_RATE = 0.25
 #: The fresh recording plays the committed bag this slowly (odometry 30 ms apart) and is
 #: replayed at rate 1, so its recorded spacing leaves room for every solve.
 RECORD_RATE = 1.0 / 3.0
-READY_TIMEOUT_S = 60.0
-#: Bag stamps are old (no clock-skew check); wall-clock stalls of the player must not stop
-#: setpoints or reset the warm start (both would make the result depend on the machine's load),
-#: and a burst after a stall is queued and solved in order, not skipped.
+#: Wall-clock stalls of the player must not stop setpoints or reset the warm start (both
+#: would make the result depend on the machine's load), and a burst after a stall is queued
+#: and solved in order, not skipped. The fresh recording's bag times are receipt times, far
+#: from its stamps: no clock-skew check.
 CONTROLLER_OVERRIDES = {'max_odom_age_s': 0.0, 'publish_predicted_path': False,
                         'odom_timeout_s': 5.0, 'warm_start_reset_gap_s': 1000.0,
                         'odom_queue_depth': 200}
 ODOM_TYPE = 'nav_msgs/msg/Odometry'
 REFERENCE_TYPE = 'trajectory_msgs/msg/MultiDOFJointTrajectory'
+INPUTS = ('/odom', '/reference/trajectory')
 
 
 def _script():
@@ -79,71 +84,35 @@ def _script():
     return module
 
 
-def _expected():
-    return json.loads(EXPECTATION.read_text())['setpoints']
-
-
-def _values(setpoint):
-    return np.array([*setpoint['body_rates_rad_s'], setpoint['collective_acceleration_m_s2']])
-
-
-def _compare(expected, got):
-    """Max |difference| over matched stamps; AssertionError naming missing/extra stamps."""
-    by_stamp = {s['stamp_ns']: s for s in got}
-    assert len(by_stamp) == len(got), 'several setpoints carry the same odometry stamp'
-    missing = [s['stamp_ns'] for s in expected if s['stamp_ns'] not in by_stamp]
-    extra = sorted(set(by_stamp) - {s['stamp_ns'] for s in expected})
-    assert not missing and not extra, (
-        f'setpoints do not pair with the odometry one to one: {len(missing)} missing '
-        f'(first {missing[:5]}), {len(extra)} extra (first {extra[:5]}) of {len(expected)}')
-    return max(float(np.max(np.abs(_values(s) - _values(by_stamp[s['stamp_ns']]))))
-               for s in expected)
-
-
-def _setpoint(msg):
-    stamp = msg.header.stamp
-    return {'stamp_ns': stamp.sec * 1_000_000_000 + stamp.nanosec,
-            'body_rates_rad_s': [msg.twist.angular.x, msg.twist.angular.y,
-                                 msg.twist.angular.z],
-            'collective_acceleration_m_s2': msg.twist.linear.z}
-
-
 def _python_m(module, *args):
-    import sys
     return [sys.executable, '-m', module, *[str(a) for a in args]]
 
 
-def _play_into_controller(env, bag, log_dir, expected_count, rate=PLAY_RATE):
-    """Start a controller, play ``bag`` into it, return the setpoints (dicts) it published."""
-    with ProcessGroup(env=env, log_dir=log_dir) as group, Probe(env) as probe:
-        controller = group.start(node_argv('controller', overrides=CONTROLLER_OVERRIDES),
-                                 name='controller', ready_pattern='controller ready',
-                                 timeout_ready=READY_TIMEOUT_S)
-        records = probe.record(qos.TOPIC_CMD_RATES_THRUST, TwistStamped, qos.SENSOR_QOS)
-        probe.wait_for(lambda: probe.node.count_publishers(qos.TOPIC_CMD_RATES_THRUST) >= 1,
-                       10.0, 'the controller on cmd/rates_thrust')
-        probe.spin_for(0.3)  # let the match settle on both sides
-        player = group.start(_python_m('dq_nmpc_ros.tools.bag', 'play', bag, '--rate', rate,
-                                       '--wait-for-subscribers', 2, '--wait-timeout', 15),
-                             name='play')
-        probe.spin_until_exit(player, 60.0)
-        deadline = time.monotonic() + 3.0
-        while len(records) < expected_count and time.monotonic() < deadline:
-            probe.spin_for(0.05)
-        probe.spin_for(0.2)
-        assert controller.running(), controller.log_text()
-        return [_setpoint(msg) for _, msg in records]
+def _live_replay(env, bag, tmp_path, label, rate):
+    """``bag replay --live --expect EXPECTATION`` of ``bag``; returns (exit code, summary)."""
+    overrides = write_params(tmp_path / f'{label}-overrides.yaml', 'controller',
+                             CONTROLLER_OVERRIDES)
+    out = tmp_path / f'{label}.json'
+    child = NodeProcess(_python_m('dq_nmpc_ros.tools.bag', 'replay', bag, '--live',
+                                  '--live-rate', rate, '--live-out', tmp_path / label,
+                                  '--live-domain-id', env['ROS_DOMAIN_ID'],
+                                  '--params', overrides, '--expect', EXPECTATION,
+                                  '--tolerance', TOLERANCE, '--json', out),
+                        env=env, log_path=tmp_path / f'{label}.log', name=label)
+    with child:
+        code = child.wait(timeout=600)
+    assert out.is_file(), child.log_text()
+    return code, json.loads(out.read_text())
 
 
-def _play_and_compare(env, bag, tmp_path, expected, label, rate=PLAY_RATE):
-    """Play with one retry when odometry messages were skipped; returns (setpoints, diff)."""
+def _play_and_compare(env, bag, tmp_path, label, rate=PLAY_RATE):
+    """Live replay with one retry when odometry was skipped; returns the summary."""
     for attempt in (1, 2):
-        got = _play_into_controller(env, bag, tmp_path / f'{label}-{attempt}', len(expected),
-                                    rate)
-        stamps = {s['stamp_ns'] for s in got}
-        if attempt == 1 and any(s['stamp_ns'] not in stamps for s in expected):
+        code, summary = _live_replay(env, bag, tmp_path, f'{label}-{attempt}', rate)
+        if attempt == 1 and summary['skipped_odometry']['count']:
             continue  # a skipped message (busy CPU); see the module docstring
-        return got, _compare(expected, got)
+        assert code == 0, summary['expect']['message']
+        return summary
     raise AssertionError('unreachable')
 
 
@@ -151,37 +120,55 @@ def _play_and_compare(env, bag, tmp_path, expected, label, rate=PLAY_RATE):
 def test_committed_bag_content():
     info = bag_info(BAG)
     assert info['storage'] == 'mcap'
-    assert info['topics'] == {'/odom': {'type': ODOM_TYPE, 'count': 300},
-                              '/reference/trajectory': {'type': REFERENCE_TYPE, 'count': 60}}
+    assert info['topics'] == {
+        '/odom': {'type': ODOM_TYPE, 'count': 300},
+        '/reference/trajectory': {'type': REFERENCE_TYPE, 'count': 60},
+        '/cmd/rates_thrust': {'type': 'geometry_msgs/msg/TwistStamped', 'count': 300},
+        '/cmd/wrench': {'type': 'geometry_msgs/msg/WrenchStamped', 'count': 300},
+        '/controller/step': {'type': 'std_msgs/msg/Float64MultiArray', 'count': 300}}
+    assert (BAG / PARAMS_FILE_NAME).is_file()
     size = sum(p.stat().st_size for p in BAG.iterdir())
     assert size < 700_000, f'the committed bag grew to {size} bytes'
-    odom_stamps, windows = [], []
-    for topic, _type, bag_ns, msg in read_bag(BAG):
+    odom_stamps, windows, setpoints = [], [], []
+    for topic, _type, bag_ns, msg in read_bag(BAG, ['/odom', '/reference/trajectory',
+                                                    '/cmd/rates_thrust']):
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if topic == '/odom':
             assert stamp_ns == bag_ns
             assert (msg.header.frame_id, msg.child_frame_id) == ('world', 'base_link')
             odom_stamps.append(stamp_ns)
+        elif topic == '/cmd/rates_thrust':
+            assert bag_ns == stamp_ns + 1_000_000  # logged 1 ms after its odometry
+            setpoints.append(stamp_ns)
         else:
             assert msg.joint_names == ['base_link'] and len(msg.points) == 19
             assert stamp_ns <= bag_ns - 5_000_000  # starts at or before the previous odometry
             windows.append(bag_ns)
     assert np.all(np.diff(odom_stamps) == 10_000_000)
     assert np.all(np.diff(windows) == 50_000_000)
-    assert [s['stamp_ns'] for s in _expected()] == odom_stamps
+    assert setpoints == odom_stamps
+    assert [c['stamp_ns'] for c in read_expectation(EXPECTATION)] == odom_stamps
 
 
 def test_expectation_is_the_offline_replay_of_the_bag():
-    script = _script()
-    replayed, expected = script.replay_bag(BAG), _expected()
-    assert [s['stamp_ns'] for s in replayed] == [s['stamp_ns'] for s in expected]
-    got = np.array([_values(s) for s in replayed])
-    want = np.array([_values(s) for s in expected])
-    ulp = np.spacing(np.max(np.abs(want), axis=0))  # per quantity: three rates, acceleration
+    result = replay_bag(BAG)
+    expected = read_expectation(EXPECTATION)
+    assert [c.stamp_ns for c in result.commands] == [c['stamp_ns'] for c in expected]
+    got = np.array([values(c) for c in result.commands])
+    want = np.array([values(c) for c in expected])
+    ulp = np.spacing(np.max(np.abs(want), axis=0))  # per quantity: thrust, three rates
     ulps = np.max(np.abs(got - want), axis=0) / ulp
     assert np.all(ulps <= OFFLINE_TOLERANCE_ULPS), (
-        f'max |replay - expected| = {ulps} ulps of scale (rates x, y, z; acceleration): the '
+        f'max |replay - expected| = {ulps} ulps of scale (thrust; rates x, y, z): the '
         'committed expectation is stale: run scripts/make_test_bag.py --record-expectation')
+    # The bag's own commands: the exact replay of its controller/step records, with the
+    # parameters in its params.yaml.
+    summary = result.summary
+    assert summary['exact'] and summary['params']['source'] == 'bag'
+    assert summary['commands_compared'] == 300
+    assert summary['first_divergence_stamp_s'] is None
+    assert summary['statuses']['mismatches'] == 0
+    assert max(summary['thrust_max_diff_n'], summary['rates_max_diff_rad_s']) <= 1e-9
 
 
 def test_script_is_deterministic(tmp_path):
@@ -194,7 +181,7 @@ def test_script_is_deterministic(tmp_path):
     assert script.max_difference(flown_a, flown_c) > 1e-4  # the seed matters: noise is real
     assert script.main(['--out', str(tmp_path / 'bag'), '--expectation',
                         str(tmp_path / 'sp.json'), '--duration', '0.5', '--seed', '3']) == 0
-    written = json.loads((tmp_path / 'sp.json').read_text())['setpoints']
+    written = read_expectation(tmp_path / 'sp.json')
     # Same process and binaries, and JSON's shortest repr round-trips float64 exactly.
     assert script.max_difference(written, flown_a) == 0.0
     odom_count = sum(1 for m in messages_a if m[0] == '/odom')
@@ -205,26 +192,31 @@ def test_script_is_deterministic(tmp_path):
 @pytest.mark.ros
 @pytest.mark.flaky(reruns=2, reruns_delay=2)  # real-time loop on 2 shared cores
 def test_playback_matches_expectation(ros_domain_env, tmp_path):
-    expected = _expected()
-    got, difference = _play_and_compare(ros_domain_env, BAG, tmp_path, expected, 'committed')
-    assert difference <= TOLERANCE, f'max |setpoint - expected| = {difference:.3g}'
+    summary = _play_and_compare(ros_domain_env, BAG, tmp_path, 'committed')
+    assert summary['mode'] == 'live' and summary['live']['setpoints'] == 300
+    expect = summary['expect']
+    assert expect['passed'] and expect['commands_compared'] == 300, expect['message']
+    # The node's setpoints against the bag's recorded commands, too.
+    assert summary['commands_compared'] == 300
+    assert max(summary['thrust_max_diff_n'], summary['rates_max_diff_rad_s']) <= TOLERANCE
 
 
 def _record_fresh(env, out, log_dir):
-    """``bag record`` of a ``bag play --rate RECORD_RATE`` of the committed bag into ``out``.
+    """``bag record`` of a ``bag play --rate RECORD_RATE`` of the committed bag's inputs.
 
     Returns None (the caller records again) when the best-effort recording lost a message.
     Bunched messages (a stalled recorder or player) are fine: the controller queues them
-    (``odom_queue_depth``) and solves each in order.
+    (``odom_queue_depth``) and solves each in order. The flight's ``params.yaml`` goes beside
+    it, as the main job writes it.
     """
     recorder = NodeProcess(
-        _python_m('dq_nmpc_ros.tools.bag', 'record', out, '--topics', 'odom',
-                  'reference/trajectory', '--types', f'odom={ODOM_TYPE}',
-                  f'reference/trajectory={REFERENCE_TYPE}'),
+        _python_m('dq_nmpc_ros.tools.bag', 'record', out, '--topics', *INPUTS, '--types',
+                  f'odom={ODOM_TYPE}', f'reference/trajectory={REFERENCE_TYPE}'),
         env=env, log_path=log_dir / f'{out.name}-record.log', name='record')
     with recorder:
         recorder.wait_for_line('recording to', 20.0)
-        player = NodeProcess(_python_m('dq_nmpc_ros.tools.bag', 'play', BAG, '--rate', RECORD_RATE,
+        player = NodeProcess(_python_m('dq_nmpc_ros.tools.bag', 'play', BAG, '--rate',
+                                       RECORD_RATE, '--topics', *INPUTS,
                                        '--wait-for-subscribers', 2, '--wait-timeout', 15),
                              env=env, log_path=log_dir / f'{out.name}-play.log', name='play')
         with player:
@@ -235,6 +227,7 @@ def _record_fresh(env, out, log_dir):
     if info['topics']['/odom']['count'] != 300 or \
             info['topics']['/reference/trajectory']['count'] != 60:
         return None
+    shutil.copy(BAG / PARAMS_FILE_NAME, out / PARAMS_FILE_NAME)
     return out
 
 
@@ -254,12 +247,30 @@ def test_fresh_recording_replays_identically(ros_domain_env, tmp_path):
         return topics
 
     recorded = list(read_raw(fresh))
-    assert per_topic(recorded) == per_topic(read_raw(BAG))
+    assert per_topic(recorded) == per_topic(read_raw(BAG, INPUTS))
     assert recorded[0][2] > 1_000_000_000_000_000_000
 
-    expected = _expected()
-    first, diff_first = _play_and_compare(env, fresh, tmp_path, expected, 'replay-a', 1.0)
-    second, diff_second = _play_and_compare(env, fresh, tmp_path, expected, 'replay-b', 1.0)
-    between = _compare(first, second)
+    first = _play_and_compare(env, fresh, tmp_path, 'replay-a', 1.0)
+    second = _play_and_compare(env, fresh, tmp_path, 'replay-b', 1.0)
+    runs = [first, second]
+    assert all(r['expect']['passed'] for r in runs), [r['expect']['message'] for r in runs]
+    between = _setpoint_difference(runs[0]['live']['recording'], runs[1]['live']['recording'])
     assert between <= TOLERANCE, f'the two replays differ by {between:.3g}'
-    assert max(diff_first, diff_second) <= TOLERANCE, (diff_first, diff_second)
+
+
+def _setpoint_difference(a, b):
+    """Max |difference| of two recordings' setpoints (N via cmd/wrench, rad/s), by stamp."""
+    def commands(recording):
+        out = {}
+        for topic, _, _, msg in read_bag(recording, ['/cmd/rates_thrust', '/cmd/wrench']):
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            row = out.setdefault(stamp, [np.nan] * 4)
+            if topic == '/cmd/wrench':
+                row[0] = msg.wrench.force.z
+            else:
+                row[1:] = [msg.twist.angular.x, msg.twist.angular.y, msg.twist.angular.z]
+        return out
+
+    first, second = commands(a), commands(b)
+    assert set(first) == set(second), 'the two replays solved different odometry'
+    return max(float(np.max(np.abs(np.subtract(first[s], second[s])))) for s in first)
