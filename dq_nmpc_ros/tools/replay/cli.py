@@ -46,6 +46,9 @@ def add_parser(subparsers):
     rep.add_argument('--live-out', type=Path, default=None, metavar='DIR',
                      help='--live: folder for the recording and logs (default: a new '
                           'temporary folder, kept)')
+    rep.add_argument('--live-domain-id', type=int, default=None, metavar='N',
+                     help='--live: ROS_DOMAIN_ID of its processes (default: a random one in '
+                          '1-100, never the caller\'s)')
     rep.add_argument('--namespace', default='', help='the vehicle\'s namespace (e.g. /quad1)')
     rep.add_argument('--odom-topic', default=None, metavar='TOPIC',
                      help='the odometry the controller solved (default odom or px4/odom)')
@@ -125,8 +128,12 @@ def _expected_commands(args, result, read_expectation):
     return read_expectation(args.expect)
 
 
-def run(args, out=sys.stdout):
-    """Run the ``replay`` subcommand for parsed ``args``; returns the exit code."""
+def run(args, out=None):
+    """Run the ``replay`` subcommand for parsed ``args``; returns the exit code.
+
+    ``out``: where the summary goes (default ``sys.stdout``); errors go to ``sys.stderr``.
+    """
+    out = sys.stdout if out is None else out
     if not args.tolerance > 0:
         print(f'error: --tolerance must be > 0, got {args.tolerance}', file=sys.stderr)
         return 2
@@ -141,7 +148,8 @@ def run(args, out=sys.stdout):
             result = replay_live(args.bag_dir, params=args.params, controller=args.controller,
                                  namespace=args.namespace, odom_topic=args.odom_topic,
                                  tolerance=args.tolerance, rate=args.live_rate,
-                                 out_dir=args.live_out, log=out)
+                                 out_dir=args.live_out, domain_id=args.live_domain_id,
+                                 log=out)
         else:
             result = replay_bag(args.bag_dir, params=args.params, controller=args.controller,
                                 namespace=args.namespace, odom_topic=args.odom_topic,

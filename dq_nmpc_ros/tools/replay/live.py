@@ -3,7 +3,8 @@
 A controller node (``python -m dq_nmpc_ros.ros.controller_node``) starts with the flight's
 effective parameters (:mod:`.params`) plus ``use_sim_time: true`` (and, for a bag without
 ``flight/state``, ``wait_for_flight_manager: false`` when the node has that parameter), on a
-fresh random ``ROS_DOMAIN_ID`` on loopback. ``bag record`` records its ``cmd/rates_thrust``,
+fresh random ``ROS_DOMAIN_ID`` (or the one given) on loopback only, so that a replay never
+publishes into the caller's ROS graph. ``bag record`` records its ``cmd/rates_thrust``,
 ``cmd/wrench``, ``controller/step`` and ``/diagnostics``; ``bag play --clock`` plays the
 bag's odometry (remapped onto the controller's ``odom``), ``reference/trajectory``,
 ``reference/pose`` and, for a node that waits for a flight manager, ``flight/state``, at
@@ -91,12 +92,13 @@ def _tail(process, lines=15):
 
 
 def replay_live(bag_dir, params=None, controller=None, namespace='', odom_topic=None,
-                tolerance=1e-6, rate=1.0, out_dir=None, log=sys.stdout):
+                tolerance=1e-6, rate=1.0, out_dir=None, domain_id=None, log=sys.stdout):
     """Replay ``bag_dir`` through a controller process; returns a ReplayResult.
 
     ``rate``: the playback rate (> 0); ``out_dir``: folder for the node's parameter file,
     the recording (``setpoints/``) and the logs (``logs/``), created (default: a new
-    temporary folder); progress lines go to ``log``. Other arguments as
+    temporary folder); ``domain_id``: the processes' ROS_DOMAIN_ID (None: random in
+    1-100); progress lines go to ``log``. Other arguments as
     :func:`~.offline.replay_bag`.
     """
     if not rate > 0:
@@ -126,7 +128,7 @@ def replay_live(bag_dir, params=None, controller=None, namespace='', odom_topic=
         node_args += ['-r', f'__ns:={bag.namespace}']
     print(f'replay --live: logs and recording in {out_dir}', file=log, flush=True)
     started = time.perf_counter()
-    with ProcessGroup(env=ros_environment(), log_dir=out_dir / 'logs') as group:
+    with ProcessGroup(env=ros_environment(domain_id), log_dir=out_dir / 'logs') as group:
         node = group.start(_python_m('controller', *node_args), name='controller',
                            ready_pattern='controller ready', timeout_ready=READY_TIMEOUT_S)
         group.start(_python_m('bag', 'record', recording, '--topics', *recorded, '--types',
