@@ -46,6 +46,7 @@ from dq_nmpc_ros.tools.bag_files import bag_info, read_bag, read_raw
 from dq_nmpc_ros.tools.replay.compare import read_expectation, values
 from dq_nmpc_ros.tools.replay.offline import replay_bag
 from dq_nmpc_ros.tools.replay.params import PARAMS_FILE_NAME
+from dq_nmpc_ros.tools.replay.testing import assert_replay_matches
 
 DATA = Path(__file__).resolve().parent / 'data'
 BAG = DATA / 'circle_bag'
@@ -169,6 +170,8 @@ def test_expectation_is_the_offline_replay_of_the_bag():
     assert summary['first_divergence_stamp_s'] is None
     assert summary['statuses']['mismatches'] == 0
     assert max(summary['thrust_max_diff_n'], summary['rates_max_diff_rad_s']) <= 1e-9
+    # The helper a user's own suite calls (docs/replay.md) says the same.
+    assert_replay_matches(BAG, 'recorded', tolerance=1e-9)
 
 
 def test_script_is_deterministic(tmp_path):

@@ -28,6 +28,9 @@ from dq_nmpc_ros.tools.plots import PANELS, plot_flight
 from dq_nmpc_ros.tools.replay.compare import read_expectation, values
 from dq_nmpc_ros.tools.replay.offline import replay_bag
 from dq_nmpc_ros.tools.replay.params import PARAMS_FILE_NAME, write_params_file
+from dq_nmpc_ros.tools.replay.testing import (
+    EXPECTATION_SUFFIX, RECORDED, UPDATE_VARIABLE, assert_replay_matches, bag_cases,
+)
 
 DATA = Path(__file__).resolve().parent / 'data'
 BAG = DATA / 'circle_bag'
@@ -246,3 +249,30 @@ def test_plot_has_the_panels(tmp_path, capsys, synthetic):
     # The position error is the odometry against the reference it tracked.
     error = axes['Position error'].get_lines()[0].get_ydata()
     assert 0.0 < np.max(error) < 0.5
+
+
+# --- the helper for a user's own pytest suite ---------------------------------------------------
+def test_helper_checks_a_users_bags(tmp_path, monkeypatch):
+    bags = tmp_path / 'bags'
+    shutil.copytree(BAG, bags / 'circle')
+    shutil.copy(EXPECTATION, bags / f'circle{EXPECTATION_SUFFIX}')
+    _copy_without(BAG, bags / 'nested' / 'no_file', set())  # compared with its own commands
+    cases = bag_cases(bags)
+    assert cases == [(bags / 'circle', bags / f'circle{EXPECTATION_SUFFIX}'),
+                     (bags / 'nested' / 'no_file', RECORDED)]
+    for bag, expectation in cases:
+        assert assert_replay_matches(bag, expectation).summary['commands_compared'] == 300
+    document = json.loads(EXPECTATION.read_text())
+    document['commands'][42]['body_rates_rad_s'][2] += 1e-4
+    (bags / f'circle{EXPECTATION_SUFFIX}').write_text(json.dumps(document))
+    stamp_s = document['commands'][42]['stamp_ns'] * 1e-9
+    with pytest.raises(AssertionError, match=f'at {stamp_s:.9f} s: rate_z_rad_s'):
+        assert_replay_matches(*cases[0])
+    assert_replay_matches(*cases[0], tolerance=1e-3)
+    # Rewritten from the replay when asked, then it matches again.
+    monkeypatch.setenv(UPDATE_VARIABLE, '1')
+    assert_replay_matches(*cases[0])
+    monkeypatch.delenv(UPDATE_VARIABLE)
+    assert_replay_matches(*cases[0], tolerance=1e-12)
+    with pytest.raises(AssertionError, match='record it with'):
+        assert_replay_matches(bags / 'circle', tmp_path / 'absent.json')

@@ -117,15 +117,13 @@ def format_summary(summary):
 
 def _expected_commands(args, result, read_expectation):
     from dq_nmpc_ros.tools.replay.bag_inputs import RATES_TOPIC, missing_topic_error
-    if args.expect == EXPECT_RECORDED:
-        if not result.bag.setpoints:
-            raise missing_topic_error(result.bag.path, result.bag.name(RATES_TOPIC),
-                                      '--expect recorded compares with it',
-                                      result.bag.topics)
-        missing = {round(s, 6) for s in result.schedule.missing.get(
-            'odometry of a recorded setpoint', [])}
-        return [s for s in result.bag.setpoints if round(s.stamp_s, 6) not in missing]
-    return read_expectation(args.expect)
+    from dq_nmpc_ros.tools.replay.offline import replayable_setpoints
+    if args.expect != EXPECT_RECORDED:
+        return read_expectation(args.expect)
+    if not result.bag.setpoints:
+        raise missing_topic_error(result.bag.path, result.bag.name(RATES_TOPIC),
+                                  '--expect recorded compares with it', result.bag.topics)
+    return replayable_setpoints(result)
 
 
 def run(args, out=None):

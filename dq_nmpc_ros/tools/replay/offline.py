@@ -151,3 +151,11 @@ def replay_bag(bag_dir, params=None, controller=None, namespace='', odom_topic=N
                    wall_s=wall_s)
     summarize(summary, commands, bag, schedule.solved_stamps)
     return ReplayResult(summary, commands, bag, schedule, config, vehicle)
+
+
+def replayable_setpoints(result):
+    """The bag's recorded setpoints whose odometry the bag holds (the others cannot replay)."""
+    missing = StampIndex([_Stamp(s) for s in result.schedule.missing.get(
+        'odometry of a recorded setpoint', [])]) if result.schedule is not None else None
+    return [s for s in result.bag.setpoints
+            if missing is None or missing.find(s.stamp_s) is None]
