@@ -25,6 +25,7 @@ from dq_nmpc_ros.ros.node_config import ControllerNodeConfig
 from dq_nmpc_ros.tools import bag as bag_tool
 from dq_nmpc_ros.tools.bag_files import BagWriter, bag_info, read_raw, write_bag
 from dq_nmpc_ros.tools.plots import PANELS, plot_flight
+from dq_nmpc_ros.tools.replay.cdr_commands import multiarray_data, stamped_doubles
 from dq_nmpc_ros.tools.replay.compare import read_expectation, values
 from dq_nmpc_ros.tools.replay.offline import replay_bag
 from dq_nmpc_ros.tools.replay.params import PARAMS_FILE_NAME, write_params_file
@@ -276,3 +277,33 @@ def test_helper_checks_a_users_bags(tmp_path, monkeypatch):
     assert_replay_matches(*cases[0], tolerance=1e-12)
     with pytest.raises(AssertionError, match='record it with'):
         assert_replay_matches(bags / 'circle', tmp_path / 'absent.json')
+
+
+# --- reading the commands from their CDR bytes ---------------------------------------------
+@pytest.mark.parametrize('frame_id', ['', 'b', 'base_link', 'a_frame_id_of_thirteen'])
+def test_command_bytes_read_as_rclpy_reads_them(frame_id):
+    from geometry_msgs.msg import TwistStamped, WrenchStamped
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    rng = np.random.default_rng(len(frame_id))
+    twist, wrench = TwistStamped(), WrenchStamped()
+    for msg in (twist, wrench):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 1_798_000_000, 123_456_789
+        msg.header.frame_id = frame_id
+    numbers = rng.normal(size=12)
+    for vector, values_ in zip((twist.twist.linear, twist.twist.angular, wrench.wrench.force,
+                                wrench.wrench.torque), numbers.reshape(4, 3)):
+        vector.x, vector.y, vector.z = map(float, values_)
+    stamp, got = stamped_doubles(serialize_message(twist), 6)
+    assert stamp == 1_798_000_000_123_456_789 and np.array_equal(got, numbers[0:6])
+    assert np.array_equal(stamped_doubles(serialize_message(wrench), 6)[1], numbers[6:12])
+    array = Float64MultiArray(data=list(rng.normal(size=8)))
+    array.layout.dim = [MultiArrayDimension(label=frame_id, size=8, stride=8)]
+    assert np.array_equal(multiarray_data(serialize_message(array)), array.data)
+    assert multiarray_data(serialize_message(Float64MultiArray())).size == 0
+    # Not plain little-endian CDR, or cut short: None (the caller deserializes with rclpy).
+    data = serialize_message(twist)
+    assert stamped_doubles(b'\x00\x00' + data[2:], 6) is None
+    assert stamped_doubles(data[:-8], 6) is None
+    assert multiarray_data(serialize_message(array)[:-8]) is None

@@ -25,6 +25,7 @@ from dq_nmpc_ros.controllers.ocp import ReferenceWindow
 from dq_nmpc_ros.ros.step_record import TOPIC_CONTROLLER_STEP, decode
 from dq_nmpc_ros.tools.bag_files import bag_info, full_topic, message_class, read_raw
 from dq_nmpc_ros.tools.replay import STAMP_MATCH_S
+from dq_nmpc_ros.tools.replay.cdr_commands import multiarray_data, stamped_doubles
 
 ODOMETRY_TOPICS = ('odom', 'px4/odom')
 REFERENCE_TOPIC = 'reference/trajectory'
@@ -103,6 +104,12 @@ class StampIndex:
 
 def _stamp_ns(stamp):
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _seconds(stamp_ns):
+    """A stamp's float seconds as the node computes them (``sec + 1e-9 nanosec``)."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return float(sec) + 1e-9 * float(nanosec)
 
 
 class FlightBag:
@@ -184,17 +191,17 @@ class FlightBag:
             elif relative == REFERENCE_TOPIC:
                 self.windows.append(self._window(typename, bag_ns, data, message))
             elif relative == TOPIC_CONTROLLER_STEP:
+                fields = multiarray_data(data)
                 try:
-                    self.steps.append((bag_ns, decode(message(typename, data).data)))
+                    self.steps.append((bag_ns, decode(
+                        message(typename, data).data if fields is None else fields)))
                 except ValueError:
                     self.invalid_steps += 1
             elif relative == RATES_TOPIC:
-                msg = message(typename, data)
-                rates.append((bag_ns, msg.header.stamp, np.array(conv.vector_from_ros(
-                    msg.twist.angular)), float(msg.twist.linear.z)))
+                rates.append((bag_ns, *self._command(typename, data, message, 'twist')))
             elif relative == WRENCH_TOPIC:
-                msg = message(typename, data)
-                wrenches[_stamp_ns(msg.header.stamp)] = float(msg.wrench.force.z)
+                stamp_ns, wrench = self._command(typename, data, message, 'wrench')
+                wrenches[stamp_ns] = float(wrench[2])
             elif relative == FLIGHT_STATE_TOPIC:
                 self.phases.append((bag_ns, message(typename, data).data))
             elif relative == GOAL_TOPIC:
@@ -203,7 +210,8 @@ class FlightBag:
                 if position is not None:
                     self.goals.append((bag_ns, position, rotation))
             elif relative in TRUTH_TOPICS:
-                stamp_s, state, _ = conv.odometry_to_state(message(typename, data))
+                stamp_s, state, _ = conv.odometry_to_state(
+                    odometry_from_cdr(data) or message(typename, data))
                 if state is not None:
                     truth.append((stamp_s, state))
             elif relative == DISTURBANCE_TOPIC:
@@ -215,10 +223,10 @@ class FlightBag:
                 for status in message(typename, data).status:
                     self.diagnostics.append((bag_ns, status.name,
                                              {kv.key: kv.value for kv in status.values}))
-        self.setpoints = [Setpoint(conv.stamp_to_seconds(stamp), _stamp_ns(stamp), bag_ns,
-                                   wrenches.get(_stamp_ns(stamp), accel * vehicle.mass_kg),
-                                   body_rates)
-                          for bag_ns, stamp, body_rates, accel in rates]
+        self.setpoints = [Setpoint(_seconds(stamp_ns), stamp_ns, bag_ns,
+                                   wrenches.get(stamp_ns, command[5] * vehicle.mass_kg),
+                                   command[0:3])
+                          for bag_ns, stamp_ns, command in rates]
         self.odometry_topic = self.name(self.choose_odometry(odometry)) if odometry else None
         self.odometry = odometry[names[self.odometry_topic]] if odometry else []
         self.odometry_index = StampIndex(self.odometry)
@@ -239,6 +247,27 @@ class FlightBag:
             index = StampIndex(odometry[topic])
             return sum(index.find(s) is not None for s in stamps)
         return max(odometry, key=matches)  # ties: the first, 'odom'
+
+    @staticmethod
+    def _command(typename, data, message, field):
+        """``(stamp_ns, (6,))`` of a TwistStamped or WrenchStamped.
+
+        Twist: angular then linear; wrench: force then torque. From the CDR bytes, else
+        through rclpy's message.
+        """
+        read = stamped_doubles(data, 6)
+        if read is not None:
+            stamp_ns, values = read
+            return stamp_ns, (np.concatenate([values[3:6], values[0:3]]) if field == 'twist'
+                              else values)
+        msg = message(typename, data)
+        if field == 'twist':
+            values = [*conv.vector_from_ros(msg.twist.angular),
+                      *conv.vector_from_ros(msg.twist.linear)]
+        else:
+            values = [*conv.vector_from_ros(msg.wrench.force),
+                      *conv.vector_from_ros(msg.wrench.torque)]
+        return _stamp_ns(msg.header.stamp), np.array(values, dtype=float)
 
     def _odometry(self, typename, bag_ns, data, message):
         cfg = self.config
