@@ -26,6 +26,7 @@ setup(
         ('share/' + PACKAGE + '/config/examples', _files('config/examples/*.yaml')),
         ('share/' + PACKAGE + '/config/arenas', _files('config/arenas/*.yaml')),
         ('share/' + PACKAGE + '/config/missions', _files('config/missions/*.yaml')),
+        ('share/' + PACKAGE + '/config/foxglove', _files('config/foxglove/*.json')),
         ('share/' + PACKAGE + '/launch', _files('launch/*')),
     ],
     install_requires=['setuptools'],

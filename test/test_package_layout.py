@@ -54,9 +54,10 @@ def test_setup_installs_marker_package_xml_config_and_launch(setup_info):
     assert 'config/controller.yaml' in data[f'share/{PACKAGE}/config']
     assert 'config/vehicles/paper_quad.yaml' in data[f'share/{PACKAGE}/config/vehicles']
     assert 'launch/flight.launch.py' in data[f'share/{PACKAGE}/launch']
-    shipped = sorted(str(p.relative_to(CHECKOUT)) for p in (CHECKOUT / 'config').rglob('*.yaml'))
+    shipped = sorted(str(p.relative_to(CHECKOUT)) for p in (CHECKOUT / 'config').rglob('*')
+                     if p.suffix in ('.yaml', '.json'))
     declared = sorted(s for dest, sources in data.items() if '/config' in dest for s in sources)
-    assert declared == shipped, 'every config/**/*.yaml must be installed'
+    assert declared == shipped, 'every config/**/*.yaml and *.json must be installed'
     for sources in data.values():
         for source in sources:
             assert (CHECKOUT / source).is_file(), source
