@@ -307,3 +307,68 @@ def test_command_bytes_read_as_rclpy_reads_them(frame_id):
     assert stamped_doubles(b'\x00\x00' + data[2:], 6) is None
     assert stamped_doubles(data[:-8], 6) is None
     assert multiarray_data(serialize_message(array)[:-8]) is None
+
+
+# --- a bag the main job recorded ----------------------------------------------------------------
+@pytest.fixture(scope='module')
+def main_job_bag(tmp_path_factory, ros_env):
+    """A 4 s circle flown by ``python -m dq_nmpc_ros.tools.flight``, with its params.yaml.
+
+    The flight's scheduling options are off (``--background-nice 0 --control-priority 0``):
+    the replay needs a bag, not the best latency, and on a loaded 2-core machine the niced
+    recorder otherwise starved for a minute. The controller ran with the shipped
+    parameters, which go into ``params.yaml`` as the main job writes them.
+    """
+    folder = tmp_path_factory.mktemp('main_job')
+    bag = folder / 'bag'
+    result = subprocess.run(
+        [sys.executable, '-m', 'dq_nmpc_ros.tools.flight', '--trajectory', 'circle',
+         '--duration', '4', '--bag', str(bag), '--json', str(folder / 'flight.json'),
+         '--domain-id', ros_env['ROS_DOMAIN_ID'], '--background-nice', '0',
+         '--control-priority', '0'], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    config = ControllerNodeConfig.from_yaml(config_file('controller.yaml'), node='controller')
+    write_params_file(bag / PARAMS_FILE_NAME, {'controller': config.to_flat()})
+    return bag
+
+
+@pytest.mark.ros
+def test_main_job_bag_replays_deterministically(main_job_bag, tmp_path, capsys):
+    first, second = replay_bag(main_job_bag), replay_bag(main_job_bag)
+    assert np.array_equal([values(c) for c in first.commands],
+                          [values(c) for c in second.commands])
+    summary = first.summary
+    assert summary['params']['source'] == 'bag' and summary['odometry_topic'] == '/odom'
+    has_steps = '/controller/step' in bag_info(main_job_bag)['topics']
+    assert summary['exact'] == has_steps or summary['approximations']
+    if not has_steps:
+        assert any('no controller/step' in a for a in summary['approximations'])
+    assert summary['commands_compared'] > 100 and summary['solve_ms']['p50'] > 0.0
+    assert 0.0 < summary['budget_ms'] < 20.0
+    # Its own replay as the expectation; one weight changed parts from it, and says where.
+    expectation = tmp_path / 'expected.json'
+    assert _replay([main_job_bag, '--record-expectation', expectation], capsys)[0] == 0
+    retuned = write_params(tmp_path / 'retuned.yaml', 'controller', {'nmpc': {'dq': {
+        'pose': [w * (2.0 if k == 2 else 1.0) for k, w in enumerate(
+            ControllerNodeConfig().nmpc.dq.pose)]}}})
+    out = tmp_path / 'retuned.json'
+    code, text, _ = _replay([main_job_bag, '--params', retuned, '--expect', expectation,
+                             '--json', out], capsys)
+    assert code == 1 and 'parts from the expectation at' in text
+    failure = json.loads(out.read_text())['expect']['first_divergence']
+    assert failure['stamp_s'] >= first.commands[0].stamp_s and abs(
+        failure['difference']) > 1e-6
+
+
+@pytest.mark.ros
+def test_main_job_bag_is_drawn(main_job_bag, tmp_path):
+    result = replay_bag(main_job_bag)
+    out = tmp_path / 'flight.png'
+    figure = plot_flight(result.bag, out, replay=result)
+    assert out.stat().st_size > 50_000
+    axes = {a.get_title(): a for a in figure.axes}
+    path_legend = [t.get_text() for t in axes['Path'].get_legend().get_texts()]
+    assert path_legend == ['reference', 'odometry (/odom)', 'true state']
+    solve = [t.get_text() for t in axes['Solve time'].get_legend().get_texts()]
+    assert solve[0].startswith('flight') and 'replay' in solve
+    assert len(axes['Body rates'].get_legend().get_texts()) == 6

@@ -109,9 +109,13 @@ def format_summary(summary):
                     f'{_number(recorded["p99"], " ms")})')
                  + f'; budget {_number(summary["budget_ms"], " ms")} (one odometry period), '
                    f'{summary["over_budget"]} steps over')
-    if 'wall_s' in summary:
-        lines.append(f'  replay took {summary["wall_s"]:.2f} s for a '
+    if 'total_s' in summary:
+        lines.append(f'  replay took {summary["wall_s"]:.2f} s ({summary["total_s"]:.2f} s with '
+                     f'reading the bag and building the solver) for a '
                      f'{summary["bag_duration_s"]:.1f} s bag ({summary["cpu_model"]})')
+    elif 'wall_s' in summary:
+        lines.append(f'  live replay took {summary["wall_s"]:.1f} s for a '
+                     f'{summary["bag_duration_s"]:.1f} s bag')
     return '\n'.join(lines)
 
 

@@ -13,7 +13,8 @@ stamps_s}: valid odometry between the first and the last solved one that the liv
 not solve), ``missing`` ({what: count}), ``solve_ms`` {p50, p99, max, samples} (the
 replay's NMPC steps), ``recorded_solve_ms`` (the live run's, from ``controller/step``; None
 without), ``budget_ms`` (one odometry period), ``over_budget`` (replayed steps slower than
-it), ``wall_s`` (the replay, solver build excluded), ``bag_duration_s``, ``cpu_model``.
+it), ``wall_s`` (the replay, solver build excluded), ``total_s`` (reading the bag, building
+the solver and the replay), ``bag_duration_s``, ``cpu_model``.
 """
 
 import dataclasses
@@ -129,6 +130,7 @@ def replay_bag(bag_dir, params=None, controller=None, namespace='', odom_topic=N
     ReplayError for a missing topic, BagError for a path that is not a bag, ValueError for
     bad parameters.
     """
+    began = time.perf_counter()
     bag, config, vehicle, provenance = load_flight(bag_dir, params, controller, namespace,
                                                    odom_topic)
     replay = ReplayController(config, vehicle)
@@ -148,7 +150,7 @@ def replay_bag(bag_dir, params=None, controller=None, namespace='', odom_topic=N
     summary.update(exact=schedule.exact and not replay.cannot_freeze,
                    approximations=approximations,
                    missing={what: len(stamps) for what, stamps in schedule.missing.items()},
-                   wall_s=wall_s)
+                   wall_s=wall_s, total_s=time.perf_counter() - began)
     summarize(summary, commands, bag, schedule.solved_stamps)
     return ReplayResult(summary, commands, bag, schedule, config, vehicle)
 
