@@ -55,12 +55,14 @@ SCRIPT = Path(__file__).resolve().parent.parent / 'scripts' / 'make_test_bag.py'
 TOLERANCE = 1e-6
 #: Offline replay vs the committed expectation: ulps of each quantity's scale (its largest
 #: |value| in the expectation: thrust 10.8 N, rates 1.2 rad/s). Not bit for bit: the
-#: expectation was recorded on one CPU, and the replay runs BLAS kernels (OpenBLAS picks them
-#: per CPU) and CasADi C built with -march=native, which round differently on another CPU
-#: (AMD EPYC: 7.2e-14 rad/s, 326 ulps of the rate scale). Measured over 16 builds here
-#: (OPENBLAS_CORETYPE Prescott..SapphireRapids x generated C at -O3 -march=native or -O0):
-#: at most 363 ulps. 4096 ulps is eleven times that, and a 0.01 % change of one twist weight
-#: in config/controller.yaml moves the setpoints by 4e-7 rad/s (1.8e9 ulps).
+#: expectation was recorded on one CPU (an AMD EPYC, 2026-12-25), and the replay runs BLAS
+#: kernels (OpenBLAS picks them per CPU) and CasADi C built with -march=native, which round
+#: differently on another CPU: with OPENBLAS_CORETYPE=Prescott here, 104 ulps of the rate
+#: scale; the previous expectation, recorded on an Intel CPU, replayed on the AMD EPYC within
+#: 326 ulps, and over 16 builds (OPENBLAS_CORETYPE Prescott..SapphireRapids x generated C at
+#: -O3 -march=native or -O0) within 363 ulps. 4096 ulps is eleven times that, and a 0.01 %
+#: change of one twist weight moves the commands by 8.5e-6 rad/s (3.8e10 ulps; docs/replay.md,
+#: "Regression tests").
 OFFLINE_TOLERANCE_ULPS = 4096
 PLAY_RATE = 0.25
 #: The fresh recording plays the committed bag this slowly (odometry 30 ms apart) and is

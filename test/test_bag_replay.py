@@ -214,6 +214,9 @@ def test_missing_reference_exits_1(tmp_path, capsys):
     code, _, err = _replay([copy], capsys)
     assert code == 1 and 'has no /reference/trajectory' in err and '/odom [' in err
     assert _replay([tmp_path / 'not_a_bag'], capsys)[0] == 2
+    mocap = write_params(tmp_path / 'mocap.yaml', 'controller', {'use_mocap_pose': True})
+    code, _, err = _replay([BAG, '--params', mocap], capsys)
+    assert code == 1 and 'use_mocap_pose' in err
 
 
 # --- plots -------------------------------------------------------------------------------------

@@ -25,7 +25,7 @@ import numpy as np
 
 from dq_nmpc_ros.experiments.common import cpu_model
 from dq_nmpc_ros.tools.replay.bag_inputs import (
-    REFERENCE_TOPIC, FlightBag, StampIndex, missing_topic_error,
+    REFERENCE_TOPIC, FlightBag, ReplayError, StampIndex, missing_topic_error,
 )
 from dq_nmpc_ros.tools.replay import DEFAULT_TOLERANCE
 from dq_nmpc_ros.tools.replay.compare import differences, status_comparison
@@ -82,6 +82,10 @@ def load_flight(bag_dir, params=None, controller=None, namespace='', odom_topic=
     Returns ``(FlightBag, ControllerNodeConfig, VehicleConfig, provenance)``.
     """
     config, provenance = controller_parameters(bag_dir, params, controller)
+    if config.use_mocap_pose:
+        raise ReplayError('the flight ran with use_mocap_pose: its states came from the mocap '
+                          'filter over every mocap/pose message, which the replay does not '
+                          'reproduce (it reads odometry)')
     vehicle = load_vehicle(config.vehicle)
     bag = FlightBag(bag_dir, namespace, odom_topic)
     bag.load(config, vehicle)
