@@ -12,6 +12,7 @@ exit code as a process is the subject. The live replay's own test is
 import importlib.util
 import json
 import shutil
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -204,8 +205,8 @@ def test_missing_odometry_exits_1_naming_it(tmp_path):
     assert 'has no /odom (the odometry the controller solved)' in result.stderr
     for topic in bag_info(copy)['topics']:
         assert topic in result.stderr
-    assert '/reference/trajectory [trajectory_msgs/msg/MultiDOFJointTrajectory]' in \
-        result.stderr
+    assert '/reference/trajectory [trajectory_msgs/msg/MultiDOFJointTrajectory, 60 ' \
+        'messages]' in result.stderr
 
 
 def test_missing_reference_exits_1(tmp_path, capsys):
@@ -375,3 +376,26 @@ def test_main_job_bag_is_drawn(main_job_bag, tmp_path):
     solve = [t.get_text() for t in axes['Solve time'].get_legend().get_texts()]
     assert solve[0].startswith('flight') and 'replay' in solve
     assert len(axes['Body rates'].get_legend().get_texts()) == 6
+
+
+def test_px4_odometry_is_the_one_the_setpoints_match(tmp_path, capsys):
+    # A `flight --px4`-like bag: the controller solved px4/odom; odom (the mocap stream into
+    # the bridge) is stamped 3 ms apart from it.
+    out = tmp_path / 'px4'
+    with BagWriter(out) as writer:
+        for topic, typename, stamp, data in read_raw(BAG):
+            if topic == '/odom':
+                writer.write('/px4/odom', typename, stamp, data)
+                sec, nanosec = struct.unpack_from('<iI', data, 4)
+                shifted = bytearray(data)
+                struct.pack_into('<iI', shifted, 4, sec, nanosec + 3_000_000)
+                writer.write('/odom', typename, stamp + 3_000_000, bytes(shifted))
+            else:
+                writer.write(topic, typename, stamp, data)
+    shutil.copy(BAG / PARAMS_FILE_NAME, out / PARAMS_FILE_NAME)
+    summary = replay_bag(out).summary
+    assert summary['odometry_topic'] == '/px4/odom' and summary['exact']
+    assert summary['commands_compared'] == 300 and summary['rates_max_diff_rad_s'] == 0.0
+    # Told to replay the other one: no step record finds its odometry.
+    code, text, _ = _replay([out, '--odom-topic', 'odom'], capsys)
+    assert code == 0 and 'odometry /odom' in text and '300 x odometry of a step record' in text

@@ -45,9 +45,13 @@ class ReplayError(Exception):
 
 
 def missing_topic_error(bag, topic, why, topics):
-    """ReplayError naming ``topic`` (and ``why`` it is needed) and listing ``topics``."""
-    listing = ', '.join(f'{name} [{entry["type"]}]' for name, entry in topics.items()) or \
-        'no topics'
+    """ReplayError naming ``topic`` (and ``why`` it is needed) and listing ``topics``.
+
+    ``topics``: bag_info's ``{name: {type, count}}``; a topic without messages counts as
+    missing, and the listing shows the counts.
+    """
+    listing = ', '.join(f'{name} [{entry["type"]}, {entry["count"]} messages]'
+                        for name, entry in topics.items()) or 'no topics'
     return ReplayError(f'{bag} has no {topic} ({why}); the bag has: {listing}')
 
 
