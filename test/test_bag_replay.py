@@ -399,3 +399,20 @@ def test_px4_odometry_is_the_one_the_setpoints_match(tmp_path, capsys):
     # Told to replay the other one: no step record finds its odometry.
     code, text, _ = _replay([out, '--odom-topic', 'odom'], capsys)
     assert code == 0 and 'odometry /odom' in text and '300 x odometry of a step record' in text
+
+
+def test_live_parameters_follow_the_playback_rate():
+    from dq_nmpc_ros.tools.replay.live import live_parameters
+    from dq_nmpc_ros.tools.replay.offline import load_flight
+    bag, config, _, _ = load_flight(BAG)
+    flat, notes = live_parameters(config, bag)
+    assert flat['use_sim_time'] is True and flat['odom_timeout_s'] == config.odom_timeout_s
+    assert not any('rate' in note for note in notes)
+    slow, notes = live_parameters(config, bag, rate=0.25)
+    assert slow['odom_timeout_s'] == pytest.approx(4 * config.odom_timeout_s)
+    assert slow['warm_start_reset_gap_s'] == pytest.approx(4 * config.warm_start_reset_gap_s)
+    assert slow['rate_cap_hz'] == pytest.approx(config.rate_cap_hz / 4)
+    assert any('rate 0.25' in note for note in notes)
+    assert live_parameters(config, bag, rate=0.001)[0]['odom_timeout_s'] == 10.0  # its range
+    ControllerNodeConfig.from_flat({k: v for k, v in slow.items() if k != 'use_sim_time'})
+

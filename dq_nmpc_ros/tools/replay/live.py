@@ -8,10 +8,11 @@ publishes into the caller's ROS graph. ``bag record`` records its ``cmd/rates_th
 ``cmd/wrench``, ``controller/step`` and ``/diagnostics``; ``bag play --clock`` plays the
 bag's odometry (remapped onto the controller's ``odom``), ``reference/trajectory``,
 ``reference/pose`` and, for a node that waits for a flight manager, ``flight/state``, at
-``rate``. Every process is stopped at the end, also on an error. The node's setpoints are
-then compared with the bag's recorded ones like an offline replay's; which odometry the
-node solved is its own timing's choice (rate cap, queue, the machine's load), and the
-summary's ``skipped_odometry`` lists what it skipped. Failures raise RuntimeError (exit 1).
+``rate`` (the node's wall-clock limits scaled with it: :func:`live_parameters`). Every
+process is stopped at the end, also on an error. The node's setpoints are then compared
+with the bag's recorded ones like an offline replay's; which odometry the node solved is
+its own timing's choice (rate cap, queue, the machine's load), and the summary's
+``skipped_odometry`` lists what it skipped. Failures raise RuntimeError (exit 1).
 """
 
 import dataclasses
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dq_nmpc_ros.ros.node_config import CONTROLLER_RANGES
 from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES, ProcessGroup, ros_environment
 from dq_nmpc_ros.ros.step_record import TOPIC_CONTROLLER_STEP
 from dq_nmpc_ros.tools.replay.bag_inputs import (
@@ -46,16 +48,33 @@ RECORDED_TYPES = {RATES_TOPIC: 'geometry_msgs/msg/TwistStamped',
                   TOPIC_CONTROLLER_STEP: 'std_msgs/msg/Float64MultiArray',
                   DIAGNOSTICS_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray'}
 P_WAIT_FOR_FLIGHT_MANAGER = 'wait_for_flight_manager'
+#: The controller's parameters (s) measured on its wall clock, not the bag's.
+WALL_CLOCK_SECONDS = ('odom_timeout_s', 'warm_start_reset_gap_s', 'flight_manager_timeout_s')
 
 
 def _python_m(executable, *args):
     return [sys.executable, '-m', EXECUTABLE_MODULES[executable], *[str(a) for a in args]]
 
 
-def live_parameters(config, bag):
-    """``(flat parameters, notes)`` of the replaying controller (see the module docstring)."""
+def live_parameters(config, bag, rate=1.0):
+    """``(flat parameters, notes)`` of the replaying controller (see the module docstring).
+
+    At ``rate`` != 1 the node's wall-clock limits follow the playback: its timeouts and
+    the warm-start reset gap (:data:`WALL_CLOCK_SECONDS`) are divided by ``rate`` and the
+    rate cap multiplied by it (within the parameters' ranges), so that a message the flight
+    solved in time is solved in time again.
+    """
     flat = dict(config.to_flat(), use_sim_time=True)
     notes = []
+    if rate != 1.0:
+        for name in WALL_CLOCK_SECONDS:
+            if name in flat:
+                low, high = CONTROLLER_RANGES.get(name, (0.0, math.inf))
+                flat[name] = min(max(float(flat[name]) / rate, low), high)
+        low, high = CONTROLLER_RANGES['rate_cap_hz']
+        flat['rate_cap_hz'] = min(max(float(flat['rate_cap_hz']) * rate, low), high)
+        notes.append(f'live at rate {rate:g}: the node\'s timeouts and reset gap divided by it, '
+                     f'its rate cap multiplied by it')
     if P_WAIT_FOR_FLIGHT_MANAGER in flat and flat[P_WAIT_FOR_FLIGHT_MANAGER] and \
             not bag.has(FLIGHT_STATE_TOPIC):
         flat[P_WAIT_FOR_FLIGHT_MANAGER] = False
@@ -114,7 +133,7 @@ def replay_live(bag_dir, params=None, controller=None, namespace='', odom_topic=
     recording = out_dir / 'setpoints'
     if recording.exists():
         raise ValueError(f'{recording} exists already, not overwriting')
-    flat, notes = live_parameters(config, bag)
+    flat, notes = live_parameters(config, bag, rate)
     params_file = write_params_file(out_dir / 'controller_params.yaml', {CONTROLLER_NODE: flat})
     played = [bag.odometry_topic] + [bag.name(t) for t in (REFERENCE_TOPIC, GOAL_TOPIC)
                                      if bag.has(t)]
