@@ -42,7 +42,7 @@ import pytest
 from ros_helpers import write_params
 
 from dq_nmpc_ros.ros.processes import NodeProcess
-from dq_nmpc_ros.tools.bag_files import bag_info, read_bag, read_raw
+from dq_nmpc_ros.tools.bag_files import BagWriter, bag_info, read_bag, read_raw
 from dq_nmpc_ros.tools.replay.compare import read_expectation, values
 from dq_nmpc_ros.tools.replay.offline import replay_bag
 from dq_nmpc_ros.tools.replay.params import PARAMS_FILE_NAME
@@ -204,6 +204,21 @@ def test_playback_matches_expectation(ros_domain_env, tmp_path):
     # The node's setpoints against the bag's recorded commands, too.
     assert summary['commands_compared'] == 300
     assert max(summary['thrust_max_diff_n'], summary['rates_max_diff_rad_s']) <= TOLERANCE
+    # With the node's own controller/step records beside the bag's inputs, the offline
+    # replay solves what the node solved and reproduces its setpoints (the same binaries on
+    # this machine; the tolerance only allows for the processes).
+    recording = Path(summary['live']['recording'])
+    if bag_info(recording)['topics'].get('/controller/step', {}).get('count'):
+        combined = tmp_path / 'live_flight'
+        with BagWriter(combined) as writer:
+            for row in sorted([*read_raw(BAG, INPUTS), *read_raw(recording)],
+                              key=lambda row: row[2]):
+                writer.write(*row)
+        shutil.copy(Path(summary['live']['out_dir']) / 'controller_params.yaml',
+                    combined / PARAMS_FILE_NAME)
+        offline = replay_bag(combined).summary
+        assert offline['exact'] and offline['commands_compared'] == 300, offline
+        assert max(offline['thrust_max_diff_n'], offline['rates_max_diff_rad_s']) <= 1e-9
 
 
 def _record_fresh(env, out, log_dir):
