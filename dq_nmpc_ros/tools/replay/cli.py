@@ -74,7 +74,9 @@ def format_summary(summary):
     params = summary['params']
     source = 'the bag\'s params.yaml' if params['source'] == 'bag' else \
         'the shipped config/controller.yaml (no params.yaml beside the bag)'
-    lines.append(f'  controller {summary["controller"]}, parameters from {source}'
+    lines.append(f'  controller {summary["controller"]}'
+                 + (' (--controller)' if params['controller_type_override'] else '')
+                 + f', parameters from {source}'
                  + (f' + {params["files"][-1]}' if len(params['files']) > 1 + (
                      params['source'] == 'bag') else ''))
     lines.append(f'  odometry {summary["odometry_topic"]}: {summary["odometry_messages"]} '

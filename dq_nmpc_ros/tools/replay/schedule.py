@@ -222,6 +222,9 @@ def plan_steps(bag, node_config, controller):
             'no controller/step and no recorded setpoints: every valid odometry is solved')
         approximations.append('the reference in force is the newest window recorded before '
                               'the previous setpoint (or before the odometry)')
+        if bag.setpoints:
+            approximations.append('odometry without a recorded setpoint counts as skipped (the '
+                                  'live run skipped it, or the recorder lost its setpoint)')
         if bag.phases and node_config.nmpc.disturbance.enabled:
             approximations.append('the disturbance estimator\'s freeze until airborne is not '
                                   'reproduced')
