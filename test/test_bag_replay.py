@@ -348,7 +348,7 @@ def test_main_job_bag_replays_deterministically(main_job_bag, tmp_path, capsys):
     if not has_steps:
         assert any('no controller/step' in a for a in summary['approximations'])
     assert summary['commands_compared'] > 100 and summary['solve_ms']['p50'] > 0.0
-    assert 0.0 < summary['budget_ms'] < 20.0
+    assert summary['budget_ms'] == pytest.approx(1e3 / summary['odometry_rate_hz'])
     # Its own replay as the expectation; one weight changed parts from it, and says where.
     expectation = tmp_path / 'expected.json'
     assert _replay([main_job_bag, '--record-expectation', expectation], capsys)[0] == 0

@@ -8,8 +8,11 @@ publishes into the caller's ROS graph. ``bag record`` records its ``cmd/rates_th
 ``cmd/wrench``, ``controller/step`` and ``/diagnostics``; ``bag play --clock`` plays the
 bag's odometry (remapped onto the controller's ``odom``), ``reference/trajectory``,
 ``reference/pose`` and, for a node that waits for a flight manager, ``flight/state``, at
-``rate`` (the node's wall-clock limits scaled with it: :func:`live_parameters`). Every
-process is stopped at the end, also on an error. The node's setpoints are then compared
+``rate`` (the node's wall-clock limits scaled with it: :func:`live_parameters`). The newest
+reference window recorded before the first odometry is delivered before the playback
+starts (:func:`lead_bag`): the flight's controller, running before the recording began, had
+it in force, while a fresh node reads a window after its next setpoint or at its watchdog's
+tick. Every process is stopped at the end, also on an error. The node's setpoints are then compared
 with the bag's recorded ones like an offline replay's; which odometry the node solved is
 its own timing's choice (rate cap, queue, the machine's load), and the summary's
 ``skipped_odometry`` lists what it skipped. Failures raise RuntimeError (exit 1).
@@ -27,6 +30,7 @@ import numpy as np
 from dq_nmpc_ros.ros.node_config import CONTROLLER_RANGES
 from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES, ProcessGroup, ros_environment
 from dq_nmpc_ros.ros.step_record import TOPIC_CONTROLLER_STEP
+from dq_nmpc_ros.tools.bag_files import BagWriter, read_raw
 from dq_nmpc_ros.tools.replay.bag_inputs import (
     DIAGNOSTICS_TOPIC, FLIGHT_STATE_TOPIC, GOAL_TOPIC, ODOMETRY_TOPICS, RATES_TOPIC,
     REFERENCE_TOPIC, WRENCH_TOPIC, FlightBag, StampIndex, missing_topic_error,
@@ -81,6 +85,27 @@ def live_parameters(config, bag, rate=1.0):
         notes.append(f'the bag has no {bag.name(FLIGHT_STATE_TOPIC)}: the node tracks from the '
                      f'first odometry ({P_WAIT_FOR_FLIGHT_MANAGER}: false)')
     return flat, notes
+
+
+def lead_bag(bag, out):
+    """A bag ``out`` with the newest reference window recorded before the first odometry.
+
+    Returns ``out``, or None when no window precedes the odometry (the flight's controller
+    then started with a hold, as the fresh node does).
+    """
+    if not bag.odometry:
+        return None
+    first_ns = min(o.bag_ns for o in bag.odometry)
+    lead = None
+    for row in read_raw(bag.path, [bag.name(REFERENCE_TOPIC)]):
+        if row[2] >= first_ns:
+            break
+        lead = row
+    if lead is None:
+        return None
+    with BagWriter(out) as writer:
+        writer.write(*lead)
+    return out
 
 
 def live_commands(recording, config, vehicle):
@@ -155,6 +180,12 @@ def replay_live(bag_dir, params=None, controller=None, namespace='', odom_topic=
                     name='record', ready_pattern=f'recording {bag.name(RATES_TOPIC)} ',
                     timeout_ready=60.0)
         time.sleep(SETTLE_S)
+        lead = lead_bag(bag, out_dir / 'lead')
+        if lead is not None:  # delivered (reliable) before the clock starts
+            code = group.start(_python_m('bag', 'play', lead, '--wait-for-subscribers', 1,
+                                         '--wait-timeout', 60), name='lead').wait(120.0)
+            if code != 0:
+                raise RuntimeError(f'bag play of the lead window exited with code {code}')
         player = group.start(_python_m('bag', 'play', bag.path, '--clock', '--rate', rate,
                                        '--topics', *played, *remaps, '--wait-for-subscribers',
                                        len(played), '--wait-timeout', 60), name='play')
