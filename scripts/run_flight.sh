@@ -8,9 +8,10 @@ PY="$ROOT/.venv/bin/python"
 bash "$ROOT/scripts/setup_venv.sh"
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 
-# Without arguments: the README's main job, a 20 s DQ-NMPC circle (2 m radius) at 2 m/s.
+# Without arguments: the README's main job, a whole flight from the floor: arm, take off to
+# 1.5 m, fly the 2 m circle at 2 m/s for 20 s (config/missions/circle.yaml), land, disarm.
 if [[ $# -eq 0 ]]; then
-    set -- --trajectory circle --duration 20 --v-max 2.0 --controller dq --json out/flight.json
+    set -- --mission circle --controller dq --json out/flight.json --plot out/flight.png
 fi
 cd "$ROOT"
 exec "$PY" -m dq_nmpc_ros.tools.flight "$@"

@@ -316,7 +316,7 @@ def test_command_bytes_read_as_rclpy_reads_them(frame_id):
 # --- a bag the main job recorded ----------------------------------------------------------------
 @pytest.fixture(scope='module')
 def main_job_bag(tmp_path_factory, ros_env):
-    """A 4 s circle flown by ``python -m dq_nmpc_ros.tools.flight``, with its params.yaml.
+    """A 4 s circle flown in the air by ``python -m dq_nmpc_ros.tools.flight``, with params.yaml.
 
     The flight's scheduling options are off (``--background-nice 0 --control-priority 0``):
     the replay needs a bag, not the best latency, and on a loaded 2-core machine the niced
@@ -326,7 +326,7 @@ def main_job_bag(tmp_path_factory, ros_env):
     folder = tmp_path_factory.mktemp('main_job')
     bag = folder / 'bag'
     result = subprocess.run(
-        [sys.executable, '-m', 'dq_nmpc_ros.tools.flight', '--trajectory', 'circle',
+        [sys.executable, '-m', 'dq_nmpc_ros.tools.flight', '--in-air', '--trajectory', 'circle',
          '--duration', '4', '--bag', str(bag), '--json', str(folder / 'flight.json'),
          '--domain-id', ros_env['ROS_DOMAIN_ID'], '--background-nice', '0',
          '--control-priority', '0'], capture_output=True, text=True, timeout=600)

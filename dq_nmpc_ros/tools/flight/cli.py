@@ -33,9 +33,20 @@ def build_parser():
         description='Fly sim (or px4_sim + px4_bridge), reference and controller as ROS 2 '
                     'processes; record a bag; print the tracking and timing summary.')
     parser.add_argument('--trajectory', choices=TRAJECTORIES, default='circle',
-                        help='reference trajectory (default circle)')
+                        help='trajectory of the mission "takeoff, --duration s of it, land" '
+                             '(default circle)')
     parser.add_argument('--duration', type=float, default=None,
-                        help='flight time (s) from the reference start; needed unless --soak')
+                        help='time (s) of the trajectory step (with --in-air: from the '
+                             'reference start); needed unless --mission or --soak')
+    parser.add_argument('--mission', default=None, metavar='FILE',
+                        help='fly this mission file (or shipped name, config/missions) '
+                             'instead of --trajectory')
+    parser.add_argument('--arena', default=None, metavar='FILE',
+                        help='arena file (or shipped name, config/arenas) of the controller '
+                             'and the flight manager; default none')
+    parser.add_argument('--in-air', action='store_true',
+                        help='no flight manager: start in the air on the reference node\'s '
+                             'trajectory and track it from the first odometry')
     parser.add_argument('--controller', choices=CONTROLLERS, default=None,
                         help='NMPC type (default: the parameter files\')')
     parser.add_argument('--rate', type=float, default=None, metavar='HZ',
@@ -46,6 +57,9 @@ def build_parser():
     parser.add_argument('--bag', default=None, metavar='DIR',
                         help='bag folder to create (default out/flight-<time>/bag)')
     parser.add_argument('--json', default=None, metavar='FILE', help='write the summary here')
+    parser.add_argument('--plot', default=None, metavar='FILE',
+                        help='draw the flight from its bag (path, errors, commands, solve time, '
+                             'disturbance) to FILE (.png, .pdf, .svg)')
     parser.add_argument('--px4', action='store_true',
                         help='fly through px4_bridge and the PX4-like MAVLink vehicle px4_sim')
     parser.add_argument('--soak', type=float, default=None, metavar='S',
@@ -84,13 +98,17 @@ def build_parser():
 
 def check_args(args):
     """Raise ValueError naming a bad option value (``args`` from :func:`build_parser`)."""
-    if args.soak is None:
+    if args.mission is not None and (args.soak is not None or args.in_air):
+        raise ValueError('--mission is a whole flight: not with --soak or --in-air')
+    if args.arena is not None and (args.soak is not None or args.in_air):
+        raise ValueError('--arena needs the flight manager: not with --soak or --in-air')
+    if args.soak is None and args.mission is None:
         if args.duration is None:
-            raise ValueError('--duration is required (or --soak)')
+            raise ValueError('--duration is required (or --mission, or --soak)')
         if not (math.isfinite(args.duration) and args.duration > args.skip):
             raise ValueError(f'--duration must be a finite number > --skip ({args.skip} s), '
                              f'got {args.duration}')
-    elif not (math.isfinite(args.soak) and args.soak >= 15.0):
+    elif args.soak is not None and not (math.isfinite(args.soak) and args.soak >= 15.0):
         raise ValueError(f'--soak must be >= 15 s, got {args.soak}')
     if not (math.isfinite(args.skip) and args.skip >= 0.0):
         raise ValueError(f'--skip must be >= 0 s, got {args.skip}')
@@ -169,6 +187,8 @@ def main(argv=None):
         summary['speed_probe_ms'] = speed_probe_ms()
         summary['cpu_model'] = cpu_model()
         summary['scheduling'] = dict(flight.scheduling)
+        if args.plot:
+            summary['plot'] = flight.plot(args.plot)
         print(format_summary(summary), flush=True)
         if args.json:
             path = Path(args.json)

@@ -1,4 +1,4 @@
-"""The flight's own small rclpy node: latest vehicle pose, setpoint count, goals, services."""
+"""The flight's own small rclpy node: vehicle pose, setpoint count, phases, goals, services."""
 
 import time
 
@@ -11,10 +11,11 @@ class Monitor:
 
     Subscriptions keep only the newest message and are processed only while :meth:`spin`
     runs, so the monitor costs nothing during the flight. ``truth_topic``: the odometry
-    to follow (``sim/ground_truth`` or ``px4/odom``).
+    to follow (``sim/ground_truth`` or ``px4/odom``); ``phases``: also follow the flight
+    manager's ``flight/state`` (:attr:`phases`).
     """
 
-    def __init__(self, truth_topic):
+    def __init__(self, truth_topic, phases=False):
         import rclpy
         from geometry_msgs.msg import PoseStamped, TwistStamped
         from nav_msgs.msg import Odometry
@@ -39,6 +40,14 @@ class Monitor:
             TwistStamped, 'cmd/rates_thrust', self._on_setpoint, SENSOR_QOS)
         self.goal_publisher = self.node.create_publisher(PoseStamped, 'reference/pose',
                                                          REFERENCE_SUBSCRIPTION_QOS)
+        #: With ``phases``: every ``flight/state`` phase seen, ``[(time.time() s, phase)]``.
+        self.phases = []
+        if phases:
+            from std_msgs.msg import String
+
+            from dq_nmpc_ros.ros.qos import FLIGHT_STATE_QOS, TOPIC_FLIGHT_STATE
+            self.node.create_subscription(String, TOPIC_FLIGHT_STATE, self._on_phase,
+                                          FLIGHT_STATE_QOS)
 
     def stop_following(self, truth=True):
         """Unsubscribe from the setpoints (and the vehicle's odometry if ``truth``).
@@ -55,6 +64,15 @@ class Monitor:
 
     def _on_truth(self, msg):
         self.truth = msg
+
+    def _on_phase(self, msg):
+        if not self.phases or self.phases[-1][1] != msg.data:
+            self.phases.append((time.time(), msg.data))
+
+    @property
+    def phase(self):
+        """The newest ``flight/state`` phase, or None."""
+        return self.phases[-1][1] if self.phases else None
 
     def _on_setpoint(self, msg):
         self.setpoints += 1

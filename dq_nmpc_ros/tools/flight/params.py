@@ -13,7 +13,8 @@ from dq_nmpc_ros.common.config_io import flatten, read_yaml, ros_parameters_bloc
 from dq_nmpc_ros.common.paths import config_file
 
 PARAMS_FILES = {'sim': 'sim.yaml', 'reference': 'reference.yaml',
-                'controller': 'controller.yaml', 'px4_bridge': 'bridge.yaml'}
+                'controller': 'controller.yaml', 'px4_bridge': 'bridge.yaml',
+                'flight_manager': 'flight_manager.yaml'}
 
 # Parameter names of the nodes (dq_nmpc_ros/ros/node_config.py, trajectories/config.py).
 P_CONTROLLER_TYPE = 'nmpc.controller_type'
@@ -27,6 +28,12 @@ P_INITIAL_POSITION = 'initial_position'
 P_INITIAL_YAW = 'initial_yaw_rad'
 P_SEED = 'plant.seed'
 P_BRIDGE_URL = 'url'
+P_START_ARMED = 'start_armed'
+P_GROUND_ENABLED = 'plant.ground.enabled'
+P_GROUND_HEIGHT = 'plant.ground.height_m'
+P_WAIT_FOR_FLIGHT_MANAGER = 'wait_for_flight_manager'
+P_ARENA_FILE = 'arena_file'
+P_MISSION_FILE = 'mission_file'
 
 
 def user_block(path, node):

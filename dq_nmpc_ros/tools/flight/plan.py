@@ -12,13 +12,17 @@ from dq_nmpc_ros.common.config_io import unflatten
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.ros.node_config import ControllerNodeConfig
 from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES
+from dq_nmpc_ros.tools.flight.mission_plan import MissionPlan
 from dq_nmpc_ros.tools.flight.params import (
-    P_BRIDGE_URL, P_CONTROLLER_TYPE, P_INITIAL_POSITION, P_INITIAL_YAW, P_SEED, P_TIMER_RATE,
-    P_TRAJECTORY, P_TRIGGER, P_V_MAX, P_VEHICLE, node_parameters, reference_start, ros_args,
-    user_block,
+    P_ARENA_FILE, P_BRIDGE_URL, P_CONTROLLER_TYPE, P_GROUND_ENABLED, P_GROUND_HEIGHT,
+    P_INITIAL_POSITION, P_INITIAL_YAW, P_SEED, P_START_ARMED, P_TIMER_RATE, P_TRAJECTORY,
+    P_TRIGGER, P_V_MAX, P_VEHICLE, P_WAIT_FOR_FLIGHT_MANAGER, node_parameters, reference_start,
+    ros_args, user_block,
 )
 
-TRAJECTORIES = ('hover', 'circle', 'lissajous')
+#: Trajectories of ``--trajectory``: a whole flight's mission step, or ``--in-air`` the
+#: reference node's.
+TRAJECTORIES = ('hover', 'circle', 'lissajous', 'aggressive')
 #: Trajectories a soak cycles through, in order.
 SOAK_CYCLE = ('circle', 'lissajous', 'hover')
 #: Longest soak segment (s) between reference restarts.
@@ -34,12 +38,22 @@ RECORDED_TOPICS = {
     'cmd/wrench': 'geometry_msgs/msg/WrenchStamped',
     'diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
+#: Extra topics of a whole flight: the phases, the mission step, the vehicle's state, the
+#: controller's per-step records and (with an arena) its prediction.
+WHOLE_FLIGHT_TOPICS = {
+    'flight/state': 'std_msgs/msg/String',
+    'flight/step': 'std_msgs/msg/String',
+    'vehicle/armed': 'std_msgs/msg/Bool',
+    'vehicle/landed_state': 'std_msgs/msg/String',
+    'controller/step': 'std_msgs/msg/Float64MultiArray',
+}
+ARENA_TOPICS = {'predicted_path': 'nav_msgs/msg/Path'}
 #: Extra topics recorded with ``--px4``.
 PX4_TOPICS = {'px4/odom': 'nav_msgs/msg/Odometry',
               'px4/battery': 'sensor_msgs/msg/BatteryState'}
 #: Node names (the blocks of the parameter files) and their ready lines.
 NODES = {'sim': 'sim ready', 'reference': 'reference ready', 'controller': 'controller ready',
-         'px4_bridge': 'px4_bridge ready'}
+         'px4_bridge': 'px4_bridge ready', 'flight_manager': 'flight_manager ready'}
 BRIDGE_NODE = 'px4_bridge'
 #: Processes off the control loop, started with ``--background-nice`` (default
 #: :data:`BACKGROUND_NICE`, 10: on the README's 2-core VM it lowered the p99 from the
@@ -58,8 +72,6 @@ CONTROL_SLICE_MS = 0.0
 #: 1.76-3.74 ms without, and 1.9-2.1 against 5.4-5.6 ms beside a busy loop (README, "The
 #: main job"). Below the interrupt threads of a PREEMPT_RT kernel (50).
 CONTROL_PRIORITY = 10
-#: The controller's parameter for the flight manager (docs/flight.md).
-P_WAIT_FOR_FLIGHT_MANAGER = 'wait_for_flight_manager'
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
@@ -82,7 +94,9 @@ class Plan:
     Attributes: ``vehicle`` (name or file), ``controller_type``, ``truth_topic``
     (``sim/ground_truth``, or ``px4/odom`` with ``--px4``), ``topics`` ({topic: type}),
     ``bag`` and ``log_dir`` (Paths: ``out/flight-<time>/{bag,logs}``, or ``--bag`` DIR and
-    ``DIR-logs`` next to it), ``bridge_params`` (flat, with ``--px4``).
+    ``DIR-logs`` next to it), ``bridge_params`` (flat, with ``--px4``), ``whole`` (a whole
+    flight from the floor: not ``--in-air``, not ``--soak``) and ``mission``
+    (:class:`MissionPlan`, or None). ValueError for bad files or a mission outside the arena.
     """
 
     def __init__(self, args, now=None):
@@ -122,8 +136,20 @@ class Plan:
                               **node_parameters(BRIDGE_NODE, self.params)} if args.px4 else {}
         self.port = free_udp_port() if args.px4 else None
         self.first_trajectory = SOAK_CYCLE[0] if args.soak is not None else args.trajectory
-        self.start_position, self.start_yaw = reference_start(
-            self.reference_parameters(self.first_trajectory))
+        self.whole = args.soak is None and not args.in_air
+        self.mission = None
+        if self.whole:
+            self.floor_z_m = float(node_parameters('sim', self.params).get(P_GROUND_HEIGHT, 0.0))
+            self.mission = MissionPlan(args, self.params, self.log_dir, self.floor_z_m,
+                                       self.vehicle, px4=args.px4)
+            self.start_position = self.mission.start_position
+            self.start_yaw = self.mission.start_yaw
+            self.topics.update(WHOLE_FLIGHT_TOPICS)
+            if self.mission.arena is not None:
+                self.topics.update(ARENA_TOPICS)
+        else:
+            self.start_position, self.start_yaw = reference_start(
+                self.reference_parameters(self.first_trajectory))
 
     def nice(self, name):
         """Niceness to start process ``name`` with (``--background-nice`` or 0)."""
@@ -176,15 +202,8 @@ class Plan:
     def vehicle_processes(self):
         """``[(name, argv, ready regex)]`` of the vehicle: sim, or px4_sim and px4_bridge."""
         if not self.args.px4:
-            overrides = {P_VEHICLE: self.vehicle}
-            user_sim = user_block(self.params, 'sim')
-            if P_INITIAL_POSITION not in user_sim:
-                overrides[P_INITIAL_POSITION] = [float(v) for v in self.start_position]
-                overrides[P_INITIAL_YAW] = float(self.start_yaw)
-            if self.args.seed is not None:
-                overrides[P_SEED] = int(self.args.seed)
-            return [('sim', node_argv('sim', *ros_args('sim', self.params, overrides)),
-                     NODES['sim'])]
+            return [('sim', node_argv('sim', *ros_args('sim', self.params,
+                                                       self.sim_overrides())), NODES['sim'])]
         px4_argv = ['--url', f'udpout:127.0.0.1:{self.port}', '--vehicle', self.vehicle,
                     '--telemetry-rate', repr(PX4_TELEMETRY_RATE_HZ),
                     '--initial-position', *(repr(float(v)) for v in self.start_position)]
@@ -196,6 +215,28 @@ class Plan:
         return [('px4_sim', node_argv('px4_sim', *px4_argv), r'^px4_sim: '),
                 (BRIDGE_NODE, node_argv('px4_bridge', *ros_args(
                     BRIDGE_NODE, self.params, bridge_overrides)), NODES[BRIDGE_NODE])]
+
+    def sim_overrides(self):
+        """``-p`` overrides of the sim node (flat)."""
+        overrides = {P_VEHICLE: self.vehicle}
+        if self.whole:  # on the floor, disarmed, motors stopped, until the manager arms
+            overrides.update({P_START_ARMED: False, P_GROUND_ENABLED: True})
+        if self.whole or P_INITIAL_POSITION not in user_block(self.params, 'sim'):
+            overrides[P_INITIAL_POSITION] = [float(v) for v in self.start_position]
+            overrides[P_INITIAL_YAW] = float(self.start_yaw)
+        if self.args.seed is not None:
+            overrides[P_SEED] = int(self.args.seed)
+        return overrides
+
+    def effective_parameters(self):
+        """``{node: flat parameters}`` the flight's nodes ran with (for ``params.yaml``)."""
+        blocks = {'controller': {**ControllerNodeConfig().to_flat(), **node_parameters(
+            'controller', self.params, self.controller_overrides())}}
+        if not self.args.px4:
+            blocks['sim'] = node_parameters('sim', self.params, self.sim_overrides())
+        if self.mission is not None:
+            blocks['flight_manager'] = dict(self.mission.manager)
+        return blocks
 
     def _px4_sim_params(self):
         """``--sim-params`` option giving px4_sim the user's plant values.
@@ -235,16 +276,28 @@ class Plan:
     def controller_argv(self):
         """Command line of the controller node.
 
-        No flight manager: the flight starts in the air and the controller tracks the
-        reference node from the first odometry.
+        A whole flight: it follows the flight manager's phases (idle until the takeoff) and
+        keeps its prediction in the arena; else it tracks the reference node from the first
+        odometry.
         """
+        remaps = {'odom': 'px4/odom'} if self.args.px4 else None
+        return node_argv('controller', *ros_args('controller', self.params,
+                                                 self.controller_overrides(), remaps))
+
+    def controller_overrides(self):
+        """``-p`` overrides of the controller node (flat)."""
         overrides = {P_VEHICLE: self.vehicle, P_CONTROLLER_TYPE: self.controller_type,
-                     P_WAIT_FOR_FLIGHT_MANAGER: False}
+                     P_WAIT_FOR_FLIGHT_MANAGER: self.whole}
+        if self.mission is not None and self.mission.arena_file:
+            overrides[P_ARENA_FILE] = self.mission.arena_file
         if self.args.rate is not None:
             overrides[P_TRIGGER] = 'timer'
             overrides[P_TIMER_RATE] = float(self.args.rate)
-        remaps = {'odom': 'px4/odom'} if self.args.px4 else None
-        return node_argv('controller', *ros_args('controller', self.params, overrides, remaps))
+        return overrides
+
+    def manager_argv(self):
+        """Command line of the flight manager (a whole flight only)."""
+        return self.mission.manager_argv(node_argv)
 
     def reference_argv(self, trajectory, extra=None):
         """Command line of the reference node flying ``trajectory`` (``extra``: overrides)."""

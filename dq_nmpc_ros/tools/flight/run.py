@@ -22,6 +22,7 @@ from dq_nmpc_ros.tools.flight.metrics import (
 from dq_nmpc_ros.tools.flight.monitor import Monitor
 from dq_nmpc_ros.tools.flight.params import P_START_DELAY
 from dq_nmpc_ros.tools.flight.plan import BRIDGE_NODE, NODES
+from dq_nmpc_ros.tools.replay.params import PARAMS_FILE_NAME, write_params_file
 
 #: The reference holds its start at least this long (s) before it moves (``start_delay_s``).
 #: The controller, already holding that pose, then has the reference before the motion:
@@ -139,15 +140,18 @@ class Flight:
             os.environ.pop('RMW_IMPLEMENTATION')
         self.say(f'ROS_DOMAIN_ID {self.group.domain_id}, logs in {self.plan.log_dir}')
         vehicle = self.plan.vehicle_processes()
+        manager = [('flight_manager', self.plan.manager_argv(), NODES['flight_manager'])] \
+            if self.plan.whole else []
         self.start_all([('recorder', self.plan.recorder_argv(), r'^recording to '), *vehicle,
-                        ('controller', self.plan.controller_argv(), NODES['controller'])])
-        self.monitor = Monitor(self.plan.truth_topic)
+                        ('controller', self.plan.controller_argv(), NODES['controller']),
+                        *manager])
+        self.monitor = Monitor(self.plan.truth_topic, phases=self.plan.whole)
         if not self.monitor.wait_for(lambda: self.monitor.setpoints > 0, 20.0,
                                      self.check_alive):
             raise FlightError('the controller publishes no setpoints on cmd/rates_thrust '
                               f'(no odometry from {self.plan.truth_topic}?); log '
                               f'{self.group.processes[-1].log_path}')
-        if self.args.px4:
+        if self.args.px4 and not self.plan.whole:  # the manager asks OFFBOARD and arms
             self.engage_px4()
         self.monitor.stop_following(truth=self.args.soak is None)
 
@@ -214,13 +218,43 @@ class Flight:
         return sizes
 
     def stop(self):
-        """Stop the monitor and every process (reverse start order); returns exit codes."""
+        """Stop the monitor and every process (reverse start order); returns exit codes.
+
+        Then writes ``params.yaml`` (the nodes' effective parameters) into the bag folder,
+        for ``bag replay`` (once the recorder has made the folder).
+        """
         if self.monitor is not None:
             self.monitor.close()
-        return self.group.stop_all()
+        codes = self.group.stop_all()
+        if self.plan.bag.is_dir() and not (self.plan.bag / PARAMS_FILE_NAME).exists():
+            write_params_file(self.plan.bag / PARAMS_FILE_NAME, self.plan.effective_parameters())
+        return codes
+
+    def plot(self, path):
+        """Draw the flight's bag to ``path`` (:mod:`dq_nmpc_ros.tools.plots`); returns it.
+
+        A plot that cannot be drawn is a warning on stderr (the flight's figures stand);
+        returns None then.
+        """
+        from dq_nmpc_ros.tools.plots import plot_flight_bag
+
+        try:
+            plot_flight_bag(self.plan.bag, path)
+        except Exception as error:  # noqa: BLE001 - a figure never fails a flight
+            print(f'flight: warning: no plot: {type(error).__name__}: {error}',
+                  file=sys.stderr, flush=True)
+            return None
+        self.say(f'plot: {path}')
+        return str(path)
 
     def fly(self):
-        """Fly ``--trajectory`` for ``--duration`` s; returns the summary dict."""
+        """Fly the whole flight, or ``--in-air`` ``--trajectory`` for ``--duration`` s.
+
+        Returns the summary dict.
+        """
+        if self.plan.whole:
+            from dq_nmpc_ros.tools.flight.whole import fly_whole
+            return fly_whole(self)
         args = self.args
         self.bring_up()
         hold_s = max(START_HOLD_S, float(self.plan.reference_parameters(args.trajectory).get(

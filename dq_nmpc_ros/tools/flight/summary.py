@@ -57,6 +57,29 @@ def format_summary(summary):
             stamp = summary['stamp_latency_ms']
             rows.insert(-1, ('stamp latency p50 / p99 (ms)',
                              f'{_fmt(stamp["p50"])} / {_fmt(stamp["p99"])}'))
+    for phase in summary.get('phases') or []:
+        rows.append((f'  phase {phase["name"]}', f'{phase["start_s"]:.2f} - '
+                                                f'{phase["end_s"]:.2f} s'))
+    takeoff = summary.get('takeoff')
+    if takeoff:
+        rows += [('thrust before takeoff max / bound (N)',
+                  f'{_fmt(takeoff["max_thrust_before_takeoff_n"])} / '
+                  f'{_fmt(takeoff["thrust_lower_bound_n"])}'),
+                 ('takeoff climb speed max / set (m/s)',
+                  f'{_fmt(takeoff["climb_speed_max_m_s"])} / '
+                  f'{_fmt(takeoff["takeoff_speed_m_s"])}'),
+                 ('takeoff overshoot (m)', _fmt(takeoff['overshoot_m']))]
+    if summary.get('landing'):
+        landing = summary['landing']
+        rows += [('touchdown speed (m/s)', _fmt(landing['touchdown_speed_m_s'])),
+                 ('landed / disarmed', f'{landing["landed"]} / {landing["disarmed"]}')]
+    if summary.get('ground'):
+        rows.append(('floor penetration max (m)', _fmt(summary['ground']['max_penetration_m'])))
+    if summary.get('arena'):
+        arena = summary['arena']
+        rows.append(('arena inside / min margin (m) / prediction past bounds (m)',
+                     f'{arena["inside"]} / {_fmt(arena["min_margin_m"])} / '
+                     f'{_fmt(arena["prediction_max_violation_m"])}'))
     if 'link' in summary:
         link = summary['link']
         rows += [('link setpoint rate (Hz)', _fmt(link['setpoint_rate_hz'])),
@@ -75,5 +98,7 @@ def format_summary(summary):
         if name in CONTROL_PROCESSES:
             rows.append((f'{name} scheduling', text or 'normal'))
     rows.append(('bag', summary['bag']))
+    if summary.get('plot'):
+        rows.append(('plot', summary['plot']))
     width = max(len(label) for label, _ in rows)
     return '\n'.join(f'{label:<{width}}  {value}' for label, value in rows)
