@@ -393,7 +393,8 @@ def _children_report(bag, option, report, word):
 
 def test_background_processes_start_niced(tmp_path):
     # The recorder and the reference node (off the control loop) get --background-nice (default
-    # 10); the sim and the controller keep the caller's priority, and get the
+    # 10; not the recorder beside a SCHED_FIFO loop); the sim and the controller keep the
+    # caller's priority, and get the
     # --control-slice-ms scheduler slice (default none; when the kernel has custom slices).
     # A real child reports both.
     base = os.getpriority(os.PRIO_PROCESS, 0)
@@ -415,7 +416,8 @@ def test_background_processes_start_niced(tmp_path):
         assert {name: line[2] for name, line in lines.items()} == {
             'recorder': 'None', 'reference': 'None', 'sim': fifo, 'controller': fifo}, option
         niceness = {name: int(line[0]) for name, line in lines.items()}
-        assert niceness == {'recorder': min(19, base + expected),
+        recorder = base if fifo != 'None' else min(19, base + expected)  # FIFO: not niced
+        assert niceness == {'recorder': recorder,
                             'reference': min(19, base + expected), 'sim': base,
                             'controller': base}, (option, niceness)
         slices = {name: line[1] for name, line in lines.items()}
@@ -426,11 +428,13 @@ def test_background_processes_start_niced(tmp_path):
         elif slice_ns is None or kernel_has_custom_slices():
             expected_slice = default_slice if slice_ns is None else str(slice_ns)
             assert slices['sim'] == slices['controller'] == expected_slice, (option, slices)
-    # --pin-controller (default): the controller alone on the last CPU, the rest on the others.
+    # --pin-controller (default): the controller alone on the last CPU, the sim on the others;
+    # the background processes too, unless the loop runs SCHED_FIFO (then on every CPU).
     available = sorted(os.sched_getaffinity(0))
     report = [sys.executable, '-c', 'import os; print("cpus", *sorted(os.sched_getaffinity(0)))']
     rest = [str(c) for c in available[:-1]]
-    for option, expected in (((), {'recorder': rest, 'reference': rest, 'sim': rest,
+    every = [str(c) for c in available] if fifo_allowed() else rest  # beside a FIFO loop
+    for option, expected in (((), {'recorder': every, 'reference': every, 'sim': rest,
                                    'controller': [str(available[-1])]}),
                              (('--no-pin-controller',), None)):
         cpus = _children_report(tmp_path / f'bag-{len(option)}', option, report, 'cpus')

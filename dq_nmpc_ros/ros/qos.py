@@ -23,10 +23,11 @@
 - :data:`DEFAULT_QOS` (``predicted_path``, ``reference/path``, ``visualization/markers``,
   ``/diagnostics``): reliable, keep last 10.
 - :data:`QUIET_PUBLISHER_EVENTS`: the ``event_callbacks`` of the control-path nodes'
-  publishers (controller, sim, bridge).
+  publishers (controller, sim, bridge); :data:`QUIET_SUBSCRIPTION_EVENTS`: the bag
+  recorder's subscriptions.
 """
 
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 
@@ -62,6 +63,9 @@ DEFAULT_QOS = reliable_qos(10)
 #: subscriptions keep theirs, so an incompatible pair is still logged, at the subscriber:
 #: our nodes' inputs, and RViz or ``ros2 topic echo`` (rclcpp and rclpy log it by default).
 QUIET_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+#: The same for the bag recorder's subscriptions: it requests the QoS its publishers offer
+#: (never incompatible), and at 2 kHz of messages its wait set's walk is its cost.
+QUIET_SUBSCRIPTION_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 #: Topic names (relative, so a namespace separates vehicles; /diagnostics is absolute).
 TOPIC_ODOM = 'odom'

@@ -101,6 +101,23 @@ def set_fifo_priority(priority, tid=0):
     return get_fifo_priority(tid) == priority
 
 
+def fifo_available(priority):
+    """Whether a thread of this process may run ``SCHED_FIFO`` at ``priority`` (1-99).
+
+    Tried on a short-lived thread of its own (the caller's policy is untouched). Raises
+    ValueError for a priority outside [1, 99].
+    """
+    import threading
+
+    check_fifo_priority(priority)
+    granted = []
+    probe = threading.Thread(target=lambda: granted.append(set_fifo_priority(priority)),
+                             name='fifo-probe')
+    probe.start()
+    probe.join()
+    return bool(granted and granted[0])
+
+
 def get_fifo_priority(tid=0):
     """``SCHED_FIFO`` priority of thread ``tid`` (0: the calling one), or None if it is not one.
 

@@ -37,6 +37,10 @@ from dq_nmpc_ros.tools.bag_files import (
 
 #: How often (s) the recorder looks for the publishers of topics it does not record yet.
 GRAPH_CHECK_PERIOD_S = 0.1
+#: The recorder's loop wakes at least this often (s) to check for a stop and new topics.
+WAKE_PERIOD_S = 0.05
+#: At most this many queued messages of a topic are taken after each callback.
+DRAIN_PER_CALLBACK = 50
 #: At most this many queued messages are taken after the stop.
 DRAIN_LIMIT = 100_000
 #: ``play --clock`` without a value: /clock at this rate (Hz), as ``ros2 bag play --clock``.
@@ -86,6 +90,18 @@ def _parse_types(items):
     return types
 
 
+def _take_raw(subscription):
+    """The next queued message of a raw ``subscription`` (bytes), or None (none, or gone)."""
+    if subscription is None:
+        return None
+    try:
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, True)
+    except Exception:  # noqa: BLE001 - destroyed at shutdown: nothing more to take
+        return None
+    return None if taken is None else taken[0]
+
+
 def record(out_dir, topics, duration=None, storage='mcap', types=None, out=sys.stdout,
            stop_event=None):
     """Record ``topics`` from the live ROS graph into a new bag ``out_dir``.
@@ -106,6 +122,7 @@ def record(out_dir, topics, duration=None, storage='mcap', types=None, out=sys.s
     from rclpy.executors import SingleThreadedExecutor
 
     from dq_nmpc_ros.ros.bag_qos import request_for_offers
+    from dq_nmpc_ros.ros.qos import QUIET_SUBSCRIPTION_EVENTS
 
     wanted = [full_topic(t) for t in topics]
     if not wanted:
@@ -128,11 +145,22 @@ def record(out_dir, topics, duration=None, storage='mcap', types=None, out=sys.s
 
             def callback(data, topic=topic, typename=typename):
                 writer.write(topic, typename, time.time_ns(), data)
+                # The rest of the topic's queue in the same wake-up: each executor wait costs
+                # more than a message, and a wait takes one message per subscription.
+                for _ in range(DRAIN_PER_CALLBACK):
+                    queued = _take_raw(subscriptions.get(topic))
+                    if queued is None:
+                        return
+                    writer.write(topic, typename, time.time_ns(), queued)
             subscriptions[topic] = node.create_subscription(
-                message_class(typename), topic, callback, request, raw=True)
+                message_class(typename), topic, callback, request, raw=True,
+                event_callbacks=QUIET_SUBSCRIPTION_EVENTS)
             print(f'recording {topic} [{typename}] ({request.reliability.name.lower()}, '
                   f'{request.durability.name.lower()})', file=out, flush=True)
 
+        # Wakes the loop below (stop, duration, graph); a spin_once timeout would build a
+        # timer on every wait instead, the recorder's largest cost at 2 kHz of messages.
+        node.create_timer(WAKE_PERIOD_S, lambda: None)
         print(f'recording to {out_dir}', file=out, flush=True)
         start = time.monotonic()
         next_graph_check = start
@@ -152,7 +180,7 @@ def record(out_dir, topics, duration=None, storage='mcap', types=None, out=sys.s
                         if offers and typename:
                             subscribe(topic, typename, offers)
                     next_graph_check = now + GRAPH_CHECK_PERIOD_S
-                executor.spin_once(timeout_sec=0.05)
+                executor.spin_once()
             # Take what is already queued before closing (bounded: a topic may keep sending).
             for _ in range(DRAIN_LIMIT):
                 before = sum(writer.counts.values())

@@ -104,18 +104,30 @@ class FlightData:
         times, states = self.truth
         keep = (times >= t_from) & (times <= t_to)
         times, states = times[keep], states[keep]
-        if not times.size or not self.reference_stamps.size:
+        position, rotation = self.reference_at(times)
+        known = np.isfinite(position[:, 0])
+        if not np.any(known):
             return np.zeros(0), np.zeros(0)
+        return (position_errors(position[known], states[known, 0:3]),
+                orientation_errors(rotation[known], states[known, 6:10]))
+
+    def reference_at(self, times):
+        """The reference's position (K, 3) m and rotation (K, 4) at ``times`` (K,) s.
+
+        From the latest window stamped at or before each time (interpolated; held past its
+        end); NaN rows where no window was stamped yet.
+        """
+        times = np.asarray(times, dtype=float).reshape(-1)
+        position = np.full((times.size, 3), np.nan)
+        rotation = np.full((times.size, 4), np.nan)
+        if not times.size or not self.reference_stamps.size:
+            return position, rotation
         window = np.searchsorted(self.reference_stamps, times, side='right') - 1
-        pos_err, ori_err = [], []
         for index in np.unique(window[window >= 0]):
             rows = window == index
             reference = self.references[index].interpolate(times[rows])
-            pos_err.append(position_errors(reference.position, states[rows, 0:3]))
-            ori_err.append(orientation_errors(reference.rotation, states[rows, 6:10]))
-        if not pos_err:
-            return np.zeros(0), np.zeros(0)
-        return np.concatenate(pos_err), np.concatenate(ori_err)
+            position[rows], rotation[rows] = reference.position, reference.rotation
+        return position, rotation
 
     def first_reference_after(self, t):
         """Stamp (s) of the first reference window stamped at or after ``t``, or None."""

@@ -84,30 +84,34 @@ def _window(times, values, t_from, t_to):
     return values[keep]
 
 
-def takeoff_summary(data, truth, thrust_min_n, rest_z_m, height_m, speed_m_s, end_s):
+def takeoff_summary(data, flight, requested_s, thrust_min_n, rest_z_m, height_m, speed_m_s,
+                    end_s):
     """The ``takeoff`` dict (None if no takeoff phase was seen).
 
-    ``truth``: ``(times (K,), states (K, 13))``; ``rest_z_m`` (m): where the vehicle rested;
-    ``height_m`` (m): the climb; ``speed_m_s``: the manager's takeoff speed.
-    ``max_thrust_before_takeoff_n``: the largest commanded thrust before the takeoff phase;
-    ``overshoot_m``: the highest true z from the takeoff to
-    :data:`OVERSHOOT_AFTER_TAKEOFF_S` after it, above rest + height (0 if never above);
+    ``flight``: the bag's :class:`~dq_nmpc_ros.tools.flight.metrics.FlightData`;
+    ``requested_s``: when the takeoff was asked for (s); ``rest_z_m`` (m): where the vehicle
+    rested; ``height_m`` (m): the climb; ``speed_m_s``: the manager's takeoff speed.
+    ``max_thrust_before_takeoff_n``: the largest thrust commanded before the request;
+    ``overshoot_m``: how far the true z rose above both rest + height and the reference's z,
+    from the takeoff to :data:`OVERSHOOT_AFTER_TAKEOFF_S` after it (0 if never);
     ``climb_speed_max_m_s``: the largest true vertical speed in the takeoff phase.
     """
     span = data.first_span(data.phases, lambda name: name == 'takeoff', end_s)
     if span is None:
         return None
     start, end = span
-    times, states = truth
-    before = data.thrust[1][data.thrust[0] < start]
-    z = _window(times, states[:, 2], start, end + OVERSHOOT_AFTER_TAKEOFF_S)
+    times, states = flight.truth
+    before = data.thrust[1][data.thrust[0] < requested_s]
+    after = (times >= start) & (times <= end + OVERSHOOT_AFTER_TAKEOFF_S)
+    reference_z = flight.reference_at(times[after])[0][:, 2]
+    ceiling = np.fmax(rest_z_m + height_m, reference_z)  # NaN (no reference yet): the target
+    above = states[after, 2] - ceiling
     vz = _window(times, states[:, 5], start, end)
     return {
         'max_thrust_before_takeoff_n': float(before.max()) if before.size else float('nan'),
         'thrust_lower_bound_n': float(thrust_min_n),
         'setpoints_before_takeoff': int(before.size),
-        'overshoot_m': max(0.0, float(z.max()) - (rest_z_m + height_m)) if z.size
-        else float('nan'),
+        'overshoot_m': max(0.0, float(above.max())) if above.size else float('nan'),
         'climb_speed_max_m_s': float(vz.max()) if vz.size else float('nan'),
         'takeoff_speed_m_s': float(speed_m_s),
         'duration_s': end - start,

@@ -12,6 +12,7 @@ from dq_nmpc_ros.common.config_io import unflatten
 from dq_nmpc_ros.mavlink.config import BridgeConfig
 from dq_nmpc_ros.ros.node_config import ControllerNodeConfig
 from dq_nmpc_ros.ros.processes import EXECUTABLE_MODULES
+from dq_nmpc_ros.ros.scheduling import fifo_available
 from dq_nmpc_ros.tools.flight.mission_plan import MissionPlan
 from dq_nmpc_ros.tools.flight.params import (
     P_ARENA_FILE, P_BRIDGE_URL, P_CONTROLLER_TYPE, P_GROUND_ENABLED, P_GROUND_HEIGHT,
@@ -72,6 +73,8 @@ CONTROL_SLICE_MS = 0.0
 #: 1.76-3.74 ms without, and 1.9-2.1 against 5.4-5.6 ms beside a busy loop (README, "The
 #: main job"). Below the interrupt threads of a PREEMPT_RT kernel (50).
 CONTROL_PRIORITY = 10
+#: Processes off the control loop that run on every CPU while it runs SCHED_FIFO.
+BACKGROUND_ON_ALL_CPUS = ('recorder', 'reference', 'flight_manager')
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
@@ -102,6 +105,7 @@ class Plan:
     def __init__(self, args, now=None):
         self.args = args
         self.params = args.params
+        self._fifo_granted = None
         stamp = time.strftime('%Y%m%d-%H%M%S', time.localtime(now))
         if args.bag is None:
             run_dir = (Path('out') / f'flight-{stamp}').absolute()
@@ -152,8 +156,14 @@ class Plan:
                 self.reference_parameters(self.first_trajectory))
 
     def nice(self, name):
-        """Niceness to start process ``name`` with (``--background-nice`` or 0)."""
-        return int(self.args.background_nice) if name in BACKGROUND_PROCESSES else 0
+        """Niceness to start process ``name`` with (``--background-nice`` or 0).
+
+        Not the recorder while the control loop runs SCHED_FIFO (it cannot delay the loop
+        then): niced beside the flight manager, it recorded 95 of the sim's 240 Hz.
+        """
+        if name not in BACKGROUND_PROCESSES or (name == 'recorder' and self.fifo_granted()):
+            return 0
+        return int(self.args.background_nice)
 
     def cpus(self, name):
         """CPUs to start process ``name`` on (``--pin-controller``, default), or None (all).
@@ -162,12 +172,26 @@ class Plan:
         process on the rest (None with fewer than 2 CPUs). Measured on the README's 2-core VM:
         the latency's p99 1.7-1.9 ms instead of 2.9-3.5 ms (README, "The main job"): the
         recorder's, the sim's and the reference node's threads no longer wake on the
-        controller's CPU and preempt its callback.
+        controller's CPU and preempt its callback. When the control loop runs SCHED_FIFO
+        (``--control-priority``, granted), :data:`BACKGROUND_ON_ALL_CPUS` run on every CPU:
+        they cannot preempt a SCHED_FIFO thread, and beside the sim alone (most of a CPU at
+        240 Hz) the recorder starved.
         """
         available = sorted(os.sched_getaffinity(0))
         if not self.args.pin_controller or len(available) < 2:
             return None
-        return {available[-1]} if name == 'controller' else set(available[:-1])
+        if name == 'controller':
+            return {available[-1]}
+        if name in BACKGROUND_ON_ALL_CPUS and self.fifo_granted():
+            return None
+        return set(available[:-1])
+
+    def fifo_granted(self):
+        """Whether the control processes will run SCHED_FIFO (``--control-priority``)."""
+        if self._fifo_granted is None:
+            priority = int(self.args.control_priority)
+            self._fifo_granted = priority > 0 and fifo_available(priority)
+        return self._fifo_granted
 
     def slice_ns(self, name):
         """Scheduler slice (ns) to start process ``name`` with, or None (the kernel's)."""

@@ -95,8 +95,8 @@ def fly_whole(flight):
                f'disarmed; mission {mission.mission.name} ({mission.mission_file})')
     _call(flight, 'arm', SetBool, SetBool.Request(data=True))
     _wait_phase(flight, lambda phase: phase == 'armed', PHASE_TIMEOUT_S, 'armed phase')
+    requested = time.time()
     _call(flight, 'start_mission', Trigger, Trigger.Request())
-    started = time.time()
     timeout = mission.timeout_s()
     flight.say(f'flying mission {mission.mission.name} (at most {timeout:g} s to the disarm)')
     _wait_phase(flight, lambda phase: phase == 'landed' or (
@@ -108,11 +108,14 @@ def fly_whole(flight):
     ended = time.time()
     flight.stop()
     flight.say(f'analysing {plan.bag}')
-    return analyse(flight, started, ended)
+    return analyse(flight, requested, ended)
 
 
 def analyse(flight, started, ended):
-    """The summary of a whole flight recorded in the plan's bag, ``started``..``ended`` s."""
+    """The summary of a whole flight recorded in the plan's bag.
+
+    ``started``: when the mission was asked for (s, wall clock); ``ended``: the end (s).
+    """
     from dq_nmpc_ros.mission.mission import step_kind
     from dq_nmpc_ros.vehicles import load_vehicle
 
@@ -163,7 +166,7 @@ def analyse(flight, started, ended):
         'trajectory_window_s': [t_from - origin, t_to - origin],
         'phases': phase_list(phases, origin, ended),
         'takeoff': takeoff_summary(
-            phases, data.truth, vehicle.thrust_min_n, plan.start_position[2],
+            phases, data, started, vehicle.thrust_min_n, plan.start_position[2],
             _takeoff_height(mission), mission.config.takeoff_speed_m_s, ended),
         'landing': landing_summary(phases, touchdown_speed),
         'ground': {'max_penetration_m': penetration},
