@@ -122,8 +122,9 @@ def _check_bag(bag, topics):
         types = {c.topic: c.msgtype for c in reader.connections}
     for topic in topics:
         assert counts.get('/' + topic, 0) > 0, f'no messages on /{topic} in {bag}: {counts}'
-        assert types['/' + topic] == flight_plan.RECORDED_TOPICS.get(
-            topic, flight_plan.PX4_TOPICS.get(topic))
+        known = {**flight_plan.RECORDED_TOPICS, **flight_plan.PX4_TOPICS,
+                 **flight_plan.WHOLE_FLIGHT_TOPICS, **flight_plan.ARENA_TOPICS}
+        assert types['/' + topic] == known[topic]
     return counts
 
 
@@ -247,7 +248,7 @@ def test_soak_60_s(tmp_path, ros_domain_env):
     assert code == 0, f'{out}\n{err}'
     summary = json.loads(summary_path.read_text())
     assert SOAK_KEYS <= set(summary), set(summary)
-    assert 58.0 <= summary['duration_s'] <= 75.0
+    assert 58.0 <= summary['duration_s'] <= 85.0, summary['duration_s']  # + node start-ups
     rss = summary['rss_mb']
     assert {'sim', 'controller', 'reference', 'recorder'} <= set(rss['per_process'])
     assert rss['start'] > 100.0 and rss['end'] > 100.0, rss

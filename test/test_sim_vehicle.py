@@ -132,6 +132,23 @@ def test_a_silent_controller_makes_it_descend_level_then_disarm():
     assert len(clock.texts('error')) == 1  # logged once
 
 
+def test_a_stalled_host_catching_up_is_no_silence_of_the_controller():
+    # The sim node's tick came 1 s late (its host stalled) and advances the plant at once;
+    # the command taken at that tick is 1 s old in plant time but just arrived: no failsafe.
+    clock = Clock((0.0, 0.0, 2.0), armed=True, command_timeout_s=0.5)
+    clock.run(0.5, thrust=WEIGHT)
+    clock.sim.command(lambda: clock.plant.command_rates_thrust(np.zeros(3), WEIGHT))
+    clock.sim.advance(1.0, silent_s=0.0)
+    clock.sim.advance(TICK_S, silent_s=TICK_S)  # the next command is on its way
+    assert not clock.sim.failsafe
+    clock.sim.command(lambda: clock.plant.command_rates_thrust(np.zeros(3), WEIGHT))
+    # A real silence is one on both clocks.
+    clock.sim.advance(0.6, silent_s=0.4)
+    assert not clock.sim.failsafe
+    clock.sim.advance(TICK_S, silent_s=0.6)
+    assert clock.sim.failsafe and clock.sim.counts['failsafes'] == 1
+
+
 def test_an_arm_request_ends_the_failsafe():
     clock = Clock((0.0, 0.0, 2.0), armed=True, command_timeout_s=0.3)
     clock.run(0.2, thrust=WEIGHT)

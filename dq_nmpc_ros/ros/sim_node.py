@@ -38,6 +38,7 @@
 Logs ``sim ready`` when it starts ticking.
 """
 
+import math
 import sys
 import time
 
@@ -52,6 +53,7 @@ from dq_nmpc_ros.algebra import quat_from_axis_angle
 from dq_nmpc_ros.ros import conversions as conv
 from dq_nmpc_ros.ros import diagnostic_messages as diag_msgs
 from dq_nmpc_ros.ros import qos
+from dq_nmpc_ros.ros.queued import take_queued
 from dq_nmpc_ros.ros.node_config import SIM_RANGES, SIM_READ_ONLY, SimNodeConfig
 from dq_nmpc_ros.ros.params import ConfigParameters, ParameterError, run_node
 from dq_nmpc_ros.ros.vehicle_state import VehicleStatePublisher
@@ -91,16 +93,18 @@ class SimNode(Node):
         self.refused_commands = 0
         self._logged_refusal = False
         self._failed = False
+        self._last_command_wall_s = -math.inf  # monotonic s of the last valid command
         self.pub_odom = self.create_publisher(Odometry, qos.TOPIC_ODOM, qos.SENSOR_QOS,
                                               event_callbacks=qos.QUIET_PUBLISHER_EVENTS)
         self.pub_truth = self.create_publisher(Odometry, qos.TOPIC_GROUND_TRUTH, qos.SENSOR_QOS,
                                                event_callbacks=qos.QUIET_PUBLISHER_EVENTS)
         if cfg.plant.input_mode == 'wrench':
-            self.create_subscription(WrenchStamped, qos.TOPIC_CMD_WRENCH, self._on_wrench,
-                                     qos.LATEST_SENSOR_QOS)
+            self._command_subscription = self.create_subscription(
+                WrenchStamped, qos.TOPIC_CMD_WRENCH, self._on_wrench, qos.LATEST_SENSOR_QOS)
         else:
-            self.create_subscription(TwistStamped, qos.TOPIC_CMD_RATES_THRUST,
-                                     self._on_rates_thrust, qos.LATEST_SENSOR_QOS)
+            self._command_subscription = self.create_subscription(
+                TwistStamped, qos.TOPIC_CMD_RATES_THRUST, self._on_rates_thrust,
+                qos.LATEST_SENSOR_QOS)
         self.vehicle_state = VehicleStatePublisher(self)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, qos.TOPIC_DIAGNOSTICS,
                                                      qos.DEFAULT_QOS,
@@ -193,16 +197,27 @@ class SimNode(Node):
         if rates is None:
             self._refuse(reason)
             return
-        self.sim.command(lambda: self.plant.command_rates_thrust(rates, thrust))
+        self._commanded(self.plant.command_rates_thrust, rates, thrust)
+
+    def _commanded(self, apply, *values):
+        """A valid command for the plant: applied (if armed), its arrival time kept."""
+        self._last_command_wall_s = time.monotonic()
+        self.sim.command(lambda: apply(*values))
 
     def _on_wrench(self, msg):
         thrust, torque, reason = conv.wrench_to_thrust_torque(msg)
         if thrust is None:
             self._refuse(reason)
             return
-        self.sim.command(lambda: self.plant.command_wrench(thrust, torque))
+        self._commanded(self.plant.command_wrench, thrust, torque)
 
     def _on_tick(self):
+        # A command that arrived before this tick applies before the plant advances (the
+        # executor runs a ready timer first); the failsafe also needs a silence on the wall
+        # clock, so a sim catching up after a stall of its host sees none.
+        queued = take_queued(self._command_subscription)
+        if queued is not None:
+            self._command_subscription.callback(queued)
         now = time.monotonic()
         elapsed = min(now - self._last_tick, self.config.max_catch_up_s)
         self._last_tick = now
@@ -213,7 +228,8 @@ class SimNode(Node):
         steps = int(self._pending_s / plant.dt + 1e-9)
         if steps:
             try:
-                events = self.sim.advance(steps * plant.dt)
+                events = self.sim.advance(steps * plant.dt,
+                                          silent_s=now - self._last_command_wall_s)
             except FloatingPointError as error:
                 self._failed = True
                 self.get_logger().error(f'plant diverged, publishing stopped: {error}')

@@ -139,14 +139,18 @@ class SimVehicle:
 
     # -- simulation --------------------------------------------------------------------------
 
-    def advance(self, duration_s):
+    def advance(self, duration_s, silent_s=None):
         """Failsafe check and command, ``plant.advance(duration_s)``, touchdowns, auto-disarm.
 
+        ``silent_s`` (s, optional): how long the caller has really gone without a valid
+        command (its wall clock); the failsafe then needs both silences over the timeout, so
+        a plant catching up after a stall of its host is no silence of the controller.
         Returns the events. Raises FloatingPointError as ``Plant.advance`` does.
         """
         events = []
         plant = self.plant
-        if self.armed and not self.failsafe and not self.on_ground and \
+        really_silent = silent_s is None or silent_s > self.command_timeout_s
+        if self.armed and not self.failsafe and not self.on_ground and really_silent and \
                 self.last_command_s is not None and \
                 plant.time_s - self.last_command_s > self.command_timeout_s:
             self.failsafe = True

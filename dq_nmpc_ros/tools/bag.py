@@ -90,18 +90,6 @@ def _parse_types(items):
     return types
 
 
-def _take_raw(subscription):
-    """The next queued message of a raw ``subscription`` (bytes), or None (none, or gone)."""
-    if subscription is None:
-        return None
-    try:
-        with subscription.handle:
-            taken = subscription.handle.take_message(subscription.msg_type, True)
-    except Exception:  # noqa: BLE001 - destroyed at shutdown: nothing more to take
-        return None
-    return None if taken is None else taken[0]
-
-
 def record(out_dir, topics, duration=None, storage='mcap', types=None, out=sys.stdout,
            stop_event=None):
     """Record ``topics`` from the live ROS graph into a new bag ``out_dir``.
@@ -123,6 +111,7 @@ def record(out_dir, topics, duration=None, storage='mcap', types=None, out=sys.s
 
     from dq_nmpc_ros.ros.bag_qos import request_for_offers
     from dq_nmpc_ros.ros.qos import QUIET_SUBSCRIPTION_EVENTS
+    from dq_nmpc_ros.ros.queued import take_queued
 
     wanted = [full_topic(t) for t in topics]
     if not wanted:
@@ -148,7 +137,7 @@ def record(out_dir, topics, duration=None, storage='mcap', types=None, out=sys.s
                 # The rest of the topic's queue in the same wake-up: each executor wait costs
                 # more than a message, and a wait takes one message per subscription.
                 for _ in range(DRAIN_PER_CALLBACK):
-                    queued = _take_raw(subscriptions.get(topic))
+                    queued = take_queued(subscriptions.get(topic))
                     if queued is None:
                         return
                     writer.write(topic, typename, time.time_ns(), queued)
