@@ -29,6 +29,9 @@ CONTROLLER_TYPE_PARAM = 'nmpc.controller_type'
 # (docs/flight.md, "The controller's side"); with it, it waits for the manager's phases.
 WAIT_FOR_MANAGER_PARAM = 'wait_for_flight_manager'
 TRAJECTORY_PARAM = 'trajectory'
+#: The sim's start for a flight through the manager (SimNodeConfig fields).
+FLOOR_START = {'start_armed': False, 'plant.ground.enabled': True,
+               'initial_position': [0.0, 0.0, 0.0]}
 MISSION_PARAM = 'mission_file'
 ARENA_PARAM = 'arena_file'
 
@@ -65,7 +68,9 @@ def generate_launch_description():
                               description='flight manager mission (config/missions) or file'),
         DeclareLaunchArgument('arena', default_value='',
                               description='arena (config/arenas) or file; empty: none'),
-        node('sim', 'sim.yaml'),
+        # With the manager the flight starts on the floor, disarmed, motors stopped.
+        node('sim', 'sim.yaml', FLOOR_START, condition=IfCondition(manager)),
+        node('sim', 'sim.yaml', condition=UnlessCondition(manager)),
         node('reference', 'reference.yaml', {TRAJECTORY_PARAM: trajectory},
              condition=UnlessCondition(manager)),
         node('controller', 'controller.yaml', {CONTROLLER_TYPE_PARAM: controller_type,

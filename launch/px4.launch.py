@@ -34,6 +34,9 @@ PACKAGE = 'dq_nmpc_ros'
 # ROS parameter names the launch arguments set (ControllerConfig / ReferenceConfig /
 # BridgeNodeConfig fields).
 CONTROLLER_TYPE_PARAM = 'nmpc.controller_type'
+# With the flight manager the controller waits for its phases; without, it tracks the
+# reference node from the first odometry (docs/flight.md, "The controller's side").
+WAIT_FOR_MANAGER_PARAM = 'wait_for_flight_manager'
 TRAJECTORY_PARAM = 'trajectory'
 URL_PARAM = 'url'
 MISSION_PARAM = 'mission_file'
@@ -84,7 +87,8 @@ def generate_launch_description():
              {TRAJECTORY_PARAM: LaunchConfiguration('trajectory')},
              condition=UnlessCondition(manager)),
         node('controller', 'controller.yaml',
-             {CONTROLLER_TYPE_PARAM: LaunchConfiguration('controller_type')},
+             {CONTROLLER_TYPE_PARAM: LaunchConfiguration('controller_type'),
+              WAIT_FOR_MANAGER_PARAM: manager},
              [('odom', LaunchConfiguration('controller_odom'))]),
         node('px4_bridge', 'bridge.yaml', {URL_PARAM: LaunchConfiguration('url')}),
         node('flight_manager', 'flight_manager.yaml',

@@ -164,9 +164,12 @@ def test_the_manager_and_the_reference_node_never_both_publish_references(name):
         keywords = {k.arg: k.value for k in call.keywords}
         condition = keywords.get('condition')
         if condition is not None:
-            conditions[launch.value(call.args[0])] = (
+            conditions.setdefault(launch.value(call.args[0]), set()).add((
                 condition.func.id, launch.value(condition.args[0].args[0])
-                if isinstance(condition.args[0], ast.Call) else condition.args[0].id)
-    assert conditions == {'reference': ('UnlessCondition', 'manager'),
-                          'flight_manager': ('IfCondition', 'manager')}, conditions
+                if isinstance(condition.args[0], ast.Call) else condition.args[0].id))
+    expected = {'reference': {('UnlessCondition', 'manager')},
+                'flight_manager': {('IfCondition', 'manager')}}
+    if name == 'flight.launch.py':  # the sim starts on the floor for the manager, else aloft
+        expected['sim'] = {('IfCondition', 'manager'), ('UnlessCondition', 'manager')}
+    assert conditions == expected, conditions
     assert launch.arguments()['use_flight_manager'] == ('true', ['true', 'false'])

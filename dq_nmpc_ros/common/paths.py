@@ -29,3 +29,20 @@ def config_dir():
 def config_file(name):
     """Path of a shipped config file, e.g. ``config_file('controller.yaml')``."""
     return config_dir() / name
+
+
+def shipped_file(name_or_path, folder, kind):
+    """A YAML file by its path, or a shipped one by name (``config/<folder>/<name>.yaml``).
+
+    ``kind`` names the file in the error (``'vehicle'``, ``'arena'``, ``'mission'``). Returns
+    the Path; raises ValueError listing the shipped names when neither exists.
+    """
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    shipped_dir = config_dir() / folder
+    path = shipped_dir / f'{name_or_path}.yaml'
+    if path.is_file():
+        return path
+    shipped = sorted(p.stem for p in shipped_dir.glob('*.yaml'))
+    raise ValueError(f'no {kind} file {str(name_or_path)!r}; shipped {kind}s: {shipped}')

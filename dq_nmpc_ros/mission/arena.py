@@ -13,12 +13,11 @@ YAML (``load_arena``)::
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
-from dq_nmpc_ros.common.paths import config_dir
+from dq_nmpc_ros.common.paths import shipped_file
 
 AXES = 'xyz'
 
@@ -116,11 +115,5 @@ def load_arena(name_or_path):
 
     Raises ValueError naming the file and the field, or listing the shipped arenas.
     """
-    path = Path(name_or_path)
-    arenas_dir = config_dir() / 'arenas'
-    if not path.is_file():
-        path = arenas_dir / f'{name_or_path}.yaml'
-    if not path.is_file():
-        shipped = sorted(p.stem for p in arenas_dir.glob('*.yaml'))
-        raise ValueError(f'no arena file {str(name_or_path)!r}; shipped arenas: {shipped}')
+    path = shipped_file(name_or_path, 'arenas', 'arena')
     return Arena.from_yaml(path)

@@ -21,12 +21,11 @@ becomes a reference: :mod:`dq_nmpc_ros.mission.motions`; docs/flight.md ("Missio
 """
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 
 from dq_nmpc_ros.common.config_io import ConfigBase, read_yaml, require, require_finite
-from dq_nmpc_ros.common.paths import config_dir
+from dq_nmpc_ros.common.paths import config_dir, shipped_file
 from dq_nmpc_ros.trajectories.composed import Translated
 from dq_nmpc_ros.trajectories.config import (
     CircleParams, HoverParams, LissajousParams, ReferenceConfig, make_trajectory,
@@ -262,12 +261,7 @@ def load_mission(name_or_path):
     Raises ValueError naming the file, the step and the field, or listing the shipped
     missions.
     """
-    path = Path(name_or_path)
-    if not path.is_file():
-        path = missions_dir() / f'{name_or_path}.yaml'
-    if not path.is_file():
-        shipped = sorted(p.stem for p in missions_dir().glob('*.yaml'))
-        raise ValueError(f'no mission file {str(name_or_path)!r}; shipped missions: {shipped}')
+    path = shipped_file(name_or_path, 'missions', 'mission')
     try:
         return mission_from_dict(read_yaml(path), default_name=path.stem)
     except ValueError as error:

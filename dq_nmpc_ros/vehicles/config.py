@@ -1,12 +1,11 @@
 """Vehicle configuration: mass, inertia, limits and the simulator's extra parameters."""
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 
 from dq_nmpc_ros.common.config_io import ConfigBase, require, require_finite
-from dq_nmpc_ros.common.paths import config_dir
+from dq_nmpc_ros.common.paths import shipped_file
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,11 +105,5 @@ def load_vehicle(name_or_path):
 
     Raises ValueError with the list of shipped vehicles if neither exists.
     """
-    path = Path(name_or_path)
-    vehicles_dir = config_dir() / 'vehicles'
-    if not path.is_file():
-        path = vehicles_dir / f'{name_or_path}.yaml'
-    if not path.is_file():
-        shipped = sorted(p.stem for p in vehicles_dir.glob('*.yaml'))
-        raise ValueError(f'no vehicle file {name_or_path!r}; shipped vehicles: {shipped}')
+    path = shipped_file(name_or_path, 'vehicles', 'vehicle')
     return VehicleConfig.from_yaml(path)

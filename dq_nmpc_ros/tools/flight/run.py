@@ -275,17 +275,27 @@ class Flight:
         if not pos_err.size:
             raise FlightError(f'no {self.plan.truth_topic} samples with a reference in the bag '
                               f'{self.plan.bag}')
-        controller = data.statuses(CONTROLLER_STATUS, t_from, ended, key=D_STEP_P50)
-        expected = self.expected_rate_hz(data, t_from, ended)
+        return self.tracking_summary(data, t_from, ended, pos_err, ori_err, args.trajectory,
+                                     args.duration)
+
+    def tracking_summary(self, data, t_from, t_to, pos_err, ori_err, trajectory, duration_s):
+        """The summary's tracking, rate, timing, disturbance and link figures over [t_from, t_to].
+
+        ``data``: the bag's FlightData; ``pos_err``, ``ori_err`` (K,): the scored errors (m,
+        rad). Warns on stderr when the control rate is below 95 % of what the loop should hold.
+        """
+        args = self.args
+        controller = data.statuses(CONTROLLER_STATUS, t_from, t_to, key=D_STEP_P50)
+        expected = self.expected_rate_hz(data, t_from, t_to)
         ticks, missed, missed_source = missed_ticks(controller, expected)
         summary = {
             'controller': self.plan.controller_type,
-            'trajectory': args.trajectory,
-            'duration_s': float(args.duration),
+            'trajectory': trajectory,
+            'duration_s': float(duration_s),
             'pos_rmse_m': rmse(pos_err),
             'ori_rmse_rad': rmse(ori_err),
             'pos_max_m': float(np.max(pos_err)),
-            'control_rate_hz': data.control_rate_hz(t_from, ended),
+            'control_rate_hz': data.control_rate_hz(t_from, t_to),
             'controller_rate_hz': median(controller, D_RATE),
             **step_time_summaries(controller),
             'mode': self.plan.trigger,
@@ -305,9 +315,9 @@ class Flight:
             print(f'flight: warning: control rate {summary["control_rate_hz"]:.1f} Hz is below '
                   f'95 % of the {expected:.1f} Hz the loop should hold (a busy CPU?)',
                   file=sys.stderr, flush=True)
-        summary['disturbance'] = disturbance_summary(data, t_from, ended)
+        summary['disturbance'] = disturbance_summary(data, t_from, t_to)
         if args.px4:
-            summary['link'] = link_summary(data, t_from, ended)
+            summary['link'] = link_summary(data, t_from, t_to)
         return summary
 
     def expected_rate_hz(self, data, t_from, t_to):

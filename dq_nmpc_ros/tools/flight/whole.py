@@ -13,13 +13,10 @@ dies, or no landing within the mission's time is a FlightError (exit 1).
 import json
 import time
 
-import numpy as np
 
-from dq_nmpc_ros.simulation.metrics import rmse
 from dq_nmpc_ros.tools.flight.errors import FlightError
 from dq_nmpc_ros.tools.flight.metrics import (
-    CONTROLLER_STATUS, D_RATE, D_STEP_P50, FlightData, disturbance_summary, link_summary,
-    median, missed_ticks, step_time_summaries,
+    FlightData,
 )
 from dq_nmpc_ros.tools.flight.phase_metrics import (
     PhaseData, arena_result, landing_summary, phase_list, takeoff_summary,
@@ -133,36 +130,16 @@ def analyse(flight, started, ended):
     if not pos_err.size:
         raise FlightError(f'no {plan.truth_topic} samples with a reference in the trajectory '
                           f'step in the bag {plan.bag}')
-    controller = data.statuses(CONTROLLER_STATUS, t_from, t_to, key=D_STEP_P50)
-    expected = flight.expected_rate_hz(data, t_from, t_to)
-    ticks, missed, missed_source = missed_ticks(controller, expected)
     step = next(s for s in mission.mission.steps if step_kind(s) == 'trajectory')
     times, states = data.truth
     flown = (times >= started) & (times <= ended)
     touchdown_speed, penetration = _px4_ground(flight) if args.px4 else _sim_ground(data)
     origin = phases.phases[0][0] if phases.phases else started
-    summary = {
-        'controller': plan.controller_type,
-        'trajectory': step.name,
+    summary = flight.tracking_summary(data, t_from, t_to, pos_err, ori_err, step.name,
+                                      step.duration_s)
+    summary.update({
         'mission': mission.mission.name,
         'mission_file': mission.mission_file,
-        'duration_s': float(step.duration_s),
-        'pos_rmse_m': rmse(pos_err),
-        'ori_rmse_rad': rmse(ori_err),
-        'pos_max_m': float(np.max(pos_err)),
-        'control_rate_hz': data.control_rate_hz(t_from, t_to),
-        'controller_rate_hz': median(controller, D_RATE),
-        **step_time_summaries(controller),
-        'mode': plan.trigger,
-        'expected_rate_hz': expected,
-        'ticks': ticks,
-        'missed_ticks': missed,
-        'missed_ticks_source': missed_source,
-        'samples': int(pos_err.size),
-        'truth_topic': plan.truth_topic,
-        'vehicle': plan.vehicle,
-        'bag': str(plan.bag),
-        'logs': str(plan.log_dir),
         'trajectory_window_s': [t_from - origin, t_to - origin],
         'phases': phase_list(phases, origin, ended),
         'takeoff': takeoff_summary(
@@ -172,12 +149,7 @@ def analyse(flight, started, ended):
         'ground': {'max_penetration_m': penetration},
         'arena': arena_result(mission.arena, mission.arena_file, states[flown, 0:3],
                               phases.prediction_max_violation_m),
-    }
-    if args.rate is not None:
-        summary['rate_set_hz'] = float(args.rate)
-    summary['disturbance'] = disturbance_summary(data, t_from, t_to)
-    if args.px4:
-        summary['link'] = link_summary(data, t_from, t_to)
+    })
     return summary
 
 
