@@ -5,4 +5,4 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$ROOT/scripts/setup_venv.sh"
 cd "$ROOT"
-exec "$ROOT/.venv/bin/python" -m pytest test -q -rs "$@"
+exec "$ROOT/.venv/bin/python" -m pytest test -q -rs --durations=25 "$@"

@@ -402,6 +402,7 @@ _PUBLIC_FUNCTIONS = [
     ('quat_log_long_way', lambda q: qm.quat_log(q, short_way=False), ('quat',)),
     ('quat_exp', qm.quat_exp, ('vec3',)),
     ('rotation_between', qm.rotation_between, ('quat', 'quat')),
+    ('level_rotation', qm.level_rotation, ('quat',)),
     ('primary', dqm.primary, ('dq',)),
     ('dual', dqm.dual, ('dq',)),
     ('dq_from_parts', dqm.dq_from_parts, ('quat', 'quat')),

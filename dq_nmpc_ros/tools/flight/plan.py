@@ -40,13 +40,14 @@ RECORDED_TOPICS = {
     'diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 #: Extra topics of a whole flight: the phases, the mission step, the vehicle's state, the
-#: controller's per-step records and (with an arena) its prediction.
+#: controller's per-step records and disturbance estimate, and (with an arena) its prediction.
 WHOLE_FLIGHT_TOPICS = {
     'flight/state': 'std_msgs/msg/String',
     'flight/step': 'std_msgs/msg/String',
     'vehicle/armed': 'std_msgs/msg/Bool',
     'vehicle/landed_state': 'std_msgs/msg/String',
     'controller/step': 'std_msgs/msg/Float64MultiArray',
+    'disturbance/estimate': 'geometry_msgs/msg/WrenchStamped',
 }
 ARENA_TOPICS = {'predicted_path': 'nav_msgs/msg/Path'}
 #: Extra topics recorded with ``--px4``.
