@@ -71,6 +71,7 @@ controller:
       body_rate_slack_l2: 0.0       #   (either > 0; direct HPIPM only; 0, 0 = hard bounds)
       arena_slack_l1: 10000.0       # arena (soft position bounds): slack penalty l1 s + l2 s^2/2
       arena_slack_l2: 100.0         #   (s in m; l1 > 0 above the multipliers: exact; read-only)
+      arena_backoff_m: 0.02         # the prediction kept this far inside the arena's bounds (m, read-only)
       pose_error_branch: hysteresis # DQ-NMPC: hysteresis (a node keeps its branch through pi
       attitude_hysteresis: 0.02     #   up to pi + 2 asin(attitude_hysteresis)) or short_way
       start_sqp_position_m: 1.0

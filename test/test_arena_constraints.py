@@ -22,6 +22,7 @@ from dq_nmpc_ros.vehicles.config import load_vehicle
 
 VEHICLE = load_vehicle('paper_quad')
 PAPER = load_arena('paper')  # constraint bounds x ±5, y ±1.75, z <= 3.15 m
+BACKOFF = ControllerConfig().arena_backoff_m  # the OCP's bounds are this far inside them
 FAR = Arena(min=(-1000.0, -1000.0, 0.0), max=(1000.0, 1000.0, 1000.0), margin_m=0.5)
 NAMES = ['dq', 'baseline']
 _CONTROLLERS = {}
@@ -114,7 +115,8 @@ def test_a_reference_beyond_a_wall_stops_the_prediction_at_the_bound(name, start
     bound = PAPER.constraint_bounds()[1][axis]
     assert results[False][0] > bound + 0.5  # without the arena the prediction goes beyond
     assert results[True][1] <= 1e-6
-    assert results[True][0] > bound - 1e-3  # it goes as far as the bound
+    # It goes as far as the bound less the OCP's back-off.
+    assert bound - BACKOFF - 1e-3 < results[True][0] <= bound - BACKOFF + 1e-6
 
 
 @pytest.mark.parametrize('name', NAMES)
@@ -134,7 +136,7 @@ def test_riccati_first_takes_the_inactive_arena_and_hpipm_the_active_one(name):
         assert stats.status == 'ok'
     assert stats.sqp_iterations == 1 and stats.riccati_qps == 0 and stats.qp_iterations > 0
     assert predicted_violation(ctrl) < 1e-6
-    assert ctrl.predicted_states()[1:, 0].max() > 5.0 - 1e-3  # the bound is active
+    assert ctrl.predicted_states()[1:, 0].max() > 5.0 - BACKOFF - 1e-3  # the bound is active
 
 
 @pytest.mark.parametrize('name', NAMES)
@@ -230,10 +232,12 @@ def test_track_and_solve_time_report_the_arena(tmp_path):
                  '--duration', '2.5', '--arena', 'config/arenas/paper.yaml', '--json', path],
                 quiet=True)
     arena = json.loads(path.read_text())['arena']
-    assert arena['inside'] and 0.49 < arena['min_margin_m'] < 0.5  # at the y bound
+    assert arena['inside'] and 0.49 < arena['min_margin_m'] < 0.5 + BACKOFF  # at the y bound
     assert 0.0 <= arena['prediction_max_violation_m'] < 1e-3
-    # at most the slack's price l1 + l2 s (reached where node 1 had to cross the bound)
-    assert 1e2 < arena['max_multiplier'] <= 1e4 + 1e2 * arena['prediction_max_violation_m'] + 1e-6
+    # at most the slack's price l1 + l2 s (reached where node 1 had to cross the bound; the
+    # slack is past the OCP's bound, BACKOFF inside the arena's)
+    slack = arena['prediction_max_violation_m'] + BACKOFF
+    assert 1e2 < arena['max_multiplier'] <= 1e4 + 1e2 * slack + 1e-6
     path = tmp_path / 'solve_time.json'
     run_command(['solve-time', '--controller', 'baseline', '--steps', '20', '--warmup', '10',
                  '--arena', 'paper', '--compare-arena', '--json', path], quiet=True)

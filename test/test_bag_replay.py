@@ -316,23 +316,21 @@ def test_command_bytes_read_as_rclpy_reads_them(frame_id):
 # --- a bag the main job recorded ----------------------------------------------------------------
 @pytest.fixture(scope='module')
 def main_job_bag(tmp_path_factory, ros_env):
-    """A 4 s circle flown in the air by ``python -m dq_nmpc_ros.tools.flight``, with params.yaml.
+    """A whole 4 s circle flight, floor to floor, by ``python -m dq_nmpc_ros.tools.flight``.
 
-    The flight's scheduling options are off (``--background-nice 0 --control-priority 0``):
-    the replay needs a bag, not the best latency, and on a loaded 2-core machine the niced
-    recorder otherwise starved for a minute. The controller ran with the shipped
-    parameters, which go into ``params.yaml`` as the main job writes them.
+    The main job writes the nodes' parameters to ``params.yaml`` in the bag folder, which the
+    replay reads. The flight's scheduling options are off (``--background-nice 0
+    --control-priority 0``): the replay needs a bag, not the best latency.
     """
     folder = tmp_path_factory.mktemp('main_job')
     bag = folder / 'bag'
     result = subprocess.run(
-        [sys.executable, '-m', 'dq_nmpc_ros.tools.flight', '--in-air', '--trajectory', 'circle',
+        [sys.executable, '-m', 'dq_nmpc_ros.tools.flight', '--trajectory', 'circle',
          '--duration', '4', '--bag', str(bag), '--json', str(folder / 'flight.json'),
          '--domain-id', ros_env['ROS_DOMAIN_ID'], '--background-nice', '0',
          '--control-priority', '0'], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    config = ControllerNodeConfig.from_yaml(config_file('controller.yaml'), node='controller')
-    write_params_file(bag / PARAMS_FILE_NAME, {'controller': config.to_flat()})
+    assert (bag / PARAMS_FILE_NAME).is_file()
     return bag
 
 
@@ -349,6 +347,12 @@ def test_main_job_bag_replays_deterministically(main_job_bag, tmp_path, capsys):
         assert any('no controller/step' in a for a in summary['approximations'])
     assert summary['commands_compared'] > 100 and summary['solve_ms']['p50'] > 0.0
     assert summary['budget_ms'] == pytest.approx(1e3 / summary['odometry_rate_hz'])
+    # Floor to floor: the idle stream on the floor and every solve, as recorded.
+    if has_steps:
+        assert summary['thrust_max_diff_n'] <= 1e-6 and summary['rates_max_diff_rad_s'] <= 1e-6
+        statuses = summary['statuses']
+        assert statuses['replayed'] == statuses['recorded'] and statuses['mismatches'] == 0
+        assert summary['idle_steps'] > 10 and statuses['replayed'].get('idle', 0) > 10
     # Its own replay as the expectation; one weight changed parts from it, and says where.
     expectation = tmp_path / 'expected.json'
     assert _replay([main_job_bag, '--record-expectation', expectation], capsys)[0] == 0

@@ -14,7 +14,7 @@ REBUILD_FIELDS = ('controller_type', 'horizon_steps', 'horizon_s', 'integrator_s
                   'qp_solver', 'hpipm_mode', 'hpipm_interface', 'hpipm_build',
                   'hpipm_riccati_first', 'hpipm_mu0', 'hpipm_tol_comp', 'hpipm_newton_mu0',
                   'hpipm_sqp_blocks', 'body_rate_slack_l1', 'body_rate_slack_l2',
-                  'arena_slack_l1', 'arena_slack_l2',
+                  'arena_slack_l1', 'arena_slack_l2', 'arena_backoff_m',
                   'qp_max_iter', 'sqp_qp_max_iter',
                   'qp_inf', 'unit_norm', 'unit_norm_band', 'bound_body_rates', 'compile',
                   'manifold_projection', 'sqp_hessian', 'large_error_hessian', 'pose_error_branch')
@@ -236,6 +236,11 @@ class ControllerConfig(ConfigBase):
     #: (ValueError). Measured: docs/flight.md ("Arena").
     arena_slack_l1: float = 1.0e4
     arena_slack_l2: float = 1.0e2
+    #: The OCP bounds the prediction this far (m) inside the arena's bounds (walls and
+    #: ceiling less the margin), so that the error of the rows' linearization within one RTI
+    #: step (DQ-NMPC's position is nonlinear in its state) leaves the prediction within them.
+    #: In [0, 0.25].
+    arena_backoff_m: float = 0.02
     #: DQ-NMPC's pose-error branch (controllers/dq_ocp.py): 'short_way' (the log of the
     #: shorter of q̂ and -q̂ at every linearization, the paper's) or 'hysteresis' (RTI steps:
     #: each node keeps its branch through π until the other is shorter by attitude_hysteresis,
@@ -327,6 +332,9 @@ class ControllerConfig(ConfigBase):
                 f'arena_slack_l1 must be > 0 (the exact penalty), got {self.arena_slack_l1}')
         require(self.arena_slack_l2 >= 0.0,
                 f'arena_slack_l2 must be >= 0, got {self.arena_slack_l2}')
+        require_finite('arena_backoff_m', self.arena_backoff_m)
+        require(0.0 <= self.arena_backoff_m <= 0.25,
+                f'arena_backoff_m must be in [0, 0.25] m, got {self.arena_backoff_m}')
         require(self.qp_inf >= 1.0, f'qp_inf must be >= 1, got {self.qp_inf}')
         require(1 <= self.sqp_max_iter <= 10000,
                 f'sqp_max_iter must be in [1, 10000], got {self.sqp_max_iter}')

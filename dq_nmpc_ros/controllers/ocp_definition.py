@@ -130,13 +130,15 @@ class OcpDefinition:
     def arena_bounds(self):
         """``(axes, low, high)``: the arena's constrained axes (int array) and their bounds (m).
 
-        From :meth:`~dq_nmpc_ros.mission.arena.Arena.constraint_bounds`: an axis with a finite
-        bound on either side is constrained (an infinite side, the floor, stays ±inf). Empty
-        arrays without an arena.
+        From :meth:`~dq_nmpc_ros.mission.arena.Arena.constraint_bounds`, ``arena_backoff_m``
+        inside them: an axis with a finite bound on either side is constrained (an infinite
+        side, the floor, stays ±inf). Empty arrays without an arena.
         """
         if self.arena is None:
             return np.zeros(0, dtype=int), np.zeros(0), np.zeros(0)
+        backoff = float(self.config.arena_backoff_m)
         low, high = (np.asarray(b, dtype=float) for b in self.arena.constraint_bounds())
+        low, high = low + backoff, high - backoff
         axes = np.flatnonzero(np.isfinite(low) | np.isfinite(high))
         return axes, low[axes], high[axes]
 

@@ -45,9 +45,11 @@ class Monitor:
         if phases:
             from std_msgs.msg import String
 
-            from dq_nmpc_ros.ros.qos import FLIGHT_STATE_QOS, TOPIC_FLIGHT_STATE
+            from dq_nmpc_ros.ros.qos import TOPIC_FLIGHT_STATE, reliable_qos
+
+            # Deeper than the publisher's 1: a phase of a few ms (landed) between two spins.
             self.node.create_subscription(String, TOPIC_FLIGHT_STATE, self._on_phase,
-                                          FLIGHT_STATE_QOS)
+                                          reliable_qos(20, transient_local=True))
 
     def stop_following(self, truth=True):
         """Unsubscribe from the setpoints (and the vehicle's odometry if ``truth``).

@@ -13,11 +13,9 @@ dies, or no landing within the mission's time is a FlightError (exit 1).
 import json
 import time
 
-
+from dq_nmpc_ros.mission.phases import FLYING_PHASES
 from dq_nmpc_ros.tools.flight.errors import FlightError
-from dq_nmpc_ros.tools.flight.metrics import (
-    FlightData,
-)
+from dq_nmpc_ros.tools.flight.metrics import FlightData
 from dq_nmpc_ros.tools.flight.phase_metrics import (
     PhaseData, arena_result, landing_summary, phase_list, takeoff_summary,
 )
@@ -96,11 +94,11 @@ def fly_whole(flight):
     _call(flight, 'start_mission', Trigger, Trigger.Request())
     timeout = mission.timeout_s()
     flight.say(f'flying mission {mission.mission.name} (at most {timeout:g} s to the disarm)')
-    _wait_phase(flight, lambda phase: phase == 'landed' or (
-        phase == 'disarmed' and any(p == 'landed' for _, p in flight.monitor.phases)),
-        timeout, 'landing')
-    _wait_phase(flight, lambda phase: phase == 'disarmed', PHASE_TIMEOUT_S, 'disarm')
-    flight.say('landed and disarmed')
+    flew = len(flight.monitor.phases)  # phases seen before the mission started
+    _wait_phase(flight, lambda phase: phase == 'disarmed' and any(
+        p in FLYING_PHASES for _, p in flight.monitor.phases[flew:]), timeout,
+        'landing and disarm')
+    flight.say('disarmed')
     flight.sleep(AFTER_DISARM_S)
     ended = time.time()
     flight.stop()
@@ -122,6 +120,9 @@ def analyse(flight, started, ended):
     data = FlightData(plan.bag, plan.truth_topic, plan.vehicle, plan.input_topic)
     bounds = None if mission.arena is None else mission.arena.constraint_bounds()
     phases = PhaseData(plan.bag, vehicle.mass_kg, bounds)
+    if not any(name == 'landed' for _, name in phases.phases):
+        raise FlightError(f'the flight ended disarmed without a landing; phases '
+                          f'{[name for _, name in phases.phases]} (bag {plan.bag})')
     trajectory = phases.first_span(phases.steps, lambda text: ' trajectory ' in text, ended)
     if trajectory is None:
         raise FlightError(f'no trajectory step on flight/step in the bag {plan.bag}')
