@@ -118,6 +118,19 @@ def test_com_disarm_prflt_disarms_a_vehicle_that_does_not_take_off(floor_sim, tm
     assert link.state.landed_state == ON_GROUND
 
 
+def test_a_vehicle_released_in_the_air_is_not_auto_disarmed_in_flight(floor_sim, tmp_path):
+    # Held in the air, armed: as PX4 after an in-air restart, the takeoff counts as detected,
+    # so COM_DISARM_PRFLT does not ask for a disarm in the air (it used to, at every loop).
+    params = tmp_path / 'px4_sim.yaml'
+    params.write_text('com_disarm_prflt: 1.0\n')
+    link = floor_sim('--params', str(params), '--initial-position', '0.0', '0.0', '1.5')
+    assert link.arm().accepted  # POSCTL: it holds where it was released
+    assert poll_until(link, lambda: link.state.armed, timeout=3.0)
+    poll_until(link, lambda: False, timeout=2.5)
+    assert link.state.armed and link.state.landed_state == IN_AIR
+    assert not any('Disarming denied' in text for text in _texts(link)), _texts(link)
+
+
 def _gcs_wait(gcs, state, predicate, timeout, what):
     """Read the ground station's messages into ``state`` until ``predicate(state)``."""
     deadline = time.monotonic() + timeout

@@ -135,6 +135,9 @@ class Px4Commander:
             self.held = False
             self.land.reset(landed=False)
             self.takeoff_state = 'flight'
+            # PX4's land detector would see this vehicle take off at once; without it
+            # COM_DISARM_PRFLT asked for a disarm in the air 10 s on, at every loop.
+            self.have_taken_off = True
         self.statustext(mavlink2.MAV_SEVERITY_INFO, 'Armed by external command')
 
     def disarm(self, reason, forced=False):
