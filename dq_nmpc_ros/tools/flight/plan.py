@@ -62,11 +62,13 @@ BRIDGE_NODE = 'px4_bridge'
 #: odometry's stamp from 2.8-3.8 ms to 2.5-3.1 ms; README, "The main job").
 BACKGROUND_PROCESSES = ('recorder', 'reference')
 BACKGROUND_NICE = 10
-#: Processes on the control loop (odometry source, controller, link), started with the
+#: Processes on the control loop (odometry source, controller, link, and the flight manager:
+#: its reference windows and its flight/state heartbeat, which the controller holds
+#: position without; beside the unniced recorder it once went 1 s without one), started with the
 #: scheduler slice ``--control-slice-ms`` (:mod:`dq_nmpc_ros.ros.scheduling`): woken, they
 #: preempt a running task with a longer slice. Off by default (:data:`CONTROL_SLICE_MS`): 0.1
 #: ms measured no better on the README's VM.
-CONTROL_PROCESSES = ('sim', 'controller', 'px4_sim', BRIDGE_NODE)
+CONTROL_PROCESSES = ('sim', 'controller', 'px4_sim', BRIDGE_NODE, 'flight_manager')
 CONTROL_SLICE_MS = 0.0
 #: SCHED_FIFO priority of :data:`CONTROL_PROCESSES` (``--control-priority``; 0: the normal
 #: policy). Woken, they preempt the recorder and every other normal task at once. On the
@@ -75,7 +77,7 @@ CONTROL_SLICE_MS = 0.0
 #: main job"). Below the interrupt threads of a PREEMPT_RT kernel (50).
 CONTROL_PRIORITY = 10
 #: Processes off the control loop that run on every CPU while it runs SCHED_FIFO.
-BACKGROUND_ON_ALL_CPUS = ('recorder', 'reference', 'flight_manager')
+BACKGROUND_ON_ALL_CPUS = ('recorder', 'reference')
 #: px4_sim's ODOMETRY rate (Hz; its maximum): the controller's odometry rate with ``--px4``.
 PX4_TELEMETRY_RATE_HZ = 100.0
 
