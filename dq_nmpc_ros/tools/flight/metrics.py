@@ -29,7 +29,8 @@ D_LINK_RATE, D_LINK_CLAMPS = 'setpoint_rate_hz', 'thrust_clamps'
 D_LINK_OFFBOARD, D_LINK_ARMED = 'offboard', 'armed'
 
 
-def _float(values, key):
+def status_float(values, key):
+    """A diagnostics value as a float; NaN when missing or not a number."""
     try:
         return float(values[key])
     except (KeyError, TypeError, ValueError):
@@ -177,7 +178,7 @@ def missed_ticks(statuses, expected_rate_hz):
     missed = 0.0
     previous = None
     for t, values in statuses:
-        count = _float(values, D_TICKS)
+        count = status_float(values, D_TICKS)
         if previous is not None and math.isfinite(count):
             dt, done = t - previous[0], count - previous[1]
             missed += max(0.0, expected_rate_hz * dt - done)
@@ -191,8 +192,8 @@ def window_percentiles(statuses, key50, key99):
 
     p50: the median of the windows' p50; p99: the 99th percentile of their p99 (nan if none).
     """
-    p50 = [v for v in (_float(values, key50) for _, values in statuses) if math.isfinite(v)]
-    p99 = [v for v in (_float(values, key99) for _, values in statuses) if math.isfinite(v)]
+    p50 = [v for v in (status_float(values, key50) for _, values in statuses) if math.isfinite(v)]
+    p99 = [v for v in (status_float(values, key99) for _, values in statuses) if math.isfinite(v)]
     return {'p50': float(np.median(p50)) if p50 else float('nan'),
             'p99': float(np.percentile(p99, 99)) if p99 else float('nan')}
 
@@ -234,7 +235,7 @@ def step_time_summaries(statuses, names=tuple(STEP_TIMES)):
 
 def _counter_delta(statuses, key):
     """Last minus first value of a cumulative counter in ``statuses`` (0 if absent)."""
-    values = [v for v in (_float(values, key) for _, values in statuses) if math.isfinite(v)]
+    values = [v for v in (status_float(values, key) for _, values in statuses) if math.isfinite(v)]
     if not values:
         return 0
     return int(round(values[-1] - (values[0] if len(values) > 1 else 0.0)))
@@ -242,7 +243,7 @@ def _counter_delta(statuses, key):
 
 def median(statuses, key):
     """Median of ``key`` over ``statuses`` (non-finite values dropped; nan if none)."""
-    values = [v for v in (_float(values, key) for _, values in statuses) if math.isfinite(v)]
+    values = [v for v in (status_float(values, key) for _, values in statuses) if math.isfinite(v)]
     return float(np.median(values)) if values else float('nan')
 
 
@@ -261,9 +262,9 @@ def link_summary(data, t_from, t_to):
     if not statuses:
         return {'setpoint_rate_hz': float('nan'), 'thrust_clamps': None, 'offboard': False,
                 'armed': False}
-    rates = [_float(values, D_LINK_RATE) for _, values in statuses]
+    rates = [status_float(values, D_LINK_RATE) for _, values in statuses]
     last = statuses[-1][1]
-    clamps = _float(last, D_LINK_CLAMPS)
+    clamps = status_float(last, D_LINK_CLAMPS)
     return {'setpoint_rate_hz': float(np.nanmedian(rates)),
             'thrust_clamps': int(clamps) if math.isfinite(clamps) else None,
             'offboard': _as_bool(last.get(D_LINK_OFFBOARD)),
@@ -284,5 +285,5 @@ def disturbance_summary(data, t_from, t_to):
     if not statuses:
         return None
     last = statuses[-1][1]
-    return {name: [_float(last, f'{key}_{axis}') for axis in 'xyz']
+    return {name: [status_float(last, f'{key}_{axis}') for axis in 'xyz']
             for name, key in D_DISTURBANCE.items()}

@@ -15,7 +15,7 @@ import time
 
 from dq_nmpc_ros.mission.phases import FLYING_PHASES
 from dq_nmpc_ros.tools.flight.errors import FlightError
-from dq_nmpc_ros.tools.flight.metrics import FlightData
+from dq_nmpc_ros.tools.flight.metrics import FlightData, status_float
 from dq_nmpc_ros.tools.flight.phase_metrics import (
     PhaseData, arena_result, landing_summary, phase_list, takeoff_summary,
 )
@@ -68,13 +68,8 @@ def _sim_ground(data):
     if not statuses:
         return float('nan'), float('nan')
     values = statuses[-1][1]
-
-    def number(key):
-        try:
-            return float(values[key])
-        except (KeyError, ValueError):
-            return float('nan')
-    return number('last_touchdown_speed_m_s'), number('max_penetration_m')
+    return (status_float(values, 'last_touchdown_speed_m_s'),
+            status_float(values, 'max_penetration_m'))
 
 
 def fly_whole(flight):
